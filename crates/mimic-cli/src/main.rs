@@ -1,0 +1,59 @@
+//! `mimic`: train imitation-learning policies from demonstrations on the CPU and evaluate them.
+
+mod config_cmd;
+mod doctor;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "mimic", version, about = "Imitation learning on the CPU: BC, IBC, ACT, DMP/ProMP on LeRobot ALOHA data")]
+struct Cli {
+    /// More log output on stderr (-v info, -vv debug, -vvv trace).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Check the native dependencies: MuJoCo, the ALOHA scenes, headless rendering, FFmpeg, LASA.
+    Doctor(doctor::DoctorArgs),
+    /// Work with experiment configs.
+    #[command(subcommand)]
+    Config(config_cmd::ConfigCommand),
+}
+
+fn init_logging(verbose: u8) {
+    let level = match verbose {
+        0 => "warn",
+        1 => "info",
+        2 => "debug",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_env("MIMIC_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(cli.verbose);
+    let result = match cli.command {
+        Command::Doctor(args) => doctor::run(&args),
+        Command::Config(cmd) => config_cmd::run(&cmd),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,312 @@
+//! The experiment config as written in TOML: every section and key, with its default.
+//!
+//! These types only describe the file; [`super::validate`] turns them into the checked types
+//! the rest of mimic uses. Defaults are filled in here, so a `RawExperiment` serialized back to
+//! TOML is the fully resolved config that gets saved with a run.
+
+use serde::{Deserialize, Serialize};
+
+/// A whole experiment file.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawExperiment {
+    /// `[run]`: naming, seeding and where outputs go.
+    pub run: RawRun,
+    /// `[dataset]`: which demonstrations, how they are split and resized.
+    pub dataset: RawDataset,
+    /// `[policy]`: the policy family (`type = ...`) and its hyperparameters.
+    pub policy: RawPolicy,
+    /// `[train]`: optimization.
+    #[serde(default)]
+    pub train: RawTrain,
+    /// `[eval]`: offline and closed-loop evaluation.
+    #[serde(default)]
+    pub eval: RawEval,
+}
+
+/// `[run]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRun {
+    /// Name of the run; the run's folder is `output_dir/name`.
+    pub name: String,
+    /// Seed for every random choice of the run (initialization, shuffling, noise).
+    #[serde(default)]
+    pub seed: u64,
+    /// Folder under which run folders are made.
+    #[serde(default = "default_output_dir")]
+    pub output_dir: String,
+    /// Compute device: `cpu` (GPU backends only in builds with their cargo feature).
+    #[serde(default = "default_device")]
+    pub device: String,
+}
+
+fn default_output_dir() -> String {
+    "checkpoints".into()
+}
+fn default_device() -> String {
+    "cpu".into()
+}
+
+/// `[dataset]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDataset {
+    /// Root folder of a LeRobot dataset (the one holding `meta/info.json`).
+    pub path: String,
+    /// Fraction of episodes held out from training (the last ones by index), in [0, 1).
+    /// Ignored when `held_out_episodes` is given; default 0.1 otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_fraction: Option<f64>,
+    /// Explicit held-out episode indices.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_episodes: Option<Vec<u64>>,
+    /// Explicit training episode indices (default: every episode not held out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_episodes: Option<Vec<u64>>,
+    /// Camera images are resized to `[height, width]`; absent keeps the dataset's size.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_size: Option<Vec<i64>>,
+}
+
+/// `[policy]`: one table per policy family, chosen by `type`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum RawPolicy {
+    /// Explicit behavioral cloning: an MLP regressing actions from the state.
+    Bc(RawBcPolicy),
+}
+
+/// `[policy] type = "bc"`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawBcPolicy {
+    /// Hidden layer widths; empty makes a linear policy.
+    #[serde(default = "default_bc_hidden")]
+    pub hidden: Vec<i64>,
+    /// Hidden activation: `relu`, `gelu` or `mish`.
+    #[serde(default = "default_activation")]
+    pub activation: String,
+    /// Regression loss: `mse` or `l1`.
+    #[serde(default = "default_bc_loss")]
+    pub loss: String,
+    /// Feed `observation.environment_state` (object poses) besides the robot state.
+    #[serde(default = "default_true")]
+    pub use_environment_state: bool,
+    /// Actions predicted per query (1: one step).
+    #[serde(default = "default_one")]
+    pub chunk_size: i64,
+}
+
+fn default_bc_hidden() -> Vec<i64> {
+    vec![256, 256]
+}
+fn default_activation() -> String {
+    "relu".into()
+}
+fn default_bc_loss() -> String {
+    "mse".into()
+}
+fn default_true() -> bool {
+    true
+}
+fn default_one() -> i64 {
+    1
+}
+
+/// `[train]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTrain {
+    /// Optimizer steps.
+    #[serde(default = "default_steps")]
+    pub steps: i64,
+    /// Samples per step.
+    #[serde(default = "default_batch_size")]
+    pub batch_size: i64,
+    /// Gradient clipping by global norm; absent disables it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_clip_norm: Option<f64>,
+    /// Steps between log lines (and `metrics.jsonl` rows).
+    #[serde(default = "default_log_every")]
+    pub log_every: i64,
+    /// Steps between checkpoints.
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: i64,
+    /// Steps between held-out loss evaluations (0 disables).
+    #[serde(default = "default_checkpoint_every")]
+    pub eval_every: i64,
+    /// How many of the latest checkpoints to keep (the best one is kept besides).
+    #[serde(default = "default_keep_last")]
+    pub keep_last: i64,
+    /// `[train.optimizer]`
+    #[serde(default)]
+    pub optimizer: RawOptimizer,
+    /// `[train.schedule]`
+    #[serde(default)]
+    pub schedule: RawSchedule,
+}
+
+fn default_steps() -> i64 {
+    10_000
+}
+fn default_batch_size() -> i64 {
+    64
+}
+fn default_log_every() -> i64 {
+    100
+}
+fn default_checkpoint_every() -> i64 {
+    1_000
+}
+fn default_keep_last() -> i64 {
+    3
+}
+
+impl Default for RawTrain {
+    fn default() -> Self {
+        Self {
+            steps: default_steps(),
+            batch_size: default_batch_size(),
+            grad_clip_norm: None,
+            log_every: default_log_every(),
+            checkpoint_every: default_checkpoint_every(),
+            eval_every: default_checkpoint_every(),
+            keep_last: default_keep_last(),
+            optimizer: RawOptimizer::default(),
+            schedule: RawSchedule::default(),
+        }
+    }
+}
+
+/// `[train.optimizer]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum RawOptimizer {
+    /// AdamW (decoupled weight decay).
+    Adamw(RawAdamW),
+}
+
+impl Default for RawOptimizer {
+    fn default() -> Self {
+        Self::Adamw(RawAdamW::default())
+    }
+}
+
+/// `[train.optimizer] type = "adamw"`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawAdamW {
+    /// Peak learning rate.
+    #[serde(default = "default_lr")]
+    pub lr: f64,
+    /// Decoupled weight decay.
+    #[serde(default = "default_weight_decay")]
+    pub weight_decay: f64,
+    /// `[beta1, beta2]`.
+    #[serde(default = "default_betas")]
+    pub betas: Vec<f64>,
+    /// Denominator epsilon.
+    #[serde(default = "default_eps")]
+    pub eps: f64,
+}
+
+fn default_lr() -> f64 {
+    1e-4
+}
+fn default_weight_decay() -> f64 {
+    1e-4
+}
+fn default_betas() -> Vec<f64> {
+    vec![0.9, 0.999]
+}
+fn default_eps() -> f64 {
+    1e-8
+}
+
+impl Default for RawAdamW {
+    fn default() -> Self {
+        Self {
+            lr: default_lr(),
+            weight_decay: default_weight_decay(),
+            betas: default_betas(),
+            eps: default_eps(),
+        }
+    }
+}
+
+/// `[train.schedule]`: the learning rate over steps.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum RawSchedule {
+    /// The optimizer's lr at every step.
+    Constant(RawConstantSchedule),
+    /// Linear warmup from 0, then cosine decay to `min_lr` at the last step.
+    WarmupCosine(RawWarmupCosine),
+}
+
+impl Default for RawSchedule {
+    fn default() -> Self {
+        Self::Constant(RawConstantSchedule {})
+    }
+}
+
+/// `[train.schedule] type = "constant"`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConstantSchedule {}
+
+/// `[train.schedule] type = "warmup_cosine"`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawWarmupCosine {
+    /// Steps of linear warmup.
+    #[serde(default)]
+    pub warmup_steps: i64,
+    /// Learning rate reached at the last step.
+    #[serde(default)]
+    pub min_lr: f64,
+}
+
+/// `[eval]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawEval {
+    /// Closed-loop episodes per evaluation.
+    #[serde(default = "default_eval_episodes")]
+    pub episodes: i64,
+    /// First seed of the evaluation episodes.
+    #[serde(default = "default_eval_seed")]
+    pub seed: u64,
+    /// Episodes run in parallel.
+    #[serde(default = "default_one")]
+    pub workers: i64,
+    /// Control steps per episode; absent uses the task's own limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_steps: Option<i64>,
+    /// Held-out episodes plotted by offline evaluation.
+    #[serde(default = "default_plot_episodes")]
+    pub plot_episodes: i64,
+}
+
+fn default_eval_episodes() -> i64 {
+    50
+}
+fn default_eval_seed() -> u64 {
+    1_000_000
+}
+fn default_plot_episodes() -> i64 {
+    3
+}
+
+impl Default for RawEval {
+    fn default() -> Self {
+        Self {
+            episodes: default_eval_episodes(),
+            seed: default_eval_seed(),
+            workers: 1,
+            max_steps: None,
+            plot_episodes: default_plot_episodes(),
+        }
+    }
+}

@@ -1,0 +1,524 @@
+//! The checked experiment config, and the validation that produces it from the raw one.
+
+use std::path::PathBuf;
+
+use super::raw::{RawExperiment, RawOptimizer, RawPolicy, RawSchedule};
+
+/// A validation failure: the dotted key path and the reason.
+pub(super) type Invalid = (String, String);
+
+fn invalid(key: &str, reason: impl Into<String>) -> Invalid {
+    (key.to_string(), reason.into())
+}
+
+/// A validated experiment. Built only by [`super::load`] or [`super::parse`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Experiment {
+    /// `[run]`
+    pub run: Run,
+    /// `[dataset]`
+    pub dataset: Dataset,
+    /// `[policy]`
+    pub policy: PolicyConfig,
+    /// `[train]`
+    pub train: Train,
+    /// `[eval]`
+    pub eval: Eval,
+    resolved: RawExperiment,
+}
+
+impl Experiment {
+    /// The resolved config (defaults filled, overrides applied) as TOML: what is saved with a run.
+    /// Parsing it again gives the same experiment.
+    pub fn to_toml(&self) -> String {
+        // Serializing plain data structs into TOML cannot fail.
+        toml::to_string(&self.resolved).unwrap_or_else(|e| format!("# cannot serialize: {e}\n"))
+    }
+
+    /// The resolved raw config.
+    pub fn resolved(&self) -> &RawExperiment {
+        &self.resolved
+    }
+
+    /// The run's own folder: `output_dir/name`.
+    pub fn run_dir(&self) -> PathBuf {
+        self.run.output_dir.join(&self.run.name)
+    }
+}
+
+/// `[run]`
+#[derive(Debug, Clone, PartialEq)]
+pub struct Run {
+    /// Run name (a single path component).
+    pub name: String,
+    /// Seed of the run.
+    pub seed: u64,
+    /// Where run folders go.
+    pub output_dir: PathBuf,
+    /// Compute device.
+    pub device: Device,
+}
+
+/// Where tensors live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Device {
+    /// burn's `flex` CPU backend.
+    Cpu,
+}
+
+/// `[dataset]`
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// Dataset root.
+    pub path: PathBuf,
+    /// Which episodes train and which are held out.
+    pub split: EpisodeSplit,
+    /// Resize target for camera images.
+    pub image_size: Option<ImageSize>,
+}
+
+/// Image size, height first as in CHW tensors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageSize {
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+}
+
+/// The episode-level split between training and held-out evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EpisodeSplit {
+    /// The last `ceil(fraction * episodes)` episodes by index are held out.
+    HeldOutFraction(f64),
+    /// Explicit lists; `train: None` means every episode not held out.
+    Explicit {
+        /// Training episodes.
+        train: Option<Vec<u64>>,
+        /// Held-out episodes.
+        held_out: Vec<u64>,
+    },
+}
+
+/// `[policy]`
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicyConfig {
+    /// `type = "bc"`
+    Bc(BcPolicy),
+}
+
+impl PolicyConfig {
+    /// The `type` name as written in configs.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            PolicyConfig::Bc(_) => "bc",
+        }
+    }
+}
+
+/// Explicit BC hyperparameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BcPolicy {
+    /// Hidden widths (empty: linear policy).
+    pub hidden: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// Regression loss.
+    pub loss: RegressionLoss,
+    /// Whether the environment state is an input.
+    pub use_environment_state: bool,
+    /// Actions per query.
+    pub chunk_size: usize,
+}
+
+/// Hidden-layer nonlinearity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// max(0, x)
+    Relu,
+    /// Gaussian error linear unit.
+    Gelu,
+    /// x * tanh(softplus(x))
+    Mish,
+}
+
+/// Regression loss of explicit BC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RegressionLoss {
+    /// Mean squared error.
+    Mse,
+    /// Mean absolute error.
+    L1,
+}
+
+/// `[train]`
+#[derive(Debug, Clone, PartialEq)]
+pub struct Train {
+    /// Optimizer steps.
+    pub steps: u64,
+    /// Samples per step.
+    pub batch_size: usize,
+    /// Global-norm gradient clipping.
+    pub grad_clip_norm: Option<f64>,
+    /// Steps between log lines.
+    pub log_every: u64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: u64,
+    /// Steps between held-out evaluations; `None` disables them.
+    pub eval_every: Option<u64>,
+    /// Latest checkpoints kept.
+    pub keep_last: usize,
+    /// The optimizer.
+    pub optimizer: Optimizer,
+    /// The learning-rate schedule.
+    pub schedule: Schedule,
+}
+
+/// The optimizer and its settings.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Optimizer {
+    /// AdamW.
+    AdamW(AdamW),
+}
+
+/// AdamW settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdamW {
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Decoupled weight decay.
+    pub weight_decay: f64,
+    /// First and second moment decay.
+    pub betas: (f64, f64),
+    /// Denominator epsilon.
+    pub eps: f64,
+}
+
+/// Learning rate as a function of the step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Schedule {
+    /// Always the optimizer's lr.
+    Constant,
+    /// Linear warmup, then cosine decay to `min_lr`.
+    WarmupCosine {
+        /// Warmup steps.
+        warmup_steps: u64,
+        /// Final learning rate.
+        min_lr: f64,
+    },
+}
+
+impl Schedule {
+    /// Learning rate at `step` (0-based) of `total` steps with peak `lr`.
+    pub fn lr_at(&self, lr: f64, step: u64, total: u64) -> f64 {
+        match *self {
+            Schedule::Constant => lr,
+            Schedule::WarmupCosine {
+                warmup_steps,
+                min_lr,
+            } => {
+                if step < warmup_steps {
+                    lr * (step + 1) as f64 / warmup_steps as f64
+                } else {
+                    let span = total.saturating_sub(warmup_steps).max(1) as f64;
+                    let t = ((step - warmup_steps) as f64 / span).min(1.0);
+                    min_lr + 0.5 * (lr - min_lr) * (1.0 + (std::f64::consts::PI * t).cos())
+                }
+            }
+        }
+    }
+}
+
+/// `[eval]`
+#[derive(Debug, Clone, PartialEq)]
+pub struct Eval {
+    /// Closed-loop episodes.
+    pub episodes: usize,
+    /// First evaluation seed.
+    pub seed: u64,
+    /// Parallel episodes.
+    pub workers: usize,
+    /// Episode length override.
+    pub max_steps: Option<u64>,
+    /// Held-out episodes plotted offline.
+    pub plot_episodes: usize,
+}
+
+fn positive(key: &str, v: i64) -> Result<u64, Invalid> {
+    if v > 0 {
+        Ok(v as u64)
+    } else {
+        Err(invalid(key, format!("must be greater than 0 (got {v})")))
+    }
+}
+
+fn non_negative(key: &str, v: i64) -> Result<u64, Invalid> {
+    u64::try_from(v).map_err(|_| invalid(key, format!("must not be negative (got {v})")))
+}
+
+fn finite_positive(key: &str, v: f64) -> Result<f64, Invalid> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(invalid(key, format!("must be a finite number greater than 0 (got {v})")))
+    }
+}
+
+fn finite_non_negative(key: &str, v: f64) -> Result<f64, Invalid> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(invalid(key, format!("must be a finite number >= 0 (got {v})")))
+    }
+}
+
+fn one_of<T: Copy>(key: &str, v: &str, choices: &[(&str, T)]) -> Result<T, Invalid> {
+    choices
+        .iter()
+        .find(|(name, _)| *name == v)
+        .map(|(_, t)| *t)
+        .ok_or_else(|| {
+            let names: Vec<String> = choices.iter().map(|(n, _)| format!("`{n}`")).collect();
+            invalid(key, format!("unknown value `{v}`, expected one of {}", names.join(", ")))
+        })
+}
+
+fn episode_list(key: &str, v: &[u64]) -> Result<Vec<u64>, Invalid> {
+    let mut seen = std::collections::BTreeSet::new();
+    for e in v {
+        if !seen.insert(*e) {
+            return Err(invalid(key, format!("episode {e} is listed twice")));
+        }
+    }
+    Ok(v.to_vec())
+}
+
+pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
+    let r = &raw.run;
+    if r.name.is_empty()
+        || r.name == "."
+        || r.name == ".."
+        || r.name.contains(['/', '\\'])
+        || r.name.chars().any(char::is_control)
+    {
+        return Err(invalid(
+            "run.name",
+            format!("must be a plain folder name, without slashes (got {:?})", r.name),
+        ));
+    }
+    if r.output_dir.is_empty() {
+        return Err(invalid("run.output_dir", "must not be empty"));
+    }
+    let device = match r.device.as_str() {
+        "cpu" => Device::Cpu,
+        "cuda" | "wgpu" => {
+            return Err(invalid(
+                "run.device",
+                format!("this build of mimic has no `{}` backend; use `cpu`", r.device),
+            ));
+        }
+        other => {
+            return Err(invalid("run.device", format!("unknown device `{other}`, expected `cpu`")));
+        }
+    };
+    let run = Run {
+        name: r.name.clone(),
+        seed: r.seed,
+        output_dir: PathBuf::from(&r.output_dir),
+        device,
+    };
+
+    let d = &raw.dataset;
+    if d.path.is_empty() {
+        return Err(invalid("dataset.path", "must not be empty"));
+    }
+    let split = match (&d.held_out_episodes, &d.train_episodes, d.held_out_fraction) {
+        (Some(_), _, Some(_)) => {
+            return Err(invalid(
+                "dataset.held_out_fraction",
+                "give either held_out_fraction or held_out_episodes, not both",
+            ));
+        }
+        (None, Some(_), _) => {
+            return Err(invalid(
+                "dataset.train_episodes",
+                "needs held_out_episodes beside it (an explicit split names the held-out episodes)",
+            ));
+        }
+        (Some(held), train, None) => {
+            let held = episode_list("dataset.held_out_episodes", held)?;
+            let train = match train {
+                Some(t) => {
+                    let t = episode_list("dataset.train_episodes", t)?;
+                    if let Some(e) = t.iter().find(|e| held.contains(e)) {
+                        return Err(invalid(
+                            "dataset.train_episodes",
+                            format!("episode {e} is also held out: the two lists must not overlap"),
+                        ));
+                    }
+                    if t.is_empty() {
+                        return Err(invalid("dataset.train_episodes", "must not be empty"));
+                    }
+                    Some(t)
+                }
+                None => None,
+            };
+            EpisodeSplit::Explicit {
+                train,
+                held_out: held,
+            }
+        }
+        (None, None, fraction) => {
+            let f = fraction.unwrap_or(0.1);
+            if !(f.is_finite() && (0.0..1.0).contains(&f)) {
+                return Err(invalid(
+                    "dataset.held_out_fraction",
+                    format!("must be in [0, 1) (got {f})"),
+                ));
+            }
+            EpisodeSplit::HeldOutFraction(f)
+        }
+    };
+    let image_size = match &d.image_size {
+        None => None,
+        Some(v) => {
+            let [h, w] = v.as_slice() else {
+                return Err(invalid(
+                    "dataset.image_size",
+                    format!("must be [height, width] (got {} numbers)", v.len()),
+                ));
+            };
+            let check = |x: i64| {
+                if (1..=4096).contains(&x) {
+                    Ok(x as u32)
+                } else {
+                    Err(invalid(
+                        "dataset.image_size",
+                        format!("each side must be in 1..=4096 pixels (got {x})"),
+                    ))
+                }
+            };
+            Some(ImageSize {
+                height: check(*h)?,
+                width: check(*w)?,
+            })
+        }
+    };
+    let dataset = Dataset {
+        path: PathBuf::from(&d.path),
+        split,
+        image_size,
+    };
+
+    let policy = match &raw.policy {
+        RawPolicy::Bc(p) => {
+            let hidden = p
+                .hidden
+                .iter()
+                .map(|&h| positive("policy.hidden", h).map(|h| h as usize))
+                .collect::<Result<Vec<_>, _>>()?;
+            PolicyConfig::Bc(BcPolicy {
+                hidden,
+                activation: one_of(
+                    "policy.activation",
+                    &p.activation,
+                    &[
+                        ("relu", Activation::Relu),
+                        ("gelu", Activation::Gelu),
+                        ("mish", Activation::Mish),
+                    ],
+                )?,
+                loss: one_of(
+                    "policy.loss",
+                    &p.loss,
+                    &[("mse", RegressionLoss::Mse), ("l1", RegressionLoss::L1)],
+                )?,
+                use_environment_state: p.use_environment_state,
+                chunk_size: positive("policy.chunk_size", p.chunk_size)? as usize,
+            })
+        }
+    };
+
+    let t = &raw.train;
+    let steps = positive("train.steps", t.steps)?;
+    let optimizer = match &t.optimizer {
+        RawOptimizer::Adamw(o) => {
+            let betas = match o.betas.as_slice() {
+                [b1, b2] if (0.0..1.0).contains(b1) && (0.0..1.0).contains(b2) => (*b1, *b2),
+                _ => {
+                    return Err(invalid(
+                        "train.optimizer.betas",
+                        format!("must be two numbers in [0, 1) (got {:?})", o.betas),
+                    ));
+                }
+            };
+            Optimizer::AdamW(AdamW {
+                lr: finite_positive("train.optimizer.lr", o.lr)?,
+                weight_decay: finite_non_negative("train.optimizer.weight_decay", o.weight_decay)?,
+                betas,
+                eps: finite_positive("train.optimizer.eps", o.eps)?,
+            })
+        }
+    };
+    let schedule = match &t.schedule {
+        RawSchedule::Constant(_) => Schedule::Constant,
+        RawSchedule::WarmupCosine(s) => {
+            let warmup_steps = non_negative("train.schedule.warmup_steps", s.warmup_steps)?;
+            if warmup_steps >= steps {
+                return Err(invalid(
+                    "train.schedule.warmup_steps",
+                    format!("must be fewer than train.steps ({warmup_steps} >= {steps})"),
+                ));
+            }
+            let min_lr = finite_non_negative("train.schedule.min_lr", s.min_lr)?;
+            let Optimizer::AdamW(o) = &optimizer;
+            if min_lr > o.lr {
+                return Err(invalid(
+                    "train.schedule.min_lr",
+                    format!("must not exceed the optimizer's lr ({min_lr} > {})", o.lr),
+                ));
+            }
+            Schedule::WarmupCosine {
+                warmup_steps,
+                min_lr,
+            }
+        }
+    };
+    let grad_clip_norm = match t.grad_clip_norm {
+        Some(g) => Some(finite_positive("train.grad_clip_norm", g)?),
+        None => None,
+    };
+    let eval_every = non_negative("train.eval_every", t.eval_every)?;
+    let train = Train {
+        steps,
+        batch_size: positive("train.batch_size", t.batch_size)? as usize,
+        grad_clip_norm,
+        log_every: positive("train.log_every", t.log_every)?,
+        checkpoint_every: positive("train.checkpoint_every", t.checkpoint_every)?,
+        eval_every: (eval_every > 0).then_some(eval_every),
+        keep_last: positive("train.keep_last", t.keep_last)? as usize,
+        optimizer,
+        schedule,
+    };
+
+    let e = &raw.eval;
+    let eval = Eval {
+        episodes: positive("eval.episodes", e.episodes)? as usize,
+        seed: e.seed,
+        workers: positive("eval.workers", e.workers)? as usize,
+        max_steps: match e.max_steps {
+            Some(m) => Some(positive("eval.max_steps", m)?),
+            None => None,
+        },
+        plot_episodes: non_negative("eval.plot_episodes", e.plot_episodes)? as usize,
+    };
+
+    Ok(Experiment {
+        run,
+        dataset,
+        policy,
+        train,
+        eval,
+        resolved: raw,
+    })
+}

@@ -1,0 +1,9 @@
+//! Shared pieces of mimic that every other crate uses.
+//!
+//! For now: the experiment config ([`config`]), read from TOML with unknown keys rejected,
+//! `--set` overrides applied and every value validated; and the location of the native
+//! dependencies fetched by `scripts/bootstrap.sh` ([`third_party`]).
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod third_party;

@@ -1,0 +1,45 @@
+//! burn models of mimic and the training loop that serves them.
+//!
+//! So far: the devices every model runs on. Tensors carry their backend in their device in burn
+//! 0.22, so models take a `&Device`; mimic's default build has exactly one backend, `flex` (pure
+//! Rust, threaded with rayon, SIMD kernels).
+#![warn(missing_docs)]
+
+use burn::tensor::Device;
+
+/// The device inference runs on: burn's `flex` CPU backend.
+pub fn inference_device() -> Device {
+    Device::flex()
+}
+
+/// The device training runs on: `flex` with reverse-mode autodiff.
+pub fn training_device() -> Device {
+    Device::flex().autodiff()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Tensor, TensorData};
+
+    #[test]
+    fn training_device_computes_gradients() {
+        let device = training_device();
+        let x = Tensor::<1>::from_data(TensorData::from([1.0f32, -2.0, 3.0]), &device)
+            .require_grad();
+        let loss = (x.clone() * x.clone()).sum();
+        let grads = loss.backward();
+        let g = x.grad(&grads).expect("x requires grad");
+        let g: Vec<f32> = g.into_data().try_to_vec::<f32>().expect("f32 data");
+        assert_eq!(g, vec![2.0, -4.0, 6.0], "d(sum x^2)/dx = 2x");
+    }
+
+    #[test]
+    fn inference_device_multiplies_matrices() {
+        let device = inference_device();
+        let a = Tensor::<2>::from_data(TensorData::from([[1.0f32, 2.0], [3.0, 4.0]]), &device);
+        let b = Tensor::<2>::from_data(TensorData::from([[5.0f32], [6.0]]), &device);
+        let c: Vec<f32> = a.matmul(b).into_data().try_to_vec::<f32>().expect("f32 data");
+        assert_eq!(c, vec![17.0, 39.0]);
+    }
+}

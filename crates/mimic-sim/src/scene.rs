@@ -1,0 +1,230 @@
+//! Loading, stepping and rendering one MuJoCo scene.
+
+use std::path::{Path, PathBuf};
+
+use mujoco_rs::prelude::*;
+use mujoco_rs::renderer::MjRenderer;
+
+/// Errors of the simulation crate.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The scene file does not exist.
+    #[error("{path}: scene file not found ({hint})")]
+    SceneMissing {
+        /// The expected file.
+        path: PathBuf,
+        /// What to run.
+        hint: &'static str,
+    },
+    /// MuJoCo refused the scene.
+    #[error("{path}: MuJoCo could not load the scene: {message}")]
+    SceneLoad {
+        /// The scene file.
+        path: PathBuf,
+        /// MuJoCo's message.
+        message: String,
+    },
+    /// The scene has no camera of that name.
+    #[error("{path}: no camera named `{camera}` (cameras: {available})")]
+    NoCamera {
+        /// The scene file.
+        path: PathBuf,
+        /// The requested camera.
+        camera: String,
+        /// The cameras the scene has.
+        available: String,
+    },
+    /// Headless rendering failed (no EGL device, no context...).
+    #[error("rendering {width}x{height} failed: {message}")]
+    Render {
+        /// Requested width.
+        width: u32,
+        /// Requested height.
+        height: u32,
+        /// The renderer's message.
+        message: String,
+    },
+    /// The physics produced NaN or infinite state.
+    #[error("the simulation went unstable (non-finite state) at time {time:.3} s")]
+    Unstable {
+        /// Simulated time when detected.
+        time: f64,
+    },
+}
+
+/// The version string of the MuJoCo library this process loaded.
+pub fn mujoco_version() -> &'static str {
+    mujoco_rs::mujoco_version()
+}
+
+/// Path of a gym-aloha scene by file name, e.g. `bimanual_viperx_transfer_cube.xml`.
+pub fn scene_path(file: &str) -> PathBuf {
+    mimic_core::third_party::aloha_assets().join(file)
+}
+
+/// A loaded MuJoCo model.
+#[derive(Debug)]
+pub struct Scene {
+    model: MjModel,
+    path: PathBuf,
+}
+
+/// The simulation state of one episode on a [`Scene`].
+pub type SceneData<'a> = MjData<&'a MjModel>;
+
+/// One rendered RGB image, row-major HWC, top row first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// `height * width * 3` bytes.
+    pub rgb: Vec<u8>,
+}
+
+impl Scene {
+    /// Loads an MJCF file (its meshes are resolved relative to it).
+    pub fn load(path: &Path) -> Result<Self, SimError> {
+        if !path.is_file() {
+            return Err(SimError::SceneMissing {
+                path: path.to_path_buf(),
+                hint: mimic_core::third_party::FIX_HINT,
+            });
+        }
+        let model = MjModel::from_xml(path).map_err(|e| SimError::SceneLoad {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        Ok(Self {
+            model,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// The file the scene came from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The MuJoCo model.
+    pub fn model(&self) -> &MjModel {
+        &self.model
+    }
+
+    /// Physics timestep in seconds.
+    pub fn timestep(&self) -> f64 {
+        self.model.ffi().opt.timestep
+    }
+
+    /// Number of generalized positions.
+    pub fn nq(&self) -> usize {
+        self.model.ffi().nq as usize
+    }
+
+    /// Number of actuators.
+    pub fn nu(&self) -> usize {
+        self.model.ffi().nu as usize
+    }
+
+    /// Names of the scene's cameras, in model order.
+    pub fn camera_names(&self) -> Vec<String> {
+        (0..self.model.ffi().ncam as usize)
+            .filter_map(|i| self.model.id_to_name(MjtObjBase::mjOBJ_CAMERA, i).map(str::to_string))
+            .collect()
+    }
+
+    /// Fresh simulation state at the model's initial configuration (forward kinematics done).
+    pub fn new_data(&self) -> SceneData<'_> {
+        let mut data = MjData::new(&self.model);
+        data.forward();
+        data
+    }
+
+    /// Advances `data` by `substeps` physics steps; fails if the state stops being finite.
+    pub fn step(&self, data: &mut SceneData<'_>, substeps: usize) -> Result<(), SimError> {
+        for _ in 0..substeps {
+            data.step();
+        }
+        if data.qpos().iter().chain(data.qvel()).all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err(SimError::Unstable { time: data.time() })
+        }
+    }
+
+    /// Renders `data` from the named fixed camera at `width` x `height`, headless.
+    ///
+    /// This opens a renderer for one frame; loops that render every step keep a
+    /// [`SceneRenderer`] instead.
+    pub fn render_once(
+        &self,
+        data: &mut SceneData<'_>,
+        camera: &str,
+        width: u32,
+        height: u32,
+    ) -> Result<Frame, SimError> {
+        let mut r = SceneRenderer::new(self, camera, width, height)?;
+        r.render(data)
+    }
+}
+
+/// A headless renderer bound to one camera of a scene.
+#[derive(Debug)]
+pub struct SceneRenderer {
+    renderer: MjRenderer,
+    width: u32,
+    height: u32,
+}
+
+impl SceneRenderer {
+    /// Opens an offscreen EGL context and binds the named camera.
+    pub fn new(scene: &Scene, camera: &str, width: u32, height: u32) -> Result<Self, SimError> {
+        let render_err = |message: String| SimError::Render {
+            width,
+            height,
+            message,
+        };
+        let id = scene.model.name_to_id(MjtObjBase::mjOBJ_CAMERA, camera).ok_or_else(|| {
+            SimError::NoCamera {
+                path: scene.path.clone(),
+                camera: camera.to_string(),
+                available: scene.camera_names().join(", "),
+            }
+        })?;
+        let renderer = MjRenderer::builder()
+            .width(width)
+            .height(height)
+            .rgb(true)
+            .depth(false)
+            .camera(MjvCamera::new_fixed(id))
+            .build(&scene.model)
+            .map_err(|e| render_err(e.to_string()))?;
+        Ok(Self {
+            renderer,
+            width,
+            height,
+        })
+    }
+
+    /// Renders the current state.
+    pub fn render(&mut self, data: &mut SceneData<'_>) -> Result<Frame, SimError> {
+        let render_err = |message: String| SimError::Render {
+            width: self.width,
+            height: self.height,
+            message,
+        };
+        self.renderer.sync_data(data).map_err(|e| render_err(e.to_string()))?;
+        self.renderer.render().map_err(|e| render_err(e.to_string()))?;
+        let rgb = self
+            .renderer
+            .rgb_flat()
+            .ok_or_else(|| render_err("the renderer returned no RGB buffer".into()))?
+            .to_vec();
+        Ok(Frame {
+            width: self.width,
+            height: self.height,
+            rgb,
+        })
+    }
+}

@@ -1,0 +1,164 @@
+//! End-to-end tests of the `mimic` binary: the command list, config checking on every file in
+//! `configs/`, the errors a user sees for bad configs, and `mimic doctor` (which needs
+//! `scripts/bootstrap.sh` to have run, as `scripts/test.sh` does).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn mimic(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(args)
+        .env_remove("MIMIC_THIRD_PARTY")
+        .env_remove("MIMIC_LOG")
+        .output()
+        .expect("the mimic binary runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn assert_clean_failure(out: &Output) -> String {
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "expected a failure, stderr: {stderr}");
+    assert!(!stderr.contains("panicked"), "a bad input must not panic: {stderr}");
+    assert!(stderr.starts_with("error: "), "errors go to stderr as `error: ...`: {stderr}");
+    stderr
+}
+
+#[test]
+fn help_lists_the_commands() {
+    let out = mimic(&["--help"]);
+    assert!(out.status.success());
+    let help = text(&out.stdout);
+    for cmd in ["doctor", "config"] {
+        assert!(help.contains(cmd), "--help lists `{cmd}`: {help}");
+    }
+    let out = mimic(&["no-such-command"]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("no-such-command"));
+}
+
+#[test]
+fn every_config_in_configs_is_valid_and_resolves_stably() {
+    let dir = repo_root().join("configs");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("configs/ exists")
+        .map(|e| e.expect("dir entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "configs/ holds at least one config");
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for file in files {
+        let f = file.to_str().expect("utf-8 path");
+        let out = mimic(&["config", "check", f]);
+        assert!(out.status.success(), "{f}: {}", text(&out.stderr));
+        let resolved = text(&out.stdout);
+        resolved.parse::<toml::Table>().expect("the resolved config is TOML");
+        // The resolved config is itself a valid config that resolves to the same text.
+        let again = tmp.path().join(file.file_name().expect("file name"));
+        std::fs::write(&again, &resolved).expect("write");
+        let out2 = mimic(&["config", "check", again.to_str().expect("utf-8")]);
+        assert!(out2.status.success(), "{}", text(&out2.stderr));
+        assert_eq!(text(&out2.stdout), resolved, "{f}: resolving is idempotent");
+    }
+}
+
+fn write_config(dir: &Path, name: &str, body: &str) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, body).expect("write config");
+    p.to_str().expect("utf-8").to_string()
+}
+
+const GOOD: &str = "[run]\nname = \"x\"\n[dataset]\npath = \"d\"\n[policy]\ntype = \"bc\"\n";
+
+#[test]
+fn a_misspelled_key_is_rejected_naming_the_file_and_key() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let f = write_config(tmp.path(), "typo.toml", &format!("{GOOD}[train]\nbatch_szie = 8\n"));
+    let stderr = assert_clean_failure(&mimic(&["config", "check", &f]));
+    assert!(stderr.contains(&f), "names the file: {stderr}");
+    assert!(stderr.contains("train.batch_szie"), "names the key path: {stderr}");
+    assert!(stderr.contains("unknown key"), "says why: {stderr}");
+}
+
+#[test]
+fn wrong_types_invalid_values_and_bad_overrides_fail_cleanly() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let f = write_config(tmp.path(), "types.toml", &format!("{GOOD}[train]\nsteps = \"lots\"\n"));
+    let stderr = assert_clean_failure(&mimic(&["config", "check", &f]));
+    assert!(stderr.contains("train.steps") && stderr.contains(&f), "{stderr}");
+
+    let f = write_config(tmp.path(), "good.toml", GOOD);
+    let stderr = assert_clean_failure(&mimic(&["config", "check", &f, "--set", "train.steps=-4"]));
+    assert!(stderr.contains("--set train.steps=-4") && stderr.contains("greater than 0"), "{stderr}");
+
+    let stderr = assert_clean_failure(&mimic(&["config", "check", &f, "--set", "nonsense"]));
+    assert!(stderr.contains("--set nonsense"), "{stderr}");
+
+    let f = write_config(tmp.path(), "syntax.toml", "[run\n");
+    let stderr = assert_clean_failure(&mimic(&["config", "check", &f]));
+    assert!(stderr.contains(&f) && stderr.contains("not valid TOML"), "{stderr}");
+
+    let missing = tmp.path().join("absent.toml");
+    let stderr = assert_clean_failure(&mimic(&["config", "check", missing.to_str().expect("utf-8")]));
+    assert!(stderr.contains("absent.toml") && stderr.contains("cannot read"), "{stderr}");
+}
+
+#[test]
+fn overrides_show_in_the_resolved_config() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let f = write_config(tmp.path(), "o.toml", GOOD);
+    let out = mimic(&[
+        "config", "check", &f, "--set", "train.steps=321", "--set", "dataset.image_size=[48, 64]",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let t: toml::Table = text(&out.stdout).parse().expect("TOML");
+    assert_eq!(t["train"]["steps"].as_integer(), Some(321));
+    let size: Vec<i64> = t["dataset"]["image_size"]
+        .as_array()
+        .expect("array")
+        .iter()
+        .map(|v| v.as_integer().expect("int"))
+        .collect();
+    assert_eq!(size, vec![48, 64]);
+    // Defaults are written out in full.
+    assert_eq!(t["train"]["optimizer"]["type"].as_str(), Some("adamw"));
+    assert_eq!(t["run"]["device"].as_str(), Some("cpu"));
+}
+
+#[test]
+fn doctor_passes_after_bootstrap() {
+    let out = mimic(&["doctor", "--json"]);
+    let stdout = text(&out.stdout);
+    let report: serde_json::Value = serde_json::from_str(stdout.trim()).expect("doctor --json prints JSON");
+    let checks = report["checks"].as_array().expect("checks");
+    let names: Vec<&str> = checks.iter().map(|c| c["name"].as_str().expect("name")).collect();
+    assert_eq!(names, ["mujoco", "aloha-assets", "scene", "render", "ffmpeg", "lasa"]);
+    for c in checks {
+        assert_eq!(c["ok"], true, "doctor check failed (run scripts/bootstrap.sh first): {c}");
+    }
+    assert!(out.status.success(), "doctor exits 0 when every check passes");
+    assert!(checks[0]["detail"].as_str().expect("detail").contains("3.17.0"));
+}
+
+#[test]
+fn doctor_reports_missing_assets_with_a_fix_and_fails() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["doctor"])
+        .env("MIMIC_THIRD_PARTY", tmp.path())
+        .output()
+        .expect("runs");
+    assert!(!out.status.success(), "doctor fails without assets");
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("FAIL aloha-assets"), "{stdout}");
+    assert!(stdout.contains("FAIL lasa"), "{stdout}");
+    assert!(stdout.contains("fix: run scripts/bootstrap.sh"), "{stdout}");
+    assert!(!text(&out.stderr).contains("panicked"), "{}", text(&out.stderr));
+}
