@@ -1,5 +1,18 @@
-//! LeRobot datasets for mimic. So far: what the system FFmpeg (through ffmpeg-next) can decode
-//! and encode, which the dataset reader and writer rely on for AV1, H.264 and HEVC videos.
+//! LeRobot datasets for mimic: reading codebase v2.0, v2.1 and v3.0 (parquet through arrow-rs,
+//! video through the system FFmpeg), training samples with action chunks and pad masks, and
+//! normalization statistics.
 #![warn(missing_docs)]
 
+mod columns;
+pub mod dataset;
+pub mod error;
+pub mod image;
+pub mod meta;
+pub mod stats;
 pub mod video;
+
+pub use dataset::{FrameTable, LeRobotDataset, Sample};
+pub use error::{DataError, Result};
+pub use image::RgbImage;
+pub use meta::{CodebaseVersion, Dtype, Episode, Feature, Info};
+pub use stats::{FeatureStats, Stats};

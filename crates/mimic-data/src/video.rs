@@ -1,12 +1,15 @@
-//! The system FFmpeg: versions and the video codecs it offers.
+//! Video through the system FFmpeg: what it offers, and decoding frames at timestamps.
+//!
+//! Frames are matched to requested times the way LeRobot does: decode from the keyframe before
+//! the first requested time, take for each request the decoded frame closest in time, and fail
+//! when that frame is further than the tolerance (1e-4 s by default).
 
-/// Errors of the video layer.
-#[derive(Debug, thiserror::Error)]
-pub enum VideoError {
-    /// FFmpeg's libraries failed to initialize.
-    #[error("FFmpeg failed to initialize: {0}")]
-    Init(String),
-}
+use std::path::{Path, PathBuf};
+
+use ffmpeg_next as ff;
+
+use crate::error::{DataError, Result};
+use crate::image::RgbImage;
 
 /// Decoders and encoders by the names FFmpeg gives them, with the libraries' versions.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -31,7 +34,7 @@ fn version_string(v: u32) -> String {
     format!("{}.{}.{}", v >> 16, (v >> 8) & 0xff, v & 0xff)
 }
 
-fn present(names: &[&str], find: fn(&str) -> Option<ffmpeg_next::Codec>) -> Vec<String> {
+fn present(names: &[&str], find: fn(&str) -> Option<ff::Codec>) -> Vec<String> {
     names
         .iter()
         .filter(|n| find(n).is_some())
@@ -39,18 +42,215 @@ fn present(names: &[&str], find: fn(&str) -> Option<ffmpeg_next::Codec>) -> Vec<
         .collect()
 }
 
+fn init() -> Result<()> {
+    ff::init().map_err(|e| DataError::Video {
+        path: PathBuf::from("(ffmpeg)"),
+        message: format!("FFmpeg failed to initialize: {e}"),
+    })?;
+    ff::util::log::set_level(ff::util::log::Level::Error);
+    Ok(())
+}
+
 /// Initializes FFmpeg and reports what it offers.
-pub fn probe_ffmpeg() -> Result<FfmpegInfo, VideoError> {
-    ffmpeg_next::init().map_err(|e| VideoError::Init(e.to_string()))?;
-    use ffmpeg_next::codec::{decoder, encoder};
+pub fn probe_ffmpeg() -> Result<FfmpegInfo> {
+    init()?;
+    use ff::codec::{decoder, encoder};
     Ok(FfmpegInfo {
-        avcodec: version_string(ffmpeg_next::codec::version()),
-        avformat: version_string(ffmpeg_next::format::version()),
-        avutil: version_string(ffmpeg_next::util::version()),
+        avcodec: version_string(ff::codec::version()),
+        avformat: version_string(ff::format::version()),
+        avutil: version_string(ff::util::version()),
         av1_decoders: present(&["libdav1d", "libaom-av1", "av1"], decoder::find_by_name),
         other_decoders: present(&["h264", "hevc"], decoder::find_by_name),
         av1_encoders: present(&["libsvtav1", "libaom-av1", "librav1e"], encoder::find_by_name),
         h264_encoders: present(&["libx264", "libopenh264"], encoder::find_by_name),
+    })
+}
+
+/// Default tolerance between a requested time and the frame returned, in seconds.
+pub const DEFAULT_TOLERANCE_S: f64 = 1e-4;
+
+/// An open video file, decoding frames at requested times.
+pub struct VideoReader {
+    path: PathBuf,
+    input: ff::format::context::Input,
+    stream: usize,
+    time_base: f64,
+    decoder: ff::decoder::Video,
+    scaler: Option<(ff::format::Pixel, u32, u32, ff::software::scaling::Context)>,
+    codec: String,
+}
+
+impl std::fmt::Debug for VideoReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VideoReader")
+            .field("path", &self.path)
+            .field("codec", &self.codec)
+            .finish()
+    }
+}
+
+impl VideoReader {
+    /// Opens the first video stream of `path`.
+    pub fn open(path: &Path) -> Result<Self> {
+        init()?;
+        let err = |message: String| DataError::Video {
+            path: path.to_path_buf(),
+            message,
+        };
+        if !path.is_file() {
+            return Err(DataError::Missing {
+                path: path.to_path_buf(),
+                what: "the dataset's metadata points at this video file".into(),
+            });
+        }
+        let input = ff::format::input(path).map_err(|e| err(format!("cannot open video: {e}")))?;
+        let stream = input
+            .streams()
+            .best(ff::media::Type::Video)
+            .ok_or_else(|| err("no video stream".into()))?;
+        let index = stream.index();
+        let tb = stream.time_base();
+        let time_base = f64::from(tb.numerator()) / f64::from(tb.denominator().max(1));
+        let ctx = ff::codec::context::Context::from_parameters(stream.parameters())
+            .map_err(|e| err(format!("bad codec parameters: {e}")))?;
+        let codec = ctx.id();
+        let decoder = ctx
+            .decoder()
+            .video()
+            .map_err(|e| err(format!("no decoder for {codec:?} in the system FFmpeg: {e}")))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            input,
+            stream: index,
+            time_base,
+            decoder,
+            scaler: None,
+            codec: format!("{codec:?}").to_lowercase(),
+        })
+    }
+
+    /// The codec name (e.g. `av1`, `h264`).
+    pub fn codec(&self) -> &str {
+        &self.codec
+    }
+
+    /// Frames at the given times (seconds in this file), each within `tolerance` seconds.
+    pub fn frames_at(&mut self, times: &[f64], tolerance: f64) -> Result<Vec<RgbImage>> {
+        if times.is_empty() {
+            return Ok(Vec::new());
+        }
+        let first = times.iter().copied().fold(f64::INFINITY, f64::min);
+        let last = times.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let path = self.path.clone();
+        let err = |message: String| DataError::Video {
+            path: path.clone(),
+            message,
+        };
+        // Seek (in AV_TIME_BASE microseconds) to the keyframe at or before the first time.
+        let target = (first * 1e6).floor() as i64;
+        self.input
+            .seek(target, ..target)
+            .map_err(|e| err(format!("cannot seek to {first:.4} s: {e}")))?;
+        self.decoder.flush();
+        let mut decoded: Vec<(f64, RgbImage)> = Vec::new();
+        let mut frame = ff::frame::Video::empty();
+        let mut done = false;
+        let mut eof = false;
+        let mut packets = self.input.packets();
+        while !done {
+            if !eof {
+                match packets.next() {
+                    Some((s, packet)) => {
+                        if s.index() != self.stream {
+                            continue;
+                        }
+                        self.decoder
+                            .send_packet(&packet)
+                            .map_err(|e| err(format!("corrupt video data: {e}")))?;
+                    }
+                    None => {
+                        eof = true;
+                        // Errors at EOF (already sent) are harmless.
+                        let _ = self.decoder.send_eof();
+                    }
+                }
+            }
+            let mut got_any = false;
+            while self.decoder.receive_frame(&mut frame).is_ok() {
+                got_any = true;
+                let pts = frame.timestamp().or(frame.pts()).unwrap_or(0);
+                let t = pts as f64 * self.time_base;
+                if t + tolerance < first {
+                    continue;
+                }
+                let img = convert(&mut self.scaler, &frame).map_err(|e| err(format!("cannot convert a frame to RGB: {e}")))?;
+                decoded.push((t, img));
+                if t + tolerance >= last {
+                    done = true;
+                    break;
+                }
+            }
+            if eof && !got_any {
+                break;
+            }
+        }
+        let mut out = Vec::with_capacity(times.len());
+        for &t in times {
+            let best = decoded
+                .iter()
+                .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()));
+            match best {
+                Some((ft, img)) if (ft - t).abs() <= tolerance => out.push(img.clone()),
+                Some((ft, _)) => {
+                    return Err(err(format!(
+                        "no frame within {tolerance} s of {t:.4} s (closest at {ft:.4} s)"
+                    )));
+                }
+                None => {
+                    return Err(err(format!(
+                        "no frame within {tolerance} s of {t:.4} s (the video has no frames there)"
+                    )));
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn convert(
+    scaler: &mut Option<(ff::format::Pixel, u32, u32, ff::software::scaling::Context)>,
+    frame: &ff::frame::Video,
+) -> std::result::Result<RgbImage, ff::Error> {
+    let (fmt, w, h) = (frame.format(), frame.width(), frame.height());
+    let reuse = matches!(scaler, Some((f, sw, sh, _)) if *f == fmt && *sw == w && *sh == h);
+    if !reuse {
+        let ctx = ff::software::scaling::Context::get(
+            fmt,
+            w,
+            h,
+            ff::format::Pixel::RGB24,
+            w,
+            h,
+            ff::software::scaling::Flags::BILINEAR,
+        )?;
+        *scaler = Some((fmt, w, h, ctx));
+    }
+    let Some((_, _, _, ctx)) = scaler.as_mut() else {
+        return Err(ff::Error::Bug);
+    };
+    let mut rgb = ff::frame::Video::empty();
+    ctx.run(frame, &mut rgb)?;
+    let stride = rgb.stride(0);
+    let data = rgb.data(0);
+    let row = w as usize * 3;
+    let mut pixels = Vec::with_capacity(row * h as usize);
+    for y in 0..h as usize {
+        pixels.extend_from_slice(&data[y * stride..y * stride + row]);
+    }
+    Ok(RgbImage {
+        width: w,
+        height: h,
+        pixels,
     })
 }
 

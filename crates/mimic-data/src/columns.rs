@@ -1,0 +1,249 @@
+//! Reading parquet files into plain columns: integers, floats, float vectors, string lists.
+//!
+//! Vectors may be stored as FixedSizeList or (variable) List / LargeList of f32 or f64, and
+//! scalars of width 1 either bare or as one-element lists: files written by other tools differ.
+
+use std::fs::File;
+use std::path::Path;
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float32Type, Float64Type, Int32Type, Int64Type};
+use arrow_array::{Array, ArrayRef, RecordBatch};
+use arrow_schema::DataType;
+use parquet::arrow::ProjectionMask;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+use crate::error::{DataError, Result};
+
+/// The named columns of one parquet file, concatenated over its row groups.
+#[derive(Debug)]
+pub struct ColumnSet {
+    path: std::path::PathBuf,
+    names: Vec<String>,
+    batches: Vec<RecordBatch>,
+    rows: usize,
+}
+
+/// Opens `path` and reads the listed top-level columns (all of them when `columns` is `None`).
+/// A listed column the file lacks is an error naming it.
+pub fn read_columns(path: &Path, columns: Option<&[&str]>) -> Result<ColumnSet> {
+    let file = File::open(path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            DataError::Missing {
+                path: path.to_path_buf(),
+                what: "the dataset's metadata points at this parquet file".into(),
+            }
+        } else {
+            DataError::io(path, e)
+        }
+    })?;
+    let pq = |e: parquet::errors::ParquetError| DataError::Parquet {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq)?;
+    let schema = builder.schema().clone();
+    let names: Vec<String> = match columns {
+        Some(cols) => cols.iter().map(|c| c.to_string()).collect(),
+        None => schema.fields().iter().map(|f| f.name().clone()).collect(),
+    };
+    let mut roots = Vec::with_capacity(names.len());
+    for name in &names {
+        let i = schema.index_of(name).map_err(|_| {
+            DataError::inconsistent(path, format!("missing column `{name}`"))
+        })?;
+        roots.push(i);
+    }
+    // `ProjectionMask::columns` would split `observation.state` at the dot: select by root index.
+    let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
+    let reader = builder.with_projection(mask).with_batch_size(8192).build().map_err(pq)?;
+    let mut batches = Vec::new();
+    let mut rows = 0;
+    for b in reader {
+        let b = b.map_err(|e| DataError::Parquet {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        rows += b.num_rows();
+        batches.push(b);
+    }
+    Ok(ColumnSet {
+        path: path.to_path_buf(),
+        names,
+        batches,
+        rows,
+    })
+}
+
+impl ColumnSet {
+    /// Rows read.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Whether the file has a column of this name (among those read).
+    pub fn has(&self, name: &str) -> bool {
+        self.names.iter().any(|n| n == name)
+    }
+
+    fn arrays(&self, name: &str) -> Result<Vec<ArrayRef>> {
+        self.batches
+            .iter()
+            .map(|b| {
+                b.column_by_name(name).cloned().ok_or_else(|| {
+                    DataError::inconsistent(&self.path, format!("missing column `{name}`"))
+                })
+            })
+            .collect()
+    }
+
+    fn bad_type(&self, name: &str, dt: &DataType, want: &str) -> DataError {
+        DataError::inconsistent(&self.path, format!("column `{name}` has type {dt}, expected {want}"))
+    }
+
+    fn no_nulls(&self, name: &str, a: &dyn Array) -> Result<()> {
+        if a.null_count() > 0 {
+            return Err(DataError::inconsistent(&self.path, format!("column `{name}` has null values")));
+        }
+        Ok(())
+    }
+
+    /// An integer column (int64 or int32).
+    pub fn ints(&self, name: &str) -> Result<Vec<i64>> {
+        let mut out = Vec::with_capacity(self.rows);
+        for a in self.arrays(name)? {
+            self.no_nulls(name, &a)?;
+            match a.data_type() {
+                DataType::Int64 => out.extend(a.as_primitive::<Int64Type>().values().iter().copied()),
+                DataType::Int32 => {
+                    out.extend(a.as_primitive::<Int32Type>().values().iter().map(|&v| i64::from(v)))
+                }
+                dt => return Err(self.bad_type(name, dt, "int64")),
+            }
+        }
+        Ok(out)
+    }
+
+    /// A float column (float32 or float64) as f64.
+    pub fn floats64(&self, name: &str) -> Result<Vec<f64>> {
+        let mut out = Vec::with_capacity(self.rows);
+        for a in self.arrays(name)? {
+            self.no_nulls(name, &a)?;
+            match a.data_type() {
+                DataType::Float64 => out.extend(a.as_primitive::<Float64Type>().values().iter().copied()),
+                DataType::Float32 => {
+                    out.extend(a.as_primitive::<Float32Type>().values().iter().map(|&v| f64::from(v)))
+                }
+                dt => return Err(self.bad_type(name, dt, "float64")),
+            }
+        }
+        Ok(out)
+    }
+
+    /// A vector column of `width` numbers per row, flattened row-major as f32. Accepts
+    /// FixedSizeList, List and LargeList of f32/f64/bool/int, and bare scalars when `width` is 1.
+    pub fn vectors(&self, name: &str, width: usize) -> Result<Vec<f32>> {
+        let mut out = Vec::with_capacity(self.rows * width);
+        for a in self.arrays(name)? {
+            self.no_nulls(name, &a)?;
+            let (values, per_row): (ArrayRef, Option<Vec<usize>>) = match a.data_type() {
+                DataType::FixedSizeList(_, n) => {
+                    let l = a.as_fixed_size_list();
+                    if *n as usize != width {
+                        return Err(DataError::inconsistent(
+                            &self.path,
+                            format!("column `{name}` holds {n} values per row, info.json says {width}"),
+                        ));
+                    }
+                    (l.values().slice(l.offset() * width, l.len() * width), None)
+                }
+                DataType::List(_) => {
+                    let l = a.as_list::<i32>();
+                    let offs: Vec<usize> = l.value_offsets().iter().map(|&o| o as usize).collect();
+                    let lens = offs.windows(2).map(|w| w[1] - w[0]).collect();
+                    let (start, end) = (offs[0], offs[offs.len() - 1]);
+                    (l.values().slice(start, end - start), Some(lens))
+                }
+                DataType::LargeList(_) => {
+                    let l = a.as_list::<i64>();
+                    let offs: Vec<usize> = l.value_offsets().iter().map(|&o| o as usize).collect();
+                    let lens = offs.windows(2).map(|w| w[1] - w[0]).collect();
+                    let (start, end) = (offs[0], offs[offs.len() - 1]);
+                    (l.values().slice(start, end - start), Some(lens))
+                }
+                _ if width == 1 => (a.clone(), None),
+                dt => return Err(self.bad_type(name, dt, &format!("a list of {width} numbers"))),
+            };
+            if let Some(lens) = per_row {
+                if let Some((row, len)) = lens.iter().enumerate().find(|(_, l)| **l != width) {
+                    return Err(DataError::inconsistent(
+                        &self.path,
+                        format!("column `{name}` row {row} holds {len} values, info.json says {width}"),
+                    ));
+                }
+            }
+            self.no_nulls(name, &values)?;
+            self.push_numbers(name, &values, &mut out)?;
+        }
+        Ok(out)
+    }
+
+    fn push_numbers(&self, name: &str, a: &ArrayRef, out: &mut Vec<f32>) -> Result<()> {
+        match a.data_type() {
+            DataType::Float32 => out.extend_from_slice(a.as_primitive::<Float32Type>().values()),
+            DataType::Float64 => {
+                out.extend(a.as_primitive::<Float64Type>().values().iter().map(|&v| v as f32))
+            }
+            DataType::Int64 => out.extend(a.as_primitive::<Int64Type>().values().iter().map(|&v| v as f32)),
+            DataType::Int32 => out.extend(a.as_primitive::<Int32Type>().values().iter().map(|&v| v as f32)),
+            DataType::Boolean => {
+                let b = a.as_boolean();
+                out.extend((0..b.len()).map(|i| if b.value(i) { 1.0 } else { 0.0 }))
+            }
+            dt => return Err(self.bad_type(name, dt, "numbers")),
+        }
+        Ok(())
+    }
+
+    /// A string column (Utf8 or LargeUtf8).
+    pub fn strings(&self, name: &str) -> Result<Vec<String>> {
+        let mut out = Vec::with_capacity(self.rows);
+        for a in self.arrays(name)? {
+            self.no_nulls(name, &a)?;
+            match a.data_type() {
+                DataType::Utf8 => out.extend(a.as_string::<i32>().iter().map(|s| s.unwrap_or("").to_string())),
+                DataType::LargeUtf8 => {
+                    out.extend(a.as_string::<i64>().iter().map(|s| s.unwrap_or("").to_string()))
+                }
+                dt => return Err(self.bad_type(name, dt, "string")),
+            }
+        }
+        Ok(out)
+    }
+
+    /// A list-of-strings column (the `tasks` of the v3.0 episode table).
+    pub fn string_lists(&self, name: &str) -> Result<Vec<Vec<String>>> {
+        let mut out = Vec::with_capacity(self.rows);
+        for a in self.arrays(name)? {
+            self.no_nulls(name, &a)?;
+            let l = match a.data_type() {
+                DataType::List(_) => a.as_list::<i32>().iter().collect::<Vec<_>>(),
+                dt => return Err(self.bad_type(name, dt, "a list of strings")),
+            };
+            for item in l {
+                let item = item.ok_or_else(|| {
+                    DataError::inconsistent(&self.path, format!("column `{name}` has null values"))
+                })?;
+                let strings = match item.data_type() {
+                    DataType::Utf8 => item.as_string::<i32>().iter().map(|s| s.unwrap_or("").to_string()).collect(),
+                    DataType::LargeUtf8 => {
+                        item.as_string::<i64>().iter().map(|s| s.unwrap_or("").to_string()).collect()
+                    }
+                    dt => return Err(self.bad_type(name, dt, "a list of strings")),
+                };
+                out.push(strings);
+            }
+        }
+        Ok(out)
+    }
+}
