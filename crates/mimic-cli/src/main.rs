@@ -1,6 +1,7 @@
 //! `mimic`: train imitation-learning policies from demonstrations on the CPU and evaluate them.
 
 mod config_cmd;
+mod dataset_cmd;
 mod doctor;
 
 use std::process::ExitCode;
@@ -24,6 +25,9 @@ enum Command {
     /// Work with experiment configs.
     #[command(subcommand)]
     Config(config_cmd::ConfigCommand),
+    /// Inspect LeRobot datasets (v2.0, v2.1, v3.0).
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCommand),
 }
 
 fn init_logging(verbose: u8) {
@@ -48,6 +52,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Doctor(args) => doctor::run(&args),
         Command::Config(cmd) => config_cmd::run(&cmd),
+        Command::Dataset(cmd) => dataset_cmd::run(&cmd),
     };
     match result {
         Ok(code) => code,

@@ -47,7 +47,7 @@ fn init() -> Result<()> {
         path: PathBuf::from("(ffmpeg)"),
         message: format!("FFmpeg failed to initialize: {e}"),
     })?;
-    ff::util::log::set_level(ff::util::log::Level::Error);
+    ff::util::log::set_level(ff::util::log::Level::Fatal);
     Ok(())
 }
 

@@ -1,0 +1,177 @@
+//! Corrupted copies of the LeRobot fixtures: each defect must give an error that names the file
+//! and the problem, never a panic.
+
+use std::path::{Path, PathBuf};
+
+use mimic_data::LeRobotDataset;
+
+fn fixture(name: &str) -> PathBuf {
+    match std::env::var_os("MIMIC_SHARED_DIR") {
+        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot").join(name),
+    }
+}
+
+fn copy_dir(src: &Path, dst: &Path) {
+    std::fs::create_dir_all(dst).expect("mkdir");
+    for e in std::fs::read_dir(src).expect("read_dir") {
+        let e = e.expect("entry");
+        let to = dst.join(e.file_name());
+        if e.file_type().expect("type").is_dir() {
+            copy_dir(&e.path(), &to);
+        } else {
+            std::fs::copy(e.path(), &to).expect("copy");
+            // The shared fixtures are read-only; the copies must be writable.
+            let mut p = std::fs::metadata(&to).expect("meta").permissions();
+            #[allow(clippy::permissions_set_readonly_false)]
+            p.set_readonly(false);
+            std::fs::set_permissions(&to, p).expect("chmod");
+        }
+    }
+}
+
+/// A writable copy of fixture `name`, changed by `damage`; returns the error opening and
+/// sampling every row (with images) gives.
+fn broken(name: &str, damage: impl FnOnce(&Path)) -> (tempfile::TempDir, String) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let root = tmp.path().join(name);
+    copy_dir(&fixture(name), &root);
+    damage(&root);
+    let result = std::panic::catch_unwind(|| -> Result<(), mimic_data::DataError> {
+        let ds = LeRobotDataset::open(&root)?;
+        for i in 0..ds.len() {
+            ds.sample(i, 5, true)?;
+        }
+        Ok(())
+    });
+    let err = match result {
+        Ok(Ok(())) => panic!("{name}: the damaged dataset was accepted"),
+        Ok(Err(e)) => e.to_string(),
+        Err(_) => panic!("{name}: reading the damaged dataset panicked"),
+    };
+    (tmp, err)
+}
+
+fn edit_info(root: &Path, f: impl FnOnce(&mut serde_json::Value)) {
+    let p = root.join("meta/info.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).expect("read")).expect("json");
+    f(&mut v);
+    std::fs::write(&p, serde_json::to_string_pretty(&v).expect("ser")).expect("write");
+}
+
+fn truncate(path: &Path, keep: f64) {
+    let bytes = std::fs::read(path).expect("read");
+    std::fs::write(path, &bytes[..(bytes.len() as f64 * keep) as usize]).expect("write");
+}
+
+fn assert_names(err: &str, file: &str, needle: &str) {
+    assert!(err.contains(file), "the error names {file}: {err}");
+    assert!(err.contains(needle), "the error says `{needle}`: {err}");
+}
+
+#[test]
+fn missing_info_json() {
+    for name in ["tiny_v30_a", "tiny_v21_a"] {
+        let (_t, e) = broken(name, |r| std::fs::remove_file(r.join("meta/info.json")).expect("rm"));
+        assert_names(&e, "meta/info.json", "missing");
+    }
+}
+
+#[test]
+fn malformed_info_json() {
+    let (_t, e) = broken("tiny_v30_a", |r| std::fs::write(r.join("meta/info.json"), "{\"codebase_version\": ").expect("w"));
+    assert_names(&e, "meta/info.json", "not valid JSON");
+    let (_t, e) = broken("tiny_v30_a", |r| edit_info(r, |v| v["fps"] = "fifty".into()));
+    assert_names(&e, "meta/info.json", "`fps`");
+    let (_t, e) = broken("tiny_v30_a", |r| {
+        edit_info(r, |v| {
+            v["features"].as_object_mut().expect("features").remove("index");
+        })
+    });
+    assert_names(&e, "meta/info.json", "`index`");
+}
+
+#[test]
+fn unknown_codebase_version() {
+    let (_t, e) = broken("tiny_v30_a", |r| edit_info(r, |v| v["codebase_version"] = "v9.9".into()));
+    assert_names(&e, "meta/info.json", "unsupported codebase_version `v9.9`");
+}
+
+#[test]
+fn a_shape_that_disagrees_with_info_json() {
+    for name in ["tiny_v30_a", "tiny_v21_a"] {
+        let (_t, e) = broken(name, |r| edit_info(r, |v| v["features"]["action"]["shape"] = serde_json::json!([13])));
+        assert_names(&e, ".parquet", "column `action` holds 14 values per row, info.json says 13");
+    }
+    let (_t, e) = broken("tiny_v30_a", |r| {
+        edit_info(r, |v| v["features"]["observation.images.top"]["shape"] = serde_json::json!([48, 64, 3]))
+    });
+    assert_names(&e, "file-000.mp4", "info.json says observation.images.top is 64x48");
+}
+
+#[test]
+fn a_column_named_in_info_json_but_absent() {
+    let (_t, e) = broken("tiny_v30_a", |r| {
+        edit_info(r, |v| {
+            v["features"]["observation.environment_state"] =
+                serde_json::json!({"dtype": "float32", "shape": [7], "names": null})
+        })
+    });
+    assert_names(&e, "data/chunk-000/file-000.parquet", "missing column `observation.environment_state`");
+}
+
+#[test]
+fn missing_files() {
+    let (_t, e) = broken("tiny_v30_a", |r| std::fs::remove_file(r.join("data/chunk-000/file-000.parquet")).expect("rm"));
+    assert_names(&e, "data/chunk-000/file-000.parquet", "missing");
+    let (_t, e) = broken("tiny_v21_a", |r| {
+        std::fs::remove_file(r.join("videos/chunk-000/observation.images.top/episode_000002.mp4")).expect("rm")
+    });
+    assert_names(&e, "episode_000002.mp4", "missing");
+    let (_t, e) = broken("tiny_v21_a", |r| std::fs::remove_file(r.join("meta/episodes.jsonl")).expect("rm"));
+    assert_names(&e, "meta/episodes.jsonl", "missing");
+    let (_t, e) = broken("tiny_v30_a", |r| std::fs::remove_file(r.join("meta/tasks.parquet")).expect("rm"));
+    assert_names(&e, "meta/tasks.parquet", "missing");
+}
+
+#[test]
+fn truncated_parquet() {
+    let (_t, e) = broken("tiny_v30_a", |r| truncate(&r.join("data/chunk-000/file-000.parquet"), 0.6));
+    assert_names(&e, "data/chunk-000/file-000.parquet", "cannot read parquet");
+    let (_t, e) = broken("tiny_v30_a", |r| truncate(&r.join("meta/episodes/chunk-000/file-000.parquet"), 0.5));
+    assert_names(&e, "meta/episodes/chunk-000/file-000.parquet", "cannot read parquet");
+}
+
+#[test]
+fn truncated_mp4() {
+    let (_t, e) = broken("tiny_v30_a", |r| truncate(&r.join("videos/observation.images.top/chunk-000/file-000.mp4"), 0.5));
+    assert!(e.contains("file-000.mp4"), "names the video: {e}");
+    let (_t, e) = broken("tiny_v21_a", |r| {
+        truncate(&r.join("videos/chunk-000/observation.images.top/episode_000001.mp4"), 0.3)
+    });
+    assert!(e.contains("episode_000001.mp4"), "names the video: {e}");
+}
+
+#[test]
+fn a_timestamp_with_no_frame_within_tolerance() {
+    // Episode 3 (43 frames) gets episode 0's 30-frame video: its last frames have no match.
+    let (_t, e) = broken("tiny_v21_a", |r| {
+        let v = r.join("videos/chunk-000/observation.images.top");
+        std::fs::copy(v.join("episode_000000.mp4"), v.join("episode_000003.mp4")).expect("cp");
+    });
+    assert_names(&e, "episode_000003.mp4", "no frame within 0.0001 s of 0.6000 s");
+}
+
+#[test]
+fn counts_that_disagree() {
+    let (_t, e) = broken("tiny_v30_a", |r| edit_info(r, |v| v["total_frames"] = 150.into()));
+    assert_names(&e, "meta/info.json", "total_frames is 150, the data files hold 142 rows");
+    let (_t, e) = broken("tiny_v21_a", |r| edit_info(r, |v| v["total_episodes"] = 5.into()));
+    assert_names(&e, "meta/info.json", "total_episodes is 5");
+    let (_t, e) = broken("tiny_v21_a", |r| {
+        let p = r.join("meta/episodes.jsonl");
+        let text = std::fs::read_to_string(&p).expect("read").replace("\"length\": 38", "\"length\": 37");
+        std::fs::write(&p, text).expect("write");
+    });
+    assert_names(&e, "episode_000003.parquet", "index 141 is outside 0..141");
+}
