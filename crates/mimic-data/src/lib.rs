@@ -1,18 +1,22 @@
 //! LeRobot datasets for mimic: reading codebase v2.0, v2.1 and v3.0 (parquet through arrow-rs,
-//! video through the system FFmpeg), training samples with action chunks and pad masks, and
-//! normalization statistics.
+//! video through the system FFmpeg), training samples with action chunks and pad masks,
+//! normalization statistics, and writing v3.0 (AV1 video where FFmpeg has an encoder).
 #![warn(missing_docs)]
 
 mod columns;
+pub mod convert;
 pub mod dataset;
+pub mod encode;
 pub mod error;
 pub mod image;
 pub mod meta;
 pub mod stats;
 pub mod video;
+pub mod writer;
 
 pub use dataset::{FrameTable, LeRobotDataset, Sample};
 pub use error::{DataError, Result};
 pub use image::RgbImage;
 pub use meta::{CodebaseVersion, Dtype, Episode, Feature, Info};
 pub use stats::{FeatureStats, Stats};
+pub use writer::{DatasetWriter, FrameData};

@@ -1,0 +1,64 @@
+//! Converting a dataset to codebase v3.0 (from v2.0 / v2.1, or re-encoding a v3.0 one).
+
+use std::path::{Path, PathBuf};
+
+use crate::dataset::LeRobotDataset;
+use crate::error::{DataError, Result};
+use crate::meta::{DEFAULT_COLUMNS, Dtype};
+use crate::writer::{DatasetWriter, FrameData};
+
+/// Reads `src` and writes it as v3.0 at `dst`; `progress(done, total)` is called per episode.
+/// Videos are decoded and encoded again (AV1 where FFmpeg has an encoder).
+pub fn convert_to_v30(src: &Path, dst: &Path, mut progress: impl FnMut(usize, usize)) -> Result<PathBuf> {
+    let ds = LeRobotDataset::open(src)?;
+    let info = ds.info();
+    let mut features = Vec::new();
+    for f in &info.features {
+        if DEFAULT_COLUMNS.contains(&f.key.as_str()) {
+            continue;
+        }
+        match f.dtype {
+            Dtype::Float32 | Dtype::Bool | Dtype::Video => features.push(f.clone()),
+            Dtype::Float64 => {
+                let mut f = f.clone();
+                f.dtype = Dtype::Float32;
+                features.push(f);
+            }
+            other => {
+                return Err(DataError::inconsistent(
+                    src.join("meta/info.json"),
+                    format!("`{}` has dtype {}, which the converter does not carry over yet", f.key, other.as_str()),
+                ));
+            }
+        }
+    }
+    let mut w = DatasetWriter::create(dst, info.fps, info.robot_type.as_deref(), features.clone())?;
+    let cameras: Vec<String> = features.iter().filter(|f| f.dtype == Dtype::Video).map(|f| f.key.clone()).collect();
+    let total = ds.episodes().len();
+    for (i, ep) in ds.episodes().iter().enumerate() {
+        let rows: Vec<usize> = (ep.from..ep.to).collect();
+        let mut frames_by_cam = Vec::with_capacity(cameras.len());
+        for cam in &cameras {
+            frames_by_cam.push(ds.decode_frames(cam, &rows)?);
+        }
+        for (j, &row) in rows.iter().enumerate() {
+            let mut frame = FrameData {
+                task: ds.tasks()[ds.frames().task_index[row] as usize].clone(),
+                ..FrameData::default()
+            };
+            for f in features.iter().filter(|f| !f.dtype.is_visual()) {
+                let v = ds.frames().vector(&f.key, row).ok_or_else(|| {
+                    DataError::inconsistent(src, format!("no `{}` at row {row}", f.key))
+                })?;
+                frame.vectors.insert(f.key.clone(), v.to_vec());
+            }
+            for (cam, frames) in cameras.iter().zip(&mut frames_by_cam) {
+                frame.images.insert(cam.clone(), std::mem::replace(&mut frames[j], crate::RgbImage { width: 0, height: 0, pixels: Vec::new() }));
+            }
+            w.add_frame(frame)?;
+        }
+        w.save_episode()?;
+        progress(i + 1, total);
+    }
+    w.finish()
+}

@@ -1,0 +1,148 @@
+//! The v3.0 writer: what it writes reads back with our reader, conversion from v2.1 keeps the
+//! data, and failures leave nothing half-written.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use mimic_data::meta::Feature;
+use mimic_data::{CodebaseVersion, DatasetWriter, Dtype, FrameData, LeRobotDataset, RgbImage, Stats};
+use serde_json::Value;
+
+fn fixture(name: &str) -> PathBuf {
+    match std::env::var_os("MIMIC_SHARED_DIR") {
+        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot").join(name),
+    }
+}
+
+fn feature(key: &str, dtype: Dtype, shape: &[usize]) -> Feature {
+    Feature { key: key.into(), dtype, shape: shape.to_vec(), names: Value::Null, info: None }
+}
+
+const H: u32 = 64;
+const W: u32 = 96;
+
+fn image(ep: usize, f: usize) -> RgbImage {
+    let mut pixels = vec![0u8; (H * W * 3) as usize];
+    for y in 0..H as usize {
+        for x in 0..W as usize {
+            let i = (y * W as usize + x) * 3;
+            let inside = (x / 16 == (f + ep) % 6) && y < 32;
+            let c = if inside { [220, 40, 40] } else { [90 + 10 * ep as u8, 110, 70] };
+            pixels[i..i + 3].copy_from_slice(&c);
+        }
+    }
+    RgbImage { width: W, height: H, pixels }
+}
+
+fn write_small(root: &std::path::Path, lengths: &[usize]) -> PathBuf {
+    let features = vec![
+        feature("observation.state", Dtype::Float32, &[14]),
+        feature("observation.environment_state", Dtype::Float32, &[7]),
+        feature("action", Dtype::Float32, &[14]),
+        feature("next.done", Dtype::Bool, &[1]),
+        feature("observation.images.top", Dtype::Video, &[H as usize, W as usize, 3]),
+    ];
+    let mut w = DatasetWriter::create(root, 50, Some("aloha"), features).expect("create");
+    for (ep, &n) in lengths.iter().enumerate() {
+        for f in 0..n {
+            let mut vectors = BTreeMap::new();
+            vectors.insert("observation.state".into(), (0..14).map(|j| (ep * 1000 + f * 14 + j) as f32 * 0.001).collect());
+            vectors.insert("observation.environment_state".into(), (0..7).map(|j| (f + j) as f32).collect());
+            vectors.insert("action".into(), (0..14).map(|j| -((f * 14 + j) as f32) * 0.01).collect());
+            vectors.insert("next.done".into(), vec![if f + 1 == n { 1.0 } else { 0.0 }]);
+            let images = [("observation.images.top".to_string(), image(ep, f))].into();
+            let task = if ep % 2 == 0 { "pick" } else { "place" };
+            w.add_frame(FrameData { vectors, images, task: task.into() }).expect("frame");
+        }
+        w.save_episode().expect("save");
+    }
+    w.finish().expect("finish")
+}
+
+#[test]
+fn written_dataset_reads_back() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let root = write_small(&tmp.path().join("ds"), &[12, 7, 9]);
+    let ds = LeRobotDataset::open(&root).expect("reads back");
+    assert_eq!(ds.info().version, CodebaseVersion::V30);
+    assert_eq!(ds.len(), 28);
+    assert_eq!(ds.episodes().iter().map(|e| e.length).collect::<Vec<_>>(), vec![12, 7, 9]);
+    assert_eq!(ds.tasks(), &["pick".to_string(), "place".to_string()]);
+    assert_eq!(ds.episodes()[1].tasks, vec!["place".to_string()]);
+    let s = ds.sample(12 + 6, 4, true).expect("sample");
+    assert_eq!((s.episode_index, s.frame_index, s.task.as_str()), (1, 6, "place"));
+    assert_eq!(s.observation["observation.state"][3], (1000 + 6 * 14 + 3) as f32 * 0.001);
+    assert_eq!(s.observation["next.done"], vec![1.0]);
+    assert_eq!(s.action_is_pad, vec![false, true, true, true]);
+    assert_eq!(s.action[0][2], -((6 * 14 + 2) as f32) * 0.01);
+    // Every frame of every episode decodes close to what was written (lossy AV1/H.264).
+    for ep in ds.episodes() {
+        let rows: Vec<usize> = (ep.from..ep.to).collect();
+        let frames = ds.decode_frames("observation.images.top", &rows).expect("decode");
+        for (f, got) in frames.iter().enumerate() {
+            let want = image(ep.index, f);
+            let mean_err = got.pixels.iter().zip(&want.pixels).map(|(a, b)| f64::from(a.abs_diff(*b))).sum::<f64>()
+                / want.pixels.len() as f64;
+            assert!(mean_err < 6.0, "episode {} frame {f}: mean error {mean_err} levels", ep.index);
+            assert_eq!(got.pixel(8, ((f + ep.index) % 6) * 16 + 8).map(|p| p[0] > 150), Some(true), "the square is where it was drawn");
+        }
+    }
+    // Stats agree with a recompute from the data.
+    let st = ds.stats().expect("stats.json");
+    let (w, v) = &ds.frames().vectors["action"];
+    let again = Stats::compute([("action", *w, v.as_slice())]);
+    for (a, b) in st.features["action"].mean.iter().zip(&again.features["action"].mean) {
+        assert!((a - b).abs() < 1e-9);
+    }
+    let img = &st.features["observation.images.top"];
+    assert_eq!(img.mean.len(), 3);
+    assert!(img.mean.iter().all(|m| (0.0..=1.0).contains(m)));
+    let info = ds.info();
+    let codec = info.feature("observation.images.top").and_then(|f| f.video_codec()).expect("codec");
+    assert!(codec == "av1" || codec == "h264", "{codec}");
+}
+
+#[test]
+fn refuses_to_overwrite_and_cleans_up_on_failure() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let existing = tmp.path().join("full");
+    std::fs::create_dir_all(&existing).expect("mkdir");
+    std::fs::write(existing.join("keep.txt"), "mine").expect("write");
+    let err = DatasetWriter::create(&existing, 50, None, vec![feature("action", Dtype::Float32, &[2])]).expect_err("refuses");
+    assert!(err.to_string().contains("not empty"), "{err}");
+    assert_eq!(std::fs::read_to_string(existing.join("keep.txt")).expect("kept"), "mine");
+
+    let dst = tmp.path().join("new");
+    {
+        let mut w = DatasetWriter::create(&dst, 50, None, vec![feature("action", Dtype::Float32, &[2])]).expect("create");
+        let bad = FrameData { vectors: [("action".to_string(), vec![1.0, 2.0, 3.0])].into(), ..FrameData::default() };
+        let e = w.add_frame(bad).expect_err("wrong width");
+        assert!(e.to_string().contains("`action` has 3 values, declared 2"), "{e}");
+        // Dropped unfinished: no dataset and no temporary folder remain.
+    }
+    assert!(!dst.exists());
+    let leftovers: Vec<_> = std::fs::read_dir(tmp.path()).expect("ls").map(|e| e.expect("e").file_name()).collect();
+    assert_eq!(leftovers, vec![std::ffi::OsString::from("full")], "no partial folder is left");
+}
+
+#[test]
+fn converting_v21_to_v30_keeps_the_data() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let dst = tmp.path().join("converted");
+    let mut calls = Vec::new();
+    mimic_data::convert::convert_to_v30(&fixture("tiny_v21_a"), &dst, |d, t| calls.push((d, t))).expect("convert");
+    assert_eq!(calls.last(), Some(&(4, 4)));
+    let out = LeRobotDataset::open(&dst).expect("reads");
+    let reference = LeRobotDataset::open(&fixture("tiny_v30_a")).expect("reference");
+    assert_eq!(out.info().version, CodebaseVersion::V30);
+    assert_eq!(out.frames(), reference.frames(), "every low-dimensional value is carried over exactly");
+    assert_eq!(out.tasks(), reference.tasks());
+    let src = LeRobotDataset::open(&fixture("tiny_v21_a")).expect("src");
+    for row in [0usize, 45, 141] {
+        let a = &src.sample(row, 1, true).expect("src sample").images["observation.images.top"];
+        let b = &out.sample(row, 1, true).expect("out sample").images["observation.images.top"];
+        let err = a.pixels.iter().zip(&b.pixels).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>() / a.pixels.len() as f64;
+        assert!(err < 4.0, "row {row}: re-encoding changed the frame by {err} levels on average");
+    }
+}
