@@ -36,12 +36,20 @@ pub enum DatasetCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Convert a dataset (v2.0 / v2.1) to codebase v3.0, re-encoding its videos.
+    Convert {
+        /// Source dataset root.
+        src: PathBuf,
+        /// Destination folder (must not exist, or be empty).
+        dst: PathBuf,
+    },
 }
 
 pub fn run(cmd: &DatasetCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         DatasetCommand::Info { dir, json } => info(dir, *json),
         DatasetCommand::Sample { dir, index, chunk, pixels, .. } => sample(dir, *index, *chunk, pixels),
+        DatasetCommand::Convert { src, dst } => convert(src, dst),
     }
 }
 
@@ -169,5 +177,31 @@ fn sample(dir: &PathBuf, index: usize, chunk: Option<usize>, pixels: &[String]) 
         out.insert(format!("{cam}.pixels"), Value::Object(px));
     }
     println!("{}", Value::Object(out));
+    Ok(ExitCode::SUCCESS)
+}
+
+fn convert(src: &PathBuf, dst: &PathBuf) -> anyhow::Result<ExitCode> {
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes, eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message("converting");
+    let start = std::time::Instant::now();
+    let out = mimic_data::convert::convert_to_v30(src, dst, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .with_context(|| format!("cannot convert {} to {}", src.display(), dst.display()))?;
+    bar.finish_and_clear();
+    let ds = open(&out)?;
+    let codec = ds.info().cameras().filter_map(|c| c.video_codec()).next().unwrap_or("none");
+    eprintln!(
+        "wrote {} (v3.0, {} episodes, {} frames, video {codec}) in {:.1} s",
+        out.display(),
+        ds.episodes().len(),
+        ds.len(),
+        start.elapsed().as_secs_f64()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -136,6 +136,11 @@ impl VideoEncoder {
         let mut packet = ff::Packet::empty();
         while self.encoder.receive_packet(&mut packet).is_ok() {
             packet.set_stream(0);
+            // Each packet is one frame; without a duration the last frame has none, and some
+            // readers (PyAV through torchvision) then never return it.
+            if packet.duration() <= 0 {
+                packet.set_duration(1);
+            }
             packet.rescale_ts(self.encoder_tb, stream_tb);
             packet
                 .write_interleaved(&mut self.output)
