@@ -6,4 +6,5 @@
 #![warn(missing_docs)]
 
 pub mod config;
+pub mod rng;
 pub mod third_party;

@@ -217,6 +217,18 @@ impl LeRobotDataset {
 
     /// Decodes camera `camera` at the given rows (all from one episode decode in one pass).
     pub fn decode_frames(&self, camera: &str, rows: &[usize]) -> Result<Vec<RgbImage>> {
+        self.decode_frames_with(camera, rows, None, &mut VideoCache::default())
+    }
+
+    /// As [`Self::decode_frames`], resized to `(width, height)` when given, reusing the open
+    /// video files in `cache`.
+    pub fn decode_frames_with(
+        &self,
+        camera: &str,
+        rows: &[usize],
+        size: Option<(u32, u32)>,
+        cache: &mut VideoCache,
+    ) -> Result<Vec<RgbImage>> {
         let feature = self.info.feature(camera).filter(|f| f.dtype.is_visual()).ok_or_else(|| {
             DataError::OutOfRange(format!(
                 "{}: no camera `{camera}` (cameras: {})",
@@ -252,9 +264,12 @@ impl LeRobotDataset {
                 times.push(s.from_timestamp + f64::from(self.frames.timestamp[rows[j]]));
                 j += 1;
             }
-            let mut reader = VideoReader::open(&self.root.join(&span.file))?;
-            let frames = reader.frames_at(&times, DEFAULT_TOLERANCE_S)?;
-            let (h, w) = (feature.shape[0] as u32, feature.shape[1] as u32);
+            let reader = cache.get(&self.root.join(&span.file))?;
+            let frames = reader.frames_at_size(&times, DEFAULT_TOLERANCE_S, size)?;
+            let (h, w) = match size {
+                Some((w, h)) => (h, w),
+                None => (feature.shape[0] as u32, feature.shape[1] as u32),
+            };
             if let Some(f) = frames.iter().find(|f| f.height != h || f.width != w) {
                 return Err(DataError::inconsistent(
                     self.root.join(&span.file),
@@ -265,6 +280,30 @@ impl LeRobotDataset {
             i = j;
         }
         Ok(out)
+    }
+}
+
+/// Open video files, reused across decodes (a handful, least recently used dropped first).
+#[derive(Debug, Default)]
+pub struct VideoCache {
+    open: Vec<(PathBuf, VideoReader)>,
+}
+
+impl VideoCache {
+    const CAPACITY: usize = 8;
+
+    fn get(&mut self, path: &Path) -> Result<&mut VideoReader> {
+        if let Some(i) = self.open.iter().position(|(p, _)| p == path) {
+            let entry = self.open.remove(i);
+            self.open.push(entry);
+        } else {
+            let reader = VideoReader::open(path)?;
+            if self.open.len() >= Self::CAPACITY {
+                self.open.remove(0);
+            }
+            self.open.push((path.to_path_buf(), reader));
+        }
+        Ok(&mut self.open.last_mut().expect("just pushed").1)
     }
 }
 

@@ -76,7 +76,7 @@ pub struct VideoReader {
     stream: usize,
     time_base: f64,
     decoder: ff::decoder::Video,
-    scaler: Option<(ff::format::Pixel, u32, u32, ff::software::scaling::Context)>,
+    scaler: Option<(ScalerKey, ff::software::scaling::Context)>,
     codec: String,
 }
 
@@ -136,6 +136,12 @@ impl VideoReader {
 
     /// Frames at the given times (seconds in this file), each within `tolerance` seconds.
     pub fn frames_at(&mut self, times: &[f64], tolerance: f64) -> Result<Vec<RgbImage>> {
+        self.frames_at_size(times, tolerance, None)
+    }
+
+    /// As [`Self::frames_at`], resized (bilinear, in the same pass as the RGB conversion) to
+    /// `(width, height)` when given.
+    pub fn frames_at_size(&mut self, times: &[f64], tolerance: f64, size: Option<(u32, u32)>) -> Result<Vec<RgbImage>> {
         if times.is_empty() {
             return Ok(Vec::new());
         }
@@ -183,7 +189,7 @@ impl VideoReader {
                 if t + tolerance < first {
                     continue;
                 }
-                let img = convert(&mut self.scaler, &frame).map_err(|e| err(format!("cannot convert a frame to RGB: {e}")))?;
+                let img = convert(&mut self.scaler, &frame, size).map_err(|e| err(format!("cannot convert a frame to RGB: {e}")))?;
                 decoded.push((t, img));
                 if t + tolerance >= last {
                     done = true;
@@ -217,25 +223,30 @@ impl VideoReader {
     }
 }
 
+/// Source format and size, and output size, of a cached scaler.
+type ScalerKey = (ff::format::Pixel, u32, u32, u32, u32);
+
 fn convert(
-    scaler: &mut Option<(ff::format::Pixel, u32, u32, ff::software::scaling::Context)>,
+    scaler: &mut Option<(ScalerKey, ff::software::scaling::Context)>,
     frame: &ff::frame::Video,
+    size: Option<(u32, u32)>,
 ) -> std::result::Result<RgbImage, ff::Error> {
-    let (fmt, w, h) = (frame.format(), frame.width(), frame.height());
-    let reuse = matches!(scaler, Some((f, sw, sh, _)) if *f == fmt && *sw == w && *sh == h);
-    if !reuse {
+    let (fmt, sw, sh) = (frame.format(), frame.width(), frame.height());
+    let (w, h) = size.unwrap_or((sw, sh));
+    let key = (fmt, sw, sh, w, h);
+    if scaler.as_ref().map(|(k, _)| *k) != Some(key) {
         let ctx = ff::software::scaling::Context::get(
             fmt,
-            w,
-            h,
+            sw,
+            sh,
             ff::format::Pixel::RGB24,
             w,
             h,
             ff::software::scaling::Flags::BILINEAR,
         )?;
-        *scaler = Some((fmt, w, h, ctx));
+        *scaler = Some((key, ctx));
     }
-    let Some((_, _, _, ctx)) = scaler.as_mut() else {
+    let Some((_, ctx)) = scaler.as_mut() else {
         return Err(ff::Error::Bug);
     };
     let mut rgb = ff::frame::Video::empty();
