@@ -1,5 +1,6 @@
 //! `mimic`: train imitation-learning policies from demonstrations on the CPU and evaluate them.
 
+mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
 mod doctor;
@@ -28,6 +29,9 @@ enum Command {
     /// Inspect LeRobot datasets (v2.0, v2.1, v3.0).
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
+    /// Measure throughput (prints numbers).
+    #[command(subcommand)]
+    Bench(bench_cmd::BenchCommand),
 }
 
 fn init_logging(verbose: u8) {
@@ -53,6 +57,7 @@ fn main() -> ExitCode {
         Command::Doctor(args) => doctor::run(&args),
         Command::Config(cmd) => config_cmd::run(&cmd),
         Command::Dataset(cmd) => dataset_cmd::run(&cmd),
+        Command::Bench(cmd) => bench_cmd::run(&cmd),
     };
     match result {
         Ok(code) => code,

@@ -64,11 +64,16 @@ impl VideoEncoder {
         enc.set_time_base(tb);
         enc.set_frame_rate(Some(ff::Rational::new(fps as i32, 1)));
         enc.set_gop(2);
+        // Closed GOPs make every intra frame a real keyframe, so a reader can seek to any
+        // even frame and decode at most one more (LeRobot's layout: a keyframe every 2 frames).
+        let mut flags = ff::codec::Flags::CLOSED_GOP;
         if global_header {
-            enc.set_flags(ff::codec::Flags::GLOBAL_HEADER);
+            flags |= ff::codec::Flags::GLOBAL_HEADER;
         }
+        enc.set_flags(flags);
         let mut opts = ff::Dictionary::new();
         opts.set("crf", "30");
+        opts.set("g", "2");
         match name {
             "libsvtav1" => opts.set("preset", "10"),
             "libaom-av1" => opts.set("cpu-used", "8"),

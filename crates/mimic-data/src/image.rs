@@ -25,11 +25,14 @@ impl RgbImage {
     /// Shapes: HWC u8 -> CHW f32.
     pub fn to_chw_f32(&self) -> Vec<f32> {
         let hw = self.width as usize * self.height as usize;
+        let lut: [f32; 256] = std::array::from_fn(|v| v as f32 / 255.0);
         let mut out = vec![0.0f32; 3 * hw];
-        for (i, px) in self.pixels.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                out[c * hw + i] = f32::from(px[c]) / 255.0;
-            }
+        let (r, rest) = out.split_at_mut(hw);
+        let (g, b) = rest.split_at_mut(hw);
+        for (((px, r), g), b) in self.pixels.chunks_exact(3).zip(r).zip(g).zip(b) {
+            *r = lut[px[0] as usize];
+            *g = lut[px[1] as usize];
+            *b = lut[px[2] as usize];
         }
         out
     }

@@ -13,6 +13,7 @@ pub mod loader;
 pub mod meta;
 pub mod split;
 pub mod stats;
+pub mod synth;
 pub mod video;
 pub mod writer;
 

@@ -98,6 +98,18 @@ fn written_dataset_reads_back() {
     let img = &st.features["observation.images.top"];
     assert_eq!(img.mean.len(), 3);
     assert!(img.mean.iter().all(|m| (0.0..=1.0).contains(m)));
+    // A keyframe at least every 2 frames, as LeRobot writes them, so random access is cheap.
+    let mp4 = root.join("videos/observation.images.top/chunk-000/file-000.mp4");
+    let probe = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v", "-show_entries", "packet=flags", "-of", "csv"])
+        .arg(&mp4)
+        .output()
+        .expect("ffprobe runs (scripts/bootstrap.sh installs ffmpeg)");
+    let flags = String::from_utf8_lossy(&probe.stdout);
+    let packets = flags.lines().count();
+    let keys = flags.lines().filter(|l| l.contains('K')).count();
+    assert_eq!(packets, 28, "one packet per frame");
+    assert!(keys >= packets / 2, "{keys} keyframes in {packets} frames");
     let info = ds.info();
     let codec = info.feature("observation.images.top").and_then(|f| f.video_codec()).expect("codec");
     assert!(codec == "av1" || codec == "h264", "{codec}");

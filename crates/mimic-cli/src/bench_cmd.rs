@@ -1,0 +1,112 @@
+//! `mimic bench ...`: throughput measurements that print numbers.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::Subcommand;
+use serde_json::json;
+
+use mimic_core::rng::SplitMix64;
+use mimic_data::{LeRobotDataset, Loader, LoaderConfig};
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Loader throughput: random samples with an action chunk, camera frames decoded and resized.
+    Data {
+        /// Dataset root.
+        dir: PathBuf,
+        /// Write a synthetic 480x640 AV1 dataset at DIR first if it does not exist.
+        #[arg(long)]
+        synthesize: bool,
+        /// Episodes of the synthetic dataset.
+        #[arg(long, default_value_t = 4)]
+        episodes: usize,
+        /// Frames per synthetic episode.
+        #[arg(long, default_value_t = 200)]
+        length: usize,
+        /// Samples to load.
+        #[arg(long, default_value_t = 400)]
+        samples: usize,
+        /// Samples per batch.
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        /// Action chunk length.
+        #[arg(long, default_value_t = 100)]
+        chunk: usize,
+        /// Resize frames to HEIGHTxWIDTH (e.g. 240x320); default keeps the size.
+        #[arg(long)]
+        size: Option<String>,
+        /// Decoding threads.
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
+    let BenchCommand::Data { dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json } = cmd;
+    if *synthesize && !dir.join("meta/info.json").exists() {
+        let t = Instant::now();
+        mimic_data::synth::write_synthetic(dir, *episodes, *length, 480, 640, 50)
+            .with_context(|| format!("cannot write the synthetic dataset {}", dir.display()))?;
+        eprintln!("wrote a synthetic {episodes}x{length}-frame 480x640 dataset in {:.1} s", t.elapsed().as_secs_f64());
+    }
+    let image_size = match size {
+        None => None,
+        Some(s) => {
+            let (h, w) = s.split_once('x').with_context(|| format!("--size {s}: expected HEIGHTxWIDTH"))?;
+            Some((h.parse::<u32>().context("--size height")?, w.parse::<u32>().context("--size width")?))
+        }
+    };
+    let ds = Arc::new(LeRobotDataset::open(dir).with_context(|| format!("cannot open {}", dir.display()))?);
+    if ds.is_empty() {
+        bail!("{}: the dataset has no frames", dir.display());
+    }
+    // The same kind of access LeRobot's sampler makes: uniformly random rows.
+    let mut rng = SplitMix64::new(0);
+    let rows: Vec<usize> = (0..*samples).map(|_| rng.below(ds.len() as u64) as usize).collect();
+    let cfg = LoaderConfig {
+        batch_size: *batch,
+        chunk: *chunk,
+        image_size,
+        images: true,
+        shuffle: false,
+        seed: 0,
+        workers: *workers,
+        prefetch: 2,
+        drop_last: false,
+    };
+    let cameras = ds.info().cameras().count().max(1);
+    let t = Instant::now();
+    let mut n = 0;
+    for b in Loader::epoch(ds.clone(), &rows, 0, &cfg) {
+        n += b?.len();
+    }
+    let secs = t.elapsed().as_secs_f64();
+    let report = json!({
+        "dataset": dir,
+        "samples": n,
+        "batch": batch,
+        "chunk": chunk,
+        "workers": workers,
+        "image_size": image_size.map(|(h, w)| [h, w]),
+        "seconds": secs,
+        "samples_per_s": n as f64 / secs,
+        "frames_per_s": (n * cameras) as f64 / secs,
+    });
+    if *json {
+        println!("{report}");
+    } else {
+        println!(
+            "mimic loader: {n} samples in {secs:.2} s = {:.1} samples/s ({:.1} frames/s), {workers} workers, batch {batch}, chunk {chunk}",
+            n as f64 / secs,
+            (n * cameras) as f64 / secs
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
