@@ -247,3 +247,36 @@ impl ColumnSet {
         Ok(out)
     }
 }
+
+/// The `bytes` of an image cell (a struct `{bytes, path}` as LeRobot stores PNGs) at `row` of
+/// `path`, reading only that row.
+pub fn read_image_cell(path: &Path, column: &str, row: usize) -> Result<Vec<u8>> {
+    let file = File::open(path).map_err(|e| DataError::io(path, e))?;
+    let pq = |e: parquet::errors::ParquetError| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() };
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq)?;
+    let index = builder
+        .schema()
+        .index_of(column)
+        .map_err(|_| DataError::inconsistent(path, format!("missing column `{column}`")))?;
+    let mask = ProjectionMask::roots(builder.parquet_schema(), [index]);
+    let mut reader = builder.with_projection(mask).with_offset(row).with_limit(1).build().map_err(pq)?;
+    let batch = reader
+        .next()
+        .ok_or_else(|| DataError::inconsistent(path, format!("row {row} is past the end of the file")))?
+        .map_err(|e| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() })?;
+    let cell = batch.column(0);
+    let bytes_of = |a: &ArrayRef| -> Option<Vec<u8>> {
+        match a.data_type() {
+            DataType::Binary => a.as_binary::<i32>().iter().next().flatten().map(<[u8]>::to_vec),
+            DataType::LargeBinary => a.as_binary::<i64>().iter().next().flatten().map(<[u8]>::to_vec),
+            _ => None,
+        }
+    };
+    let bytes = match cell.data_type() {
+        DataType::Struct(_) => cell.as_struct().column_by_name("bytes").and_then(bytes_of),
+        _ => bytes_of(cell),
+    };
+    bytes.ok_or_else(|| {
+        DataError::inconsistent(path, format!("column `{column}` row {row} holds no image bytes (a struct with `bytes`)"))
+    })
+}

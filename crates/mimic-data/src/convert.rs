@@ -19,6 +19,13 @@ pub fn convert_to_v30(src: &Path, dst: &Path, mut progress: impl FnMut(usize, us
         }
         match f.dtype {
             Dtype::Float32 | Dtype::Bool | Dtype::Video => features.push(f.clone()),
+            // PNG frames in parquet become an AV1 (or H.264) video, as LeRobot's v3.0 datasets have.
+            Dtype::Image => {
+                let mut f = f.clone();
+                f.dtype = Dtype::Video;
+                f.info = None;
+                features.push(f);
+            }
             Dtype::Float64 => {
                 let mut f = f.clone();
                 f.dtype = Dtype::Float32;
@@ -34,6 +41,7 @@ pub fn convert_to_v30(src: &Path, dst: &Path, mut progress: impl FnMut(usize, us
     }
     let mut w = DatasetWriter::create(dst, info.fps, info.robot_type.as_deref(), features.clone())?;
     let cameras: Vec<String> = features.iter().filter(|f| f.dtype == Dtype::Video).map(|f| f.key.clone()).collect();
+    // PNG frames are read one by one; videos in one pass per episode.
     let total = ds.episodes().len();
     for (i, ep) in ds.episodes().iter().enumerate() {
         let rows: Vec<usize> = (ep.from..ep.to).collect();

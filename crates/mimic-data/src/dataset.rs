@@ -44,6 +44,10 @@ pub struct LeRobotDataset {
     frames: FrameTable,
     stats: Option<Stats>,
     row_episode: Vec<u32>,
+    /// Data files, and for each global row its (file, row within the file): where `image`
+    /// features' PNG bytes are read from on request.
+    data_files: Vec<PathBuf>,
+    row_location: Vec<(u32, u32)>,
 }
 
 /// One frame as a model consumes it, with an action chunk.
@@ -84,7 +88,7 @@ impl LeRobotDataset {
                 format!("total_episodes is {}, the episode table lists {}", info.total_episodes, episodes.len()),
             ));
         }
-        let frames = read_frames(root, &info, &episodes)?;
+        let (frames, data_files, row_location) = read_frames(root, &info, &episodes)?;
         let total = frames.timestamp.len();
         if total != info.total_frames {
             return Err(DataError::inconsistent(
@@ -115,6 +119,8 @@ impl LeRobotDataset {
             frames,
             stats,
             row_episode,
+            data_files,
+            row_location,
         })
     }
 
@@ -237,10 +243,7 @@ impl LeRobotDataset {
             ))
         })?;
         if feature.dtype == Dtype::Image {
-            return Err(DataError::inconsistent(
-                self.root.join("meta/info.json"),
-                format!("`{camera}` stores PNG images in parquet, which this reader does not decode yet"),
-            ));
+            return rows.iter().map(|&r| self.decode_png(camera, r, size)).collect();
         }
         let mut out = Vec::with_capacity(rows.len());
         // Group consecutive requests by video file so each file is opened once.
@@ -304,6 +307,27 @@ impl VideoCache {
             self.open.push((path.to_path_buf(), reader));
         }
         Ok(&mut self.open.last_mut().expect("just pushed").1)
+    }
+}
+
+impl LeRobotDataset {
+    fn decode_png(&self, camera: &str, row: usize, size: Option<(u32, u32)>) -> Result<RgbImage> {
+        let &(file, pos) = self.row_location.get(row).ok_or_else(|| self.out_of_range(row))?;
+        let path = self.root.join(&self.data_files[file as usize]);
+        let bytes = crate::columns::read_image_cell(&path, camera, pos as usize)?;
+        let img = RgbImage::from_png(&bytes)
+            .map_err(|m| DataError::inconsistent(&path, format!("`{camera}` row {pos}: {m}")))?;
+        let feature = self.info.feature(camera).expect("checked by the caller");
+        if img.height as usize != feature.shape[0] || img.width as usize != feature.shape[1] {
+            return Err(DataError::inconsistent(
+                &path,
+                format!("`{camera}` row {pos} is {}x{}, info.json says {}x{}", img.width, img.height, feature.shape[1], feature.shape[0]),
+            ));
+        }
+        Ok(match size {
+            Some((w, h)) => img.resize_bilinear(w, h),
+            None => img,
+        })
     }
 }
 
@@ -494,7 +518,9 @@ fn read_v3_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
     Ok((episodes, tasks))
 }
 
-fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<FrameTable> {
+type RowLocations = (FrameTable, Vec<PathBuf>, Vec<(u32, u32)>);
+
+fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<RowLocations> {
     let mut files: Vec<&PathBuf> = episodes.iter().map(|e| &e.data_file).collect();
     files.sort();
     files.dedup();
@@ -511,7 +537,9 @@ fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<FrameTa
         vectors: vector_features.iter().map(|(k, w)| (k.clone(), (*w, vec![0.0; total * w]))).collect(),
     };
     let mut filled = vec![false; total];
-    for rel in files {
+    let mut locations = vec![(0u32, 0u32); total];
+    let file_list: Vec<PathBuf> = files.iter().map(|f| (*f).clone()).collect();
+    for (file_no, rel) in files.into_iter().enumerate() {
         let path = root.join(rel);
         let c = read_columns(&path, Some(&cols))?;
         let index = c.ints("index")?;
@@ -532,6 +560,7 @@ fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<FrameTa
                 return Err(DataError::inconsistent(&path, format!("index {g} appears twice")));
             }
             filled[g] = true;
+            locations[g] = (file_no as u32, r as u32);
             t.timestamp[g] = ts[r] as f32;
             t.frame_index[g] = fi[r];
             t.episode_index[g] = ei[r];
@@ -562,5 +591,5 @@ fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<FrameTa
             }
         }
     }
-    Ok(t)
+    Ok((t, file_list, locations))
 }
