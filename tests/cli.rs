@@ -162,3 +162,72 @@ fn doctor_reports_missing_assets_with_a_fix_and_fails() {
     assert!(stdout.contains("fix: run scripts/bootstrap.sh"), "{stdout}");
     assert!(!text(&out.stderr).contains("panicked"), "{}", text(&out.stderr));
 }
+
+fn fixture(name: &str) -> PathBuf {
+    match std::env::var_os("MIMIC_SHARED_DIR") {
+        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
+        None => repo_root().join("../shared/fixtures/lerobot").join(name),
+    }
+}
+
+#[test]
+fn dataset_sample_prints_what_lerobot_returned() {
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture("tiny_v30_a.expected.json")).expect("expected")).expect("json");
+    let s = &expected["samples"][4];
+    let idx = s["index"].as_u64().expect("index").to_string();
+    let dir = fixture("tiny_v30_a");
+    let out = mimic(&[
+        "dataset", "sample", dir.to_str().expect("utf-8"), "--index", &idx, "--chunk", "10", "--pixel", "88,10", "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let got: serde_json::Value = serde_json::from_str(text(&out.stdout).trim()).expect("JSON");
+    for key in ["index", "episode_index", "frame_index", "task", "action_is_pad"] {
+        assert_eq!(got[key], s[key], "{key}");
+    }
+    assert_eq!(got["action"].as_array().expect("chunk").len(), 10);
+    let a = got["observation.state"].as_array().expect("state");
+    let b = s["observation.state"].as_array().expect("state");
+    for (x, y) in a.iter().zip(b) {
+        assert!((x.as_f64().expect("f") - y.as_f64().expect("f")).abs() < 1e-6);
+    }
+    assert_eq!(got["observation.images.top.shape_chw"], s["image_shape_chw"]);
+    let px = &got["observation.images.top.pixels"]["88,10"];
+    for (x, y) in px.as_array().expect("px").iter().zip(s["image_pixels"]["88,10"].as_array().expect("px")) {
+        assert!((x.as_f64().expect("f") - y.as_f64().expect("f")).abs() <= 0.03);
+    }
+}
+
+#[test]
+fn dataset_info_and_bad_datasets() {
+    let dir = fixture("tiny_v21_a");
+    let out = mimic(&["dataset", "info", dir.to_str().expect("utf-8"), "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let info: serde_json::Value = serde_json::from_str(text(&out.stdout).trim()).expect("JSON");
+    assert_eq!(info["codebase_version"], "v2.1");
+    assert_eq!(info["episodes"], 4);
+    assert_eq!(info["frames"], 142);
+    assert_eq!(info["cameras"][0]["codec"], "av1");
+    assert_eq!(info["tasks"].as_array().expect("tasks").len(), 2);
+
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let stderr = assert_clean_failure(&mimic(&["dataset", "info", tmp.path().to_str().expect("utf-8")]));
+    assert!(stderr.contains("meta/info.json") && stderr.contains("missing"), "{stderr}");
+    let stderr = assert_clean_failure(&mimic(&["dataset", "sample", dir.to_str().expect("utf-8"), "--index", "999", "--json"]));
+    assert!(stderr.contains("index 999 is past the last frame"), "{stderr}");
+}
+
+#[test]
+fn dataset_convert_writes_v30_and_refuses_to_overwrite() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dst = tmp.path().join("out");
+    let src = fixture("tiny_v21_a");
+    let args = ["dataset", "convert", src.to_str().expect("utf-8"), dst.to_str().expect("utf-8")];
+    let out = mimic(&args);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let info = std::fs::read_to_string(dst.join("meta/info.json")).expect("info.json written");
+    assert!(info.contains("\"v3.0\""));
+    let stderr = assert_clean_failure(&mimic(&args));
+    assert!(stderr.contains("refusing to overwrite"), "{stderr}");
+    assert_eq!(std::fs::read_to_string(dst.join("meta/info.json")).expect("kept"), info, "nothing was lost");
+}
