@@ -152,14 +152,60 @@ impl VideoReader {
             path: path.clone(),
             message,
         };
-        // Seek (in AV_TIME_BASE microseconds) to the keyframe at or before the first time.
-        let target = (first * 1e6).floor() as i64;
+        // Seek to the keyframe at or before the first time. Containers index keyframes by
+        // decoding time, which can run ahead of presentation time (reordered codecs), so when
+        // the first frame decoded comes after the requested time, seek further back and retry.
+        let mut decoded = Vec::new();
+        for margin in [0.0, 0.1, 0.5, 2.0, f64::INFINITY] {
+            let start = (first - margin).max(0.0);
+            let (frames, overshot) = self.decode_span(start, first, last, tolerance, size)?;
+            decoded = frames;
+            if !overshot || start == 0.0 {
+                break;
+            }
+        }
+        let mut out = Vec::with_capacity(times.len());
+        for &t in times {
+            let best = decoded
+                .iter()
+                .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()));
+            match best {
+                Some((ft, img)) if (ft - t).abs() <= tolerance => out.push(img.clone()),
+                Some((ft, _)) => {
+                    return Err(err(format!(
+                        "no frame within {tolerance} s of {t:.4} s (closest at {ft:.4} s)"
+                    )));
+                }
+                None => {
+                    return Err(err(format!(
+                        "no frame within {tolerance} s of {t:.4} s (the video has no frames there)"
+                    )));
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Seeks to `start` and decodes frames presented in `[first - tol, last + tol]`; also says
+    /// whether the first frame decoded after the seek was already past `first` (a seek too late).
+    fn decode_span(
+        &mut self,
+        start: f64,
+        first: f64,
+        last: f64,
+        tolerance: f64,
+        size: Option<(u32, u32)>,
+    ) -> Result<(Vec<(f64, RgbImage)>, bool)> {
+        let path = self.path.clone();
+        let err = |message: String| DataError::Video { path: path.clone(), message };
+        let target = (start * 1e6).floor() as i64;
         self.input
             .seek(target, ..target)
-            .map_err(|e| err(format!("cannot seek to {first:.4} s: {e}")))?;
+            .map_err(|e| err(format!("cannot seek to {start:.4} s: {e}")))?;
         self.decoder.flush();
         let mut decoded: Vec<(f64, RgbImage)> = Vec::new();
         let mut frame = ff::frame::Video::empty();
+        let mut first_seen: Option<f64> = None;
         let mut done = false;
         let mut eof = false;
         let mut packets = self.input.packets();
@@ -186,10 +232,12 @@ impl VideoReader {
                 got_any = true;
                 let pts = frame.timestamp().or(frame.pts()).unwrap_or(0);
                 let t = pts as f64 * self.time_base;
+                first_seen.get_or_insert(t);
                 if t + tolerance < first {
                     continue;
                 }
-                let img = convert(&mut self.scaler, &frame, size).map_err(|e| err(format!("cannot convert a frame to RGB: {e}")))?;
+                let img = convert(&mut self.scaler, &frame, size)
+                    .map_err(|e| err(format!("cannot convert a frame to RGB: {e}")))?;
                 decoded.push((t, img));
                 if t + tolerance >= last {
                     done = true;
@@ -200,26 +248,8 @@ impl VideoReader {
                 break;
             }
         }
-        let mut out = Vec::with_capacity(times.len());
-        for &t in times {
-            let best = decoded
-                .iter()
-                .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()));
-            match best {
-                Some((ft, img)) if (ft - t).abs() <= tolerance => out.push(img.clone()),
-                Some((ft, _)) => {
-                    return Err(err(format!(
-                        "no frame within {tolerance} s of {t:.4} s (closest at {ft:.4} s)"
-                    )));
-                }
-                None => {
-                    return Err(err(format!(
-                        "no frame within {tolerance} s of {t:.4} s (the video has no frames there)"
-                    )));
-                }
-            }
-        }
-        Ok(out)
+        let overshot = first_seen.is_some_and(|t| t > first + tolerance);
+        Ok((decoded, overshot))
     }
 }
 

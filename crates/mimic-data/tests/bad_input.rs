@@ -175,3 +175,41 @@ fn counts_that_disagree() {
     });
     assert_names(&e, "episode_000003.parquet", "index 141 is outside 0..141");
 }
+
+/// H.264 and HEVC videos (re-encoded from the fixture's AV1 by the `ffmpeg` program) decode to
+/// nearly the same frames at the same timestamps.
+#[test]
+fn h264_and_hevc_videos_decode() {
+    let original = LeRobotDataset::open(&fixture("tiny_v21_a")).expect("fixture");
+    for (codec, encoder) in [("h264", "libx264"), ("hevc", "libx265")] {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("ds");
+        copy_dir(&fixture("tiny_v21_a"), &root);
+        let videos = root.join("videos/chunk-000/observation.images.top");
+        for ep in 0..4 {
+            let f = videos.join(format!("episode_{ep:06}.mp4"));
+            let tmp_out = videos.join("re.mp4");
+            let status = std::process::Command::new("ffmpeg")
+                .args(["-v", "error", "-y", "-i"])
+                .arg(&f)
+                .args(["-c:v", encoder, "-pix_fmt", "yuv420p", "-g", "2", "-crf", "18"])
+                .args(if encoder == "libx265" { &["-x265-params", "log-level=error"][..] } else { &[][..] })
+                .arg(&tmp_out)
+                .status()
+                .expect("the ffmpeg program runs");
+            assert!(status.success(), "ffmpeg {encoder}");
+            std::fs::rename(&tmp_out, &f).expect("mv");
+        }
+        edit_info(&root, |v| v["features"]["observation.images.top"]["info"]["video.codec"] = codec.into());
+        let ds = LeRobotDataset::open(&root).expect("opens");
+        for row in [0usize, 40, 141] {
+            let a = &ds.sample(row, 1, true).unwrap_or_else(|e| panic!("{codec} row {row}: {e}")).images["observation.images.top"];
+            let b = &original.sample(row, 1, true).expect("sample").images["observation.images.top"];
+            let err = a.pixels.iter().zip(&b.pixels).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>() / a.pixels.len() as f64;
+            assert!(err < 3.0, "{codec} row {row}: mean difference {err} levels");
+        }
+        let mut r = mimic_data::video::VideoReader::open(&videos.join("episode_000001.mp4")).expect("open");
+        assert_eq!(r.codec(), codec);
+        assert_eq!(r.frames_at(&[0.3], 1e-4).expect("decode").len(), 1);
+    }
+}
