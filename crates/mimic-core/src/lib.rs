@@ -6,5 +6,6 @@
 #![warn(missing_docs)]
 
 pub mod config;
+pub mod policy;
 pub mod rng;
 pub mod third_party;

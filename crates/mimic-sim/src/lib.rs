@@ -1,10 +1,12 @@
 //! MuJoCo simulation for mimic: the ALOHA bimanual scenes from gym-aloha, loaded with mujoco-rs
-//! (MuJoCo 3.17.0), stepped, and rendered headless through EGL.
-//!
-//! So far this crate loads scenes, steps them and renders camera frames; the tasks, scripted
-//! experts and the evaluator build on it.
+//! (MuJoCo 3.17.0), stepped, and rendered headless through EGL; the transfer-cube and insertion
+//! tasks, their scripted experts, and closed-loop evaluation of any policy.
 #![warn(missing_docs)]
 
+pub mod aloha;
+pub mod eval;
+pub mod expert;
 mod scene;
 
+pub use mujoco_rs::prelude::MjtObjBase;
 pub use scene::{Frame, Scene, SceneData, SceneRenderer, SimError, mujoco_version, scene_path};

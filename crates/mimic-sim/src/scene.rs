@@ -1,6 +1,7 @@
 //! Loading, stepping and rendering one MuJoCo scene.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
@@ -65,12 +66,12 @@ pub fn scene_path(file: &str) -> PathBuf {
 /// A loaded MuJoCo model.
 #[derive(Debug)]
 pub struct Scene {
-    model: MjModel,
+    model: Arc<MjModel>,
     path: PathBuf,
 }
 
-/// The simulation state of one episode on a [`Scene`].
-pub type SceneData<'a> = MjData<&'a MjModel>;
+/// The simulation state of one episode on a [`Scene`] (shares the model).
+pub type SceneData = MjData<Arc<MjModel>>;
 
 /// One rendered RGB image, row-major HWC, top row first.
 #[derive(Debug, Clone, PartialEq)]
@@ -97,9 +98,14 @@ impl Scene {
             message: e.to_string(),
         })?;
         Ok(Self {
-            model,
+            model: Arc::new(model),
             path: path.to_path_buf(),
         })
+    }
+
+    /// Wraps a model compiled from an edited spec; `path` names it in errors.
+    pub fn from_model(model: MjModel, path: &Path) -> Self {
+        Self { model: Arc::new(model), path: path.to_path_buf() }
     }
 
     /// The file the scene came from.
@@ -127,6 +133,11 @@ impl Scene {
         self.model.ffi().nu as usize
     }
 
+    /// Id of the named object of `kind`, if the scene has one.
+    pub fn id(&self, kind: MjtObjBase, name: &str) -> Option<usize> {
+        self.model.name_to_id(kind, name)
+    }
+
     /// Names of the scene's cameras, in model order.
     pub fn camera_names(&self) -> Vec<String> {
         (0..self.model.ffi().ncam as usize)
@@ -135,14 +146,14 @@ impl Scene {
     }
 
     /// Fresh simulation state at the model's initial configuration (forward kinematics done).
-    pub fn new_data(&self) -> SceneData<'_> {
-        let mut data = MjData::new(&self.model);
+    pub fn new_data(&self) -> SceneData {
+        let mut data = MjData::new(self.model.clone());
         data.forward();
         data
     }
 
     /// Advances `data` by `substeps` physics steps; fails if the state stops being finite.
-    pub fn step(&self, data: &mut SceneData<'_>, substeps: usize) -> Result<(), SimError> {
+    pub fn step(&self, data: &mut SceneData, substeps: usize) -> Result<(), SimError> {
         for _ in 0..substeps {
             data.step();
         }
@@ -159,7 +170,7 @@ impl Scene {
     /// [`SceneRenderer`] instead.
     pub fn render_once(
         &self,
-        data: &mut SceneData<'_>,
+        data: &mut SceneData,
         camera: &str,
         width: u32,
         height: u32,
@@ -208,7 +219,7 @@ impl SceneRenderer {
     }
 
     /// Renders the current state.
-    pub fn render(&mut self, data: &mut SceneData<'_>) -> Result<Frame, SimError> {
+    pub fn render(&mut self, data: &mut SceneData) -> Result<Frame, SimError> {
         let render_err = |message: String| SimError::Render {
             width: self.width,
             height: self.height,

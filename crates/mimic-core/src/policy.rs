@@ -1,0 +1,48 @@
+//! What every policy sees and does: the one interface the evaluators drive, whether the policy
+//! is a network, a movement primitive or a scripted expert.
+
+use std::collections::BTreeMap;
+
+/// A camera frame, RGB HWC bytes, top row first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraImage {
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// `height * width * 3` bytes.
+    pub pixels: Vec<u8>,
+}
+
+/// One control step's observation.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Observation {
+    /// Robot state (ALOHA: 14 joint positions, grippers normalized to [0, 1]).
+    pub state: Vec<f32>,
+    /// Robot velocities, where the source has them.
+    pub velocity: Option<Vec<f32>>,
+    /// Object poses (ALOHA: the free joints' qpos), where the source has them.
+    pub environment_state: Option<Vec<f32>>,
+    /// Camera frames by name (e.g. `top`).
+    pub images: BTreeMap<String, CameraImage>,
+}
+
+/// Joint targets in the dataset's action space (ALOHA: 14).
+pub type Action = Vec<f32>;
+
+/// Why a policy could not act.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct PolicyError(pub String);
+
+/// A policy acting in closed loop, one control step at a time.
+pub trait Policy: Send {
+    /// A short name for reports.
+    fn name(&self) -> String;
+
+    /// Forget the episode in progress (queues, ensemblers, cached plans).
+    fn reset(&mut self);
+
+    /// The action for this step.
+    fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError>;
+}

@@ -1,0 +1,262 @@
+//! Closed-loop evaluation of any [`Policy`] on an ALOHA task: episodes in parallel (each worker
+//! with its own simulation and renderer), success rate with a Wilson interval, reward stages.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use mimic_core::policy::{CameraImage, Policy};
+use serde::Serialize;
+
+use crate::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS};
+
+/// Evaluation seeds start here; recording seeds must stay below it, so the two never meet.
+pub const EVAL_SEED_OFFSET: u64 = 1 << 40;
+
+/// The simulator seed of evaluation episode `i` for base seed `seed`.
+pub fn eval_seed(seed: u64, i: usize) -> u64 {
+    EVAL_SEED_OFFSET + seed + i as u64
+}
+
+/// How to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    /// Task.
+    pub task: AlohaTask,
+    /// Episodes.
+    pub episodes: usize,
+    /// Base seed (episode i runs with [`eval_seed`]`(seed, i)`).
+    pub seed: u64,
+    /// Parallel episodes.
+    pub workers: usize,
+    /// Step limit per episode.
+    pub max_steps: usize,
+    /// Cameras rendered into observations (empty: none).
+    pub cameras: Vec<String>,
+    /// Camera image size.
+    pub width: u32,
+    /// Camera image size.
+    pub height: u32,
+    /// Keep the frames of the first `record_video` episodes (camera `cameras[0]`).
+    pub record_video: usize,
+}
+
+impl EvalConfig {
+    /// 50 episodes, no cameras, one worker.
+    pub fn new(task: AlohaTask) -> Self {
+        Self {
+            task,
+            episodes: 50,
+            seed: 0,
+            workers: 1,
+            max_steps: EPISODE_STEPS,
+            cameras: Vec::new(),
+            width: 640,
+            height: 480,
+            record_video: 0,
+        }
+    }
+}
+
+/// One episode's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeResult {
+    /// Episode number.
+    pub episode: usize,
+    /// Simulator seed.
+    pub seed: u64,
+    /// Reward 4 was reached.
+    pub success: bool,
+    /// Highest reward stage reached.
+    pub max_reward: u8,
+    /// Steps run (fewer than the limit when successful).
+    pub steps: usize,
+    /// Why the episode failed early (unstable simulation, policy error).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// A whole evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// Task name.
+    pub task: String,
+    /// Policy name.
+    pub policy: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Fraction successful.
+    pub success_rate: f64,
+    /// Wilson 95% interval of the success rate.
+    pub success_ci95: [f64; 2],
+    /// Mean of the episodes' highest reward stage.
+    pub mean_max_reward: f64,
+    /// Fraction of episodes that reached reward >= 1, 2, 3, 4.
+    pub reached_stage: [f64; 4],
+    /// Episodes that ended in an error.
+    pub errors: usize,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+    /// Per episode.
+    pub per_episode: Vec<EpisodeResult>,
+    /// Recorded frames of the first episodes (not serialized).
+    #[serde(skip)]
+    pub video: Vec<Vec<CameraImage>>,
+}
+
+/// Wilson score interval for `k` successes in `n` trials at z = 1.96.
+pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
+    }
+    let (z, n_f) = (1.96f64, n as f64);
+    let p = k as f64 / n_f;
+    let denom = 1.0 + z * z / n_f;
+    let centre = (p + z * z / (2.0 * n_f)) / denom;
+    let half = z * ((p * (1.0 - p) / n_f) + z * z / (4.0 * n_f * n_f)).sqrt() / denom;
+    [(centre - half).max(0.0), (centre + half).min(1.0)]
+}
+
+/// Runs one episode.
+fn run_episode(env: &mut AlohaEnv, policy: &mut dyn Policy, episode: usize, seed: u64, keep_video: Option<&str>) -> (EpisodeResult, Vec<CameraImage>) {
+    let mut frames = Vec::new();
+    let mut result = EpisodeResult { episode, seed, success: false, max_reward: 0, steps: 0, error: None };
+    policy.reset();
+    let mut obs = match env.reset(seed) {
+        Ok(o) => o,
+        Err(e) => {
+            result.error = Some(e.to_string());
+            return (result, frames);
+        }
+    };
+    loop {
+        if let Some(cam) = keep_video {
+            if let Some(img) = obs.images.get(cam) {
+                frames.push(img.clone());
+            }
+        }
+        let action = match policy.act(&obs) {
+            Ok(a) if a.len() == 14 && a.iter().all(|x| x.is_finite()) => a,
+            Ok(a) => {
+                result.error = Some(format!("the policy returned an invalid action ({} values, finite: {})", a.len(), a.iter().all(|x| x.is_finite())));
+                break;
+            }
+            Err(e) => {
+                result.error = Some(format!("policy error: {e}"));
+                break;
+            }
+        };
+        match env.step(&action) {
+            Ok(step) => {
+                result.steps += 1;
+                result.max_reward = result.max_reward.max(step.reward);
+                obs = step.obs;
+                if step.terminated {
+                    result.success = true;
+                    break;
+                }
+                if step.truncated {
+                    break;
+                }
+            }
+            Err(e) => {
+                result.error = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    (result, frames)
+}
+
+/// Evaluates policies made by `make_policy` (one per worker).
+pub fn evaluate<F>(cfg: &EvalConfig, make_policy: F, mut progress: impl FnMut(usize, usize) + Send) -> Result<EvalReport, crate::SimError>
+where
+    F: Fn() -> Result<Box<dyn Policy>, String> + Sync,
+{
+    let start = std::time::Instant::now();
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<(EpisodeResult, Vec<CameraImage>)>> = Mutex::new(Vec::new());
+    let done = AtomicUsize::new(0);
+    let progress = Mutex::new(&mut progress);
+    let setup_error: Mutex<Option<crate::SimError>> = Mutex::new(None);
+    let mut policy_name = String::new();
+    let name_slot = Mutex::new(&mut policy_name);
+    let workers = cfg.workers.max(1).min(cfg.episodes.max(1));
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| {
+                let cams: Vec<&str> = cfg.cameras.iter().map(String::as_str).collect();
+                let mut env = match AlohaEnv::new(cfg.task, &cams, cfg.width, cfg.height) {
+                    Ok(e) => e,
+                    Err(e) => {
+                        *setup_error.lock().expect("lock") = Some(e);
+                        return;
+                    }
+                };
+                env.set_max_steps(cfg.max_steps);
+                let mut policy = match make_policy() {
+                    Ok(p) => p,
+                    Err(e) => {
+                        *setup_error.lock().expect("lock") = Some(crate::SimError::SceneLoad { path: "(policy)".into(), message: e });
+                        return;
+                    }
+                };
+                **name_slot.lock().expect("lock") = policy.name();
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    if i >= cfg.episodes {
+                        break;
+                    }
+                    let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
+                    let r = run_episode(&mut env, policy.as_mut(), i, eval_seed(cfg.seed, i), cam);
+                    results.lock().expect("lock").push(r);
+                    let d = done.fetch_add(1, Ordering::SeqCst) + 1;
+                    (progress.lock().expect("lock"))(d, cfg.episodes);
+                }
+            });
+        }
+    });
+    if let Some(e) = setup_error.into_inner().expect("lock") {
+        return Err(e);
+    }
+    let mut results = results.into_inner().expect("lock");
+    results.sort_by_key(|r| r.0.episode);
+    let n = results.len();
+    let k = results.iter().filter(|r| r.0.success).count();
+    let reached = [1u8, 2, 3, 4].map(|s| results.iter().filter(|r| r.0.max_reward >= s).count() as f64 / n.max(1) as f64);
+    let video = results.iter_mut().filter(|r| !r.1.is_empty()).map(|r| std::mem::take(&mut r.1)).collect();
+    Ok(EvalReport {
+        task: cfg.task.name().into(),
+        policy: policy_name,
+        episodes: n,
+        success_rate: k as f64 / n.max(1) as f64,
+        success_ci95: wilson95(k, n),
+        mean_max_reward: results.iter().map(|r| f64::from(r.0.max_reward)).sum::<f64>() / n.max(1) as f64,
+        reached_stage: reached,
+        errors: results.iter().filter(|r| r.0.error.is_some()).count(),
+        seconds: start.elapsed().as_secs_f64(),
+        per_episode: results.into_iter().map(|r| r.0).collect(),
+        video,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_matches_the_formula() {
+        // 45 of 50: p = 0.9; known Wilson 95% interval [0.786, 0.957].
+        let [lo, hi] = wilson95(45, 50);
+        assert!((lo - 0.7864).abs() < 1e-3 && (hi - 0.9565).abs() < 1e-3, "{lo} {hi}");
+        let [lo, hi] = wilson95(0, 10);
+        assert_eq!(lo, 0.0);
+        assert!((hi - 0.2775).abs() < 1e-3, "{hi}");
+        assert_eq!(wilson95(0, 0), [0.0, 1.0]);
+    }
+
+    #[test]
+    fn eval_seeds_never_meet_recording_seeds() {
+        assert!(eval_seed(0, 0) >= EVAL_SEED_OFFSET);
+        assert_eq!(eval_seed(5, 3), EVAL_SEED_OFFSET + 8);
+    }
+}
