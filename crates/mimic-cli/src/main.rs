@@ -4,6 +4,7 @@ mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
 mod doctor;
+mod sim_cmd;
 
 use std::process::ExitCode;
 
@@ -29,9 +30,20 @@ enum Command {
     /// Inspect LeRobot datasets (v2.0, v2.1, v3.0).
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
+    /// Record scripted demonstrations in simulation into a LeRobot v3.0 dataset.
+    Record(sim_cmd::RecordArgs),
+    /// Evaluate policies.
+    #[command(subcommand)]
+    Eval(EvalCommand),
     /// Measure throughput (prints numbers).
     #[command(subcommand)]
     Bench(bench_cmd::BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum EvalCommand {
+    /// Closed-loop evaluation in the ALOHA simulation: success rate, reward stages, per episode.
+    Sim(sim_cmd::EvalSimArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -58,6 +70,8 @@ fn main() -> ExitCode {
         Command::Config(cmd) => config_cmd::run(&cmd),
         Command::Dataset(cmd) => dataset_cmd::run(&cmd),
         Command::Bench(cmd) => bench_cmd::run(&cmd),
+        Command::Record(args) => sim_cmd::record(&args),
+        Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,276 @@
+//! `mimic record` and `mimic eval sim`: scripted demonstrations into LeRobot datasets, and
+//! closed-loop evaluation in the ALOHA scenes.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use serde_json::{Value, json};
+
+use mimic_core::policy::Policy;
+use mimic_data::meta::Feature;
+use mimic_data::{DatasetWriter, Dtype, FrameData, RgbImage};
+use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, FPS};
+use mimic_sim::eval::{EVAL_SEED_OFFSET, EvalConfig, evaluate};
+use mimic_sim::expert::{ScriptedPolicy, scripted_actions_with};
+
+const MOTORS: [&str; 14] = [
+    "left_waist", "left_shoulder", "left_elbow", "left_forearm_roll", "left_wrist_angle", "left_wrist_rotate",
+    "left_gripper", "right_waist", "right_shoulder", "right_elbow", "right_forearm_roll", "right_wrist_angle",
+    "right_wrist_rotate", "right_gripper",
+];
+
+fn parse_task(name: &str) -> anyhow::Result<AlohaTask> {
+    AlohaTask::parse(name).with_context(|| format!("unknown task `{name}` (tasks: transfer_cube, insertion)"))
+}
+
+fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!("{what} [{{bar:30}}] {{pos}}/{{len}} episodes, {{msg}} eta {{eta}}"))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// transfer_cube or insertion.
+    #[arg(long)]
+    task: String,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    /// First seed (episode i uses seed + i; evaluation seeds never overlap these).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Dataset folder to create (must not exist, or be empty).
+    #[arg(long)]
+    out: PathBuf,
+    /// Camera to record (repeatable); the scene has top, angle, front_close, left_pillar, right_pillar.
+    #[arg(long = "camera", default_values_t = vec!["top".to_string()])]
+    cameras: Vec<String>,
+    /// Image width.
+    #[arg(long, default_value_t = 640)]
+    width: u32,
+    /// Image height.
+    #[arg(long, default_value_t = 480)]
+    height: u32,
+    /// Record no camera at all (state-only datasets, much faster).
+    #[arg(long)]
+    no_images: bool,
+    /// Keep unsuccessful episodes too.
+    #[arg(long)]
+    keep_failed: bool,
+}
+
+pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
+    let task = parse_task(&args.task)?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if args.seed.checked_add(args.episodes as u64).is_none_or(|end| end > EVAL_SEED_OFFSET) {
+        bail!("--seed {} + --episodes {} reaches the evaluation seeds (from {EVAL_SEED_OFFSET})", args.seed, args.episodes);
+    }
+    let cameras: Vec<String> = if args.no_images { Vec::new() } else { args.cameras.clone() };
+    let motors = json!({ "motors": MOTORS });
+    let mut features = vec![
+        Feature { key: "observation.state".into(), dtype: Dtype::Float32, shape: vec![14], names: motors.clone(), info: None },
+        Feature {
+            key: "observation.environment_state".into(),
+            dtype: Dtype::Float32,
+            shape: vec![task.object_dof()],
+            names: Value::Null,
+            info: None,
+        },
+        Feature { key: "action".into(), dtype: Dtype::Float32, shape: vec![14], names: motors, info: None },
+        Feature { key: "next.done".into(), dtype: Dtype::Bool, shape: vec![1], names: Value::Null, info: None },
+    ];
+    for cam in &cameras {
+        features.push(Feature {
+            key: format!("observation.images.{cam}"),
+            dtype: Dtype::Video,
+            shape: vec![args.height as usize, args.width as usize, 3],
+            names: json!(["height", "width", "channel"]),
+            info: None,
+        });
+    }
+    let cam_refs: Vec<&str> = cameras.iter().map(String::as_str).collect();
+    let mut env = AlohaEnv::new(task, &cam_refs, args.width, args.height).context("cannot start the simulation")?;
+    let mut twin = mimic_sim::aloha::EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
+    let mut writer = DatasetWriter::create(&args.out, FPS, Some("aloha"), features)
+        .with_context(|| format!("cannot create the dataset {}", args.out.display()))?;
+    let bar = progress_bar(args.episodes as u64, &format!("recording {}", task.name()));
+    let start = std::time::Instant::now();
+    let (mut successes, mut kept) = (0usize, 0usize);
+    for i in 0..args.episodes {
+        let seed = args.seed + i as u64;
+        let objects = task.sample_objects(seed);
+        let actions = scripted_actions_with(&mut twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?;
+        let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
+        let mut max_reward = 0;
+        let mut failed = None;
+        for (t, action) in actions.iter().enumerate() {
+            let mut vectors = BTreeMap::new();
+            vectors.insert("observation.state".to_string(), obs.state.clone());
+            vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
+            vectors.insert("action".to_string(), action.clone());
+            vectors.insert("next.done".to_string(), vec![if t + 1 == EPISODE_STEPS { 1.0 } else { 0.0 }]);
+            let images = obs
+                .images
+                .iter()
+                .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
+                .collect();
+            writer.add_frame(FrameData { vectors, images, task: task.instruction().into() })?;
+            match env.step(action) {
+                Ok(step) => {
+                    max_reward = max_reward.max(step.reward);
+                    obs = step.obs;
+                }
+                Err(e) => {
+                    failed = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        let success = failed.is_none() && max_reward == 4;
+        successes += usize::from(success);
+        if let Some(why) = &failed {
+            bar.println(format!("episode {i} (seed {seed}): {why}; dropped"));
+            writer.discard_episode();
+        } else if success || args.keep_failed {
+            writer.save_episode()?;
+            kept += 1;
+        } else {
+            writer.discard_episode();
+        }
+        bar.set_message(format!("{successes}/{} successful", i + 1));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let rate = successes as f64 / args.episodes as f64;
+    eprintln!(
+        "expert success: {successes}/{} = {:.1}% ({} in {:.1} s)",
+        args.episodes,
+        100.0 * rate,
+        task.name(),
+        start.elapsed().as_secs_f64()
+    );
+    if kept == 0 {
+        bail!("no episode to write: the expert failed every episode (pass --keep-failed to keep them)");
+    }
+    let root = writer.finish()?;
+    eprintln!("wrote {} ({kept} episodes of {EPISODE_STEPS} frames, LeRobot v3.0)", root.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Debug, Args)]
+pub struct EvalSimArgs {
+    /// transfer_cube or insertion.
+    #[arg(long)]
+    task: String,
+    /// Episodes.
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    /// Base seed; evaluation episodes use seeds disjoint from any recording seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// `scripted`: the task's scripted expert.
+    #[arg(long, conflicts_with = "checkpoint")]
+    policy: Option<String>,
+    /// A trained checkpoint folder.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Parallel episodes (each with its own simulation and renderer).
+    #[arg(long, default_value_t = 1)]
+    workers: usize,
+    /// Write an mp4 of the first episodes (top camera).
+    #[arg(long)]
+    video: Option<PathBuf>,
+    /// Episodes in the video.
+    #[arg(long, default_value_t = 2)]
+    video_episodes: usize,
+    /// Camera image width (for the video and image policies).
+    #[arg(long, default_value_t = 320)]
+    width: u32,
+    /// Camera image height.
+    #[arg(long, default_value_t = 240)]
+    height: u32,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
+    let task = parse_task(&args.task)?;
+    if let Some(dir) = &args.checkpoint {
+        bail!("{}: evaluating trained checkpoints needs the training loop, which mimic does not have yet; use --policy scripted", dir.display());
+    }
+    match args.policy.as_deref() {
+        Some("scripted") => {}
+        Some(other) => bail!("unknown --policy `{other}` (known: scripted)"),
+        None => bail!("give --policy scripted or --checkpoint DIR"),
+    }
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut cfg = EvalConfig::new(task);
+    cfg.episodes = args.episodes;
+    cfg.seed = args.seed;
+    cfg.workers = args.workers.max(1);
+    if args.video.is_some() {
+        cfg.cameras = vec!["top".into()];
+        cfg.width = args.width;
+        cfg.height = args.height;
+        cfg.record_video = args.video_episodes;
+    }
+    let bar = progress_bar(args.episodes as u64, &format!("evaluating {}", task.name()));
+    let report = evaluate(&cfg, || Ok(Box::new(ScriptedPolicy::new(task)) as Box<dyn Policy>), |done, _| {
+        bar.set_position(done as u64);
+    })
+    .context("the evaluation could not start")?;
+    bar.finish_and_clear();
+    if let Some(path) = &args.video {
+        write_video(path, &report.video, args.width, args.height)?;
+        eprintln!("wrote {} ({} episodes)", path.display(), report.video.len());
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!("{} on {}: {} episodes in {:.1} s", report.policy, report.task, report.episodes, report.seconds);
+        println!(
+            "  success {:.1}% (95% CI {:.1}-{:.1}%), mean max reward {:.2}",
+            100.0 * report.success_rate,
+            100.0 * report.success_ci95[0],
+            100.0 * report.success_ci95[1],
+            report.mean_max_reward
+        );
+        println!(
+            "  reached reward >=1 {:.0}%, >=2 {:.0}%, >=3 {:.0}%, 4 {:.0}%",
+            100.0 * report.reached_stage[0],
+            100.0 * report.reached_stage[1],
+            100.0 * report.reached_stage[2],
+            100.0 * report.reached_stage[3]
+        );
+        for e in &report.per_episode {
+            let err = e.error.as_deref().map(|m| format!(" ({m})")).unwrap_or_default();
+            println!("  episode {:>3} seed {} max reward {} steps {}{}", e.episode, e.seed, e.max_reward, e.steps, err);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn write_video(path: &PathBuf, episodes: &[Vec<mimic_core::policy::CameraImage>], width: u32, height: u32) -> anyhow::Result<()> {
+    let tmp = path.with_extension("partial.mp4");
+    let mut enc = mimic_data::encode::VideoEncoder::create(&tmp, width, height, FPS)?;
+    for frames in episodes {
+        for f in frames {
+            enc.push(&RgbImage { width: f.width, height: f.height, pixels: f.pixels.clone() })?;
+        }
+    }
+    enc.finish()?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot move the video to {}", path.display()))?;
+    Ok(())
+}
