@@ -231,3 +231,49 @@ fn dataset_convert_writes_v30_and_refuses_to_overwrite() {
     assert!(stderr.contains("refusing to overwrite"), "{stderr}");
     assert_eq!(std::fs::read_to_string(dst.join("meta/info.json")).expect("kept"), info, "nothing was lost");
 }
+
+#[test]
+fn recorded_episodes_replay_to_the_same_states() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("demo");
+    let run = mimic(&[
+        "record", "--task", "transfer_cube", "--episodes", "2", "--seed", "7", "--no-images", "--out", out.to_str().expect("utf-8"),
+    ]);
+    assert!(run.status.success(), "{}", text(&run.stderr));
+    assert!(text(&run.stderr).contains("expert success: 2/2"), "{}", text(&run.stderr));
+    let ds = mimic_data::LeRobotDataset::open(&out).expect("our reader reads the recording");
+    assert_eq!(ds.episodes().len(), 2);
+    assert_eq!(ds.len(), 800);
+    assert!(ds.info().feature("observation.environment_state").is_some());
+    let task = mimic_sim::aloha::AlohaTask::TransferCube;
+    let mut env = mimic_sim::aloha::AlohaEnv::new(task, &[], 64, 48).expect("env");
+    for (ep, seed) in [(0usize, 7u64), (1, 8)] {
+        let e = &ds.episodes()[ep];
+        let mut obs = env.reset(seed).expect("reset");
+        for row in e.from..e.to {
+            let state = ds.frames().vector("observation.state", row).expect("state");
+            assert_eq!(obs.state.as_slice(), state, "episode {ep} row {row}: the replay diverged");
+            let action = ds.frames().vector("action", row).expect("action").to_vec();
+            obs = env.step(&action).expect("step").obs;
+        }
+    }
+    // The recording's task and done flags.
+    assert_eq!(ds.tasks(), &[task.instruction().to_string()]);
+    assert_eq!(ds.frames().vector("next.done", 399), Some(&[1.0f32][..]));
+    assert_eq!(ds.frames().vector("next.done", 398), Some(&[0.0f32][..]));
+}
+
+#[test]
+fn eval_sim_reports_scripted_success() {
+    let out = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "2", "--policy", "scripted", "--workers", "2", "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let r: serde_json::Value = serde_json::from_str(text(&out.stdout).trim()).expect("JSON report");
+    assert_eq!(r["episodes"], 2);
+    assert_eq!(r["success_rate"], 1.0);
+    let ci = r["success_ci95"].as_array().expect("ci");
+    assert!(ci[0].as_f64().expect("lo") > 0.3 && ci[1].as_f64().expect("hi") == 1.0, "{ci:?}");
+    let seeds: Vec<u64> = r["per_episode"].as_array().expect("eps").iter().map(|e| e["seed"].as_u64().expect("seed")).collect();
+    assert!(seeds.iter().all(|&s| s >= mimic_sim::eval::EVAL_SEED_OFFSET), "evaluation seeds are disjoint from recording seeds");
+    let stderr = assert_clean_failure(&mimic(&["eval", "sim", "--task", "stacking", "--policy", "scripted"]));
+    assert!(stderr.contains("unknown task `stacking`"), "{stderr}");
+}
