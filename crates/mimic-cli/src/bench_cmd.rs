@@ -14,6 +14,25 @@ use mimic_data::{LeRobotDataset, Loader, LoaderConfig};
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Simulation speed: control steps per second without rendering, and rendered frames per
+    /// second of the top camera at the given sizes.
+    Sim {
+        /// transfer_cube or insertion.
+        #[arg(long, default_value = "transfer_cube")]
+        task: String,
+        /// Control steps to time (the scripted expert's actions, episodes back to back).
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        /// Frames to render per size.
+        #[arg(long, default_value_t = 100)]
+        frames: usize,
+        /// Render sizes WIDTHxHEIGHT (repeatable).
+        #[arg(long = "render", default_values_t = vec!["640x480".to_string(), "160x120".to_string()])]
+        sizes: Vec<String>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Loader throughput: random samples with an action chunk, camera frames decoded and resized.
     Data {
         /// Dataset root.
@@ -49,7 +68,12 @@ pub enum BenchCommand {
 }
 
 pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
-    let BenchCommand::Data { dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json } = cmd;
+    let (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json) = match cmd {
+        BenchCommand::Sim { task, steps, frames, sizes, json } => return bench_sim(task, *steps, *frames, sizes, *json),
+        BenchCommand::Data { dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json } => {
+            (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json)
+        }
+    };
     if *synthesize && !dir.join("meta/info.json").exists() {
         let t = Instant::now();
         mimic_data::synth::write_synthetic(dir, *episodes, *length, 480, 640, 50)
@@ -107,6 +131,51 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
             n as f64 / secs,
             (n * cameras) as f64 / secs
         );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn bench_sim(task: &str, steps: usize, frames: usize, sizes: &[String], as_json: bool) -> anyhow::Result<ExitCode> {
+    use mimic_sim::aloha::{AlohaEnv, AlohaTask};
+    let task = AlohaTask::parse(task).with_context(|| format!("unknown task `{task}`"))?;
+    let objects = task.sample_objects(0);
+    let actions = mimic_sim::expert::scripted_actions(task, &objects)?;
+    let mut env = AlohaEnv::new(task, &[], 64, 48)?;
+    env.reset_with_objects(&objects)?;
+    let t = Instant::now();
+    for i in 0..steps {
+        if i > 0 && i % actions.len() == 0 {
+            env.reset_with_objects(&objects)?;
+        }
+        env.step(&actions[i % actions.len()])?;
+    }
+    let step_s = steps as f64 / t.elapsed().as_secs_f64();
+    let mut renders = Vec::new();
+    for s in sizes {
+        let (w, h) = s.split_once('x').with_context(|| format!("--render {s}: expected WIDTHxHEIGHT"))?;
+        let (w, h): (u32, u32) = (w.parse().context("--render width")?, h.parse().context("--render height")?);
+        let mut env = AlohaEnv::new(task, &["top"], w, h)?;
+        env.reset_with_objects(&objects)?;
+        // Each step renders once: time steps with rendering minus the physics alone.
+        let t = Instant::now();
+        for i in 0..frames {
+            env.step(&actions[i % actions.len()])?;
+        }
+        let per_step = t.elapsed().as_secs_f64() / frames as f64;
+        let render_fps = 1.0 / (per_step - 1.0 / step_s).max(1e-9);
+        renders.push(json!({ "width": w, "height": h, "steps_per_s_with_render": 1.0 / per_step, "render_fps": render_fps }));
+    }
+    let report = json!({ "task": task.name(), "steps_per_s": step_s, "render": renders });
+    if as_json {
+        println!("{report}");
+    } else {
+        println!("mimic sim {}: {step_s:.0} control steps/s without rendering (10 physics substeps each)", task.name());
+        for r in &renders {
+            println!(
+                "  top camera {}x{}: {:.1} frames/s rendered, {:.1} steps/s with rendering",
+                r["width"], r["height"], r["render_fps"].as_f64().unwrap_or(0.0), r["steps_per_s_with_render"].as_f64().unwrap_or(0.0)
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
