@@ -277,3 +277,42 @@ fn eval_sim_reports_scripted_success() {
     let stderr = assert_clean_failure(&mimic(&["eval", "sim", "--task", "stacking", "--policy", "scripted"]));
     assert!(stderr.contains("unknown task `stacking`"), "{stderr}");
 }
+
+#[test]
+fn serve_answers_json_lines_and_survives_bad_requests() {
+    use std::io::Write;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(["serve", "--task", "transfer_cube", "--policy", "scripted"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawns");
+    let task = mimic_sim::aloha::AlohaTask::TransferCube;
+    let mut env = mimic_sim::aloha::AlohaEnv::new(task, &[], 64, 48).expect("env");
+    let obs = env.reset(3).expect("reset");
+    let act = serde_json::json!({ "type": "act", "agent_pos": obs.state, "environment_state": obs.environment_state });
+    {
+        let stdin = child.stdin.as_mut().expect("stdin");
+        writeln!(stdin, "{{\"type\": \"reset\"}}").expect("write");
+        writeln!(stdin, "not json").expect("write");
+        writeln!(stdin, "{{\"type\": \"act\", \"agent_pos\": [1, 2]}}").expect("write");
+        writeln!(stdin, "{act}").expect("write");
+    }
+    drop(child.stdin.take());
+    let out = child.wait_with_output().expect("exits");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let lines: Vec<serde_json::Value> =
+        text(&out.stdout).lines().map(|l| serde_json::from_str(l).expect("a JSON line")).collect();
+    assert_eq!(lines.len(), 4);
+    assert_eq!(lines[0]["ok"], true);
+    assert!(lines[1]["error"].as_str().expect("error").contains("not JSON"));
+    assert!(lines[2]["error"].as_str().expect("error").contains("has 2 values"));
+    let action: Vec<f32> = lines[3]["action"].as_array().expect("action").iter().map(|v| v.as_f64().expect("f") as f32).collect();
+    // The expert's first action is the start pose it plans from.
+    let expected = mimic_sim::expert::scripted_actions(task, &task.sample_objects(3)).expect("plan");
+    assert_eq!(action.len(), 14);
+    for (a, b) in action.iter().zip(&expected[0]) {
+        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    }
+}

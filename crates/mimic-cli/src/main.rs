@@ -4,6 +4,7 @@ mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
 mod doctor;
+mod serve_cmd;
 mod sim_cmd;
 
 use std::process::ExitCode;
@@ -35,6 +36,8 @@ enum Command {
     /// Evaluate policies.
     #[command(subcommand)]
     Eval(EvalCommand),
+    /// Serve a policy over stdin/stdout (JSON lines) for Python evaluators such as gym-aloha.
+    Serve(serve_cmd::ServeArgs),
     /// Measure throughput (prints numbers).
     #[command(subcommand)]
     Bench(bench_cmd::BenchCommand),
@@ -71,6 +74,7 @@ fn main() -> ExitCode {
         Command::Dataset(cmd) => dataset_cmd::run(&cmd),
         Command::Bench(cmd) => bench_cmd::run(&cmd),
         Command::Record(args) => sim_cmd::record(&args),
+        Command::Serve(args) => serve_cmd::run(&args),
         Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),
     };
     match result {
