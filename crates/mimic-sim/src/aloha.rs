@@ -246,6 +246,7 @@ pub struct AlohaEnv {
     data: SceneData,
     ids: ContactIds,
     renderers: Vec<(String, SceneRenderer)>,
+    render: bool,
     steps: usize,
     max_steps: usize,
 }
@@ -261,12 +262,18 @@ impl AlohaEnv {
             renderers.push((cam.to_string(), SceneRenderer::new(&scene, cam, width, height)?));
         }
         let data = scene.new_data();
-        Ok(Self { task, scene, data, ids, renderers, steps: 0, max_steps: EPISODE_STEPS })
+        Ok(Self { task, scene, data, ids, renderers, render: true, steps: 0, max_steps: EPISODE_STEPS })
     }
 
     /// The task.
     pub fn task(&self) -> AlohaTask {
         self.task
+    }
+
+    /// Turns camera rendering on or off (on by default when cameras were given); off, the
+    /// observations carry no images.
+    pub fn set_rendering(&mut self, on: bool) {
+        self.render = on;
     }
 
     /// Changes the step limit (default 400).
@@ -327,7 +334,7 @@ impl AlohaEnv {
         let (state, velocity) = robot_state(&self.data);
         let env: Vec<f32> = self.data.qpos()[16..].iter().map(|&x| x as f32).collect();
         let mut images = BTreeMap::new();
-        for (name, r) in &mut self.renderers {
+        for (name, r) in self.renderers.iter_mut().filter(|_| self.render) {
             let f = r.render(&mut self.data)?;
             images.insert(name.clone(), CameraImage { height: f.height, width: f.width, pixels: f.rgb });
         }

@@ -38,6 +38,8 @@ pub struct EvalConfig {
     pub height: u32,
     /// Keep the frames of the first `record_video` episodes (camera `cameras[0]`).
     pub record_video: usize,
+    /// The policy looks at the cameras: render every episode (otherwise only video episodes).
+    pub policy_uses_images: bool,
 }
 
 impl EvalConfig {
@@ -53,6 +55,7 @@ impl EvalConfig {
             width: 640,
             height: 480,
             record_video: 0,
+            policy_uses_images: false,
         }
     }
 }
@@ -207,6 +210,7 @@ where
                         break;
                     }
                     let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
+                    env.set_rendering(cfg.policy_uses_images || cam.is_some());
                     let r = run_episode(&mut env, policy.as_mut(), i, eval_seed(cfg.seed, i), cam);
                     results.lock().expect("lock").push(r);
                     let d = done.fetch_add(1, Ordering::SeqCst) + 1;
