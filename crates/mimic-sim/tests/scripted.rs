@@ -62,3 +62,45 @@ fn replaying_actions_from_the_same_seed_reproduces_the_states() {
     };
     assert_eq!(roll(), roll());
 }
+
+/// A policy that fails in its first episode (an error, then NaN actions) and acts like the expert after.
+struct Flaky {
+    inner: ScriptedPolicy,
+    calls: usize,
+    episodes: usize,
+}
+
+impl Policy for Flaky {
+    fn name(&self) -> String {
+        "flaky".into()
+    }
+    fn reset(&mut self) {
+        self.episodes += 1;
+        self.inner.reset();
+    }
+    fn act(&mut self, obs: &mimic_core::policy::Observation) -> Result<Vec<f32>, mimic_core::policy::PolicyError> {
+        self.calls += 1;
+        match self.episodes {
+            1 if self.calls == 3 => Err(mimic_core::policy::PolicyError("boom".into())),
+            2 => Ok(vec![f32::NAN; 14]),
+            _ => self.inner.act(obs),
+        }
+    }
+}
+
+#[test]
+fn a_failing_episode_is_reported_and_the_evaluation_goes_on() {
+    let task = AlohaTask::TransferCube;
+    let cfg = EvalConfig { episodes: 3, workers: 1, ..EvalConfig::new(task) };
+    let r = evaluate(&cfg, || Ok(Box::new(Flaky { inner: ScriptedPolicy::new(task), calls: 0, episodes: 0 }) as Box<dyn Policy>), |_, _| {})
+        .expect("evaluates");
+    assert_eq!(r.episodes, 3);
+    assert_eq!(r.errors, 2);
+    let e0 = r.per_episode[0].error.as_deref().expect("episode 0 failed");
+    assert!(e0.contains("policy error: boom"), "{e0}");
+    assert_eq!(r.per_episode[0].steps, 2);
+    let e1 = r.per_episode[1].error.as_deref().expect("episode 1 failed");
+    assert!(e1.contains("invalid action"), "{e1}");
+    assert!(r.per_episode[2].success && r.per_episode[2].error.is_none());
+    assert!((r.success_rate - 1.0 / 3.0).abs() < 1e-12);
+}
