@@ -1,3 +1,7 @@
-//! Movement primitives for mimic (DMP and ProMP on nalgebra). Nothing here yet: the crate is in
-//! the workspace so its place in the layout is fixed; the primitives land with their issue.
+//! Movement primitives for mimic, on nalgebra: dynamic movement primitives ([`dmp`]), and the
+//! LASA handwriting dataset they are benchmarked on ([`lasa`], read through [`mat`]).
 #![warn(missing_docs)]
+
+pub mod dmp;
+pub mod lasa;
+pub mod mat;
