@@ -4,6 +4,7 @@ mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
 mod doctor;
+mod primitives_cmd;
 mod serve_cmd;
 mod sim_cmd;
 
@@ -38,6 +39,9 @@ enum Command {
     Eval(EvalCommand),
     /// Serve a policy over stdin/stdout (JSON lines) for Python evaluators such as gym-aloha.
     Serve(serve_cmd::ServeArgs),
+    /// Movement primitives (DMP) on the LASA handwriting dataset.
+    #[command(subcommand)]
+    Primitives(primitives_cmd::PrimitivesCommand),
     /// Measure throughput (prints numbers).
     #[command(subcommand)]
     Bench(bench_cmd::BenchCommand),
@@ -75,6 +79,7 @@ fn main() -> ExitCode {
         Command::Bench(cmd) => bench_cmd::run(&cmd),
         Command::Record(args) => sim_cmd::record(&args),
         Command::Serve(args) => serve_cmd::run(&args),
+        Command::Primitives(cmd) => primitives_cmd::run(&cmd),
         Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),
     };
     match result {
