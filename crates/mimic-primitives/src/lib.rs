@@ -1,7 +1,9 @@
-//! Movement primitives for mimic, on nalgebra: dynamic movement primitives ([`dmp`]), and the
+//! Movement primitives for mimic, on nalgebra: dynamic movement primitives ([`dmp`]), probabilistic
+//! movement primitives ([`promp`]), and the
 //! LASA handwriting dataset they are benchmarked on ([`lasa`], read through [`mat`]).
 #![warn(missing_docs)]
 
 pub mod dmp;
 pub mod lasa;
 pub mod mat;
+pub mod promp;
