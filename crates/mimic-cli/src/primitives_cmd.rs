@@ -16,6 +16,9 @@ use mimic_primitives::lasa::{LasaShape, load_all};
 pub enum Method {
     /// Discrete dynamic movement primitive, one per demonstration.
     Dmp,
+    /// Probabilistic movement primitive: each demonstration's ridge fit is reproduced, and one
+    /// ProMP is learned per shape from its demonstrations.
+    Promp,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -78,6 +81,42 @@ fn run_dmp(shapes: &[LasaShape], cfg: &DmpConfig) -> anyhow::Result<Vec<Vec<Demo
     Ok(all)
 }
 
+fn run_promp(shapes: &[LasaShape], n_basis: usize) -> anyhow::Result<(Vec<Vec<DemoResult>>, f64)> {
+    use mimic_primitives::promp::{Bases, ProMp, demo_weights};
+    let bases = Bases::new(n_basis);
+    let mut all = Vec::new();
+    let mut learn_s = 0.0;
+    for s in shapes {
+        let mut per = Vec::new();
+        let mut demos = Vec::new();
+        for (i, d) in s.demos.iter().enumerate() {
+            let y: Vec<Vec<f64>> = d.pos.iter().map(|p| p.to_vec()).collect();
+            let (t0, t1) = (d.t[0], d.t[d.t.len() - 1]);
+            let phases: Vec<f64> = d.t.iter().map(|x| (x - t0) / (t1 - t0)).collect();
+            let t = Instant::now();
+            let (w, _) = demo_weights(&bases, &phases, &y, 1e-10).map_err(|e| anyhow::anyhow!("{} demo {i}: {e}", s.name))?;
+            let fit_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let n = bases.len();
+            let reproduction: Vec<Vec<f64>> = phases
+                .iter()
+                .map(|&ph| {
+                    let (b, _) = bases.eval(ph);
+                    (0..2).map(|dim| b.iter().enumerate().map(|(k, v)| v * w[dim * n + k]).sum()).collect()
+                })
+                .collect();
+            let rollout_s = t.elapsed().as_secs_f64();
+            per.push(DemoResult { rmse: rmse(&reproduction, &y), fit_s, rollout_s, reproduction });
+            demos.push((d.t.clone(), y));
+        }
+        let t = Instant::now();
+        ProMp::learn(n_basis, &demos, None, 1e-10, None).map_err(|e| anyhow::anyhow!("{}: {e}", s.name))?;
+        learn_s += t.elapsed().as_secs_f64();
+        all.push(per);
+    }
+    Ok((all, learn_s / shapes.len().max(1) as f64))
+}
+
 fn svg(shapes: &[LasaShape], results: &[Vec<DemoResult>], picks: &[usize]) -> String {
     let (cell, pad) = (260.0, 10.0);
     let mut out = format!(
@@ -97,7 +136,7 @@ fn svg(shapes: &[LasaShape], results: &[Vec<DemoResult>], picks: &[usize]) -> St
         }
         let scale = (cell - 2.0 * pad) / (x1 - x0).max(y1 - y0).max(1e-9);
         let map = |x: f64, y: f64| (col as f64 * cell + pad + (x - x0) * scale, 20.0 + pad + (y1 - y) * scale);
-        let _ = writeln!(out, "<text x=\"{}\" y=\"14\">{} (grey: demos, red: DMP)</text>", col as f64 * cell + pad, shape.name);
+        let _ = writeln!(out, "<text x=\"{}\" y=\"14\">{} (grey: demos, red: reproductions)</text>", col as f64 * cell + pad, shape.name);
         for (d, r) in shape.demos.iter().zip(&results[s]) {
             let line = |points: &mut dyn Iterator<Item = (f64, f64)>| {
                 points.map(|(x, y)| map(x, y)).map(|(x, y)| format!("{x:.1},{y:.1}")).collect::<Vec<_>>().join(" ")
@@ -128,9 +167,18 @@ pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
         scale: if *goal_scaled { ForcingScale::GoalScaled } else { ForcingScale::Lecture },
         ..DmpConfig::default()
     };
-    let Method::Dmp = method;
     let start = Instant::now();
-    let results = run_dmp(&shapes, &cfg)?;
+    let (results, promp_learn_s) = match method {
+        Method::Dmp => (run_dmp(&shapes, &cfg)?, None),
+        Method::Promp => {
+            let (r, s) = run_promp(&shapes, *weights)?;
+            (r, Some(s))
+        }
+    };
+    let name = match method {
+        Method::Dmp => "dmp",
+        Method::Promp => "promp",
+    };
     let total_s = start.elapsed().as_secs_f64();
     let flat: Vec<&DemoResult> = results.iter().flatten().collect();
     let n = flat.len() as f64;
@@ -153,7 +201,7 @@ pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
     if *json {
         println!(
             "{}",
-            json!({ "method": "dmp", "weights_per_dim": weights, "integrator": format!("{:?}", cfg.integrator).to_lowercase(),
+            json!({ "method": name, "weights_per_dim": weights, "promp_learn_ms_per_shape": promp_learn_s.map(|s| s * 1e3), "integrator": format!("{:?}", cfg.integrator).to_lowercase(),
                 "demos": flat.len(), "rmse_mean": mean_rmse, "rmse_median": median, "fit_ms_per_demo": fit_ms,
                 "rollout_ms_per_demo": rollout_ms, "total_s": total_s, "per_shape": per_shape })
         );
@@ -161,11 +209,17 @@ pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
         for s in &per_shape {
             println!("  {:<18} rmse {:.3}", s["shape"].as_str().unwrap_or(""), s["rmse_mean"].as_f64().unwrap_or(0.0));
         }
+        let how = match method {
+            Method::Dmp => format!("DMP, {weights} weights/dim, {:?}", cfg.integrator),
+            Method::Promp => format!("ProMP ridge fit, {weights} bases/dim"),
+        };
         println!(
-            "DMP, {weights} weights/dim, {:?}: {} demos, RMSE mean {mean_rmse:.3} (median {median:.3}), fit {fit_ms:.3} ms + rollout {rollout_ms:.3} ms per demo",
-            cfg.integrator,
+            "{how}: {} demos, RMSE mean {mean_rmse:.3} (median {median:.3}), fit {fit_ms:.3} ms + rollout {rollout_ms:.3} ms per demo",
             flat.len()
         );
+        if let Some(s) = promp_learn_s {
+            println!("ProMP over each shape's demos: {:.2} ms per shape", s * 1e3);
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
