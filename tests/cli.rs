@@ -316,3 +316,45 @@ fn serve_answers_json_lines_and_survives_bad_requests() {
         assert!((a - b).abs() < 1e-5, "{a} vs {b}");
     }
 }
+
+#[test]
+fn train_a_promp_checkpoint_and_evaluate_it() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("demos");
+    let run = mimic(&["record", "--task", "transfer_cube", "--episodes", "8", "--no-images", "--out", data.to_str().expect("utf-8")]);
+    assert!(run.status.success(), "{}", text(&run.stderr));
+    let cfg = write_config(
+        tmp.path(),
+        "promp.toml",
+        &format!(
+            "[run]\nname = \"p\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nheld_out_episodes = [7]\n[policy]\ntype = \"promp\"\nn_basis = 20\n",
+            tmp.path().join("runs").display(),
+            data.display()
+        ),
+    );
+    let out = mimic(&["train", &cfg]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let ckpt = tmp.path().join("runs/p");
+    for f in ["config.toml", "model.json", "metrics.json"] {
+        assert!(ckpt.join(f).is_file(), "{f} written");
+    }
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("metrics.json")).expect("metrics")).expect("JSON");
+    assert_eq!(metrics["held_out_episodes"], serde_json::json!([7]));
+    let held = metrics["held_out_action_rmse"].as_f64().expect("rmse");
+    assert!(held < 0.1, "held-out action RMSE {held}");
+    // Training again into the same run folder is refused, and the checkpoint is kept.
+    let stderr = assert_clean_failure(&mimic(&["train", &cfg]));
+    assert!(stderr.contains("not empty"), "{stderr}");
+    assert!(ckpt.join("model.json").is_file());
+    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "3", "--checkpoint", ckpt.to_str().expect("utf-8"), "--json"]);
+    assert!(ev.status.success(), "{}", text(&ev.stderr));
+    let r: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
+    assert_eq!(r["episodes"], 3);
+    assert_eq!(r["errors"], 0);
+    assert!(r["policy"].as_str().expect("name").starts_with("promp"));
+    // Policies without a training loop yet say so.
+    let bc = write_config(tmp.path(), "bc.toml", &format!("[run]\nname = \"b\"\n[dataset]\npath = \"{}\"\n[policy]\ntype = \"bc\"\n", data.display()));
+    let stderr = assert_clean_failure(&mimic(&["train", &bc]));
+    assert!(stderr.contains("training `bc` policies needs the training loop"), "{stderr}");
+}

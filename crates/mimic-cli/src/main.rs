@@ -7,6 +7,7 @@ mod doctor;
 mod primitives_cmd;
 mod serve_cmd;
 mod sim_cmd;
+mod train_cmd;
 
 use std::process::ExitCode;
 
@@ -32,6 +33,8 @@ enum Command {
     /// Inspect LeRobot datasets (v2.0, v2.1, v3.0).
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
+    /// Fit a policy from a config into a checkpoint folder (today: type = "promp").
+    Train(train_cmd::TrainArgs),
     /// Record scripted demonstrations in simulation into a LeRobot v3.0 dataset.
     Record(sim_cmd::RecordArgs),
     /// Evaluate policies.
@@ -78,6 +81,7 @@ fn main() -> ExitCode {
         Command::Dataset(cmd) => dataset_cmd::run(&cmd),
         Command::Bench(cmd) => bench_cmd::run(&cmd),
         Command::Record(args) => sim_cmd::record(&args),
+        Command::Train(args) => train_cmd::run(&args),
         Command::Serve(args) => serve_cmd::run(&args),
         Command::Primitives(cmd) => primitives_cmd::run(&cmd),
         Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),

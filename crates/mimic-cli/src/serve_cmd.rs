@@ -75,13 +75,11 @@ fn observation(req: &Value) -> Result<Observation, String> {
 
 pub fn run(args: &ServeArgs) -> anyhow::Result<ExitCode> {
     let task = AlohaTask::parse(&args.task).with_context(|| format!("unknown task `{}`", args.task))?;
-    if let Some(dir) = &args.checkpoint {
-        bail!("{}: serving trained checkpoints needs the training loop, which mimic does not have yet; use --policy scripted", dir.display());
-    }
-    let mut policy: Box<dyn Policy> = match args.policy.as_deref() {
-        Some("scripted") => Box::new(ScriptedPolicy::new(task)),
-        Some(other) => bail!("unknown --policy `{other}` (known: scripted)"),
-        None => bail!("give --policy scripted or --checkpoint DIR"),
+    let mut policy: Box<dyn Policy> = match (&args.checkpoint, args.policy.as_deref()) {
+        (Some(dir), _) => crate::train_cmd::load_policy(dir)?,
+        (None, Some("scripted")) => Box::new(ScriptedPolicy::new(task)),
+        (None, Some(other)) => bail!("unknown --policy `{other}` (known: scripted)"),
+        (None, None) => bail!("give --policy scripted or --checkpoint DIR"),
     };
     let stdin = std::io::stdin();
     let mut out = std::io::stdout().lock();

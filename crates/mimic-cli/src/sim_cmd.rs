@@ -206,12 +206,13 @@ pub struct EvalSimArgs {
 pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     let task = parse_task(&args.task)?;
     if let Some(dir) = &args.checkpoint {
-        bail!("{}: evaluating trained checkpoints needs the training loop, which mimic does not have yet; use --policy scripted", dir.display());
-    }
-    match args.policy.as_deref() {
-        Some("scripted") => {}
-        Some(other) => bail!("unknown --policy `{other}` (known: scripted)"),
-        None => bail!("give --policy scripted or --checkpoint DIR"),
+        crate::train_cmd::load_policy(dir)?;
+    } else {
+        match args.policy.as_deref() {
+            Some("scripted") => {}
+            Some(other) => bail!("unknown --policy `{other}` (known: scripted)"),
+            None => bail!("give --policy scripted or --checkpoint DIR"),
+        }
     }
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
@@ -227,7 +228,14 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         cfg.record_video = args.video_episodes;
     }
     let bar = progress_bar(args.episodes as u64, &format!("evaluating {}", task.name()));
-    let report = evaluate(&cfg, || Ok(Box::new(ScriptedPolicy::new(task)) as Box<dyn Policy>), |done, _| {
+    let checkpoint = args.checkpoint.clone();
+    let make = || -> Result<Box<dyn Policy>, String> {
+        match &checkpoint {
+            Some(dir) => crate::train_cmd::load_policy(dir).map_err(|e| format!("{e:#}")),
+            None => Ok(Box::new(ScriptedPolicy::new(task))),
+        }
+    };
+    let report = evaluate(&cfg, make, |done, _| {
         bar.set_position(done as u64);
     })
     .context("the evaluation could not start")?;

@@ -6,4 +6,5 @@
 pub mod dmp;
 pub mod lasa;
 pub mod mat;
+pub mod policy;
 pub mod promp;

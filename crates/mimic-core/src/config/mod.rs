@@ -12,7 +12,7 @@ mod validate;
 use std::path::{Path, PathBuf};
 
 pub use validate::{
-    Activation, AdamW, BcPolicy, Dataset, Device, EpisodeSplit, Eval, Experiment, ImageSize,
+    PrompPolicy, Activation, AdamW, BcPolicy, Dataset, Device, EpisodeSplit, Eval, Experiment, ImageSize,
     Optimizer, PolicyConfig, RegressionLoss, Run, Schedule, Train,
 };
 
@@ -123,6 +123,7 @@ fn diagnose_tagged(table: &toml::Table, path: &str) -> Option<(String, String)> 
     }
     match (path, tag) {
         ("policy", "bc") => locate::<RawBcPolicy>(path, inner),
+        ("policy", "promp") => locate::<RawPrompPolicy>(path, inner),
         ("train.optimizer", "adamw") => locate::<RawAdamW>(path, inner),
         ("train.schedule", "constant") => locate::<RawConstantSchedule>(path, inner),
         ("train.schedule", "warmup_cosine") => locate::<RawWarmupCosine>(path, inner),

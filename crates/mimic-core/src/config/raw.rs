@@ -75,6 +75,30 @@ pub struct RawDataset {
 pub enum RawPolicy {
     /// Explicit behavioral cloning: an MLP regressing actions from the state.
     Bc(RawBcPolicy),
+    /// A probabilistic movement primitive over the action trajectory, conditioned on the objects.
+    Promp(RawPrompPolicy),
+}
+
+/// `[policy] type = "promp"`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPrompPolicy {
+    /// Basis functions per action dimension.
+    #[serde(default = "default_promp_bases")]
+    pub n_basis: i64,
+    /// Ridge coefficient of the per-episode weight fits.
+    #[serde(default = "default_promp_ridge")]
+    pub ridge: f64,
+    /// Learn the objects' initial positions as context and condition on them at reset.
+    #[serde(default = "default_true")]
+    pub object_context: bool,
+}
+
+fn default_promp_bases() -> i64 {
+    30
+}
+fn default_promp_ridge() -> f64 {
+    1e-6
 }
 
 /// `[policy] type = "bc"`

@@ -40,7 +40,7 @@ fn minimal_config_gets_the_defaults() {
     assert_eq!(e.run_dir(), std::path::Path::new("checkpoints/t"));
     assert_eq!(e.dataset.split, EpisodeSplit::HeldOutFraction(0.1));
     assert_eq!(e.dataset.image_size, None);
-    let PolicyConfig::Bc(bc) = &e.policy;
+    let PolicyConfig::Bc(bc) = &e.policy else { panic!("a bc policy") };
     assert_eq!(bc.hidden, vec![256, 256]);
     assert_eq!(bc.loss, RegressionLoss::Mse);
     assert_eq!(e.train.steps, 10_000);
@@ -241,7 +241,7 @@ fn overrides_replace_file_values_and_create_sections() {
     // A bare word is taken as a string, a quoted one too.
     let e = ok(MINIMAL, &["dataset.path=datasets/my data", "policy.loss=\"l1\""]);
     assert_eq!(e.dataset.path, std::path::Path::new("datasets/my data"));
-    let PolicyConfig::Bc(bc) = &e.policy;
+    let PolicyConfig::Bc(bc) = &e.policy else { panic!("a bc policy") };
     assert_eq!(bc.loss, RegressionLoss::L1);
 }
 
@@ -306,4 +306,17 @@ fn load_names_a_missing_file() {
     let e = load(&path, &[]).expect_err("missing file");
     let msg = e.to_string();
     assert!(msg.contains("nope.toml") && msg.contains("cannot read"), "{msg}");
+}
+
+#[test]
+fn promp_policy_variant() {
+    let text = MINIMAL.replace("type = \"bc\"", "type = \"promp\"\nn_basis = 25");
+    let e = ok(&text, &[]);
+    let PolicyConfig::Promp(p) = &e.policy else { panic!("a promp policy") };
+    assert_eq!((p.n_basis, p.object_context), (25, true));
+    assert_eq!(e.policy.type_name(), "promp");
+    let (_, key, _) = invalid_parts(err(&text, &["policy.n_basis=0"]));
+    assert_eq!(key, "policy.n_basis");
+    let (_, key, _) = invalid_parts(err(&text, &["policy.hidden=[3]"]));
+    assert_eq!(key, "policy.hidden", "bc keys are unknown to promp");
 }

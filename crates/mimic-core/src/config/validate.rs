@@ -105,6 +105,19 @@ pub enum EpisodeSplit {
 pub enum PolicyConfig {
     /// `type = "bc"`
     Bc(BcPolicy),
+    /// `type = "promp"`
+    Promp(PrompPolicy),
+}
+
+/// ProMP policy hyperparameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrompPolicy {
+    /// Bases per action dimension.
+    pub n_basis: usize,
+    /// Ridge coefficient.
+    pub ridge: f64,
+    /// Condition on the objects' initial positions.
+    pub object_context: bool,
 }
 
 impl PolicyConfig {
@@ -112,6 +125,7 @@ impl PolicyConfig {
     pub fn type_name(&self) -> &'static str {
         match self {
             PolicyConfig::Bc(_) => "bc",
+            PolicyConfig::Promp(_) => "promp",
         }
     }
 }
@@ -437,6 +451,12 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 chunk_size: positive("policy.chunk_size", p.chunk_size)? as usize,
             })
         }
+
+        RawPolicy::Promp(p) => PolicyConfig::Promp(PrompPolicy {
+            n_basis: positive("policy.n_basis", p.n_basis)? as usize,
+            ridge: finite_positive("policy.ridge", p.ridge)?,
+            object_context: p.object_context,
+        }),
     };
 
     let t = &raw.train;

@@ -1,0 +1,177 @@
+//! Movement primitives as closed-loop policies for the ALOHA tasks, evaluated by the same code
+//! as the neural policies.
+//!
+//! [`ProMpPolicy`]: a ProMP over the 14 joint targets of whole demonstrations, learned jointly
+//! with the objects' initial positions as context; at the first step of an episode it conditions
+//! on the observed object positions and then plays the conditioned mean trajectory.
+
+use std::path::Path;
+
+use nalgebra::{DMatrix, DVector};
+use serde_json::{Value, json};
+
+use mimic_core::policy::{Action, Observation, Policy, PolicyError};
+
+use crate::promp::{Bases, ProMp, ProMpError};
+
+/// The context a ProMP policy conditions on: the (x, y) of each object's free joint in the
+/// environment state (7 values per object: position then quaternion).
+pub fn object_context(environment_state: &[f32]) -> Vec<f64> {
+    environment_state
+        .chunks(7)
+        .filter(|c| c.len() == 7)
+        .flat_map(|c| [f64::from(c[0]), f64::from(c[1])])
+        .collect()
+}
+
+/// A ProMP playing whole episodes of `steps` control steps.
+#[derive(Debug, Clone)]
+pub struct ProMpPolicy {
+    promp: ProMp,
+    steps: usize,
+    context_variance: f64,
+    plan: Vec<Action>,
+    t: usize,
+}
+
+impl ProMpPolicy {
+    /// Learns from episodes: each `(actions, initial environment state)`, all `steps` long or
+    /// aligned by phase. `object_context` learns the objects' positions as context.
+    pub fn learn(episodes: &[(Vec<Vec<f32>>, Vec<f32>)], n_basis: usize, ridge: f64, object_context_on: bool) -> Result<Self, ProMpError> {
+        let steps = episodes.iter().map(|e| e.0.len()).max().unwrap_or(0);
+        let demos: Vec<(Vec<f64>, Vec<Vec<f64>>)> = episodes
+            .iter()
+            .map(|(a, _)| {
+                let t = (0..a.len()).map(|i| i as f64).collect();
+                let y = a.iter().map(|v| v.iter().map(|&x| f64::from(x)).collect()).collect();
+                (t, y)
+            })
+            .collect();
+        let contexts: Vec<Vec<f64>> = episodes.iter().map(|(_, env)| object_context(env)).collect();
+        let promp = ProMp::learn(n_basis, &demos, object_context_on.then_some(contexts.as_slice()), ridge, None)?;
+        Ok(Self { promp, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
+    }
+
+    /// The learned primitive.
+    pub fn promp(&self) -> &ProMp {
+        &self.promp
+    }
+
+    /// The action trajectory for an episode whose objects start at `environment_state`.
+    pub fn plan_for(&self, environment_state: Option<&[f32]>) -> Result<Vec<Action>, ProMpError> {
+        let p = if self.promp.contexts > 0 {
+            let env = environment_state.ok_or_else(|| ProMpError::Bad("the ProMP needs the environment state".into()))?;
+            let c = object_context(env);
+            self.promp.condition_on_context(&c, self.context_variance)?
+        } else {
+            self.promp.clone()
+        };
+        let last = (self.steps.max(2) - 1) as f64;
+        let phases: Vec<f64> = (0..self.steps).map(|i| i as f64 / last).collect();
+        Ok(p.mean_trajectory(&phases).into_iter().map(|v| v.into_iter().map(|x| x as f32).collect()).collect())
+    }
+
+    /// Writes the model as JSON (atomically: temp file + rename).
+    pub fn save(&self, path: &Path) -> std::io::Result<()> {
+        let p = &self.promp;
+        let v = json!({
+            "kind": "promp",
+            "dims": p.dims,
+            "contexts": p.contexts,
+            "n_basis": p.bases.len(),
+            "noise": p.noise,
+            "steps": self.steps,
+            "mean": p.mean.as_slice(),
+            "cov_row_major": p.cov.transpose().as_slice(),
+        });
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, v.to_string())?;
+        std::fs::rename(tmp, path)
+    }
+
+    /// Reads a model written by [`Self::save`].
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: not valid JSON: {e}", path.display()))?;
+        let err = |k: &str| format!("{}: missing or bad `{k}`", path.display());
+        let num = |k: &str| v.get(k).and_then(Value::as_u64).map(|x| x as usize).ok_or_else(|| err(k));
+        let floats = |k: &str| -> Result<Vec<f64>, String> {
+            v.get(k).and_then(Value::as_array).ok_or_else(|| err(k))?.iter().map(|x| x.as_f64().ok_or_else(|| err(k))).collect()
+        };
+        let (dims, contexts, n_basis, steps) = (num("dims")?, num("contexts")?, num("n_basis")?, num("steps")?);
+        let mean = floats("mean")?;
+        let cov = floats("cov_row_major")?;
+        let k = dims * n_basis + contexts;
+        if mean.len() != k || cov.len() != k * k {
+            return Err(format!("{}: sizes disagree ({} mean values, {} covariance values for {k})", path.display(), mean.len(), cov.len()));
+        }
+        let promp = ProMp {
+            dims,
+            contexts,
+            bases: Bases::new(n_basis),
+            mean: DVector::from_vec(mean),
+            cov: DMatrix::from_row_slice(k, k, &cov),
+            noise: v.get("noise").and_then(Value::as_f64).unwrap_or(1e-12),
+        };
+        Ok(Self { promp, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
+    }
+}
+
+impl Policy for ProMpPolicy {
+    fn name(&self) -> String {
+        format!("promp ({} bases, {} context values)", self.promp.bases.len(), self.promp.contexts)
+    }
+
+    fn reset(&mut self) {
+        self.plan.clear();
+        self.t = 0;
+    }
+
+    fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError> {
+        if self.plan.is_empty() {
+            self.plan = self.plan_for(obs.environment_state.as_deref()).map_err(|e| PolicyError(e.to_string()))?;
+            if self.plan.is_empty() {
+                return Err(PolicyError("the ProMP plans no steps".into()));
+            }
+        }
+        let a = self.plan[self.t.min(self.plan.len() - 1)].clone();
+        self.t += 1;
+        Ok(a)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Episodes whose trajectory depends linearly on the object's x: the conditioned plan follows.
+    #[test]
+    fn conditions_on_the_object_and_round_trips() {
+        let episodes: Vec<(Vec<Vec<f32>>, Vec<f32>)> = (0..8)
+            .map(|i| {
+                let x = 0.02 * i as f32;
+                let env = vec![x, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0];
+                let acts = (0..50).map(|t| {
+                    let s = t as f32 / 49.0;
+                    vec![x * s, (s * 3.0).sin(), 1.0 - s]
+                }).collect();
+                (acts, env)
+            })
+            .collect();
+        let p = ProMpPolicy::learn(&episodes, 12, 1e-8, true).expect("learns");
+        let plan = p.plan_for(Some(&[0.11, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0])).expect("plans");
+        assert_eq!(plan.len(), 50);
+        assert!((plan[49][0] - 0.11).abs() < 5e-3, "{:?}", plan[49]);
+        assert!((plan[25][1] - (25.0f32 / 49.0 * 3.0).sin()).abs() < 1e-2);
+        let dir = std::env::temp_dir().join(format!("mimic-promp-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let f = dir.join("model.json");
+        p.save(&f).expect("save");
+        let q = ProMpPolicy::load(&f).expect("load");
+        assert_eq!(q.plan_for(Some(&[0.11, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0])).expect("plans"), plan);
+        std::fs::write(&f, "{}").expect("w");
+        assert!(ProMpPolicy::load(&f).expect_err("bad").contains("model.json"));
+        std::fs::remove_dir_all(&dir).ok();
+        assert_eq!(object_context(&[1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 4.0, 5.0, 6.0, 1.0, 0.0, 0.0, 0.0]), vec![1.0, 2.0, 4.0, 5.0]);
+    }
+}
