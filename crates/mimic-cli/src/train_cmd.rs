@@ -63,10 +63,15 @@ fn plan_rmse(policy: &ProMpPolicy, eps: &[Episode]) -> anyhow::Result<Option<f64
 }
 
 /// Creates the run folder's contents in a temporary sibling and renames it into place.
-fn write_run(run_dir: &Path, write: impl FnOnce(&Path) -> anyhow::Result<()>) -> anyhow::Result<()> {
+fn check_free(run_dir: &Path) -> anyhow::Result<()> {
     if run_dir.exists() && std::fs::read_dir(run_dir).map(|mut d| d.next().is_some()).unwrap_or(true) {
         bail!("{}: the run folder exists and is not empty; choose another name (--set run.name=...)", run_dir.display());
     }
+    Ok(())
+}
+
+fn write_run(run_dir: &Path, write: impl FnOnce(&Path) -> anyhow::Result<()>) -> anyhow::Result<()> {
+    check_free(run_dir)?;
     let parent = run_dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
     let name = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -92,6 +97,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             exp.policy.type_name()
         );
     };
+    check_free(&exp.run_dir())?;
     let ds = LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?;
     let split = Split::new(&ds, &exp.dataset.split)?;
     let start = std::time::Instant::now();
