@@ -11,7 +11,7 @@ use serde_json::json;
 use mimic_core::config::{Experiment, PolicyConfig};
 use mimic_core::policy::Policy;
 use mimic_data::{LeRobotDataset, Split};
-use mimic_primitives::policy::ProMpPolicy;
+use mimic_primitives::policy::{DmpPolicy, ProMpPolicy};
 
 use crate::config_cmd::Overrides;
 
@@ -90,21 +90,59 @@ fn write_run(run_dir: &Path, write: impl FnOnce(&Path) -> anyhow::Result<()>) ->
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let exp: Experiment = mimic_core::config::load(&args.config, &args.overrides.set)?;
-    let PolicyConfig::Promp(cfg) = &exp.policy else {
-        bail!(
-            "{}: training `{}` policies needs the training loop, which mimic does not have yet (today: type = \"promp\")",
+    let (n_basis, ridge, object_context, dmp) = match &exp.policy {
+        PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None),
+        PolicyConfig::Dmp(c) => (c.n_weights, 0.0, true, Some(c.adapt_goal)),
+        other => bail!(
+            "{}: training `{}` policies needs the training loop, which mimic does not have yet (today: type = \"promp\" or \"dmp\")",
             args.config.display(),
-            exp.policy.type_name()
-        );
+            other.type_name()
+        ),
     };
     check_free(&exp.run_dir())?;
     let ds = LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?;
     let split = Split::new(&ds, &exp.dataset.split)?;
     let start = std::time::Instant::now();
-    let train = episodes(&ds, &split.train, cfg.object_context)?;
-    let held = episodes(&ds, &split.held_out, cfg.object_context)?;
-    eprintln!("fitting a ProMP ({} bases) on {} episodes ({} held out)", cfg.n_basis, train.len(), held.len());
-    let policy = ProMpPolicy::learn(&train, cfg.n_basis, cfg.ridge, cfg.object_context).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let train = episodes(&ds, &split.train, object_context)?;
+    let held = episodes(&ds, &split.held_out, object_context)?;
+    let run_dir = exp.run_dir();
+    if let Some(adapt_goal) = dmp {
+        eprintln!("keeping {} episodes for the DMP policy ({} held out)", train.len(), held.len());
+        let policy = DmpPolicy::learn(&train, n_basis, adapt_goal).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let rmse = |eps: &[Episode]| -> anyhow::Result<Option<f64>> {
+            if eps.is_empty() {
+                return Ok(None);
+            }
+            let (mut s, mut n) = (0.0f64, 0usize);
+            for (actions, env) in eps {
+                let plan = policy.plan_for(env, &actions[0]).map_err(|e| anyhow::anyhow!("{e}"))?;
+                for (a, b) in plan.iter().zip(actions) {
+                    for (x, y) in a.iter().zip(b) {
+                        s += f64::from(x - y).powi(2);
+                        n += 1;
+                    }
+                }
+            }
+            Ok(Some((s / n.max(1) as f64).sqrt()))
+        };
+        let metrics = json!({
+            "policy": policy.name(),
+            "train_episodes": split.train,
+            "held_out_episodes": split.held_out,
+            "held_out_action_rmse": rmse(&held)?,
+            "fit_seconds": start.elapsed().as_secs_f64(),
+        });
+        write_run(&run_dir, |dir| {
+            std::fs::write(dir.join("config.toml"), exp.to_toml()).context("cannot write config.toml")?;
+            policy.save(&dir.join("model.json")).context("cannot write model.json")?;
+            std::fs::write(dir.join("metrics.json"), format!("{metrics}\n")).context("cannot write metrics.json")?;
+            Ok(())
+        })?;
+        eprintln!("wrote {}: held-out action RMSE {}", run_dir.display(), metrics["held_out_action_rmse"]);
+        return Ok(ExitCode::SUCCESS);
+    }
+    eprintln!("fitting a ProMP ({n_basis} bases) on {} episodes ({} held out)", train.len(), held.len());
+    let policy = ProMpPolicy::learn(&train, n_basis, ridge, object_context).map_err(|e| anyhow::anyhow!("{e}"))?;
     let fit_s = start.elapsed().as_secs_f64();
     let metrics = json!({
         "policy": policy.name(),
@@ -114,7 +152,6 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         "held_out_action_rmse": plan_rmse(&policy, &held)?,
         "fit_seconds": fit_s,
     });
-    let run_dir = exp.run_dir();
     write_run(&run_dir, |dir| {
         std::fs::write(dir.join("config.toml"), exp.to_toml()).context("cannot write config.toml")?;
         policy.save(&dir.join("model.json")).context("cannot write model.json")?;
@@ -136,6 +173,10 @@ pub fn load_policy(dir: &Path) -> anyhow::Result<Box<dyn Policy>> {
     match &exp.policy {
         PolicyConfig::Promp(_) => {
             let p = ProMpPolicy::load(&dir.join("model.json")).map_err(|e| anyhow::anyhow!("{e}"))?;
+            Ok(Box::new(p))
+        }
+        PolicyConfig::Dmp(_) => {
+            let p = DmpPolicy::load(&dir.join("model.json")).map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(Box::new(p))
         }
         other => bail!("{}: `{}` checkpoints need the training loop, which mimic does not have yet", dir.display(), other.type_name()),

@@ -175,3 +175,129 @@ mod tests {
         assert_eq!(object_context(&[1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 4.0, 5.0, 6.0, 1.0, 0.0, 0.0, 0.0]), vec![1.0, 2.0, 4.0, 5.0]);
     }
 }
+
+/// A DMP policy: at reset, the demonstration whose objects were nearest is chosen and replayed by
+/// its DMP from the robot's current state; with `adapt_goal`, the goal moves with the objects
+/// through a linear map from object positions to final targets fitted over all demonstrations.
+#[derive(Debug, Clone)]
+pub struct DmpPolicy {
+    demos: Vec<(Vec<Vec<f32>>, Vec<f64>)>,
+    cfg: crate::dmp::DmpConfig,
+    /// `(targets x (contexts + 1))`: final targets as an affine function of the context.
+    goal_map: Option<DMatrix<f64>>,
+    plan: Vec<Action>,
+    t: usize,
+}
+
+impl DmpPolicy {
+    /// Keeps the episodes (actions and initial environment state).
+    pub fn learn(episodes: &[(Vec<Vec<f32>>, Vec<f32>)], n_weights: usize, adapt_goal: bool) -> Result<Self, String> {
+        if episodes.is_empty() {
+            return Err("no episodes".into());
+        }
+        let demos: Vec<(Vec<Vec<f32>>, Vec<f64>)> = episodes.iter().map(|(a, env)| (a.clone(), object_context(env))).collect();
+        let cfg = crate::dmp::DmpConfig { n_weights, ..crate::dmp::DmpConfig::default() };
+        let goal_map = if adapt_goal { Some(fit_goal_map(&demos)?) } else { None };
+        Ok(Self { demos, cfg, goal_map, plan: Vec::new(), t: 0 })
+    }
+
+    /// The plan for an episode whose objects start at `environment_state`, from `state`.
+    pub fn plan_for(&self, environment_state: &[f32], state: &[f32]) -> Result<Vec<Action>, String> {
+        let c = object_context(environment_state);
+        let (actions, _) = self
+            .demos
+            .iter()
+            .min_by(|a, b| dist(&a.1, &c).total_cmp(&dist(&b.1, &c)))
+            .ok_or("no demonstrations")?;
+        let n = actions.len();
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * 0.02).collect();
+        let y: Vec<Vec<f64>> = actions.iter().map(|v| v.iter().map(|&x| f64::from(x)).collect()).collect();
+        let dmp = crate::dmp::Dmp::imitate(&self.cfg, &t, &y).map_err(|e| e.to_string())?;
+        let goal = match &self.goal_map {
+            Some(m) => {
+                let mut x = DVector::from_vec(c.clone());
+                x = x.push(1.0);
+                (m * x).iter().copied().collect()
+            }
+            None => dmp.goal.clone(),
+        };
+        let start: Vec<f64> = if state.len() == dmp.start.len() { state.iter().map(|&x| f64::from(x)).collect() } else { dmp.start.clone() };
+        Ok(dmp.rollout(&t, &start, &goal, 1.0).into_iter().map(|v| v.into_iter().map(|x| x as f32).collect()).collect())
+    }
+
+    /// Writes the demonstrations and settings as JSON (atomically).
+    pub fn save(&self, path: &Path) -> std::io::Result<()> {
+        let v = json!({
+            "kind": "dmp",
+            "n_weights": self.cfg.n_weights,
+            "adapt_goal": self.goal_map.is_some(),
+            "demos": self.demos.iter().map(|(a, c)| json!({ "actions": a, "context": c })).collect::<Vec<_>>(),
+        });
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, v.to_string())?;
+        std::fs::rename(tmp, path)
+    }
+
+    /// Reads a model written by [`Self::save`].
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: not valid JSON: {e}", path.display()))?;
+        let bad = |k: &str| format!("{}: missing or bad `{k}`", path.display());
+        let n_weights = v.get("n_weights").and_then(Value::as_u64).ok_or_else(|| bad("n_weights"))? as usize;
+        let adapt = v.get("adapt_goal").and_then(Value::as_bool).ok_or_else(|| bad("adapt_goal"))?;
+        let mut episodes = Vec::new();
+        for d in v.get("demos").and_then(Value::as_array).ok_or_else(|| bad("demos"))? {
+            let actions: Vec<Vec<f32>> = d
+                .get("actions")
+                .and_then(Value::as_array)
+                .ok_or_else(|| bad("actions"))?
+                .iter()
+                .map(|row| row.as_array().map(|r| r.iter().filter_map(Value::as_f64).map(|x| x as f32).collect()).ok_or_else(|| bad("actions")))
+                .collect::<Result<_, _>>()?;
+            let ctx: Vec<f64> = d.get("context").and_then(Value::as_array).ok_or_else(|| bad("context"))?.iter().filter_map(Value::as_f64).collect();
+            episodes.push((actions, ctx));
+        }
+        let cfg = crate::dmp::DmpConfig { n_weights, ..crate::dmp::DmpConfig::default() };
+        let goal_map = if adapt { Some(fit_goal_map(&episodes)?) } else { None };
+        Ok(Self { demos: episodes, cfg, goal_map, plan: Vec::new(), t: 0 })
+    }
+}
+
+fn dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum()
+}
+
+/// Least squares (ridge 1e-6) of final targets on `[context, 1]`.
+fn fit_goal_map(demos: &[(Vec<Vec<f32>>, Vec<f64>)]) -> Result<DMatrix<f64>, String> {
+    let k = demos[0].1.len() + 1;
+    let d = demos[0].0.last().map(Vec::len).ok_or("an empty demonstration")?;
+    let x = DMatrix::from_fn(demos.len(), k, |i, j| if j + 1 == k { 1.0 } else { demos[i].1[j] });
+    let y = DMatrix::from_fn(demos.len(), d, |i, j| f64::from(demos[i].0.last().map(|v| v[j]).unwrap_or(0.0)));
+    let a = x.transpose() * &x + DMatrix::identity(k, k) * 1e-6;
+    let sol = a.cholesky().ok_or("singular goal regression")?.solve(&(x.transpose() * y));
+    Ok(sol.transpose())
+}
+
+impl Policy for DmpPolicy {
+    fn name(&self) -> String {
+        format!("dmp (nearest of {} demos, {} weights{})", self.demos.len(), self.cfg.n_weights, if self.goal_map.is_some() { ", goal-adapted" } else { "" })
+    }
+
+    fn reset(&mut self) {
+        self.plan.clear();
+        self.t = 0;
+    }
+
+    fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError> {
+        if self.plan.is_empty() {
+            let env = obs.environment_state.as_deref().ok_or_else(|| PolicyError("the DMP policy needs the environment state".into()))?;
+            self.plan = self.plan_for(env, &obs.state).map_err(PolicyError)?;
+            if self.plan.is_empty() {
+                return Err(PolicyError("the DMP plans no steps".into()));
+            }
+        }
+        let a = self.plan[self.t.min(self.plan.len() - 1)].clone();
+        self.t += 1;
+        Ok(a)
+    }
+}

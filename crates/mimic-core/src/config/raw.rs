@@ -77,6 +77,25 @@ pub enum RawPolicy {
     Bc(RawBcPolicy),
     /// A probabilistic movement primitive over the action trajectory, conditioned on the objects.
     Promp(RawPrompPolicy),
+    /// A DMP replaying the demonstration whose objects were nearest, goal-adapted.
+    Dmp(RawDmpPolicy),
+}
+
+/// `[policy] type = "dmp"`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDmpPolicy {
+    /// Basis functions per action dimension.
+    #[serde(default = "default_dmp_weights")]
+    pub n_weights: i64,
+    /// Move the goal with the objects (a linear map from object positions to final targets,
+    /// fitted over the demonstrations).
+    #[serde(default = "default_true")]
+    pub adapt_goal: bool,
+}
+
+fn default_dmp_weights() -> i64 {
+    50
 }
 
 /// `[policy] type = "promp"`

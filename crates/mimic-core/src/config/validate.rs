@@ -107,6 +107,17 @@ pub enum PolicyConfig {
     Bc(BcPolicy),
     /// `type = "promp"`
     Promp(PrompPolicy),
+    /// `type = "dmp"`
+    Dmp(DmpPolicy),
+}
+
+/// DMP policy hyperparameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DmpPolicy {
+    /// Bases per action dimension.
+    pub n_weights: usize,
+    /// Adapt the goal to the objects.
+    pub adapt_goal: bool,
 }
 
 /// ProMP policy hyperparameters.
@@ -126,6 +137,7 @@ impl PolicyConfig {
         match self {
             PolicyConfig::Bc(_) => "bc",
             PolicyConfig::Promp(_) => "promp",
+            PolicyConfig::Dmp(_) => "dmp",
         }
     }
 }
@@ -456,6 +468,10 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
             n_basis: positive("policy.n_basis", p.n_basis)? as usize,
             ridge: finite_positive("policy.ridge", p.ridge)?,
             object_context: p.object_context,
+        }),
+        RawPolicy::Dmp(p) => PolicyConfig::Dmp(DmpPolicy {
+            n_weights: positive("policy.n_weights", p.n_weights)? as usize,
+            adapt_goal: p.adapt_goal,
         }),
     };
 
