@@ -45,14 +45,15 @@ fn episodes(ds: &LeRobotDataset, which: &[usize], need_env: bool) -> anyhow::Res
     Ok(out)
 }
 
-fn plan_rmse(policy: &ProMpPolicy, eps: &[Episode]) -> anyhow::Result<Option<f64>> {
+/// RMSE between each episode's planned and demonstrated actions (`None` without episodes).
+fn action_rmse(eps: &[Episode], plan: impl Fn(&Episode) -> Result<Vec<Vec<f32>>, String>) -> anyhow::Result<Option<f64>> {
     if eps.is_empty() {
         return Ok(None);
     }
     let (mut s, mut n) = (0.0f64, 0usize);
-    for (actions, env) in eps {
-        let plan = policy.plan_for(Some(env)).map_err(|e| anyhow::anyhow!("{e}"))?;
-        for (a, b) in plan.iter().zip(actions) {
+    for ep in eps {
+        let planned = plan(ep).map_err(|e| anyhow::anyhow!("{e}"))?;
+        for (a, b) in planned.iter().zip(&ep.0) {
             for (x, y) in a.iter().zip(b) {
                 s += f64::from(x - y).powi(2);
                 n += 1;
@@ -106,55 +107,35 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let train = episodes(&ds, &split.train, object_context)?;
     let held = episodes(&ds, &split.held_out, object_context)?;
     let run_dir = exp.run_dir();
-    if let Some(adapt_goal) = dmp {
-        eprintln!("keeping {} episodes for the DMP policy ({} held out)", train.len(), held.len());
-        let policy = DmpPolicy::learn(&train, n_basis, adapt_goal).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let rmse = |eps: &[Episode]| -> anyhow::Result<Option<f64>> {
-            if eps.is_empty() {
-                return Ok(None);
-            }
-            let (mut s, mut n) = (0.0f64, 0usize);
-            for (actions, env) in eps {
-                let plan = policy.plan_for(env, &actions[0]).map_err(|e| anyhow::anyhow!("{e}"))?;
-                for (a, b) in plan.iter().zip(actions) {
-                    for (x, y) in a.iter().zip(b) {
-                        s += f64::from(x - y).powi(2);
-                        n += 1;
-                    }
-                }
-            }
-            Ok(Some((s / n.max(1) as f64).sqrt()))
-        };
-        let metrics = json!({
-            "policy": policy.name(),
-            "train_episodes": split.train,
-            "held_out_episodes": split.held_out,
-            "held_out_action_rmse": rmse(&held)?,
-            "fit_seconds": start.elapsed().as_secs_f64(),
-        });
-        write_run(&run_dir, |dir| {
-            std::fs::write(dir.join("config.toml"), exp.to_toml()).context("cannot write config.toml")?;
-            policy.save(&dir.join("model.json")).context("cannot write model.json")?;
-            std::fs::write(dir.join("metrics.json"), format!("{metrics}\n")).context("cannot write metrics.json")?;
-            Ok(())
-        })?;
-        eprintln!("wrote {}: held-out action RMSE {}", run_dir.display(), metrics["held_out_action_rmse"]);
-        return Ok(ExitCode::SUCCESS);
-    }
-    eprintln!("fitting a ProMP ({n_basis} bases) on {} episodes ({} held out)", train.len(), held.len());
-    let policy = ProMpPolicy::learn(&train, n_basis, ridge, object_context).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // Either primitive: the policy, its JSON writer, and its action RMSE on episodes.
+    let (name, save, train_rmse, held_rmse): (String, Box<dyn Fn(&Path) -> std::io::Result<()>>, _, _) = match dmp {
+        Some(adapt_goal) => {
+            eprintln!("keeping {} episodes for the DMP policy ({} held out)", train.len(), held.len());
+            let p = DmpPolicy::learn(&train, n_basis, adapt_goal).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let plan = |(a, env): &Episode| p.plan_for(env, &a[0]);
+            let held_rmse = action_rmse(&held, plan)?;
+            (p.name(), Box::new(move |f: &Path| p.save(f)), None, held_rmse)
+        }
+        None => {
+            eprintln!("fitting a ProMP ({n_basis} bases) on {} episodes ({} held out)", train.len(), held.len());
+            let p = ProMpPolicy::learn(&train, n_basis, ridge, object_context).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let plan = |(_, env): &Episode| p.plan_for(Some(env)).map_err(|e| e.to_string());
+            let (train_rmse, held_rmse) = (action_rmse(&train, plan)?, action_rmse(&held, plan)?);
+            (p.name(), Box::new(move |f: &Path| p.save(f)), train_rmse, held_rmse)
+        }
+    };
     let fit_s = start.elapsed().as_secs_f64();
     let metrics = json!({
-        "policy": policy.name(),
+        "policy": name,
         "train_episodes": split.train,
         "held_out_episodes": split.held_out,
-        "train_action_rmse": plan_rmse(&policy, &train)?,
-        "held_out_action_rmse": plan_rmse(&policy, &held)?,
+        "train_action_rmse": train_rmse,
+        "held_out_action_rmse": held_rmse,
         "fit_seconds": fit_s,
     });
     write_run(&run_dir, |dir| {
         std::fs::write(dir.join("config.toml"), exp.to_toml()).context("cannot write config.toml")?;
-        policy.save(&dir.join("model.json")).context("cannot write model.json")?;
+        save(&dir.join("model.json")).context("cannot write model.json")?;
         std::fs::write(dir.join("metrics.json"), format!("{metrics}\n")).context("cannot write metrics.json")?;
         Ok(())
     })?;
