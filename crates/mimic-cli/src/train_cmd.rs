@@ -108,23 +108,24 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let held = episodes(&ds, &split.held_out, object_context)?;
     let run_dir = exp.run_dir();
     // Either primitive: the policy, its JSON writer, and its action RMSE on episodes.
-    let (name, save, train_rmse, held_rmse): (String, Box<dyn Fn(&Path) -> std::io::Result<()>>, _, _) = match dmp {
+    let (name, save, fit_s, train_rmse, held_rmse): (String, Box<dyn Fn(&Path) -> std::io::Result<()>>, f64, _, _) = match dmp {
         Some(adapt_goal) => {
             eprintln!("keeping {} episodes for the DMP policy ({} held out)", train.len(), held.len());
             let p = DmpPolicy::learn(&train, n_basis, adapt_goal).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let fit_s = start.elapsed().as_secs_f64();
             let plan = |(a, env): &Episode| p.plan_for(env, &a[0]);
             let held_rmse = action_rmse(&held, plan)?;
-            (p.name(), Box::new(move |f: &Path| p.save(f)), None, held_rmse)
+            (p.name(), Box::new(move |f: &Path| p.save(f)), fit_s, None, held_rmse)
         }
         None => {
             eprintln!("fitting a ProMP ({n_basis} bases) on {} episodes ({} held out)", train.len(), held.len());
             let p = ProMpPolicy::learn(&train, n_basis, ridge, object_context).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let fit_s = start.elapsed().as_secs_f64();
             let plan = |(_, env): &Episode| p.plan_for(Some(env)).map_err(|e| e.to_string());
             let (train_rmse, held_rmse) = (action_rmse(&train, plan)?, action_rmse(&held, plan)?);
-            (p.name(), Box::new(move |f: &Path| p.save(f)), train_rmse, held_rmse)
+            (p.name(), Box::new(move |f: &Path| p.save(f)), fit_s, train_rmse, held_rmse)
         }
     };
-    let fit_s = start.elapsed().as_secs_f64();
     let metrics = json!({
         "policy": name,
         "train_episodes": split.train,
@@ -140,7 +141,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         Ok(())
     })?;
     eprintln!(
-        "wrote {} in {fit_s:.2} s: action RMSE train {}, held-out {}",
+        "wrote {} (fitted in {fit_s:.2} s): action RMSE train {}, held-out {}",
         run_dir.display(),
         metrics["train_action_rmse"],
         metrics["held_out_action_rmse"]
