@@ -24,6 +24,19 @@ pub fn object_context(environment_state: &[f32]) -> Vec<f64> {
         .collect()
 }
 
+/// Writes `v` to `path` through a temporary file and a rename, so a reader never sees half a model.
+fn write_json_atomically(path: &Path, v: &Value) -> std::io::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, v.to_string())?;
+    std::fs::rename(tmp, path)
+}
+
+/// Reads a JSON model file, naming the file in errors.
+fn read_json(path: &Path) -> Result<Value, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: not valid JSON: {e}", path.display()))
+}
+
 /// A ProMP playing whole episodes of `steps` control steps.
 #[derive(Debug, Clone)]
 pub struct ProMpPolicy {
@@ -84,15 +97,12 @@ impl ProMpPolicy {
             "mean": p.mean.as_slice(),
             "cov_row_major": p.cov.transpose().as_slice(),
         });
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, v.to_string())?;
-        std::fs::rename(tmp, path)
+        write_json_atomically(path, &v)
     }
 
     /// Reads a model written by [`Self::save`].
     pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: not valid JSON: {e}", path.display()))?;
+        let v = read_json(path)?;
         let err = |k: &str| format!("{}: missing or bad `{k}`", path.display());
         let num = |k: &str| v.get(k).and_then(Value::as_u64).map(|x| x as usize).ok_or_else(|| err(k));
         let floats = |k: &str| -> Result<Vec<f64>, String> {
@@ -233,15 +243,12 @@ impl DmpPolicy {
             "adapt_goal": self.goal_map.is_some(),
             "demos": self.demos.iter().map(|(a, c)| json!({ "actions": a, "context": c })).collect::<Vec<_>>(),
         });
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, v.to_string())?;
-        std::fs::rename(tmp, path)
+        write_json_atomically(path, &v)
     }
 
     /// Reads a model written by [`Self::save`].
     pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: not valid JSON: {e}", path.display()))?;
+        let v = read_json(path)?;
         let bad = |k: &str| format!("{}: missing or bad `{k}`", path.display());
         let n_weights = v.get("n_weights").and_then(Value::as_u64).ok_or_else(|| bad("n_weights"))? as usize;
         let adapt = v.get("adapt_goal").and_then(Value::as_bool).ok_or_else(|| bad("adapt_goal"))?;
