@@ -157,20 +157,8 @@ impl ColumnSet {
                     }
                     (l.values().slice(l.offset() * width, l.len() * width), None)
                 }
-                DataType::List(_) => {
-                    let l = a.as_list::<i32>();
-                    let offs: Vec<usize> = l.value_offsets().iter().map(|&o| o as usize).collect();
-                    let lens = offs.windows(2).map(|w| w[1] - w[0]).collect();
-                    let (start, end) = (offs[0], offs[offs.len() - 1]);
-                    (l.values().slice(start, end - start), Some(lens))
-                }
-                DataType::LargeList(_) => {
-                    let l = a.as_list::<i64>();
-                    let offs: Vec<usize> = l.value_offsets().iter().map(|&o| o as usize).collect();
-                    let lens = offs.windows(2).map(|w| w[1] - w[0]).collect();
-                    let (start, end) = (offs[0], offs[offs.len() - 1]);
-                    (l.values().slice(start, end - start), Some(lens))
-                }
+                DataType::List(_) => list_parts(a.as_list::<i32>()),
+                DataType::LargeList(_) => list_parts(a.as_list::<i64>()),
                 _ if width == 1 => (a.clone(), None),
                 dt => return Err(self.bad_type(name, dt, &format!("a list of {width} numbers"))),
             };
@@ -210,13 +198,7 @@ impl ColumnSet {
         let mut out = Vec::with_capacity(self.rows);
         for a in self.arrays(name)? {
             self.no_nulls(name, &a)?;
-            match a.data_type() {
-                DataType::Utf8 => out.extend(a.as_string::<i32>().iter().map(|s| s.unwrap_or("").to_string())),
-                DataType::LargeUtf8 => {
-                    out.extend(a.as_string::<i64>().iter().map(|s| s.unwrap_or("").to_string()))
-                }
-                dt => return Err(self.bad_type(name, dt, "string")),
-            }
+            out.extend(utf8_values(&a).ok_or_else(|| self.bad_type(name, a.data_type(), "string"))?);
         }
         Ok(out)
     }
@@ -234,13 +216,7 @@ impl ColumnSet {
                 let item = item.ok_or_else(|| {
                     DataError::inconsistent(&self.path, format!("column `{name}` has null values"))
                 })?;
-                let strings = match item.data_type() {
-                    DataType::Utf8 => item.as_string::<i32>().iter().map(|s| s.unwrap_or("").to_string()).collect(),
-                    DataType::LargeUtf8 => {
-                        item.as_string::<i64>().iter().map(|s| s.unwrap_or("").to_string()).collect()
-                    }
-                    dt => return Err(self.bad_type(name, dt, "a list of strings")),
-                };
+                let strings = utf8_values(&item).ok_or_else(|| self.bad_type(name, item.data_type(), "a list of strings"))?;
                 out.push(strings);
             }
         }
@@ -279,4 +255,21 @@ pub fn read_image_cell(path: &Path, column: &str, row: usize) -> Result<Vec<u8>>
     bytes.ok_or_else(|| {
         DataError::inconsistent(path, format!("column `{column}` row {row} holds no image bytes (a struct with `bytes`)"))
     })
+}
+
+/// The flat values of a (Large)List array and each row's length.
+fn list_parts<O: arrow_array::OffsetSizeTrait>(l: &arrow_array::GenericListArray<O>) -> (ArrayRef, Option<Vec<usize>>) {
+    let offs: Vec<usize> = l.value_offsets().iter().map(|o| o.as_usize()).collect();
+    let lens = offs.windows(2).map(|w| w[1] - w[0]).collect();
+    let (start, end) = (offs[0], offs[offs.len() - 1]);
+    (l.values().slice(start, end - start), Some(lens))
+}
+
+/// The strings of a Utf8 or LargeUtf8 array (nulls as empty strings); `None` for other types.
+fn utf8_values(a: &ArrayRef) -> Option<Vec<String>> {
+    match a.data_type() {
+        DataType::Utf8 => Some(a.as_string::<i32>().iter().map(|s| s.unwrap_or("").to_string()).collect()),
+        DataType::LargeUtf8 => Some(a.as_string::<i64>().iter().map(|s| s.unwrap_or("").to_string()).collect()),
+        _ => None,
+    }
 }
