@@ -1,16 +1,12 @@
 //! Corrupted copies of the LeRobot fixtures: each defect must give an error that names the file
 //! and the problem, never a panic.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use mimic_data::LeRobotDataset;
 
-fn fixture(name: &str) -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot").join(name),
-    }
-}
+mod common;
+use common::fixture;
 
 fn copy_dir(src: &Path, dst: &Path) {
     std::fs::create_dir_all(dst).expect("mkdir");

@@ -3,7 +3,7 @@
 //! frames, exactly (PNG is lossless).
 
 use std::fs::File;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use arrow_array::{ArrayRef, BinaryArray, RecordBatch, StringArray, StructArray};
@@ -12,12 +12,8 @@ use mimic_data::{LeRobotDataset, Loader, LoaderConfig, RgbImage};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
-fn fixture(name: &str) -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot").join(name),
-    }
-}
+mod common;
+use common::fixture;
 
 fn png(img: &RgbImage) -> Vec<u8> {
     let mut out = Vec::new();

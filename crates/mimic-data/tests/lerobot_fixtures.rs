@@ -8,11 +8,10 @@ use std::path::PathBuf;
 use mimic_data::{CodebaseVersion, LeRobotDataset, Stats};
 use serde_json::Value;
 
+mod common;
+
 fn fixtures() -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/lerobot"),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot"),
-    }
+    common::fixture("")
 }
 
 fn expected() -> Value {

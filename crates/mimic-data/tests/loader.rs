@@ -1,18 +1,15 @@
 //! Episode splits and the batch loader on the v3.0 fixture.
 
 use std::collections::BTreeSet;
-use std::path::PathBuf;
 use std::sync::Arc;
 
 use mimic_core::config::EpisodeSplit;
 use mimic_data::{LeRobotDataset, Loader, LoaderConfig, Split};
 
+mod common;
+
 fn dataset() -> Arc<LeRobotDataset> {
-    let root = match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/lerobot/tiny_v30_a"),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot/tiny_v30_a"),
-    };
-    Arc::new(LeRobotDataset::open(&root).expect("fixture opens"))
+    Arc::new(LeRobotDataset::open(&common::fixture("tiny_v30_a")).expect("fixture opens"))
 }
 
 #[test]

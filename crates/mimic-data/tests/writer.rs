@@ -8,12 +8,8 @@ use mimic_data::meta::Feature;
 use mimic_data::{CodebaseVersion, DatasetWriter, Dtype, FrameData, LeRobotDataset, RgbImage, Stats};
 use serde_json::Value;
 
-fn fixture(name: &str) -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot").join(name),
-    }
-}
+mod common;
+use common::fixture;
 
 fn feature(key: &str, dtype: Dtype, shape: &[usize]) -> Feature {
     Feature { key: key.into(), dtype, shape: shape.to_vec(), names: Value::Null, info: None }
