@@ -192,6 +192,8 @@ mod tests {
 #[derive(Debug, Clone)]
 pub struct DmpPolicy {
     demos: Vec<(Vec<Vec<f32>>, Vec<f64>)>,
+    /// One fitted DMP per demonstration (its actions at the 50 Hz control rate).
+    dmps: Vec<crate::dmp::Dmp>,
     cfg: crate::dmp::DmpConfig,
     /// `(targets x (contexts + 1))`: final targets as an affine function of the context.
     goal_map: Option<DMatrix<f64>>,
@@ -205,24 +207,35 @@ impl DmpPolicy {
         if episodes.is_empty() {
             return Err("no episodes".into());
         }
-        let demos: Vec<(Vec<Vec<f32>>, Vec<f64>)> = episodes.iter().map(|(a, env)| (a.clone(), object_context(env))).collect();
+        let demos = episodes.iter().map(|(a, env)| (a.clone(), object_context(env))).collect();
+        Self::from_demos(demos, n_weights, adapt_goal)
+    }
+
+    /// Fits each demonstration's DMP and, with `adapt_goal`, the goal map.
+    fn from_demos(demos: Vec<(Vec<Vec<f32>>, Vec<f64>)>, n_weights: usize, adapt_goal: bool) -> Result<Self, String> {
         let cfg = crate::dmp::DmpConfig { n_weights, ..crate::dmp::DmpConfig::default() };
+        let dmps = demos
+            .iter()
+            .map(|(actions, _)| {
+                let y: Vec<Vec<f64>> = actions.iter().map(|v| v.iter().map(|&x| f64::from(x)).collect()).collect();
+                crate::dmp::Dmp::imitate(&cfg, &control_times(actions.len()), &y).map_err(|e| e.to_string())
+            })
+            .collect::<Result<_, _>>()?;
         let goal_map = if adapt_goal { Some(fit_goal_map(&demos)?) } else { None };
-        Ok(Self { demos, cfg, goal_map, plan: Vec::new(), t: 0 })
+        Ok(Self { demos, dmps, cfg, goal_map, plan: Vec::new(), t: 0 })
     }
 
     /// The plan for an episode whose objects start at `environment_state`, from `state`.
     pub fn plan_for(&self, environment_state: &[f32], state: &[f32]) -> Result<Vec<Action>, String> {
         let c = object_context(environment_state);
-        let (actions, _) = self
+        let (nearest, (actions, _)) = self
             .demos
             .iter()
-            .min_by(|a, b| dist(&a.1, &c).total_cmp(&dist(&b.1, &c)))
+            .enumerate()
+            .min_by(|a, b| dist(&a.1.1, &c).total_cmp(&dist(&b.1.1, &c)))
             .ok_or("no demonstrations")?;
-        let n = actions.len();
-        let t: Vec<f64> = (0..n).map(|i| i as f64 * 0.02).collect();
-        let y: Vec<Vec<f64>> = actions.iter().map(|v| v.iter().map(|&x| f64::from(x)).collect()).collect();
-        let dmp = crate::dmp::Dmp::imitate(&self.cfg, &t, &y).map_err(|e| e.to_string())?;
+        let dmp = &self.dmps[nearest];
+        let t = control_times(actions.len());
         let goal = match &self.goal_map {
             Some(m) => {
                 let mut x = DVector::from_vec(c.clone());
@@ -264,10 +277,13 @@ impl DmpPolicy {
             let ctx: Vec<f64> = d.get("context").and_then(Value::as_array).ok_or_else(|| bad("context"))?.iter().filter_map(Value::as_f64).collect();
             episodes.push((actions, ctx));
         }
-        let cfg = crate::dmp::DmpConfig { n_weights, ..crate::dmp::DmpConfig::default() };
-        let goal_map = if adapt { Some(fit_goal_map(&episodes)?) } else { None };
-        Ok(Self { demos: episodes, cfg, goal_map, plan: Vec::new(), t: 0 })
+        Self::from_demos(episodes, n_weights, adapt)
     }
+}
+
+/// Times of `n` control steps at 50 Hz.
+fn control_times(n: usize) -> Vec<f64> {
+    (0..n).map(|i| i as f64 * 0.02).collect()
 }
 
 fn dist(a: &[f64], b: &[f64]) -> f64 {
