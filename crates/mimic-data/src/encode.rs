@@ -19,11 +19,45 @@ pub fn preferred_encoder() -> Option<(&'static str, &'static str)> {
     ENCODERS.into_iter().find(|(e, _)| ff::encoder::find_by_name(e).is_some())
 }
 
+/// Serialises opening and closing encoders across threads.
+///
+/// SVT-AV1 keeps process-wide state (CPU topology, lookup tables) that it fills in when an
+/// encoder opens and frees when one closes, without locking: two encoders opening or closing
+/// at once in different threads can crash the process. Encoding itself runs unlocked.
+static OPEN_CLOSE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn open_close_lock() -> std::sync::MutexGuard<'static, ()> {
+    OPEN_CLOSE.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// An opened encoder that is closed under [`OPEN_CLOSE`].
+struct Encoder(Option<ff::encoder::Video>);
+
+impl std::ops::Deref for Encoder {
+    type Target = ff::encoder::Video;
+    fn deref(&self) -> &Self::Target {
+        self.0.as_ref().expect("the encoder lives until drop")
+    }
+}
+
+impl std::ops::DerefMut for Encoder {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        self.0.as_mut().expect("the encoder lives until drop")
+    }
+}
+
+impl Drop for Encoder {
+    fn drop(&mut self) {
+        let _guard = open_close_lock();
+        drop(self.0.take());
+    }
+}
+
 /// Streams RGB frames into one mp4 file.
 pub struct VideoEncoder {
     path: PathBuf,
     output: ff::format::context::Output,
-    encoder: ff::encoder::Video,
+    encoder: Encoder,
     scaler: ff::software::scaling::Context,
     encoder_tb: ff::Rational,
     width: u32,
@@ -79,8 +113,13 @@ impl VideoEncoder {
             "libaom-av1" => opts.set("cpu-used", "8"),
             _ => opts.set("preset", "veryfast"),
         }
-        let encoder = enc.open_with(opts).map_err(|e| err(format!("cannot open {name} for {width}x{height}: {e}")))?;
-        stream.set_parameters(&encoder);
+        let encoder = {
+            let _guard = open_close_lock();
+            let opened = enc.open_with(opts);
+            // A failed open frees its context here, still under the lock.
+            Encoder(Some(opened.map_err(|e| err(format!("cannot open {name} for {width}x{height}: {e}")))?))
+        };
+        stream.set_parameters(&*encoder);
         stream.set_time_base(tb);
         let _ = stream_index;
         output.write_header().map_err(|e| err(format!("cannot write the mp4 header: {e}")))?;
