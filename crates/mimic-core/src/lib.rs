@@ -6,6 +6,7 @@
 #![warn(missing_docs)]
 
 pub mod config;
+pub mod normalize;
 pub mod policy;
 pub mod rng;
 pub mod third_party;

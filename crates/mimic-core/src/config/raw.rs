@@ -75,6 +75,8 @@ pub struct RawDataset {
 pub enum RawPolicy {
     /// Explicit behavioral cloning: an MLP regressing actions from the state.
     Bc(RawBcPolicy),
+    /// Implicit (energy-based) behavioral cloning: an energy MLP minimized over actions.
+    Ibc(RawIbcPolicy),
     /// A probabilistic movement primitive over the action trajectory, conditioned on the objects.
     Promp(RawPrompPolicy),
     /// A DMP replaying the demonstration whose objects were nearest, goal-adapted.
@@ -139,6 +141,139 @@ pub struct RawBcPolicy {
     /// Actions predicted per query (1: one step).
     #[serde(default = "default_one")]
     pub chunk_size: i64,
+    /// Output head: `deterministic` (regression), `gaussian` (diagonal Gaussian, NLL) or
+    /// `mixture` (a mixture density network of `n_components` Gaussians, NLL).
+    #[serde(default = "default_bc_head")]
+    pub head: String,
+    /// Gaussians of the `mixture` head.
+    #[serde(default = "default_components")]
+    pub n_components: i64,
+    /// Actions of each chunk executed before the next query; absent: the whole chunk.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_action_steps: Option<i64>,
+    /// Temporal ensembling coefficient m (query every step, average the overlapping chunks
+    /// with weights exp(-m i)); needs `n_action_steps = 1`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temporal_ensemble_coeff: Option<f64>,
+    /// Dropout after each hidden layer.
+    #[serde(default)]
+    pub dropout: f64,
+}
+
+fn default_bc_head() -> String {
+    "deterministic".into()
+}
+fn default_components() -> i64 {
+    5
+}
+
+/// `[policy] type = "ibc"`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawIbcPolicy {
+    /// Width of the energy MLP.
+    #[serde(default = "default_ibc_width")]
+    pub width: i64,
+    /// Dense residual blocks (two linear layers each) of the energy MLP.
+    #[serde(default = "default_ibc_blocks")]
+    pub blocks: i64,
+    /// Dropout inside the blocks.
+    #[serde(default)]
+    pub dropout: f64,
+    /// Feed `observation.environment_state` besides the robot state.
+    #[serde(default = "default_true")]
+    pub use_environment_state: bool,
+    /// Counter-examples per demonstration in the InfoNCE loss.
+    #[serde(default = "default_counter_examples")]
+    pub counter_examples: i64,
+    /// Softmax temperature of the InfoNCE logits (-E / temperature).
+    #[serde(default = "default_temperature")]
+    pub temperature: f64,
+    /// The action bounds are the training min/max widened by this fraction of the range.
+    #[serde(default = "default_bounds_margin")]
+    pub bounds_margin: f64,
+    /// Inference: `dfo` (derivative-free optimization) or `langevin` (Langevin MCMC).
+    #[serde(default = "default_ibc_inference")]
+    pub inference: String,
+    /// DFO: action samples.
+    #[serde(default = "default_dfo_samples")]
+    pub dfo_samples: i64,
+    /// DFO: resample-and-perturb iterations.
+    #[serde(default = "default_dfo_iterations")]
+    pub dfo_iterations: i64,
+    /// DFO: initial perturbation std, as a fraction of the bounds' range.
+    #[serde(default = "default_dfo_noise")]
+    pub dfo_noise: f64,
+    /// DFO: the std is multiplied by this after each iteration.
+    #[serde(default = "default_dfo_shrink")]
+    pub dfo_shrink: f64,
+    /// Langevin: steps.
+    #[serde(default = "default_langevin_steps")]
+    pub langevin_steps: i64,
+    /// Langevin: samples run in parallel (the lowest-energy one is taken).
+    #[serde(default = "default_langevin_samples")]
+    pub langevin_samples: i64,
+    /// Langevin: first step size (decays polynomially, power 2, to `langevin_step_end`).
+    #[serde(default = "default_langevin_step_start")]
+    pub langevin_step_start: f64,
+    /// Langevin: last step size.
+    #[serde(default = "default_langevin_step_end")]
+    pub langevin_step_end: f64,
+    /// Langevin: noise scale of each step.
+    #[serde(default = "default_langevin_noise")]
+    pub langevin_noise: f64,
+    /// Langevin: each step's change is clipped to this fraction of the bounds' range.
+    #[serde(default = "default_langevin_delta_clip")]
+    pub langevin_delta_clip: f64,
+}
+
+fn default_ibc_width() -> i64 {
+    256
+}
+fn default_ibc_blocks() -> i64 {
+    2
+}
+fn default_counter_examples() -> i64 {
+    256
+}
+fn default_temperature() -> f64 {
+    1.0
+}
+fn default_bounds_margin() -> f64 {
+    0.05
+}
+fn default_ibc_inference() -> String {
+    "dfo".into()
+}
+fn default_dfo_samples() -> i64 {
+    4096
+}
+fn default_dfo_iterations() -> i64 {
+    3
+}
+fn default_dfo_noise() -> f64 {
+    0.33
+}
+fn default_dfo_shrink() -> f64 {
+    0.5
+}
+fn default_langevin_steps() -> i64 {
+    50
+}
+fn default_langevin_samples() -> i64 {
+    64
+}
+fn default_langevin_step_start() -> f64 {
+    0.1
+}
+fn default_langevin_step_end() -> f64 {
+    1e-5
+}
+fn default_langevin_noise() -> f64 {
+    0.5
+}
+fn default_langevin_delta_clip() -> f64 {
+    0.1
 }
 
 fn default_bc_hidden() -> Vec<i64> {

@@ -105,6 +105,8 @@ pub enum EpisodeSplit {
 pub enum PolicyConfig {
     /// `type = "bc"`
     Bc(BcPolicy),
+    /// `type = "ibc"`
+    Ibc(IbcPolicy),
     /// `type = "promp"`
     Promp(PrompPolicy),
     /// `type = "dmp"`
@@ -136,6 +138,7 @@ impl PolicyConfig {
     pub fn type_name(&self) -> &'static str {
         match self {
             PolicyConfig::Bc(_) => "bc",
+            PolicyConfig::Ibc(_) => "ibc",
             PolicyConfig::Promp(_) => "promp",
             PolicyConfig::Dmp(_) => "dmp",
         }
@@ -155,6 +158,77 @@ pub struct BcPolicy {
     pub use_environment_state: bool,
     /// Actions per query.
     pub chunk_size: usize,
+    /// The output head.
+    pub head: BcHead,
+    /// Actions executed per query (`<= chunk_size`).
+    pub n_action_steps: usize,
+    /// Temporal ensembling coefficient (then `n_action_steps == 1`).
+    pub temporal_ensemble_coeff: Option<f64>,
+    /// Dropout after hidden layers.
+    pub dropout: f64,
+}
+
+/// The output head of explicit BC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BcHead {
+    /// Point prediction trained with the regression loss.
+    Deterministic,
+    /// Diagonal Gaussian trained by negative log-likelihood.
+    Gaussian,
+    /// Mixture of this many diagonal Gaussians trained by negative log-likelihood.
+    Mixture(usize),
+}
+
+/// How an energy model picks its action.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum IbcInference {
+    /// Derivative-free optimization: sample, score, resample by softmax(-E), perturb, shrink.
+    Dfo {
+        /// Samples.
+        samples: usize,
+        /// Iterations.
+        iterations: usize,
+        /// Initial std (fraction of the range).
+        noise: f64,
+        /// Std factor per iteration.
+        shrink: f64,
+    },
+    /// Langevin MCMC on the energy.
+    Langevin {
+        /// Steps.
+        steps: usize,
+        /// Chains.
+        samples: usize,
+        /// First step size.
+        step_start: f64,
+        /// Last step size.
+        step_end: f64,
+        /// Noise scale.
+        noise: f64,
+        /// Per-step change clip (fraction of the range).
+        delta_clip: f64,
+    },
+}
+
+/// Implicit BC hyperparameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IbcPolicy {
+    /// MLP width.
+    pub width: usize,
+    /// Residual blocks.
+    pub blocks: usize,
+    /// Dropout.
+    pub dropout: f64,
+    /// Whether the environment state is an input.
+    pub use_environment_state: bool,
+    /// Counter-examples per sample.
+    pub counter_examples: usize,
+    /// InfoNCE temperature.
+    pub temperature: f64,
+    /// Bounds widening (fraction of the range).
+    pub bounds_margin: f64,
+    /// Inference.
+    pub inference: IbcInference,
 }
 
 /// Hidden-layer nonlinearity.
@@ -295,6 +369,14 @@ fn finite_non_negative(key: &str, v: f64) -> Result<f64, Invalid> {
         Ok(v)
     } else {
         Err(invalid(key, format!("must be a finite number >= 0 (got {v})")))
+    }
+}
+
+fn probability(key: &str, v: f64) -> Result<f64, Invalid> {
+    if (0.0..1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(invalid(key, format!("must be in [0, 1) (got {v})")))
     }
 }
 
@@ -443,6 +525,24 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 .iter()
                 .map(|&h| positive("policy.hidden", h).map(|h| h as usize))
                 .collect::<Result<Vec<_>, _>>()?;
+            let chunk_size = positive("policy.chunk_size", p.chunk_size)? as usize;
+            let n_action_steps = match p.n_action_steps {
+                None if p.temporal_ensemble_coeff.is_some() => 1,
+                None => chunk_size,
+                Some(n) => {
+                    let n = positive("policy.n_action_steps", n)? as usize;
+                    if n > chunk_size {
+                        return Err(invalid("policy.n_action_steps", format!("must not exceed policy.chunk_size ({n} > {chunk_size})")));
+                    }
+                    n
+                }
+            };
+            if let Some(m) = p.temporal_ensemble_coeff {
+                finite_non_negative("policy.temporal_ensemble_coeff", m)?;
+                if n_action_steps != 1 {
+                    return Err(invalid("policy.temporal_ensemble_coeff", format!("needs policy.n_action_steps = 1 (got {n_action_steps})")));
+                }
+            }
             PolicyConfig::Bc(BcPolicy {
                 hidden,
                 activation: one_of(
@@ -460,7 +560,51 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                     &[("mse", RegressionLoss::Mse), ("l1", RegressionLoss::L1)],
                 )?,
                 use_environment_state: p.use_environment_state,
-                chunk_size: positive("policy.chunk_size", p.chunk_size)? as usize,
+                chunk_size,
+                head: one_of(
+                    "policy.head",
+                    &p.head,
+                    &[
+                        ("deterministic", BcHead::Deterministic),
+                        ("gaussian", BcHead::Gaussian),
+                        ("mixture", BcHead::Mixture(0)),
+                    ],
+                )
+                .and_then(|h| match h {
+                    BcHead::Mixture(_) => Ok(BcHead::Mixture(positive("policy.n_components", p.n_components)? as usize)),
+                    h => Ok(h),
+                })?,
+                n_action_steps,
+                temporal_ensemble_coeff: p.temporal_ensemble_coeff,
+                dropout: probability("policy.dropout", p.dropout)?,
+            })
+        }
+        RawPolicy::Ibc(p) => {
+            let inference = match one_of("policy.inference", &p.inference, &[("dfo", 0), ("langevin", 1)])? {
+                0 => IbcInference::Dfo {
+                    samples: positive("policy.dfo_samples", p.dfo_samples)? as usize,
+                    iterations: non_negative("policy.dfo_iterations", p.dfo_iterations)? as usize,
+                    noise: finite_positive("policy.dfo_noise", p.dfo_noise)?,
+                    shrink: finite_positive("policy.dfo_shrink", p.dfo_shrink)?,
+                },
+                _ => IbcInference::Langevin {
+                    steps: positive("policy.langevin_steps", p.langevin_steps)? as usize,
+                    samples: positive("policy.langevin_samples", p.langevin_samples)? as usize,
+                    step_start: finite_positive("policy.langevin_step_start", p.langevin_step_start)?,
+                    step_end: finite_positive("policy.langevin_step_end", p.langevin_step_end)?,
+                    noise: finite_non_negative("policy.langevin_noise", p.langevin_noise)?,
+                    delta_clip: finite_positive("policy.langevin_delta_clip", p.langevin_delta_clip)?,
+                },
+            };
+            PolicyConfig::Ibc(IbcPolicy {
+                width: positive("policy.width", p.width)? as usize,
+                blocks: non_negative("policy.blocks", p.blocks)? as usize,
+                dropout: probability("policy.dropout", p.dropout)?,
+                use_environment_state: p.use_environment_state,
+                counter_examples: positive("policy.counter_examples", p.counter_examples)? as usize,
+                temperature: finite_positive("policy.temperature", p.temperature)?,
+                bounds_margin: finite_non_negative("policy.bounds_margin", p.bounds_margin)?,
+                inference,
             })
         }
 
