@@ -1,9 +1,21 @@
 //! burn models of mimic and the training loop that serves them.
 //!
-//! So far: the devices every model runs on. Tensors carry their backend in their device in burn
-//! 0.22, so models take a `&Device`; mimic's default build has exactly one backend, `flex` (pure
-//! Rust, threaded with rayon, SIMD kernels).
+//! The devices every model runs on: tensors carry their backend in their device in burn 0.22, so
+//! models take a `&Device`; mimic's default build has exactly one backend, `flex` (pure Rust,
+//! threaded with rayon, SIMD kernels). The training loop ([`trainer`]) serves every policy:
+//! explicit BC ([`bc`]) and implicit BC ([`ibc`]).
 #![warn(missing_docs)]
+
+pub mod bc;
+pub mod checkpoint;
+pub mod data;
+pub mod error;
+pub mod ibc;
+pub mod nn;
+pub mod plot;
+pub mod trainer;
+
+pub use error::{PoliciesError, Result};
 
 use burn::tensor::Device;
 

@@ -1,5 +1,6 @@
-//! Closed-loop evaluation of any [`Policy`] on an ALOHA task: episodes in parallel (each worker
-//! with its own simulation and renderer), success rate with a Wilson interval, reward stages.
+//! Closed-loop evaluation of any [`Policy`] on an ALOHA or particle task: episodes in parallel
+//! (each worker with its own simulation and renderer), success rate with a Wilson interval,
+//! reward stages.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -7,7 +8,89 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use mimic_core::policy::{CameraImage, Policy};
 use serde::Serialize;
 
-use crate::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS};
+use crate::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, Step};
+use crate::particle::{PARTICLE_STEPS, ParticleEnv, ParticleTask};
+
+/// An environment the evaluator can drive.
+pub trait ClosedLoopEnv {
+    /// Values per action.
+    fn action_dim(&self) -> usize;
+    /// The reward stage that means success.
+    fn success_stage(&self) -> u8;
+    /// The step limit.
+    fn set_max_steps(&mut self, n: usize);
+    /// Rendering on or off.
+    fn set_rendering(&mut self, on: bool);
+    /// Starts an episode from `seed`.
+    fn reset(&mut self, seed: u64) -> Result<mimic_core::policy::Observation, crate::SimError>;
+    /// One control step.
+    fn step(&mut self, action: &[f32]) -> Result<Step, crate::SimError>;
+}
+
+impl ClosedLoopEnv for AlohaEnv {
+    fn action_dim(&self) -> usize {
+        14
+    }
+    fn success_stage(&self) -> u8 {
+        4
+    }
+    fn set_max_steps(&mut self, n: usize) {
+        AlohaEnv::set_max_steps(self, n);
+    }
+    fn set_rendering(&mut self, on: bool) {
+        AlohaEnv::set_rendering(self, on);
+    }
+    fn reset(&mut self, seed: u64) -> Result<mimic_core::policy::Observation, crate::SimError> {
+        AlohaEnv::reset(self, seed)
+    }
+    fn step(&mut self, action: &[f32]) -> Result<Step, crate::SimError> {
+        if action.len() != 14 {
+            return Err(crate::SimError::BadAction(format!("ALOHA actions have 14 values, got {}", action.len())));
+        }
+        AlohaEnv::step(self, action)
+    }
+}
+
+/// Which task to evaluate on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EvalTask {
+    /// An ALOHA bimanual task.
+    Aloha(AlohaTask),
+    /// The N-D particle task.
+    Particle(ParticleTask),
+}
+
+impl From<AlohaTask> for EvalTask {
+    fn from(t: AlohaTask) -> Self {
+        Self::Aloha(t)
+    }
+}
+
+impl EvalTask {
+    /// The name in reports.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Aloha(t) => t.name().to_string(),
+            Self::Particle(p) => p.name(),
+        }
+    }
+
+    /// The task's own step limit.
+    pub fn default_steps(&self) -> usize {
+        match self {
+            Self::Aloha(_) => EPISODE_STEPS,
+            Self::Particle(_) => PARTICLE_STEPS,
+        }
+    }
+
+    /// A fresh environment.
+    pub fn make_env(&self, cameras: &[&str], width: u32, height: u32) -> Result<Box<dyn ClosedLoopEnv>, crate::SimError> {
+        Ok(match self {
+            Self::Aloha(t) => Box::new(AlohaEnv::new(*t, cameras, width, height)?),
+            Self::Particle(p) => Box::new(ParticleEnv::new(*p)),
+        })
+    }
+}
 
 /// Evaluation seeds start here; recording seeds must stay below it, so the two never meet.
 pub const EVAL_SEED_OFFSET: u64 = 1 << 40;
@@ -21,7 +104,7 @@ pub fn eval_seed(seed: u64, i: usize) -> u64 {
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
     /// Task.
-    pub task: AlohaTask,
+    pub task: EvalTask,
     /// Episodes.
     pub episodes: usize,
     /// Base seed (episode i runs with [`eval_seed`]`(seed, i)`).
@@ -44,13 +127,14 @@ pub struct EvalConfig {
 
 impl EvalConfig {
     /// 50 episodes, no cameras, one worker.
-    pub fn new(task: AlohaTask) -> Self {
+    pub fn new(task: impl Into<EvalTask>) -> Self {
+        let task = task.into();
         Self {
             task,
             episodes: 50,
             seed: 0,
             workers: 1,
-            max_steps: EPISODE_STEPS,
+            max_steps: task.default_steps(),
             cameras: Vec::new(),
             width: 640,
             height: 480,
@@ -120,7 +204,7 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
 }
 
 /// Runs one episode.
-fn run_episode(env: &mut AlohaEnv, policy: &mut dyn Policy, episode: usize, seed: u64, keep_video: Option<&str>) -> (EpisodeResult, Vec<CameraImage>) {
+fn run_episode(env: &mut dyn ClosedLoopEnv, policy: &mut dyn Policy, episode: usize, seed: u64, keep_video: Option<&str>) -> (EpisodeResult, Vec<CameraImage>) {
     let mut frames = Vec::new();
     let mut result = EpisodeResult { episode, seed, success: false, max_reward: 0, steps: 0, error: None };
     policy.reset();
@@ -138,7 +222,7 @@ fn run_episode(env: &mut AlohaEnv, policy: &mut dyn Policy, episode: usize, seed
             }
         }
         let action = match policy.act(&obs) {
-            Ok(a) if a.len() == 14 && a.iter().all(|x| x.is_finite()) => a,
+            Ok(a) if a.len() == env.action_dim() && a.iter().all(|x| x.is_finite()) => a,
             Ok(a) => {
                 result.error = Some(format!("the policy returned an invalid action ({} values, finite: {})", a.len(), a.iter().all(|x| x.is_finite())));
                 break;
@@ -188,7 +272,7 @@ where
         for _ in 0..workers {
             s.spawn(|| {
                 let cams: Vec<&str> = cfg.cameras.iter().map(String::as_str).collect();
-                let mut env = match AlohaEnv::new(cfg.task, &cams, cfg.width, cfg.height) {
+                let mut env = match cfg.task.make_env(&cams, cfg.width, cfg.height) {
                     Ok(e) => e,
                     Err(e) => {
                         *setup_error.lock().expect("lock") = Some(e);
@@ -211,7 +295,7 @@ where
                     }
                     let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
                     env.set_rendering(cfg.policy_uses_images || cam.is_some());
-                    let r = run_episode(&mut env, policy.as_mut(), i, eval_seed(cfg.seed, i), cam);
+                    let r = run_episode(env.as_mut(), policy.as_mut(), i, eval_seed(cfg.seed, i), cam);
                     results.lock().expect("lock").push(r);
                     let d = done.fetch_add(1, Ordering::SeqCst) + 1;
                     (progress.lock().expect("lock"))(d, cfg.episodes);
@@ -229,7 +313,7 @@ where
     let reached = [1u8, 2, 3, 4].map(|s| results.iter().filter(|r| r.0.max_reward >= s).count() as f64 / n.max(1) as f64);
     let video = results.iter_mut().filter(|r| !r.1.is_empty()).map(|r| std::mem::take(&mut r.1)).collect();
     Ok(EvalReport {
-        task: cfg.task.name().into(),
+        task: cfg.task.name(),
         policy: policy_name,
         episodes: n,
         success_rate: k as f64 / n.max(1) as f64,

@@ -6,6 +6,7 @@
 pub mod aloha;
 pub mod eval;
 pub mod expert;
+pub mod particle;
 mod scene;
 
 pub use mujoco_rs::prelude::MjtObjBase;

@@ -9,6 +9,9 @@ use mujoco_rs::renderer::MjRenderer;
 /// Errors of the simulation crate.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// The policy's action does not fit the environment.
+    #[error("{0}")]
+    BadAction(String),
     /// The scene file does not exist.
     #[error("{path}: scene file not found ({hint})")]
     SceneMissing {

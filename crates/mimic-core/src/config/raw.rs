@@ -323,6 +323,20 @@ pub struct RawTrain {
     /// `[train.schedule]`
     #[serde(default)]
     pub schedule: RawSchedule,
+    /// `[[train.lr_groups]]`: parameters whose path contains `path_contains` train at their own
+    /// peak `lr` (same schedule shape), e.g. an image backbone.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lr_groups: Vec<RawLrGroup>,
+}
+
+/// `[[train.lr_groups]]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLrGroup {
+    /// A part of the parameter path (e.g. `backbone`).
+    pub path_contains: String,
+    /// Peak learning rate of these parameters.
+    pub lr: f64,
 }
 
 fn default_steps() -> i64 {
@@ -353,6 +367,7 @@ impl Default for RawTrain {
             keep_last: default_keep_last(),
             optimizer: RawOptimizer::default(),
             schedule: RawSchedule::default(),
+            lr_groups: Vec::new(),
         }
     }
 }

@@ -270,6 +270,8 @@ pub struct Train {
     pub keep_last: usize,
     /// The optimizer.
     pub optimizer: Optimizer,
+    /// Parameter groups with their own peak learning rate: `(path part, lr)`.
+    pub lr_groups: Vec<(String, f64)>,
     /// The learning-rate schedule.
     pub schedule: Schedule,
 }
@@ -679,6 +681,17 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
         keep_last: positive("train.keep_last", t.keep_last)? as usize,
         optimizer,
         schedule,
+        lr_groups: t
+            .lr_groups
+            .iter()
+            .enumerate()
+            .map(|(i, g)| {
+                if g.path_contains.is_empty() {
+                    return Err(invalid(&format!("train.lr_groups[{i}].path_contains"), "must not be empty"));
+                }
+                Ok((g.path_contains.clone(), finite_positive(&format!("train.lr_groups[{i}].lr"), g.lr)?))
+            })
+            .collect::<Result<Vec<_>, _>>()?,
     };
 
     let e = &raw.eval;

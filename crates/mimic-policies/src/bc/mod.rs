@@ -1,0 +1,82 @@
+//! Explicit BC: the model ([`model`]) and the policy that acts with it.
+
+pub mod model;
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use burn::tensor::{Tensor, TensorData};
+use mimic_core::config::BcPolicy as BcConfig;
+use mimic_core::normalize::Normalizer;
+use mimic_core::policy::{Action, Observation, Policy, PolicyError};
+
+use crate::data::{ACTION, Features, observation_vector, values};
+use crate::error::Result;
+pub use model::BcModel;
+
+/// An explicit BC policy ready to act.
+#[derive(Debug)]
+pub struct BcPolicy {
+    model: BcModel,
+    norm: Normalizer,
+    features: Features,
+    n_action_steps: usize,
+    queue: VecDeque<Vec<f32>>,
+    name: String,
+}
+
+impl BcPolicy {
+    /// Wraps a trained model (moved to the inference device).
+    pub fn new(model: &BcModel, cfg: &BcConfig, norm: Normalizer, features: Features) -> Self {
+        let head = match cfg.head {
+            mimic_core::config::BcHead::Deterministic => "mlp".to_string(),
+            mimic_core::config::BcHead::Gaussian => "gaussian".to_string(),
+            mimic_core::config::BcHead::Mixture(m) => format!("mdn{m}"),
+        };
+        let kind = if cfg.hidden.is_empty() { "linear".to_string() } else { head };
+        Self {
+            model: burn::module::Module::valid(model),
+            norm,
+            n_action_steps: cfg.n_action_steps.min(features.chunk).max(1),
+            features,
+            queue: VecDeque::new(),
+            name: format!("bc-{kind}"),
+        }
+    }
+
+    /// Loads a checkpoint folder written by training.
+    pub fn load(dir: &Path, cfg: &BcConfig) -> Result<Self> {
+        let (norm, features) = crate::checkpoint::read_common(dir)?;
+        let model = BcModel::new(cfg, &features, &crate::inference_device());
+        let model = crate::trainer::load_weights(model, &dir.join(crate::trainer::WEIGHTS))?;
+        Ok(Self::new(&model, cfg, norm, features))
+    }
+
+    /// The unnormalized action chunk for one observation: `chunk` actions.
+    pub fn chunk(&self, obs: &Observation) -> Result<Vec<Vec<f32>>> {
+        let x = observation_vector(&self.norm, &self.features, &obs.state, obs.environment_state.as_deref())?;
+        let device = crate::inference_device();
+        let t = Tensor::<2>::from_data(TensorData::new(x, [1, self.features.obs_dim()]), &device);
+        let mut out = values(self.model.predict(t));
+        self.norm.get(ACTION)?.unnormalize(&mut out);
+        Ok(out.chunks(self.features.action_dim).map(<[f32]>::to_vec).collect())
+    }
+}
+
+impl Policy for BcPolicy {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn reset(&mut self) {
+        self.queue.clear();
+    }
+
+    fn act(&mut self, obs: &Observation) -> std::result::Result<Action, PolicyError> {
+        if self.queue.is_empty() {
+            let chunk = self.chunk(obs).map_err(|e| PolicyError(e.to_string()))?;
+            self.queue.extend(chunk.into_iter().take(self.n_action_steps));
+        }
+        self.queue.pop_front().ok_or_else(|| PolicyError("the model returned an empty chunk".into()))
+    }
+}

@@ -1,0 +1,171 @@
+//! Implicit BC: the energy model ([`model`]) and the policy that minimizes it at every step,
+//! by derivative-free optimization or Langevin MCMC.
+
+pub mod model;
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::tensor::{Tensor, TensorData, activation};
+use mimic_core::config::{IbcInference, IbcPolicy as IbcConfig};
+use mimic_core::normalize::Normalizer;
+use mimic_core::policy::{Action, Observation, Policy, PolicyError};
+use mimic_core::rng::SplitMix64;
+
+use crate::data::{ACTION, Features, observation_vector, values};
+use crate::error::Result;
+pub use model::EnergyModel;
+
+/// The widened action bounds, in normalized units, of a normalizer's action range.
+pub fn action_bounds(norm: &Normalizer, chunk: usize, margin: f64) -> Result<(Vec<f32>, Vec<f32>)> {
+    let (lo, hi) = norm.get(ACTION)?.normalized_range();
+    let (mut low, mut high) = (Vec::new(), Vec::new());
+    for _ in 0..chunk {
+        for (l, h) in lo.iter().zip(&hi) {
+            let w = (h - l).max(1e-3) * margin as f32;
+            low.push(l - w);
+            high.push(h + w);
+        }
+    }
+    Ok((low, high))
+}
+
+fn gaussian(rng: &mut SplitMix64) -> f32 {
+    let u1 = rng.next_f64().max(1e-12);
+    let u2 = rng.next_f64();
+    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+}
+
+/// An implicit BC policy ready to act.
+#[derive(Debug)]
+pub struct IbcPolicy {
+    model: EnergyModel,
+    inference: IbcInference,
+    norm: Normalizer,
+    features: Features,
+    rng: SplitMix64,
+    seed: u64,
+}
+
+impl IbcPolicy {
+    /// Wraps a trained model. Langevin needs gradients, so it keeps the model on the autodiff
+    /// device (parameters frozen); DFO runs on the plain device.
+    pub fn new(model: &EnergyModel, cfg: &IbcConfig, norm: Normalizer, features: Features, seed: u64) -> Self {
+        let model = match cfg.inference {
+            IbcInference::Dfo { .. } => model.valid(),
+            IbcInference::Langevin { .. } => model.valid().fork(&crate::training_device()).no_grad(),
+        };
+        Self { model, inference: cfg.inference, norm, features, rng: SplitMix64::new(seed), seed }
+    }
+
+    /// Loads a checkpoint folder written by training.
+    pub fn load(dir: &Path, cfg: &IbcConfig, seed: u64) -> Result<Self> {
+        let (norm, features) = crate::checkpoint::read_common(dir)?;
+        let (low, high) = action_bounds(&norm, features.chunk, cfg.bounds_margin)?;
+        let model = EnergyModel::new(cfg, &features, low, high, &crate::inference_device());
+        let model = crate::trainer::load_weights(model, &dir.join(crate::trainer::WEIGHTS))?;
+        Ok(Self::new(&model, cfg, norm, features, seed))
+    }
+
+    /// The normalized action minimizing the energy for a normalized observation vector.
+    pub fn argmin(&mut self, x: Vec<f32>) -> Vec<f32> {
+        let a = self.model.action_dim;
+        let (low, high) = (self.model.low.clone(), self.model.high.clone());
+        let clamp = |v: &mut [f32]| {
+            for (i, x) in v.iter_mut().enumerate() {
+                *x = x.clamp(low[i % a], high[i % a]);
+            }
+        };
+        match self.inference {
+            IbcInference::Dfo { samples, iterations, noise, shrink } => {
+                let device = crate::inference_device();
+                let obs = Tensor::<2>::from_data(TensorData::new(x, [1, self.features.obs_dim()]), &device);
+                let mut cand = self.model.uniform(1, samples, &mut self.rng);
+                let mut std = noise as f32;
+                for _ in 0..iterations {
+                    let e = self.model.energy(obs.clone(), Tensor::from_data(TensorData::new(cand.clone(), [1, samples, a]), &device));
+                    let p = values(activation::softmax(e.neg().div_scalar(self.model.temperature), 1));
+                    let mut cdf = Vec::with_capacity(samples);
+                    let mut acc = 0f64;
+                    for q in &p {
+                        acc += f64::from(*q);
+                        cdf.push(acc);
+                    }
+                    let mut next = Vec::with_capacity(cand.len());
+                    for _ in 0..samples {
+                        let u = self.rng.next_f64() * acc;
+                        let i = cdf.partition_point(|&c| c < u).min(samples - 1);
+                        for j in 0..a {
+                            next.push(cand[i * a + j] + std * (high[j] - low[j]) * gaussian(&mut self.rng));
+                        }
+                    }
+                    clamp(&mut next);
+                    cand = next;
+                    std *= shrink as f32;
+                }
+                let e = values(self.model.energy(obs, Tensor::from_data(TensorData::new(cand.clone(), [1, samples, a]), &device)));
+                let best = e.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1)).map(|(i, _)| i).unwrap_or(0);
+                cand[best * a..(best + 1) * a].to_vec()
+            }
+            IbcInference::Langevin { steps, samples, step_start, step_end, noise, delta_clip } => {
+                let device = crate::training_device();
+                let obs = Tensor::<2>::from_data(TensorData::new(x, [1, self.features.obs_dim()]), &device);
+                let mut cand = self.model.uniform(1, samples, &mut self.rng);
+                for i in 0..steps {
+                    let frac = 1.0 - i as f64 / steps.max(1) as f64;
+                    let lr = ((step_start - step_end) * frac * frac + step_end) as f32;
+                    let t = Tensor::<3>::from_data(TensorData::new(cand.clone(), [1, samples, a]), &device).require_grad();
+                    let e = self.model.energy(obs.clone(), t.clone()).sum();
+                    let grads = e.backward();
+                    let g = t.grad(&grads).map(values).unwrap_or_else(|| vec![0.0; cand.len()]);
+                    for (k, c) in cand.iter_mut().enumerate() {
+                        let j = k % a;
+                        let range = high[j] - low[j];
+                        let delta = lr * (0.5 * g[k] + noise as f32 * gaussian(&mut self.rng));
+                        let lim = delta_clip as f32 * range;
+                        *c -= delta.clamp(-lim, lim);
+                    }
+                    clamp(&mut cand);
+                }
+                let plain = crate::inference_device();
+                let valid = self.model.valid();
+                let obs = obs.inner_like(&plain);
+                let e = values(valid.energy(obs, Tensor::from_data(TensorData::new(cand.clone(), [1, samples, a]), &plain)));
+                let best = e.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1)).map(|(i, _)| i).unwrap_or(0);
+                cand[best * a..(best + 1) * a].to_vec()
+            }
+        }
+    }
+}
+
+trait InnerLike {
+    fn inner_like(self, device: &burn::tensor::Device) -> Self;
+}
+
+impl InnerLike for Tensor<2> {
+    fn inner_like(self, device: &burn::tensor::Device) -> Self {
+        let dims = self.dims();
+        Tensor::from_data(TensorData::new(values(self), dims), device)
+    }
+}
+
+impl Policy for IbcPolicy {
+    fn name(&self) -> String {
+        match self.inference {
+            IbcInference::Dfo { .. } => "ibc-dfo".into(),
+            IbcInference::Langevin { .. } => "ibc-langevin".into(),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.rng = SplitMix64::new(self.seed);
+    }
+
+    fn act(&mut self, obs: &Observation) -> std::result::Result<Action, PolicyError> {
+        let x = observation_vector(&self.norm, &self.features, &obs.state, obs.environment_state.as_deref()).map_err(|e| PolicyError(e.to_string()))?;
+        let mut a = self.argmin(x);
+        a.truncate(self.features.action_dim);
+        self.norm.get(ACTION).map_err(|e| PolicyError(e.to_string()))?.unnormalize(&mut a);
+        Ok(a)
+    }
+}

@@ -1,0 +1,483 @@
+//! The training loop every neural policy shares.
+//!
+//! Step-based: step `s` trains on batch `s mod n` of epoch `s / n` (each epoch a seeded shuffle
+//! of the training rows), and all randomness of a step (dropout, counter-examples, latent noise)
+//! is seeded from the run seed and `s`. So a run is a pure function of its config, and a run
+//! resumed from a checkpoint continues the very same loss curve.
+//!
+//! AdamW from burn with a warmup + cosine or constant schedule, per-group learning rates, and
+//! gradient clipping by the global norm over all parameters (as PyTorch's `clip_grad_norm_`;
+//! burn's own clipping works per parameter). Checkpoints are folders written into a temporary
+//! sibling and renamed into place.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use burn::lr_scheduler::{LrScheduler, LrSchedulerRecord, module_lr_scheduler::ModuleLrScheduler};
+use burn::module::{Module, ModuleVisitor, Param, ParamGroup};
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::{Device, Tensor};
+use mimic_core::config::{Experiment, Optimizer, Schedule};
+use mimic_core::normalize::Normalizer;
+use mimic_core::rng::SplitMix64;
+use mimic_data::loader::{Loader, LoaderConfig, epoch_order, make_batch};
+use mimic_data::{LeRobotDataset, VideoCache};
+use serde_json::{Value, json};
+
+use crate::data::{Features, TensorBatch, to_tensors};
+use crate::error::{PoliciesError, Result};
+
+/// A loss and its named parts (all scalars `[1]`).
+#[derive(Debug)]
+pub struct LossTerms {
+    /// What is minimized.
+    pub total: Tensor<1>,
+    /// Parts reported beside it (e.g. `l1`, `kld`).
+    pub parts: Vec<(&'static str, Tensor<1>)>,
+}
+
+/// A model the loop can train.
+pub trait TrainableModel: Module + Clone + Send + std::fmt::Debug + 'static {
+    /// The loss on a batch; `rng` is the step's seeded source for any sampling.
+    fn loss(&self, batch: &TensorBatch, rng: &mut SplitMix64) -> LossTerms;
+}
+
+/// What the loop needs besides the model.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// The run folder (created; must be empty unless resuming).
+    pub run_dir: PathBuf,
+    /// A checkpoint folder (or a run folder: its latest checkpoint) to continue from.
+    pub resume: Option<PathBuf>,
+    /// Set (by Ctrl-C) to stop after the current step with a checkpoint.
+    pub interrupt: Arc<AtomicBool>,
+    /// Draw a progress bar on a terminal.
+    pub progress: bool,
+    /// Loader threads decoding ahead.
+    pub workers: usize,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TrainOutcome {
+    /// Steps completed in all (resumed runs count the earlier ones).
+    pub steps: u64,
+    /// Stopped early by an interrupt.
+    pub interrupted: bool,
+    /// The last logged training loss.
+    pub last_loss: f32,
+    /// The best held-out loss, if evaluated.
+    pub best_held_out_loss: Option<f32>,
+    /// Wall-clock seconds of this invocation.
+    pub seconds: f64,
+    /// Optimizer steps per second in this invocation.
+    pub steps_per_second: f64,
+    /// The last checkpoint written.
+    pub last_checkpoint: PathBuf,
+}
+
+/// Files of a checkpoint folder.
+pub const WEIGHTS: &str = "model.safetensors";
+/// The optimizer state.
+pub const OPTIMIZER: &str = "optimizer.bin";
+/// Step, best loss.
+pub const TRAIN_STATE: &str = "train_state.json";
+/// The policy's own description (features and extras).
+pub const POLICY_META: &str = "policy.json";
+
+/// The learning rate at 0-based `step`, for a peak of `peak`.
+pub fn learning_rate(schedule: &Schedule, peak: f64, step: u64, total: u64) -> f64 {
+    match schedule {
+        Schedule::Constant => peak,
+        Schedule::WarmupCosine { warmup_steps, min_lr } => {
+            let (w, min) = (*warmup_steps, min_lr.min(peak));
+            if step < w {
+                return peak * (step + 1) as f64 / w as f64;
+            }
+            let span = total.saturating_sub(w).max(1) as f64;
+            let t = ((step - w) as f64 / span).min(1.0);
+            min + (peak - min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+        }
+    }
+}
+
+#[derive(Clone)]
+struct FixedLr(f64);
+
+impl LrScheduler for FixedLr {
+    fn step(&mut self) -> f64 {
+        self.0
+    }
+    fn to_record(&self) -> LrSchedulerRecord {
+        LrSchedulerRecord::new()
+    }
+    fn load_record(&mut self, _record: LrSchedulerRecord) {}
+}
+
+struct SquaredNorm<'a> {
+    grads: &'a GradientsParams,
+    total: Option<Tensor<1>>,
+}
+
+impl ModuleVisitor for SquaredNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let s = g.square().sum();
+            self.total = Some(match self.total.take() {
+                Some(t) => t + s,
+                None => s,
+            });
+        }
+    }
+}
+
+struct Scale<'a> {
+    grads: &'a mut GradientsParams,
+    factor: f32,
+}
+
+impl ModuleVisitor for Scale<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(param.id) {
+            self.grads.register(param.id, g.mul_scalar(self.factor));
+        }
+    }
+}
+
+/// Clips `grads` to a global L2 norm of at most `max_norm`; returns the norm before clipping.
+pub fn clip_global_norm<M: Module>(model: &M, grads: &mut GradientsParams, max_norm: Option<f64>) -> f32 {
+    let mut v = SquaredNorm { grads, total: None };
+    model.visit(&mut v);
+    let norm = v.total.map(|t| t.into_scalar::<f32>().sqrt()).unwrap_or(0.0);
+    if let Some(max) = max_norm {
+        let max = max as f32;
+        if norm.is_finite() && norm > max {
+            model.visit(&mut Scale { grads, factor: max / (norm + 1e-6) });
+        }
+    }
+    norm
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct TrainState {
+    step: u64,
+    best_held_out_loss: Option<f32>,
+    last_loss: f32,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, bytes).map_err(|e| PoliciesError::file(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| PoliciesError::file(path, e))
+}
+
+/// The checkpoint folder a path names: itself when it holds weights, else a run folder's latest
+/// checkpoint (by step), else its `best`.
+pub fn resolve_checkpoint(path: &Path, prefer_best: bool) -> Result<PathBuf> {
+    if path.join(WEIGHTS).is_file() {
+        return Ok(path.to_path_buf());
+    }
+    let best = path.join("best");
+    if prefer_best && best.join(WEIGHTS).is_file() {
+        return Ok(best);
+    }
+    let mut steps: Vec<PathBuf> = std::fs::read_dir(path.join("checkpoints"))
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join(WEIGHTS).is_file()).collect())
+        .unwrap_or_default();
+    steps.sort();
+    if let Some(last) = steps.pop() {
+        return Ok(last);
+    }
+    if best.join(WEIGHTS).is_file() {
+        return Ok(best);
+    }
+    Err(PoliciesError::file(path, format!("no checkpoint here (no {WEIGHTS}, no checkpoints/step_*/, no best/)")))
+}
+
+/// Writes the model's weights to `path` (safetensors).
+pub fn save_weights<M: Module>(model: &M, path: &Path) -> Result<()> {
+    let tmp = path.with_extension("partial");
+    let mut store = SafetensorsStore::from_file(&tmp);
+    model.save_into(&mut store).map_err(|e| PoliciesError::file(&tmp, format!("cannot write weights: {e}")))?;
+    std::fs::rename(&tmp, path).map_err(|e| PoliciesError::file(path, e))
+}
+
+/// Loads weights from `path` into `model` (every tensor must be present with its shape).
+pub fn load_weights<M: Module>(mut model: M, path: &Path) -> Result<M> {
+    if !path.is_file() {
+        return Err(PoliciesError::file(path, "missing"));
+    }
+    let mut store = SafetensorsStore::from_file(path);
+    let result = model.load_from(&mut store).map_err(|e| PoliciesError::file(path, format!("cannot load weights: {e}")))?;
+    if !result.is_success() || !result.missing.is_empty() {
+        return Err(PoliciesError::file(path, format!("the weights do not fit the model: {result}")));
+    }
+    Ok(model)
+}
+
+/// Writes a complete checkpoint folder at `dir` (replacing one that is there).
+fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, state: &TrainState, common: &Path) -> Result<()> {
+    let parent = dir.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| PoliciesError::file(parent, e))?;
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = parent.join(format!(".{name}.partial"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| PoliciesError::file(&tmp, e))?;
+    let result = (|| {
+        save_weights(model, &tmp.join(WEIGHTS))?;
+        optim.save(tmp.join(OPTIMIZER)).map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), format!("{e:?}")))?;
+        let text = serde_json::to_string_pretty(state).map_err(|e| PoliciesError::file(&tmp, e))?;
+        std::fs::write(tmp.join(TRAIN_STATE), text).map_err(|e| PoliciesError::file(tmp.join(TRAIN_STATE), e))?;
+        for f in ["config.toml", "stats.json", POLICY_META, "metrics.jsonl"] {
+            let src = common.join(f);
+            if src.is_file() {
+                std::fs::copy(&src, tmp.join(f)).map_err(|e| PoliciesError::file(&src, e))?;
+            }
+        }
+        Ok(())
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    let old = parent.join(format!(".{name}.old"));
+    let _ = std::fs::remove_dir_all(&old);
+    if dir.exists() {
+        std::fs::rename(dir, &old).map_err(|e| PoliciesError::file(dir, e))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(|e| PoliciesError::file(dir, e))?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(())
+}
+
+/// Writes `config.toml`, `stats.json` and `policy.json` into a fresh run folder.
+pub fn start_run_dir(run_dir: &Path, exp: &Experiment, norm: &Normalizer, meta: &Value) -> Result<()> {
+    if run_dir.exists() && std::fs::read_dir(run_dir).map(|mut d| d.next().is_some()).unwrap_or(true) {
+        return Err(PoliciesError::file(run_dir, "the run folder exists and is not empty; choose another name (--set run.name=...) or continue it with --resume"));
+    }
+    std::fs::create_dir_all(run_dir).map_err(|e| PoliciesError::file(run_dir, e))?;
+    write_atomic(&run_dir.join("config.toml"), exp.to_toml().as_bytes())?;
+    norm.save(&run_dir.join("stats.json"))?;
+    let text = serde_json::to_string_pretty(meta).map_err(|e| PoliciesError::file(run_dir, e))?;
+    write_atomic(&run_dir.join(POLICY_META), text.as_bytes())?;
+    Ok(())
+}
+
+/// The step seed of the loop's randomness.
+pub fn step_seed(seed: u64, step: u64) -> u64 {
+    seed ^ step.wrapping_add(1).wrapping_mul(0xD134_2543_DE82_EF95)
+}
+
+/// Mean loss over (up to 16 batches of) `rows`, with fixed randomness, on the inference device.
+fn held_out_loss<M: TrainableModel>(model: &M, ds: &LeRobotDataset, rows: &[usize], cfg: &LoaderConfig, norm: &Normalizer, f: &Features) -> Result<Option<f32>> {
+    if rows.is_empty() {
+        return Ok(None);
+    }
+    let device = crate::inference_device();
+    let valid = model.valid();
+    let mut cache = VideoCache::default();
+    let (mut sum, mut n) = (0f64, 0usize);
+    let stride = (rows.len() / (16 * cfg.batch_size)).max(1);
+    let picked: Vec<usize> = rows.iter().step_by(stride).copied().collect();
+    for (i, chunk) in picked.chunks(cfg.batch_size.max(1)).take(16).enumerate() {
+        let batch = make_batch(ds, chunk, cfg, &mut cache)?;
+        let tb = to_tensors(&batch, norm, f, &device)?;
+        let mut rng = SplitMix64::new(0x5EED_0000 + i as u64);
+        let l = valid.loss(&tb, &mut rng).total.into_scalar::<f32>();
+        sum += f64::from(l) * chunk.len() as f64;
+        n += chunk.len();
+    }
+    Ok(Some((sum / n.max(1) as f64) as f32))
+}
+
+fn append_metrics(path: &Path, row: &Value) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| PoliciesError::file(path, e))?;
+    writeln!(f, "{row}").map_err(|e| PoliciesError::file(path, e))
+}
+
+/// Keeps only the rows of `metrics.jsonl` up to `step` (a resumed run rewrites what follows).
+fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: String = text
+        .lines()
+        .filter(|l| serde_json::from_str::<Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s <= step))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    write_atomic(path, kept.as_bytes())
+}
+
+/// Trains `model` (already on the training device) per the experiment, writing the run folder.
+///
+/// The run folder must have been started by [`start_run_dir`] (or be resumed).
+pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_rows: &[usize], held_rows: &[usize], norm: &Normalizer, f: &Features, mut model: M, opts: &TrainOptions) -> Result<(M, TrainOutcome)> {
+    let t = &exp.train;
+    let device: Device = crate::training_device();
+    let run_dir = &opts.run_dir;
+    let metrics_path = run_dir.join("metrics.jsonl");
+    let Optimizer::AdamW(o) = &t.optimizer;
+    let make_optim = || {
+        AdamWConfig::new()
+            .with_beta_1(o.betas.0 as f32)
+            .with_beta_2(o.betas.1 as f32)
+            .with_epsilon(o.eps as f32)
+            .with_weight_decay(o.weight_decay as f32)
+            .init()
+    };
+    let mut optim = make_optim();
+    let mut state = TrainState { step: 0, best_held_out_loss: None, last_loss: f32::NAN };
+    if let Some(resume) = &opts.resume {
+        let ckpt = resolve_checkpoint(resume, false)?;
+        model = load_weights(model, &ckpt.join(WEIGHTS))?;
+        optim = make_optim().load(ckpt.join(OPTIMIZER)).map_err(|e| PoliciesError::file(ckpt.join(OPTIMIZER), format!("{e:?}")))?;
+        let text = std::fs::read_to_string(ckpt.join(TRAIN_STATE)).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), e))?;
+        state = serde_json::from_str(&text).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), e))?;
+        let snapshot = ckpt.join("metrics.jsonl");
+        if snapshot.is_file() && snapshot != metrics_path {
+            std::fs::copy(&snapshot, &metrics_path).map_err(|e| PoliciesError::file(&metrics_path, e))?;
+        }
+        truncate_metrics(&metrics_path, state.step)?;
+        tracing::info!("resuming {} at step {}", ckpt.display(), state.step);
+    }
+
+    let bs = t.batch_size.min(train_rows.len()).max(1);
+    let cfg = LoaderConfig {
+        batch_size: bs,
+        chunk: f.chunk,
+        image_size: exp.dataset.image_size.map(|s| (s.height, s.width)),
+        images: false,
+        shuffle: true,
+        seed: exp.run.seed,
+        workers: opts.workers.max(1),
+        prefetch: 4,
+        drop_last: true,
+    };
+    if train_rows.is_empty() {
+        return Err(PoliciesError::Config(format!("{}: no training rows (check dataset.held_out_*)", ds.root().display())));
+    }
+    let per_epoch = (train_rows.len() / bs).max(1) as u64;
+    let groups: Vec<(ParamGroup, f64)> = t.lr_groups.iter().map(|(p, lr)| (ParamGroup::from_predicate(p.clone()), *lr)).collect();
+
+    let bar = if opts.progress {
+        let pb = indicatif::ProgressBar::new(t.steps);
+        pb.set_style(
+            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        pb.set_position(state.step);
+        pb
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+
+    let start = Instant::now();
+    let first_step = state.step;
+    let mut last_ckpt = PathBuf::new();
+    let mut window = (Instant::now(), state.step);
+    let mut interrupted = false;
+    let mut loader: Option<(u64, Loader)> = None;
+    while state.step < t.steps {
+        let step = state.step;
+        let (epoch, idx) = (step / per_epoch, step % per_epoch);
+        if loader.as_ref().is_none_or(|(e, _)| *e != epoch) || idx == 0 {
+            let order = epoch_order(train_rows, &cfg, epoch);
+            let rows = &order[(idx as usize * bs).min(order.len())..(per_epoch as usize * bs).min(order.len())];
+            let plain = LoaderConfig { shuffle: false, drop_last: true, ..cfg.clone() };
+            loader = Some((epoch, Loader::epoch(ds.clone(), rows, epoch, &plain)));
+        }
+        let batch = match loader.as_mut().and_then(|(_, l)| l.next()) {
+            Some(b) => b?,
+            None => return Err(PoliciesError::Config(format!("the loader ran dry at step {step}"))),
+        };
+        let tb = to_tensors(&batch, norm, f, &device)?;
+        let seed = step_seed(exp.run.seed, step);
+        device.seed(seed);
+        let mut rng = SplitMix64::new(seed);
+        let terms = model.loss(&tb, &mut rng);
+        let value = terms.total.clone().into_scalar::<f32>();
+        if !value.is_finite() {
+            bar.abandon();
+            let kept = if last_ckpt.as_os_str().is_empty() { String::from(": none was written yet") } else { format!(": {}", last_ckpt.display()) };
+            let _ = append_metrics(&metrics_path, &json!({"step": step + 1, "diverged": true, "loss": value.to_string()}));
+            return Err(PoliciesError::Diverged { step: step + 1, value, kept });
+        }
+        let mut grads = GradientsParams::from_grads(terms.total.backward(), &model);
+        let grad_norm = clip_global_norm(&model, &mut grads, t.grad_clip_norm);
+        let lr = learning_rate(&t.schedule, o.lr, step, t.steps);
+        let mut sched = ModuleLrScheduler::new(FixedLr(lr));
+        for (g, glr) in &groups {
+            sched = sched.with_group(g.clone(), FixedLr(learning_rate(&t.schedule, *glr, step, t.steps)));
+        }
+        model = optim.step(sched.step(), model, grads);
+        state.step += 1;
+        state.last_loss = value;
+        bar.set_position(state.step);
+
+        let done = state.step == t.steps;
+        if state.step % t.log_every == 0 || done {
+            let dt = window.0.elapsed().as_secs_f64().max(1e-9);
+            let sps = (state.step - window.1) as f64 / dt;
+            window = (Instant::now(), state.step);
+            let mut row = json!({"step": state.step, "loss": value, "lr": lr, "grad_norm": grad_norm, "steps_per_s": sps, "samples_per_s": sps * bs as f64, "elapsed_s": start.elapsed().as_secs_f64()});
+            for (name, part) in terms.parts {
+                row[name] = json!(part.into_scalar::<f32>());
+            }
+            append_metrics(&metrics_path, &row)?;
+            bar.set_message(format!("loss {value:.4}  lr {lr:.2e}  {sps:.1} steps/s"));
+            if !opts.progress {
+                tracing::info!("step {}/{}: loss {value:.5}, lr {lr:.3e}, {sps:.1} steps/s", state.step, t.steps);
+            }
+        }
+        let interrupt = opts.interrupt.load(Ordering::SeqCst);
+        if t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some()) {
+            if let Some(h) = held_out_loss(&model, &ds, held_rows, &cfg, norm, f)? {
+                append_metrics(&metrics_path, &json!({"step": state.step, "held_out_loss": h}))?;
+                if state.best_held_out_loss.is_none_or(|b| h < b) {
+                    state.best_held_out_loss = Some(h);
+                    write_checkpoint(&run_dir.join("best"), &model, &optim, &state, run_dir)?;
+                }
+            }
+        }
+        if state.step % t.checkpoint_every == 0 || done || interrupt {
+            last_ckpt = run_dir.join("checkpoints").join(format!("step_{:08}", state.step));
+            write_checkpoint(&last_ckpt, &model, &optim, &state, run_dir)?;
+            prune(&run_dir.join("checkpoints"), t.keep_last);
+            crate::plot::loss_plot(&metrics_path, &run_dir.join("loss.svg"));
+        }
+        if interrupt && !done {
+            interrupted = true;
+            bar.abandon_with_message(format!("interrupted at step {}; checkpoint {}", state.step, last_ckpt.display()));
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    let seconds = start.elapsed().as_secs_f64();
+    let steps = state.step - first_step;
+    Ok((
+        model,
+        TrainOutcome {
+            steps: state.step,
+            interrupted,
+            last_loss: state.last_loss,
+            best_held_out_loss: state.best_held_out_loss,
+            seconds,
+            steps_per_second: steps as f64 / seconds.max(1e-9),
+            last_checkpoint: last_ckpt,
+        },
+    ))
+}
+
+/// Removes all but the newest `keep` step folders.
+fn prune(dir: &Path, keep: usize) {
+    let mut steps: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("step_"))).collect())
+        .unwrap_or_default();
+    steps.sort();
+    let n = steps.len().saturating_sub(keep);
+    for p in steps.into_iter().take(n) {
+        let _ = std::fs::remove_dir_all(p);
+    }
+}
