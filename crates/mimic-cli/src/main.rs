@@ -4,6 +4,7 @@ mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
 mod doctor;
+mod offline_cmd;
 mod primitives_cmd;
 mod serve_cmd;
 mod sim_cmd;
@@ -33,7 +34,7 @@ enum Command {
     /// Inspect LeRobot datasets (v2.0, v2.1, v3.0).
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
-    /// Fit a policy from a config into a checkpoint folder (today: type = "promp").
+    /// Train a policy from a config into a run folder (bc, ibc, promp, dmp); --resume continues.
     Train(train_cmd::TrainArgs),
     /// Record scripted demonstrations in simulation into a LeRobot v3.0 dataset.
     Record(sim_cmd::RecordArgs),
@@ -52,8 +53,10 @@ enum Command {
 
 #[derive(Debug, Subcommand)]
 enum EvalCommand {
-    /// Closed-loop evaluation in the ALOHA simulation: success rate, reward stages, per episode.
+    /// Closed-loop evaluation in simulation (ALOHA or particle): success rate, reward stages.
     Sim(sim_cmd::EvalSimArgs),
+    /// A trained policy against its run's held-out demonstrations: MSE, L1, error by horizon.
+    Offline(offline_cmd::EvalOfflineArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -85,6 +88,7 @@ fn main() -> ExitCode {
         Command::Serve(args) => serve_cmd::run(&args),
         Command::Primitives(cmd) => primitives_cmd::run(&cmd),
         Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),
+        Command::Eval(EvalCommand::Offline(args)) => offline_cmd::run(&args),
     };
     match result {
         Ok(code) => code,

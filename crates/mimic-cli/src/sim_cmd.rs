@@ -1,5 +1,5 @@
 //! `mimic record` and `mimic eval sim`: scripted demonstrations into LeRobot datasets, and
-//! closed-loop evaluation in the ALOHA scenes.
+//! closed-loop evaluation in the ALOHA scenes and the N-D particle task.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -13,8 +13,9 @@ use mimic_core::policy::Policy;
 use mimic_data::meta::Feature;
 use mimic_data::{DatasetWriter, Dtype, FrameData, RgbImage};
 use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, FPS};
-use mimic_sim::eval::{EVAL_SEED_OFFSET, EvalConfig, evaluate};
+use mimic_sim::eval::{ClosedLoopEnv, EVAL_SEED_OFFSET, EvalConfig, EvalTask, evaluate};
 use mimic_sim::expert::{ScriptedPolicy, scripted_actions_with};
+use mimic_sim::particle::{ParticleEnv, ParticleExpert, ParticleTask};
 
 const MOTORS: [&str; 14] = [
     "left_waist", "left_shoulder", "left_elbow", "left_forearm_roll", "left_wrist_angle", "left_wrist_rotate",
@@ -22,8 +23,14 @@ const MOTORS: [&str; 14] = [
     "right_wrist_rotate", "right_gripper",
 ];
 
-fn parse_task(name: &str) -> anyhow::Result<AlohaTask> {
-    AlohaTask::parse(name).with_context(|| format!("unknown task `{name}` (tasks: transfer_cube, insertion)"))
+fn parse_task(name: &str, dims: usize) -> anyhow::Result<EvalTask> {
+    if name == "particle" {
+        if !(1..=64).contains(&dims) {
+            bail!("--dims must be in 1..=64 (got {dims})");
+        }
+        return Ok(EvalTask::Particle(ParticleTask { dims }));
+    }
+    AlohaTask::parse(name).map(EvalTask::Aloha).with_context(|| format!("unknown task `{name}` (tasks: transfer_cube, insertion, particle)"))
 }
 
 fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
@@ -37,9 +44,12 @@ fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
-    /// transfer_cube or insertion.
+    /// transfer_cube, insertion or particle.
     #[arg(long)]
     task: String,
+    /// Dimensions of the particle task.
+    #[arg(long, default_value_t = 2)]
+    dims: usize,
     /// Episodes to run.
     #[arg(long, default_value_t = 50)]
     episodes: usize,
@@ -67,13 +77,17 @@ pub struct RecordArgs {
 }
 
 pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
-    let task = parse_task(&args.task)?;
+    let task = parse_task(&args.task, args.dims)?;
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
     if args.seed.checked_add(args.episodes as u64).is_none_or(|end| end > EVAL_SEED_OFFSET) {
         bail!("--seed {} + --episodes {} reaches the evaluation seeds (from {EVAL_SEED_OFFSET})", args.seed, args.episodes);
     }
+    let task = match task {
+        EvalTask::Particle(p) => return record_particle(args, p),
+        EvalTask::Aloha(t) => t,
+    };
     let cameras: Vec<String> = if args.no_images { Vec::new() } else { args.cameras.clone() };
     let motors = json!({ "motors": MOTORS });
     let mut features = vec![
@@ -166,11 +180,69 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Records the particle expert: state = position and velocity, environment state = both goals.
+fn record_particle(args: &RecordArgs, task: ParticleTask) -> anyhow::Result<ExitCode> {
+    let n = task.dims;
+    let f = |key: &str, dim: usize| Feature { key: key.into(), dtype: Dtype::Float32, shape: vec![dim], names: Value::Null, info: None };
+    let features = vec![
+        f("observation.state", 2 * n),
+        f("observation.environment_state", 2 * n),
+        f("action", n),
+        Feature { key: "next.done".into(), dtype: Dtype::Bool, shape: vec![1], names: Value::Null, info: None },
+    ];
+    let fps = (1.0 / mimic_sim::particle::DT).round() as u32;
+    let mut writer = DatasetWriter::create(&args.out, fps, Some("particle"), features)
+        .with_context(|| format!("cannot create the dataset {}", args.out.display()))?;
+    let mut env = ParticleEnv::new(task);
+    let mut expert = ParticleExpert::new(task);
+    let instruction = format!("visit the two goals of the {n}-D particle task in order");
+    let (mut successes, mut kept, mut frames) = (0usize, 0usize, 0usize);
+    for i in 0..args.episodes {
+        let mut obs = env.reset(args.seed + i as u64)?;
+        expert.reset();
+        let mut t = 0usize;
+        loop {
+            t += 1;
+            let action = expert.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}: {e}"))?;
+            let step = env.step(&action)?;
+            let mut vectors = BTreeMap::new();
+            vectors.insert("observation.state".to_string(), obs.state.clone());
+            vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
+            vectors.insert("action".to_string(), action);
+            let end = step.terminated || step.truncated;
+            vectors.insert("next.done".to_string(), vec![if end { 1.0 } else { 0.0 }]);
+            writer.add_frame(FrameData { vectors, images: BTreeMap::new(), task: instruction.clone() })?;
+            obs = step.obs;
+            if end {
+                successes += usize::from(step.terminated);
+                if step.terminated || args.keep_failed {
+                    frames += t;
+                    writer.save_episode()?;
+                    kept += 1;
+                } else {
+                    writer.discard_episode();
+                }
+                break;
+            }
+        }
+    }
+    eprintln!("expert success: {successes}/{} on {}", args.episodes, task.name());
+    if kept == 0 {
+        bail!("no episode to write: the expert failed every episode (pass --keep-failed to keep them)");
+    }
+    let root = writer.finish()?;
+    eprintln!("wrote {} ({kept} episodes, {frames} frames, LeRobot v3.0)", root.display());
+    Ok(ExitCode::SUCCESS)
+}
+
 #[derive(Debug, Args)]
 pub struct EvalSimArgs {
-    /// transfer_cube or insertion.
+    /// transfer_cube, insertion or particle.
     #[arg(long)]
     task: String,
+    /// Dimensions of the particle task.
+    #[arg(long, default_value_t = 2)]
+    dims: usize,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     episodes: usize,
@@ -204,7 +276,7 @@ pub struct EvalSimArgs {
 }
 
 pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
-    let task = parse_task(&args.task)?;
+    let task = parse_task(&args.task, args.dims)?;
     if let Some(dir) = &args.checkpoint {
         crate::train_cmd::load_policy(dir)?;
     } else {
@@ -222,6 +294,9 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     cfg.seed = args.seed;
     cfg.workers = args.workers.max(1);
     if args.video.is_some() {
+        if matches!(task, EvalTask::Particle(_)) {
+            bail!("--video needs an ALOHA task (the particle task has no camera)");
+        }
         cfg.cameras = vec!["top".into()];
         cfg.width = args.width;
         cfg.height = args.height;
@@ -232,7 +307,10 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     let make = || -> Result<Box<dyn Policy>, String> {
         match &checkpoint {
             Some(dir) => crate::train_cmd::load_policy(dir).map_err(|e| format!("{e:#}")),
-            None => Ok(Box::new(ScriptedPolicy::new(task))),
+            None => Ok(match task {
+                EvalTask::Aloha(t) => Box::new(ScriptedPolicy::new(t)),
+                EvalTask::Particle(p) => Box::new(ParticleExpert::new(p)),
+            }),
         }
     };
     let report = evaluate(&cfg, make, |done, _| {

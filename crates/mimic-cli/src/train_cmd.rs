@@ -1,5 +1,6 @@
-//! `mimic train CONFIG`: fit a policy from a dataset into a checkpoint folder. Today: the ProMP
-//! policy (closed form, no gradient steps); the neural policies join with the training loop.
+//! `mimic train CONFIG [--resume DIR]`: fit a policy from a dataset into a run folder. The
+//! neural policies (bc, ibc) go through the shared training loop; ProMP and DMP are fitted in
+//! closed form.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -19,8 +20,116 @@ use crate::config_cmd::Overrides;
 pub struct TrainArgs {
     /// The experiment config (TOML).
     config: PathBuf,
+    /// Continue an interrupted run: its run folder (or one of its checkpoint folders).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Loader threads.
+    #[arg(long, default_value_t = 1)]
+    workers: usize,
     #[command(flatten)]
     overrides: Overrides,
+}
+
+/// The run folder a `--resume` path belongs to.
+fn run_dir_of(path: &Path) -> PathBuf {
+    if path.join("checkpoints").is_dir() {
+        return path.to_path_buf();
+    }
+    let parent = path.parent().unwrap_or(Path::new("."));
+    if parent.file_name().is_some_and(|n| n == "checkpoints") {
+        parent.parent().unwrap_or(Path::new(".")).to_path_buf()
+    } else {
+        parent.to_path_buf()
+    }
+}
+
+fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> {
+    use mimic_policies::data::{features, fit_normalizer};
+    use mimic_policies::trainer::{TrainOptions, fit, start_run_dir};
+    let (use_env, chunk) = match &exp.policy {
+        PolicyConfig::Bc(c) => (c.use_environment_state, c.chunk_size),
+        PolicyConfig::Ibc(c) => (c.use_environment_state, 1),
+        other => bail!("`{}` is not a neural policy", other.type_name()),
+    };
+    let ds = std::sync::Arc::new(
+        LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?,
+    );
+    let split = Split::new(&ds, &exp.dataset.split)?;
+    let (train_rows, held_rows) = (Split::rows(&ds, &split.train), Split::rows(&ds, &split.held_out));
+    let run_dir = match &args.resume {
+        Some(r) => run_dir_of(r),
+        None => exp.run_dir(),
+    };
+    let (norm, feats) = if args.resume.is_some() {
+        mimic_policies::checkpoint::read_common(&run_dir)?
+    } else {
+        let norm = fit_normalizer(&ds, &train_rows, use_env)?;
+        let feats = features(&norm, use_env, chunk)?;
+        let meta = json!({
+            "type": exp.policy.type_name(),
+            "features": feats,
+            "dataset": exp.dataset.path,
+            "train_episodes": split.train,
+            "held_out_episodes": split.held_out,
+        });
+        start_run_dir(&run_dir, exp, &norm, &meta)?;
+        (norm, feats)
+    };
+    let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let flag = interrupt.clone();
+        let _ = ctrlc::set_handler(move || {
+            if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            eprintln!("\ninterrupt: finishing this step and saving a checkpoint (press Ctrl-C again to quit at once)");
+        });
+    }
+    let opts = TrainOptions {
+        run_dir: run_dir.clone(),
+        resume: args.resume.clone(),
+        interrupt,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        workers: args.workers,
+        stop_after: None,
+    };
+    eprintln!(
+        "training {} on {} rows of {} episodes ({} held-out episodes), {} steps of {} -> {}",
+        exp.policy.type_name(),
+        train_rows.len(),
+        split.train.len(),
+        split.held_out.len(),
+        exp.train.steps,
+        exp.train.batch_size,
+        run_dir.display()
+    );
+    let device = mimic_policies::training_device();
+    device.seed(exp.run.seed);
+    let outcome = match &exp.policy {
+        PolicyConfig::Bc(c) => {
+            let model = mimic_policies::bc::BcModel::new(c, &feats, &device);
+            fit(exp, ds, &train_rows, &held_rows, &norm, &feats, model, &opts)?.1
+        }
+        PolicyConfig::Ibc(c) => {
+            let (low, high) = mimic_policies::ibc::action_bounds(&norm, 1, c.bounds_margin)?;
+            let model = mimic_policies::ibc::EnergyModel::new(c, &feats, low, high, &device);
+            fit(exp, ds, &train_rows, &held_rows, &norm, &feats, model, &opts)?.1
+        }
+        _ => unreachable!("checked above"),
+    };
+    std::fs::write(run_dir.join("train_summary.json"), serde_json::to_string_pretty(&outcome)? + "\n")
+        .with_context(|| format!("cannot write {}", run_dir.join("train_summary.json").display()))?;
+    eprintln!(
+        "{} at step {} in {:.1} s ({:.1} steps/s): last loss {:.5}, best held-out loss {}; checkpoint {}",
+        if outcome.interrupted { "stopped" } else { "done" },
+        outcome.steps,
+        outcome.seconds,
+        outcome.steps_per_second,
+        outcome.last_loss,
+        outcome.best_held_out_loss.map(|l| format!("{l:.5}")).unwrap_or_else(|| "-".into()),
+        outcome.last_checkpoint.display()
+    );
+    Ok(if outcome.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
 
 type Episode = (Vec<Vec<f32>>, Vec<f32>);
@@ -91,6 +200,12 @@ fn write_run(run_dir: &Path, write: impl FnOnce(&Path) -> anyhow::Result<()>) ->
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let exp: Experiment = mimic_core::config::load(&args.config, &args.overrides.set)?;
+    if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_)) {
+        return train_neural(args, &exp);
+    }
+    if args.resume.is_some() {
+        bail!("--resume applies to the neural policies (bc, ibc); `{}` fits in one go", exp.policy.type_name());
+    }
     let (n_basis, ridge, object_context, dmp) = match &exp.policy {
         PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None),
         PolicyConfig::Dmp(c) => (c.n_weights, 0.0, true, Some(c.adapt_goal)),
@@ -149,10 +264,19 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Loads the policy of a checkpoint folder.
+/// Loads the policy of a checkpoint folder (for a run folder of a neural policy: its best
+/// checkpoint, else its latest).
 pub fn load_policy(dir: &Path) -> anyhow::Result<Box<dyn Policy>> {
     let exp = mimic_core::config::load(&dir.join("config.toml"), &[]).with_context(|| format!("{} is not a mimic checkpoint", dir.display()))?;
     match &exp.policy {
+        PolicyConfig::Bc(c) => {
+            let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
+            Ok(Box::new(mimic_policies::bc::BcPolicy::load(&ckpt, c)?))
+        }
+        PolicyConfig::Ibc(c) => {
+            let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
+            Ok(Box::new(mimic_policies::ibc::IbcPolicy::load(&ckpt, c, exp.run.seed)?))
+        }
         PolicyConfig::Promp(_) => {
             let p = ProMpPolicy::load(&dir.join("model.json")).map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(Box::new(p))
@@ -161,6 +285,5 @@ pub fn load_policy(dir: &Path) -> anyhow::Result<Box<dyn Policy>> {
             let p = DmpPolicy::load(&dir.join("model.json")).map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(Box::new(p))
         }
-        other => bail!("{}: `{}` checkpoints need the training loop, which mimic does not have yet", dir.display(), other.type_name()),
     }
 }

@@ -45,4 +45,12 @@ pub trait Policy: Send {
 
     /// The action for this step.
     fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError>;
+
+    /// The whole chunk of future actions predicted from this observation, for policies that
+    /// predict chunks (offline evaluation measures the error by horizon); `None` otherwise.
+    /// It leaves the policy's queue or ensembler untouched.
+    fn chunk(&mut self, obs: &Observation) -> Result<Option<Vec<Action>>, PolicyError> {
+        let _ = obs;
+        Ok(None)
+    }
 }

@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use burn::lr_scheduler::{LrScheduler, LrSchedulerRecord, module_lr_scheduler::ModuleLrScheduler};
-use burn::module::{Module, ModuleVisitor, Param, ParamGroup};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamGroup, ParamId};
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::{Device, Tensor};
@@ -59,6 +59,9 @@ pub struct TrainOptions {
     pub progress: bool,
     /// Loader threads decoding ahead.
     pub workers: usize,
+    /// Behave as if interrupted once this step is done (scripted interruptions for tests and
+    /// time-boxed runs).
+    pub stop_after: Option<u64>,
 }
 
 /// How a run ended.
@@ -160,6 +163,23 @@ pub fn clip_global_norm<M: Module>(model: &M, grads: &mut GradientsParams, max_n
         }
     }
     norm
+}
+
+struct NumberParams(u64);
+
+impl ModuleMapper for NumberParams {
+    fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        param.id = ParamId::from(self.0);
+        self.0 += 1;
+        param
+    }
+}
+
+/// Gives the parameters ids by their order in the module, the same in every process: the
+/// optimizer keys its saved state by parameter id, and a model built afresh for resuming must
+/// find its moments again.
+pub fn number_params<M: Module>(model: M) -> M {
+    model.map(&mut NumberParams(1 << 40))
 }
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -328,6 +348,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             .init()
     };
     let mut optim = make_optim();
+    model = number_params(model);
     let mut state = TrainState { step: 0, best_held_out_loss: None, last_loss: f32::NAN };
     if let Some(resume) = &opts.resume {
         let ckpt = resolve_checkpoint(resume, false)?;
@@ -431,7 +452,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
                 tracing::info!("step {}/{}: loss {value:.5}, lr {lr:.3e}, {sps:.1} steps/s", state.step, t.steps);
             }
         }
-        let interrupt = opts.interrupt.load(Ordering::SeqCst);
+        let interrupt = opts.interrupt.load(Ordering::SeqCst) || opts.stop_after.is_some_and(|s| state.step >= s);
         if t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some()) {
             if let Some(h) = held_out_loss(&model, &ds, held_rows, &cfg, norm, f)? {
                 append_metrics(&metrics_path, &json!({"step": state.step, "held_out_loss": h}))?;

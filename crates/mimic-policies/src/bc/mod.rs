@@ -53,7 +53,7 @@ impl BcPolicy {
     }
 
     /// The unnormalized action chunk for one observation: `chunk` actions.
-    pub fn chunk(&self, obs: &Observation) -> Result<Vec<Vec<f32>>> {
+    pub fn predict_chunk(&self, obs: &Observation) -> Result<Vec<Vec<f32>>> {
         let x = observation_vector(&self.norm, &self.features, &obs.state, obs.environment_state.as_deref())?;
         let device = crate::inference_device();
         let t = Tensor::<2>::from_data(TensorData::new(x, [1, self.features.obs_dim()]), &device);
@@ -74,9 +74,13 @@ impl Policy for BcPolicy {
 
     fn act(&mut self, obs: &Observation) -> std::result::Result<Action, PolicyError> {
         if self.queue.is_empty() {
-            let chunk = self.chunk(obs).map_err(|e| PolicyError(e.to_string()))?;
+            let chunk = self.predict_chunk(obs).map_err(|e| PolicyError(e.to_string()))?;
             self.queue.extend(chunk.into_iter().take(self.n_action_steps));
         }
         self.queue.pop_front().ok_or_else(|| PolicyError("the model returned an empty chunk".into()))
+    }
+
+    fn chunk(&mut self, obs: &Observation) -> std::result::Result<Option<Vec<Action>>, PolicyError> {
+        self.predict_chunk(obs).map(Some).map_err(|e| PolicyError(e.to_string()))
     }
 }
