@@ -353,8 +353,61 @@ fn train_a_promp_checkpoint_and_evaluate_it() {
     assert_eq!(r["episodes"], 3);
     assert_eq!(r["errors"], 0);
     assert!(r["policy"].as_str().expect("name").starts_with("promp"));
-    // Policies without a training loop yet say so.
-    let bc = write_config(tmp.path(), "bc.toml", &format!("[run]\nname = \"b\"\n[dataset]\npath = \"{}\"\n[policy]\ntype = \"bc\"\n", data.display()));
-    let stderr = assert_clean_failure(&mimic(&["train", &bc]));
-    assert!(stderr.contains("training `bc` policies needs the training loop"), "{stderr}");
+    // A closed-form fit has nothing to resume.
+    let stderr = assert_clean_failure(&mimic(&["train", &cfg, "--resume", ckpt.to_str().expect("utf-8")]));
+    assert!(stderr.contains("--resume applies to the neural policies"), "{stderr}");
+}
+
+#[test]
+fn train_bc_and_ibc_on_particle_demos_then_evaluate_offline_and_in_closed_loop() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("particle");
+    let d = data.to_str().expect("utf-8");
+    let rec = mimic(&["record", "--task", "particle", "--dims", "2", "--episodes", "20", "--out", d]);
+    assert!(rec.status.success(), "{}", text(&rec.stderr));
+    let runs = tmp.path().join("runs");
+    for (name, policy) in [
+        ("bc", "type = \"bc\"\nhidden = [32]"),
+        ("mdn", "type = \"bc\"\nhidden = [32]\nhead = \"mixture\"\nchunk_size = 3"),
+        ("ibc", "type = \"ibc\"\nwidth = 32\ncounter_examples = 16\ndfo_samples = 64"),
+    ] {
+        let cfg = write_config(
+            tmp.path(),
+            &format!("{name}.toml"),
+            &format!(
+                "[run]\nname = \"{name}\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{d}\"\nheld_out_episodes = [18, 19]\n[policy]\n{policy}\n[train]\nsteps = 6\nbatch_size = 16\nlog_every = 2\ncheckpoint_every = 3\neval_every = 3\n",
+                runs.display()
+            ),
+        );
+        let out = mimic(&["train", &cfg]);
+        assert!(out.status.success(), "{name}: {}", text(&out.stderr));
+        let run = runs.join(name);
+        for f in ["config.toml", "stats.json", "policy.json", "metrics.jsonl", "loss.svg", "train_summary.json", "best/model.safetensors", "checkpoints/step_00000006/optimizer.bin"] {
+            assert!(run.join(f).is_file(), "{name}: {f} written");
+        }
+        let rows = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
+        assert_eq!(rows.lines().filter(|l| l.contains("\"loss\"")).count(), 3, "{name}: a row every 2 steps: {rows}");
+        assert!(rows.contains("held_out_loss"), "{name}: {rows}");
+        let r = run.to_str().expect("utf-8");
+        let ev = mimic(&["eval", "sim", "--task", "particle", "--dims", "2", "--episodes", "1", "--checkpoint", r, "--json"]);
+        assert!(ev.status.success(), "{name}: {}", text(&ev.stderr));
+        let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
+        assert_eq!((rep["episodes"].as_u64(), rep["errors"].as_u64()), (Some(1), Some(0)), "{name}: {rep}");
+        let off = mimic(&["eval", "offline", "--checkpoint", r, "--json"]);
+        assert!(off.status.success(), "{name}: {}", text(&off.stderr));
+        let rep: serde_json::Value = serde_json::from_str(text(&off.stdout).trim()).expect("report");
+        assert_eq!(rep["held_out_episodes"], serde_json::json!([18, 19]));
+        assert_eq!(rep["per_joint_mse"].as_array().map(Vec::len), Some(2));
+        assert_eq!(rep["mse_by_horizon"].as_array().map(Vec::len), Some(if name == "mdn" { 3 } else { 1 }));
+        assert!(run.join("offline_eval.svg").is_file());
+        // The run folder is not overwritten; a finished run resumes to no further steps.
+        let stderr = assert_clean_failure(&mimic(&["train", &cfg]));
+        assert!(stderr.contains("not empty"), "{stderr}");
+        let again = mimic(&["train", &cfg, "--resume", r]);
+        assert!(again.status.success(), "{name}: {}", text(&again.stderr));
+        assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics"), rows, "{name}: nothing re-run");
+    }
+    // A wrong dimension is a clean error, not a panic.
+    let stderr = assert_clean_failure(&mimic(&["eval", "sim", "--task", "particle", "--dims", "3", "--episodes", "1", "--checkpoint", runs.join("bc").to_str().expect("utf-8")]));
+    assert!(stderr.contains("state") || stderr.contains("values"), "{stderr}");
 }

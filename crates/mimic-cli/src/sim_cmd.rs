@@ -318,6 +318,10 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     })
     .context("the evaluation could not start")?;
     bar.finish_and_clear();
+    if report.errors == report.episodes {
+        let first = report.per_episode.iter().find_map(|e| e.error.clone()).unwrap_or_default();
+        bail!("every episode failed; the first: {first}");
+    }
     if let Some(path) = &args.video {
         write_video(path, &report.video, args.width, args.height)?;
         eprintln!("wrote {} ({} episodes)", path.display(), report.video.len());
