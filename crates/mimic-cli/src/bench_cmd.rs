@@ -14,6 +14,31 @@ use mimic_data::{LeRobotDataset, Loader, LoaderConfig};
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// BC MLP training speed (AdamW, global-norm clipping, MSE, synthetic batches) and the
+    /// per-call latency of the policy's act() on one observation.
+    Bc {
+        /// Observation width.
+        #[arg(long, default_value_t = 21)]
+        obs: usize,
+        /// Action width.
+        #[arg(long, default_value_t = 14)]
+        act: usize,
+        /// Hidden widths, comma-separated.
+        #[arg(long, default_value = "256,256")]
+        hidden: String,
+        /// Samples per step.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Timed training steps (after 20 warm-up steps).
+        #[arg(long, default_value_t = 300)]
+        steps: usize,
+        /// Timed act() calls.
+        #[arg(long, default_value_t = 2000)]
+        calls: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulation speed: control steps per second without rendering, and rendered frames per
     /// second of the top camera at the given sizes.
     Sim {
@@ -67,9 +92,84 @@ pub enum BenchCommand {
     },
 }
 
+fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, calls: usize, json_out: bool) -> anyhow::Result<ExitCode> {
+    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::tensor::{Tensor, TensorData};
+    use mimic_core::normalize::{FeatureNorm, Normalizer};
+    use mimic_core::policy::{Observation, Policy};
+    use mimic_policies::trainer::{TrainableModel, clip_global_norm};
+    let hidden: Vec<usize> = hidden.split(',').filter(|s| !s.is_empty()).map(|s| s.trim().parse()).collect::<Result<_, _>>().context("--hidden takes widths like 256,256")?;
+    let toml = format!("[run]\nname = \"bench\"\n[dataset]\npath = \"-\"\n[policy]\ntype = \"bc\"\nhidden = {hidden:?}\n");
+    let exp = mimic_core::config::parse(&toml, "bench", &[])?;
+    let mimic_core::config::PolicyConfig::Bc(cfg) = &exp.policy else { bail!("bc") };
+    let f = mimic_policies::data::Features { state_dim: obs, env_dim: 0, action_dim: act, chunk: 1 };
+    let device = mimic_policies::training_device();
+    device.seed(0);
+    let mut model = mimic_policies::bc::BcModel::new(cfg, &f, &device);
+    let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
+    let mut rng = SplitMix64::new(1);
+    let mut data = |n: usize| (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
+    let batches: Vec<mimic_policies::data::TensorBatch> = (0..8)
+        .map(|_| mimic_policies::data::TensorBatch {
+            obs: Tensor::from_data(TensorData::new(data(batch * obs), [batch, obs]), &device),
+            actions: Tensor::from_data(TensorData::new(data(batch * act), [batch, 1, act]), &device),
+            is_pad: Tensor::zeros([batch, 1], &device),
+            len: batch,
+        })
+        .collect();
+    let mut step_rng = SplitMix64::new(2);
+    let mut timed = |n: usize, model: &mut mimic_policies::bc::BcModel| -> f32 {
+        let mut last = 0.0;
+        for i in 0..n {
+            let terms = model.loss(&batches[i % batches.len()], &mut step_rng);
+            last = terms.total.clone().into_scalar::<f32>();
+            let mut grads = GradientsParams::from_grads(terms.total.backward(), &*model);
+            clip_global_norm(&*model, &mut grads, Some(10.0));
+            *model = optim.step(1e-3, model.clone(), grads);
+        }
+        last
+    };
+    timed(20, &mut model);
+    let t = Instant::now();
+    let loss = timed(steps, &mut model);
+    let train_s = t.elapsed().as_secs_f64();
+    let mut norm = Normalizer::default();
+    norm.features.insert("observation.state".into(), FeatureNorm::from_rows(obs, &data(64 * obs)));
+    norm.features.insert("action".into(), FeatureNorm::from_rows(act, &data(64 * act)));
+    let mut policy = mimic_policies::bc::BcPolicy::new(&model, cfg, norm, f);
+    let o = Observation { state: data(obs), ..Default::default() };
+    for _ in 0..50 {
+        policy.reset();
+        policy.act(&o).map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    let mut lat: Vec<f64> = Vec::with_capacity(calls);
+    for _ in 0..calls {
+        policy.reset();
+        let t = Instant::now();
+        policy.act(&o).map_err(|e| anyhow::anyhow!("{e}"))?;
+        lat.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    lat.sort_by(f64::total_cmp);
+    let r = json!({
+        "steps_per_s": steps as f64 / train_s,
+        "ms_per_step": 1e3 * train_s / steps as f64,
+        "final_loss": loss,
+        "act_median_us": lat[lat.len() / 2],
+        "act_p99_us": lat[(lat.len() * 99 / 100).min(lat.len() - 1)],
+        "obs": obs, "act": act, "hidden": hidden, "batch": batch,
+    });
+    if json_out {
+        println!("{r}");
+    } else {
+        println!("BC MLP {obs}-{hidden:?}-{act}, batch {batch}: {:.1} training steps/s ({:.2} ms/step); act() median {:.0} us, p99 {:.0} us", r["steps_per_s"].as_f64().unwrap_or(0.0), r["ms_per_step"].as_f64().unwrap_or(0.0), r["act_median_us"].as_f64().unwrap_or(0.0), r["act_p99_us"].as_f64().unwrap_or(0.0));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
     let (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json) = match cmd {
         BenchCommand::Sim { task, steps, frames, sizes, json } => return bench_sim(task, *steps, *frames, sizes, *json),
+        BenchCommand::Bc { obs, act, hidden, batch, steps, calls, json } => return bench_bc(*obs, *act, hidden, *batch, *steps, *calls, *json),
         BenchCommand::Data { dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json } => {
             (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json)
         }
