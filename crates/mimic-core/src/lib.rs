@@ -5,6 +5,7 @@
 //! dependencies fetched by `scripts/bootstrap.sh` ([`third_party`]).
 #![warn(missing_docs)]
 
+pub mod chunking;
 pub mod config;
 pub mod policy;
 pub mod rng;
