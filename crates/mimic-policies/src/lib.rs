@@ -7,6 +7,11 @@
 
 use burn::tensor::Device;
 
+pub mod act;
+pub mod weights;
+
+pub use weights::PolicyLoadError;
+
 /// The device inference runs on: burn's `flex` CPU backend.
 pub fn inference_device() -> Device {
     Device::flex()

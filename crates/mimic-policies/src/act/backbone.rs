@@ -1,0 +1,178 @@
+//! The image backbone: torchvision's ResNet (He et al. 2016, "Deep Residual Learning for Image
+//! Recognition") with frozen batch norm, up to the last stage (`layer4`, stride 32), as DETR and
+//! ACT use it. No pooling or classifier head.
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::PaddingConfig2d;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+use super::config::ResNetConfig;
+
+/// Batch norm with fixed statistics and affine parameters (torchvision's `FrozenBatchNorm2d`):
+/// `y = (x - running_mean) / sqrt(running_var + eps) * weight + bias`, none of them trained.
+#[derive(Module, Debug)]
+pub struct FrozenBatchNorm2d {
+    /// Scale `[C]`.
+    pub weight: Param<Tensor<1>>,
+    /// Shift `[C]`.
+    pub bias: Param<Tensor<1>>,
+    /// Running mean `[C]`.
+    pub running_mean: Param<Tensor<1>>,
+    /// Running variance `[C]`.
+    pub running_var: Param<Tensor<1>>,
+    /// Added to the variance.
+    pub eps: f64,
+}
+
+/// A frozen parameter: never given a gradient.
+pub(crate) fn frozen<const D: usize>(t: Tensor<D>) -> Param<Tensor<D>> {
+    Param::from_tensor(t).set_require_grad(false)
+}
+
+impl FrozenBatchNorm2d {
+    /// The identity normalization (weight 1, bias 0, mean 0, var 1) for `channels`.
+    pub fn new(channels: usize, eps: f64, device: &Device) -> Self {
+        Self {
+            weight: frozen(Tensor::ones([channels], device)),
+            bias: frozen(Tensor::zeros([channels], device)),
+            running_mean: frozen(Tensor::zeros([channels], device)),
+            running_var: frozen(Tensor::ones([channels], device)),
+            eps,
+        }
+    }
+
+    /// Shapes: `[B, C, H, W] -> [B, C, H, W]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let scale = self.weight.val() * (self.running_var.val() + self.eps).sqrt().recip();
+        let shift = self.bias.val() - self.running_mean.val() * scale.clone();
+        let [c] = scale.dims();
+        x * scale.reshape([1, c, 1, 1]) + shift.reshape([1, c, 1, 1])
+    }
+}
+
+/// A 1x1 strided convolution and batch norm matching a block's input to its output.
+#[derive(Module, Debug)]
+pub struct Downsample {
+    /// 1x1 convolution, no bias.
+    pub conv: Conv2d,
+    /// Its batch norm.
+    pub bn: FrozenBatchNorm2d,
+}
+
+/// ResNet's BasicBlock: two 3x3 convolutions with a residual connection.
+#[derive(Module, Debug)]
+pub struct BasicBlock {
+    /// First 3x3 convolution (carries the stride).
+    pub conv1: Conv2d,
+    /// Its batch norm.
+    pub bn1: FrozenBatchNorm2d,
+    /// Second 3x3 convolution.
+    pub conv2: Conv2d,
+    /// Its batch norm.
+    pub bn2: FrozenBatchNorm2d,
+    /// Projection of the shortcut where the shape changes.
+    pub downsample: Option<Downsample>,
+}
+
+fn conv(c_in: usize, c_out: usize, kernel: usize, stride: usize, pad: usize, device: &Device) -> Conv2d {
+    Conv2dConfig::new([c_in, c_out], [kernel, kernel])
+        .with_stride([stride, stride])
+        .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
+        .with_bias(false)
+        .init(device)
+}
+
+impl BasicBlock {
+    fn new(c_in: usize, c_out: usize, stride: usize, eps: f64, device: &Device) -> Self {
+        let downsample = (stride != 1 || c_in != c_out).then(|| Downsample {
+            conv: conv(c_in, c_out, 1, stride, 0, device),
+            bn: FrozenBatchNorm2d::new(c_out, eps, device),
+        });
+        Self {
+            conv1: conv(c_in, c_out, 3, stride, 1, device),
+            bn1: FrozenBatchNorm2d::new(c_out, eps, device),
+            conv2: conv(c_out, c_out, 3, 1, 1, device),
+            bn2: FrozenBatchNorm2d::new(c_out, eps, device),
+            downsample,
+        }
+    }
+
+    /// Shapes: `[B, C_in, H, W] -> [B, C_out, H / stride, W / stride]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let shortcut = match &self.downsample {
+            Some(d) => d.bn.forward(d.conv.forward(x.clone())),
+            None => x.clone(),
+        };
+        let y = relu(self.bn1.forward(self.conv1.forward(x)));
+        let y = self.bn2.forward(self.conv2.forward(y));
+        relu(y + shortcut)
+    }
+}
+
+/// One resolution of the ResNet: a sequence of blocks (torchvision's `layerN`).
+#[derive(Module, Debug)]
+pub struct Stage {
+    /// Its blocks; the first one carries the stride.
+    pub blocks: Vec<BasicBlock>,
+}
+
+/// The ResNet trunk: stem (7x7/2 conv, batch norm, ReLU, 3x3/2 max pool) and four stages.
+#[derive(Module, Debug)]
+pub struct ResNet {
+    /// 7x7 stride-2 stem convolution, no bias.
+    pub conv1: Conv2d,
+    /// Its batch norm.
+    pub bn1: FrozenBatchNorm2d,
+    /// 3x3 stride-2 max pool, padding 1.
+    pub maxpool: MaxPool2d,
+    /// `layer1..layer4`.
+    pub stages: Vec<Stage>,
+}
+
+impl ResNetConfig {
+    /// A trunk with identity batch norms and burn's default convolution initialization.
+    pub fn init(&self, device: &Device) -> ResNet {
+        let mut c_in = self.stem_channels;
+        let stages = (0..4)
+            .map(|s| {
+                let c_out = self.stage_channels[s];
+                let stride = if s == 0 { 1 } else { 2 };
+                let blocks = (0..self.blocks[s])
+                    .map(|b| {
+                        let (c, s) = if b == 0 { (c_in, stride) } else { (c_out, 1) };
+                        BasicBlock::new(c, c_out, s, self.bn_eps, device)
+                    })
+                    .collect();
+                c_in = c_out;
+                Stage { blocks }
+            })
+            .collect();
+        ResNet {
+            conv1: conv(3, self.stem_channels, 7, 2, 3, device),
+            bn1: FrozenBatchNorm2d::new(self.stem_channels, self.bn_eps, device),
+            maxpool: MaxPool2dConfig::new([3, 3])
+                .with_strides([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(),
+            stages,
+        }
+    }
+}
+
+impl ResNet {
+    /// Shapes: images `[B, 3, H, W]` -> features `[B, C, ceil(H/32), ceil(W/32)]` (C = 512 for
+    /// ResNet18).
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = relu(self.bn1.forward(self.conv1.forward(x)));
+        let mut x = self.maxpool.forward(x);
+        for stage in &self.stages {
+            for block in &stage.blocks {
+                x = block.forward(x);
+            }
+        }
+        x
+    }
+}

@@ -1,0 +1,516 @@
+//! LeRobot 0.4.4 ACT checkpoints (`ACTPolicy.save_pretrained` folders: `config.json` +
+//! `model.safetensors`): import into [`Act`] and export back, so LeRobot can load what mimic
+//! trains.
+//!
+//! The names are LeRobot's state-dict keys (prefix `model.`). PyTorch stores Linear weights
+//! `[out, in]` and burn `[in, out]`, so they are transposed; `nn.MultiheadAttention` fuses the
+//! q, k and v projections (`in_proj_weight [3d, d]`, q first), split here into three Linears.
+//! Convolution weights are `[out, in, kh, kw]` in both. One function ([`visit_act`]) lists every
+//! tensor, so import and export cannot disagree on a name.
+//!
+//! Normalization statistics are outside the model in LeRobot >= 0.4 (processor files
+//! `policy_preprocessor*.safetensors`, keys `observation.state.mean`, ...); older checkpoints keep
+//! them in the weights (`normalize_inputs.buffer_observation_state.mean`, ...). Either is read
+//! when present; a folder with neither (inputs normalized elsewhere) gives no stats.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use burn::module::Param;
+use burn::nn::conv::Conv2d;
+use burn::nn::{LayerNorm, Linear};
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value, json};
+
+use super::backbone::{FrozenBatchNorm2d, ResNet};
+use super::config::{ActConfig, Activation, ResNetConfig};
+use super::model::{Act, Attention, Decoder, Encoder, VaeEncoder};
+use crate::weights::{PolicyLoadError, TensorFile, TensorMap, write_safetensors};
+
+/// Mean and standard deviation of one feature.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeatureStats {
+    /// Per-dimension mean.
+    pub mean: Vec<f32>,
+    /// Per-dimension standard deviation.
+    pub std: Vec<f32>,
+}
+
+/// Mean/std statistics by feature name (`observation.state`, `action`, ...).
+pub type NormStats = BTreeMap<String, FeatureStats>;
+
+/// An imported LeRobot ACT policy.
+#[derive(Debug)]
+pub struct LeRobotAct {
+    /// The hyperparameters read from `config.json`.
+    pub config: ActConfig,
+    /// The model with the checkpoint's weights.
+    pub model: Act,
+    /// Normalization statistics, when the folder has them.
+    pub stats: Option<NormStats>,
+}
+
+/// One tensor exchange in PyTorch layout: an importer returns the file's values for `key`
+/// (checked against `shape`), an exporter records `current()` and returns `None`.
+pub trait WeightVisitor {
+    /// Visits tensor `key` of PyTorch shape `shape`; `optional` tensors may be absent on import.
+    fn visit(
+        &mut self,
+        key: &str,
+        shape: &[usize],
+        optional: bool,
+        current: &dyn Fn() -> Vec<f32>,
+    ) -> Result<Option<Vec<f32>>, PolicyLoadError>;
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor data")
+}
+
+fn replace<const D: usize>(p: &mut Param<Tensor<D>>, t: Tensor<D>) {
+    let id = p.id;
+    *p = p.clone().transform_for_load(t, id);
+}
+
+fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(data, shape), device)
+}
+
+/// A tensor stored with the same layout in both frameworks (optionally with a leading 1).
+fn plain<const D: usize>(v: &mut impl WeightVisitor, key: &str, p: &mut Param<Tensor<D>>, lead_one: bool, optional: bool) -> Result<(), PolicyLoadError> {
+    let t = p.val();
+    let dims = t.dims();
+    let device = t.device();
+    let mut shape = dims.to_vec();
+    if lead_one {
+        shape.insert(0, 1);
+    }
+    if let Some(data) = v.visit(key, &shape, optional, &|| values(t.clone()))? {
+        replace(p, tensor(data, dims, &device));
+    }
+    Ok(())
+}
+
+fn linear(v: &mut impl WeightVisitor, prefix: &str, l: &mut Linear) -> Result<(), PolicyLoadError> {
+    let w = l.weight.val();
+    let [d_in, d_out] = w.dims();
+    let device = w.device();
+    if let Some(data) = v.visit(&format!("{prefix}.weight"), &[d_out, d_in], false, &|| values(w.clone().transpose()))? {
+        replace(&mut l.weight, tensor(data, [d_out, d_in], &device).transpose());
+    }
+    if let Some(b) = l.bias.as_mut() {
+        plain(v, &format!("{prefix}.bias"), b, false, false)?;
+    }
+    Ok(())
+}
+
+fn layer_norm(v: &mut impl WeightVisitor, prefix: &str, n: &mut LayerNorm) -> Result<(), PolicyLoadError> {
+    plain(v, &format!("{prefix}.weight"), &mut n.gamma, false, false)?;
+    if let Some(b) = n.beta.as_mut() {
+        plain(v, &format!("{prefix}.bias"), b, false, false)?;
+    }
+    Ok(())
+}
+
+fn conv(v: &mut impl WeightVisitor, prefix: &str, c: &mut Conv2d) -> Result<(), PolicyLoadError> {
+    plain(v, &format!("{prefix}.weight"), &mut c.weight, false, false)?;
+    if let Some(b) = c.bias.as_mut() {
+        plain(v, &format!("{prefix}.bias"), b, false, false)?;
+    }
+    Ok(())
+}
+
+fn batch_norm(v: &mut impl WeightVisitor, prefix: &str, bn: &mut FrozenBatchNorm2d) -> Result<(), PolicyLoadError> {
+    plain(v, &format!("{prefix}.weight"), &mut bn.weight, false, false)?;
+    plain(v, &format!("{prefix}.bias"), &mut bn.bias, false, false)?;
+    plain(v, &format!("{prefix}.running_mean"), &mut bn.running_mean, false, false)?;
+    plain(v, &format!("{prefix}.running_var"), &mut bn.running_var, false, false)
+}
+
+fn attention(v: &mut impl WeightVisitor, prefix: &str, a: &mut Attention) -> Result<(), PolicyLoadError> {
+    let (q, k, val) = (a.query.weight.val(), a.key.weight.val(), a.value.weight.val());
+    let [d, _] = q.dims();
+    let device = q.device();
+    let fused = || values(Tensor::cat(vec![q.clone().transpose(), k.clone().transpose(), val.clone().transpose()], 0));
+    if let Some(data) = v.visit(&format!("{prefix}.in_proj_weight"), &[3 * d, d], false, &fused)? {
+        let w = tensor(data, [3 * d, d], &device);
+        for (i, l) in [&mut a.query, &mut a.key, &mut a.value].into_iter().enumerate() {
+            replace(&mut l.weight, w.clone().narrow(0, i * d, d).transpose());
+        }
+    }
+    let biases = [&a.query, &a.key, &a.value].map(|l| l.bias.as_ref().map(|b| b.val()));
+    if let [Some(bq), Some(bk), Some(bv)] = biases {
+        let fused = || values(Tensor::cat(vec![bq.clone(), bk.clone(), bv.clone()], 0));
+        if let Some(data) = v.visit(&format!("{prefix}.in_proj_bias"), &[3 * d], false, &fused)? {
+            let b = tensor(data, [3 * d], &device);
+            for (i, l) in [&mut a.query, &mut a.key, &mut a.value].into_iter().enumerate() {
+                if let Some(p) = l.bias.as_mut() {
+                    replace(p, b.clone().narrow(0, i * d, d));
+                }
+            }
+        }
+    }
+    linear(v, &format!("{prefix}.out_proj"), &mut a.out)
+}
+
+fn encoder(v: &mut impl WeightVisitor, prefix: &str, e: &mut Encoder) -> Result<(), PolicyLoadError> {
+    for (i, layer) in e.layers.iter_mut().enumerate() {
+        let p = format!("{prefix}.layers.{i}");
+        attention(v, &format!("{p}.self_attn"), &mut layer.self_attn)?;
+        linear(v, &format!("{p}.linear1"), &mut layer.ff.linear1)?;
+        linear(v, &format!("{p}.linear2"), &mut layer.ff.linear2)?;
+        layer_norm(v, &format!("{p}.norm1"), &mut layer.norm1)?;
+        layer_norm(v, &format!("{p}.norm2"), &mut layer.norm2)?;
+    }
+    if let Some(n) = e.norm.as_mut() {
+        layer_norm(v, &format!("{prefix}.norm"), n)?;
+    }
+    Ok(())
+}
+
+fn decoder(v: &mut impl WeightVisitor, prefix: &str, d: &mut Decoder) -> Result<(), PolicyLoadError> {
+    for (i, layer) in d.layers.iter_mut().enumerate() {
+        let p = format!("{prefix}.layers.{i}");
+        attention(v, &format!("{p}.self_attn"), &mut layer.self_attn)?;
+        attention(v, &format!("{p}.multihead_attn"), &mut layer.cross_attn)?;
+        linear(v, &format!("{p}.linear1"), &mut layer.ff.linear1)?;
+        linear(v, &format!("{p}.linear2"), &mut layer.ff.linear2)?;
+        layer_norm(v, &format!("{p}.norm1"), &mut layer.norm1)?;
+        layer_norm(v, &format!("{p}.norm2"), &mut layer.norm2)?;
+        layer_norm(v, &format!("{p}.norm3"), &mut layer.norm3)?;
+    }
+    layer_norm(v, &format!("{prefix}.norm"), &mut d.norm)
+}
+
+fn resnet(v: &mut impl WeightVisitor, prefix: &str, r: &mut ResNet) -> Result<(), PolicyLoadError> {
+    conv(v, &format!("{prefix}.conv1"), &mut r.conv1)?;
+    batch_norm(v, &format!("{prefix}.bn1"), &mut r.bn1)?;
+    for (s, stage) in r.stages.iter_mut().enumerate() {
+        for (b, block) in stage.blocks.iter_mut().enumerate() {
+            let p = format!("{prefix}.layer{}.{b}", s + 1);
+            conv(v, &format!("{p}.conv1"), &mut block.conv1)?;
+            batch_norm(v, &format!("{p}.bn1"), &mut block.bn1)?;
+            conv(v, &format!("{p}.conv2"), &mut block.conv2)?;
+            batch_norm(v, &format!("{p}.bn2"), &mut block.bn2)?;
+            if let Some(ds) = block.downsample.as_mut() {
+                conv(v, &format!("{p}.downsample.0"), &mut ds.conv)?;
+                batch_norm(v, &format!("{p}.downsample.1"), &mut ds.bn)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn vae(v: &mut impl WeightVisitor, m: &mut VaeEncoder) -> Result<(), PolicyLoadError> {
+    encoder(v, "model.vae_encoder", &mut m.encoder)?;
+    plain(v, "model.vae_encoder_cls_embed.weight", &mut m.cls_embed, false, false)?;
+    if let Some(l) = m.state_proj.as_mut() {
+        linear(v, "model.vae_encoder_robot_state_input_proj", l)?;
+    }
+    linear(v, "model.vae_encoder_action_input_proj", &mut m.action_proj)?;
+    linear(v, "model.vae_encoder_latent_output_proj", &mut m.latent_out_proj)?;
+    // A buffer LeRobot recomputes; ours is the same table, so a file without it is fine.
+    plain(v, "model.vae_encoder_pos_enc", &mut m.pos_enc, true, true)
+}
+
+/// Visits every tensor of the model under its LeRobot name.
+pub fn visit_act(v: &mut impl WeightVisitor, m: &mut Act) -> Result<(), PolicyLoadError> {
+    if let Some(vae_encoder) = m.vae.as_mut() {
+        vae(v, vae_encoder)?;
+    }
+    if let Some(r) = m.backbone.as_mut() {
+        resnet(v, "model.backbone", r)?;
+    }
+    if let Some(c) = m.img_input_proj.as_mut() {
+        conv(v, "model.encoder_img_feat_input_proj", c)?;
+    }
+    encoder(v, "model.encoder", &mut m.encoder)?;
+    decoder(v, "model.decoder", &mut m.decoder)?;
+    if let Some(l) = m.state_proj.as_mut() {
+        linear(v, "model.encoder_robot_state_input_proj", l)?;
+    }
+    if let Some(l) = m.env_state_proj.as_mut() {
+        linear(v, "model.encoder_env_state_input_proj", l)?;
+    }
+    linear(v, "model.encoder_latent_input_proj", &mut m.latent_proj)?;
+    plain(v, "model.encoder_1d_feature_pos_embed.weight", &mut m.encoder_1d_pos, false, false)?;
+    plain(v, "model.decoder_pos_embed.weight", &mut m.decoder_pos, false, false)?;
+    linear(v, "model.action_head", &mut m.action_head)
+}
+
+struct Importer<'a> {
+    file: &'a TensorFile,
+    used: BTreeSet<String>,
+}
+
+impl WeightVisitor for Importer<'_> {
+    fn visit(&mut self, key: &str, shape: &[usize], optional: bool, _: &dyn Fn() -> Vec<f32>) -> Result<Option<Vec<f32>>, PolicyLoadError> {
+        if optional && !self.file.contains(key) {
+            return Ok(None);
+        }
+        self.used.insert(key.to_string());
+        self.file.get_shaped(key, shape).map(Some)
+    }
+}
+
+struct Exporter {
+    tensors: TensorMap,
+}
+
+impl WeightVisitor for Exporter {
+    fn visit(&mut self, key: &str, shape: &[usize], _: bool, current: &dyn Fn() -> Vec<f32>) -> Result<Option<Vec<f32>>, PolicyLoadError> {
+        self.tensors.insert(key.to_string(), (shape.to_vec(), current()));
+        Ok(None)
+    }
+}
+
+/// Loads the weights of a LeRobot `model.safetensors` into `model` (built from the matching
+/// config). Every `model.*` tensor of the file must be used: a leftover one means the config
+/// does not describe the checkpoint.
+pub fn load_lerobot_weights(mut model: Act, path: &Path) -> Result<Act, PolicyLoadError> {
+    let file = TensorFile::open(path)?;
+    let mut importer = Importer { file: &file, used: BTreeSet::new() };
+    visit_act(&mut importer, &mut model)?;
+    let used = importer.used;
+    if let Some(extra) = file.keys().into_iter().find(|k| k.starts_with("model.") && !used.contains(*k)) {
+        return Err(PolicyLoadError::Format {
+            path: path.to_path_buf(),
+            reason: format!("tensor `{extra}` is not part of the model the config describes"),
+        });
+    }
+    Ok(model)
+}
+
+/// The model's tensors under their LeRobot names, in PyTorch layout.
+pub fn lerobot_tensors(model: &Act) -> TensorMap {
+    let mut exporter = Exporter { tensors: TensorMap::new() };
+    let mut m = model.clone();
+    visit_act(&mut exporter, &mut m).expect("the exporter does not fail");
+    exporter.tensors
+}
+
+fn config_error(path: &Path, key: &str, reason: impl Into<String>) -> PolicyLoadError {
+    PolicyLoadError::Config { path: path.to_path_buf(), key: key.to_string(), reason: reason.into() }
+}
+
+fn read_json(path: &Path) -> Result<Value, PolicyLoadError> {
+    let text = std::fs::read_to_string(path).map_err(|e| PolicyLoadError::io(path, e))?;
+    serde_json::from_str(&text).map_err(|e| PolicyLoadError::Format { path: path.to_path_buf(), reason: format!("invalid JSON: {e}") })
+}
+
+fn shape_of(path: &Path, key: &str, feature: &Value) -> Result<Vec<usize>, PolicyLoadError> {
+    feature
+        .get("shape")
+        .and_then(Value::as_array)
+        .and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect::<Option<Vec<_>>>())
+        .ok_or_else(|| config_error(path, &format!("{key}.shape"), "expected a list of sizes"))
+}
+
+/// Reads a LeRobot ACT `config.json` into an [`ActConfig`]; absent keys take LeRobot's defaults.
+pub fn read_lerobot_config(path: &Path) -> Result<ActConfig, PolicyLoadError> {
+    let json = read_json(path)?;
+    let obj = json.as_object().ok_or_else(|| config_error(path, "", "expected a JSON object"))?;
+    if let Some(t) = obj.get("type").and_then(Value::as_str)
+        && t != "act"
+    {
+        return Err(config_error(path, "type", format!("policy type `{t}`, expected `act`")));
+    }
+    let empty = Map::new();
+    let features = |key: &str| obj.get(key).and_then(Value::as_object).unwrap_or(&empty);
+    let (inputs, outputs) = (features("input_features"), features("output_features"));
+    let (mut state_dim, mut env_state_dim, mut cameras, mut image_shape) = (0, 0, Vec::new(), None);
+    for (name, f) in inputs {
+        let key = format!("input_features.{name}");
+        match f.get("type").and_then(Value::as_str) {
+            Some("STATE") => state_dim = shape_of(path, &key, f)?.iter().product(),
+            Some("ENV") => env_state_dim = shape_of(path, &key, f)?.iter().product(),
+            Some("VISUAL") => {
+                let s = shape_of(path, &key, f)?;
+                let s: [usize; 3] = s.try_into().map_err(|_| config_error(path, &format!("{key}.shape"), "expected [C, H, W]"))?;
+                image_shape = Some(s);
+                cameras.push(name.clone());
+            }
+            other => return Err(config_error(path, &format!("{key}.type"), format!("unsupported feature type {other:?}"))),
+        }
+    }
+    let action_dim: usize = match outputs.get("action") {
+        Some(f) => shape_of(path, "output_features.action", f)?.iter().product(),
+        None => return Err(config_error(path, "output_features.action", "missing")),
+    };
+    let mut c = ActConfig::new(state_dim, action_dim).with_env_state_dim(env_state_dim).with_cameras(cameras);
+    if let Some(s) = image_shape {
+        c.image_shape = s;
+    }
+    let usize_key = |key: &str, default: usize| -> Result<usize, PolicyLoadError> {
+        match obj.get(key) {
+            None | Some(Value::Null) => Ok(default),
+            Some(v) => v.as_u64().map(|x| x as usize).ok_or_else(|| config_error(path, key, "expected a non-negative integer")),
+        }
+    };
+    let f64_key = |key: &str, default: f64| -> Result<f64, PolicyLoadError> {
+        match obj.get(key) {
+            None | Some(Value::Null) => Ok(default),
+            Some(v) => v.as_f64().ok_or_else(|| config_error(path, key, "expected a number")),
+        }
+    };
+    let bool_key = |key: &str, default: bool| -> Result<bool, PolicyLoadError> {
+        match obj.get(key) {
+            None | Some(Value::Null) => Ok(default),
+            Some(v) => v.as_bool().ok_or_else(|| config_error(path, key, "expected true or false")),
+        }
+    };
+    c.chunk_size = usize_key("chunk_size", c.chunk_size)?;
+    c.n_action_steps = usize_key("n_action_steps", c.n_action_steps)?;
+    c.dim_model = usize_key("dim_model", c.dim_model)?;
+    c.n_heads = usize_key("n_heads", c.n_heads)?;
+    c.dim_feedforward = usize_key("dim_feedforward", c.dim_feedforward)?;
+    c.n_encoder_layers = usize_key("n_encoder_layers", c.n_encoder_layers)?;
+    c.n_decoder_layers = usize_key("n_decoder_layers", c.n_decoder_layers)?;
+    c.n_vae_encoder_layers = usize_key("n_vae_encoder_layers", c.n_vae_encoder_layers)?;
+    c.latent_dim = usize_key("latent_dim", c.latent_dim)?;
+    c.use_vae = bool_key("use_vae", c.use_vae)?;
+    c.pre_norm = bool_key("pre_norm", c.pre_norm)?;
+    c.dropout = f64_key("dropout", c.dropout)?;
+    c.kl_weight = f64_key("kl_weight", c.kl_weight)?;
+    c.temporal_ensemble_coeff = match obj.get("temporal_ensemble_coeff") {
+        None | Some(Value::Null) => None,
+        Some(v) => Some(v.as_f64().ok_or_else(|| config_error(path, "temporal_ensemble_coeff", "expected a number or null"))?),
+    };
+    c.activation = match obj.get("feedforward_activation").and_then(Value::as_str).unwrap_or("relu") {
+        "relu" => Activation::Relu,
+        "gelu" => Activation::Gelu,
+        other => return Err(config_error(path, "feedforward_activation", format!("`{other}` is not supported (relu, gelu)"))),
+    };
+    c.backbone = match obj.get("vision_backbone").and_then(Value::as_str).unwrap_or("resnet18") {
+        "resnet18" => ResNetConfig::resnet18(),
+        "resnet34" => ResNetConfig::resnet34(),
+        other => return Err(config_error(path, "vision_backbone", format!("`{other}` is not supported (resnet18, resnet34)"))),
+    };
+    if bool_key("replace_final_stride_with_dilation", false)? {
+        return Err(config_error(path, "replace_final_stride_with_dilation", "dilation is not supported"));
+    }
+    c.validate().map_err(|reason| config_error(path, "", reason))?;
+    Ok(c)
+}
+
+/// The LeRobot `config.json` describing `c` (what `ACTPolicy.save_pretrained` writes).
+pub fn lerobot_config_json(c: &ActConfig) -> Value {
+    let mut inputs = Map::new();
+    if c.state_dim > 0 {
+        inputs.insert("observation.state".into(), json!({"type": "STATE", "shape": [c.state_dim]}));
+    }
+    if c.env_state_dim > 0 {
+        inputs.insert("observation.environment_state".into(), json!({"type": "ENV", "shape": [c.env_state_dim]}));
+    }
+    for cam in &c.cameras {
+        inputs.insert(cam.clone(), json!({"type": "VISUAL", "shape": c.image_shape}));
+    }
+    let backbone = if c.backbone == ResNetConfig::resnet34() { "resnet34" } else { "resnet18" };
+    json!({
+        "type": "act",
+        "n_obs_steps": 1,
+        "input_features": inputs,
+        "output_features": {"action": {"type": "ACTION", "shape": [c.action_dim]}},
+        "device": "cpu",
+        "use_amp": false,
+        "chunk_size": c.chunk_size,
+        "n_action_steps": c.n_action_steps,
+        "normalization_mapping": {"VISUAL": "MEAN_STD", "STATE": "MEAN_STD", "ACTION": "MEAN_STD"},
+        "vision_backbone": backbone,
+        "pretrained_backbone_weights": null,
+        "replace_final_stride_with_dilation": false,
+        "pre_norm": c.pre_norm,
+        "dim_model": c.dim_model,
+        "n_heads": c.n_heads,
+        "dim_feedforward": c.dim_feedforward,
+        "feedforward_activation": match c.activation { Activation::Relu => "relu", Activation::Gelu => "gelu" },
+        "n_encoder_layers": c.n_encoder_layers,
+        "n_decoder_layers": c.n_decoder_layers,
+        "use_vae": c.use_vae,
+        "latent_dim": c.latent_dim,
+        "n_vae_encoder_layers": c.n_vae_encoder_layers,
+        "temporal_ensemble_coeff": c.temporal_ensemble_coeff,
+        "dropout": c.dropout,
+        "kl_weight": c.kl_weight,
+        "optimizer_lr": 1e-5,
+        "optimizer_weight_decay": 1e-4,
+        "optimizer_lr_backbone": 1e-5,
+    })
+}
+
+/// Reads normalization statistics from a LeRobot policy folder: processor files
+/// (`policy_preprocessor*.safetensors` / `policy_postprocessor*.safetensors`, keys
+/// `<feature>.mean` / `<feature>.std`) or, for older checkpoints, the `normalize_inputs`,
+/// `normalize_targets` and `unnormalize_outputs` buffers in `model.safetensors`. `None` when
+/// the folder has neither.
+pub fn read_lerobot_stats(dir: &Path, config: &ActConfig) -> Result<Option<NormStats>, PolicyLoadError> {
+    let mut features: Vec<String> = config.cameras.clone();
+    if config.state_dim > 0 {
+        features.push("observation.state".into());
+    }
+    if config.env_state_dim > 0 {
+        features.push("observation.environment_state".into());
+    }
+    features.push("action".into());
+
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| PolicyLoadError::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            (name.starts_with("policy_preprocessor") || name.starts_with("policy_postprocessor")) && name.ends_with(".safetensors")
+        })
+        .collect();
+    files.sort();
+    let mut stats = NormStats::new();
+    let mut take = |file: &TensorFile, feature: &str, mean_key: &str, std_key: &str| -> Result<(), PolicyLoadError> {
+        if stats.contains_key(feature) || !file.contains(mean_key) || !file.contains(std_key) {
+            return Ok(());
+        }
+        let (mean, _) = file.get(mean_key)?;
+        let (std, _) = file.get(std_key)?;
+        if mean.len() != std.len() {
+            return Err(PolicyLoadError::Shape { path: file.path().to_path_buf(), key: std_key.into(), got: vec![std.len()], expected: vec![mean.len()] });
+        }
+        stats.insert(feature.to_string(), FeatureStats { mean, std });
+        Ok(())
+    };
+    for path in &files {
+        let file = TensorFile::open(path)?;
+        for f in &features {
+            take(&file, f, &format!("{f}.mean"), &format!("{f}.std"))?;
+        }
+    }
+    let weights = dir.join("model.safetensors");
+    if weights.exists() {
+        let file = TensorFile::open(&weights)?;
+        for f in &features {
+            let flat = f.replace('.', "_");
+            for module in ["normalize_inputs", "normalize_targets", "unnormalize_outputs"] {
+                take(&file, f, &format!("{module}.buffer_{flat}.mean"), &format!("{module}.buffer_{flat}.std"))?;
+            }
+        }
+    }
+    Ok((!stats.is_empty()).then_some(stats))
+}
+
+/// Imports a LeRobot ACT `save_pretrained` folder: `config.json`, `model.safetensors` and the
+/// normalization statistics where present.
+pub fn load_lerobot(dir: &Path, device: &Device) -> Result<LeRobotAct, PolicyLoadError> {
+    let config = read_lerobot_config(&dir.join("config.json"))?;
+    let model = load_lerobot_weights(config.init(device), &dir.join("model.safetensors"))?;
+    let stats = read_lerobot_stats(dir, &config)?;
+    Ok(LeRobotAct { config, model, stats })
+}
+
+/// Writes `config.json` and `model.safetensors` as LeRobot's `save_pretrained` does (the same
+/// keys and layouts), into `dir` (created if needed). Statistics are not written here: LeRobot
+/// keeps them in processor files, mimic in its checkpoint's `stats.json`.
+pub fn save_lerobot(dir: &Path, config: &ActConfig, model: &Act) -> Result<(), PolicyLoadError> {
+    std::fs::create_dir_all(dir).map_err(|e| PolicyLoadError::io(dir, e))?;
+    let json = serde_json::to_string_pretty(&lerobot_config_json(config)).expect("JSON values serialize");
+    crate::weights::write_atomic(&dir.join("config.json"), json.as_bytes())?;
+    let metadata = [("format".to_string(), "pt".to_string())].into_iter().collect();
+    write_safetensors(&dir.join("model.safetensors"), &lerobot_tensors(model), Some(metadata))
+}

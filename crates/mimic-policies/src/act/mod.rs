@@ -1,0 +1,16 @@
+//! ACT (Action Chunking with Transformers, Zhao et al. 2023): the CVAE transformer policy,
+//! weight-compatible with LeRobot 0.4.4.
+//!
+//! - [`config`]: [`ActConfig`] (LeRobot's defaults) and the backbone's [`ResNetConfig`];
+//! - [`model`]: the network ([`Act`]), its forwards and [`act_loss`];
+//! - [`backbone`]: ResNet with frozen batch norm;
+//! - [`lerobot`]: import and export of LeRobot checkpoints.
+
+pub mod backbone;
+pub mod config;
+pub mod lerobot;
+pub mod model;
+
+pub use config::{ActConfig, Activation, ResNetConfig};
+pub use model::{Act, ActInput, ActLoss, ActTrainOutput, act_loss};
+pub use lerobot::{FeatureStats, LeRobotAct, NormStats, load_lerobot, save_lerobot};

@@ -1,0 +1,575 @@
+//! ACT: "Learning Fine-Grained Bimanual Manipulation with Low-Cost Hardware" (Zhao, Kumar,
+//! Levine, Finn; RSS 2023, arXiv 2304.13705), as LeRobot 0.4.4 implements it, so LeRobot's
+//! weights load unchanged (see [`super::lerobot`]).
+//!
+//! A conditional VAE: in training, a transformer encoder reads `[cls, state, a_1..a_k]` and gives
+//! the latent's mean and log variance; a sample of it, the robot state, an optional environment
+//! state and ResNet features of every camera go through a DETR-style transformer encoder, and
+//! a decoder with `k` learned queries predicts the chunk of `k` actions. At inference the latent
+//! is zero. Defaults follow LeRobot: one decoder layer (the original code built 7 but used only
+//! the first one's output), post-norm, ReLU.
+//!
+//! Tensors are batch first (`[B, L, D]`); PyTorch's code is sequence first, which changes
+//! nothing numerically.
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Dropout, DropoutConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::{gelu, relu, softmax};
+use burn::tensor::{Bool, Device, Distribution, Tensor, TensorData};
+
+use super::backbone::{ResNet, frozen};
+use super::config::{ActConfig, Activation};
+
+/// Multi-head attention with separate query, key and value projections (PyTorch's
+/// `nn.MultiheadAttention` stores them fused as `in_proj_weight`, q then k then v).
+#[derive(Module, Debug)]
+pub struct Attention {
+    /// Query projection.
+    pub query: Linear,
+    /// Key projection.
+    pub key: Linear,
+    /// Value projection.
+    pub value: Linear,
+    /// Output projection.
+    pub out: Linear,
+    /// Dropout on the attention weights.
+    pub dropout: Dropout,
+    /// Heads.
+    pub n_heads: usize,
+}
+
+fn xavier_linear(d_in: usize, d_out: usize, device: &Device) -> Linear {
+    LinearConfig::new(d_in, d_out).with_initializer(Initializer::XavierUniform { gain: 1.0 }).init(device)
+}
+
+impl Attention {
+    fn new(d: usize, n_heads: usize, dropout: f64, device: &Device) -> Self {
+        Self {
+            query: xavier_linear(d, d, device),
+            key: xavier_linear(d, d, device),
+            value: xavier_linear(d, d, device),
+            out: xavier_linear(d, d, device),
+            dropout: DropoutConfig::new(dropout).init(),
+            n_heads,
+        }
+    }
+
+    /// Scaled dot-product attention; `key_pad` marks keys to ignore (true = padding).
+    ///
+    /// Shapes: query `[B, Lq, D]`, key and value `[B, Lk, D]`, key_pad `[B, Lk]` -> `[B, Lq, D]`.
+    pub fn forward(&self, query: Tensor<3>, key: Tensor<3>, value: Tensor<3>, key_pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
+        let [b, lq, d] = query.dims();
+        let lk = key.dims()[1];
+        let h = self.n_heads;
+        let hd = d / h;
+        let heads = |x: Tensor<3>, l: usize| x.reshape([b, l, h, hd]).swap_dims(1, 2);
+        let q = heads(self.query.forward(query) * (1.0 / (hd as f64).sqrt()), lq);
+        let k = heads(self.key.forward(key), lk);
+        let v = heads(self.value.forward(value), lk);
+        let mut scores = q.matmul(k.swap_dims(2, 3)); // [B, H, Lq, Lk]
+        if let Some(pad) = key_pad {
+            scores = scores.mask_fill(pad.reshape([b, 1, 1, lk]).expand([b, h, lq, lk]), f32::NEG_INFINITY);
+        }
+        let weights = self.dropout.forward(softmax(scores, 3));
+        let y = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
+        self.out.forward(y)
+    }
+}
+
+/// The position-wise feed-forward block `linear2(dropout(act(linear1(x))))`.
+#[derive(Module, Debug)]
+pub struct FeedForward {
+    /// `D -> F`.
+    pub linear1: Linear,
+    /// `F -> D`.
+    pub linear2: Linear,
+    /// Dropout after the activation.
+    pub dropout: Dropout,
+    /// Use GELU instead of ReLU.
+    pub gelu: bool,
+}
+
+impl FeedForward {
+    fn new(c: &ActConfig, device: &Device) -> Self {
+        Self {
+            linear1: xavier_linear(c.dim_model, c.dim_feedforward, device),
+            linear2: xavier_linear(c.dim_feedforward, c.dim_model, device),
+            dropout: DropoutConfig::new(c.dropout).init(),
+            gelu: c.activation == Activation::Gelu,
+        }
+    }
+
+    /// Shapes: `[B, L, D] -> [B, L, D]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let h = self.linear1.forward(x);
+        let h = if self.gelu { gelu(h) } else { relu(h) };
+        self.linear2.forward(self.dropout.forward(h))
+    }
+}
+
+fn layer_norm(d: usize, device: &Device) -> LayerNorm {
+    LayerNormConfig::new(d).with_epsilon(1e-5).init(device)
+}
+
+fn dropout(p: f64) -> Dropout {
+    DropoutConfig::new(p).init()
+}
+
+/// A transformer encoder layer, DETR style: the position embedding is added to the queries and
+/// keys (not the values) of its self-attention.
+#[derive(Module, Debug)]
+pub struct EncoderLayer {
+    /// Self-attention.
+    pub self_attn: Attention,
+    /// Feed-forward block.
+    pub ff: FeedForward,
+    /// Norm of the attention sublayer.
+    pub norm1: LayerNorm,
+    /// Norm of the feed-forward sublayer.
+    pub norm2: LayerNorm,
+    /// Dropout on the attention output.
+    pub dropout1: Dropout,
+    /// Dropout on the feed-forward output.
+    pub dropout2: Dropout,
+    /// Normalize before each sublayer instead of after.
+    pub pre_norm: bool,
+}
+
+impl EncoderLayer {
+    fn new(c: &ActConfig, device: &Device) -> Self {
+        Self {
+            self_attn: Attention::new(c.dim_model, c.n_heads, c.dropout, device),
+            ff: FeedForward::new(c, device),
+            norm1: layer_norm(c.dim_model, device),
+            norm2: layer_norm(c.dim_model, device),
+            dropout1: dropout(c.dropout),
+            dropout2: dropout(c.dropout),
+            pre_norm: c.pre_norm,
+        }
+    }
+
+    /// Shapes: x and pos `[B, L, D]`, key_pad `[B, L]` -> `[B, L, D]`.
+    pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
+        let skip = x.clone();
+        let x = if self.pre_norm { self.norm1.forward(x) } else { x };
+        let qk = x.clone() + pos;
+        let x = skip + self.dropout1.forward(self.self_attn.forward(qk.clone(), qk, x, key_pad));
+        let (skip, x) = if self.pre_norm {
+            (x.clone(), self.norm2.forward(x))
+        } else {
+            let x = self.norm1.forward(x);
+            (x.clone(), x)
+        };
+        let x = skip + self.dropout2.forward(self.ff.forward(x));
+        if self.pre_norm { x } else { self.norm2.forward(x) }
+    }
+}
+
+/// A stack of encoder layers; with pre-norm, a final layer norm.
+#[derive(Module, Debug)]
+pub struct Encoder {
+    /// The layers.
+    pub layers: Vec<EncoderLayer>,
+    /// Final norm (pre-norm only).
+    pub norm: Option<LayerNorm>,
+}
+
+impl Encoder {
+    fn new(c: &ActConfig, n_layers: usize, device: &Device) -> Self {
+        Self {
+            layers: (0..n_layers).map(|_| EncoderLayer::new(c, device)).collect(),
+            norm: c.pre_norm.then(|| layer_norm(c.dim_model, device)),
+        }
+    }
+
+    /// Shapes: x and pos `[B, L, D]`, key_pad `[B, L]` -> `[B, L, D]`.
+    pub fn forward(&self, mut x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
+        for layer in &self.layers {
+            x = layer.forward(x, pos.clone(), key_pad.clone());
+        }
+        match &self.norm {
+            Some(norm) => norm.forward(x),
+            None => x,
+        }
+    }
+}
+
+/// A transformer decoder layer, DETR style: self-attention over the queries, cross-attention to
+/// the encoder output, feed-forward; positions added to queries and keys of both attentions.
+#[derive(Module, Debug)]
+pub struct DecoderLayer {
+    /// Self-attention over the action queries.
+    pub self_attn: Attention,
+    /// Cross-attention to the encoder output (LeRobot: `multihead_attn`).
+    pub cross_attn: Attention,
+    /// Feed-forward block.
+    pub ff: FeedForward,
+    /// Norm of the self-attention sublayer.
+    pub norm1: LayerNorm,
+    /// Norm of the cross-attention sublayer.
+    pub norm2: LayerNorm,
+    /// Norm of the feed-forward sublayer.
+    pub norm3: LayerNorm,
+    /// Dropout on the self-attention output.
+    pub dropout1: Dropout,
+    /// Dropout on the cross-attention output.
+    pub dropout2: Dropout,
+    /// Dropout on the feed-forward output.
+    pub dropout3: Dropout,
+    /// Normalize before each sublayer instead of after.
+    pub pre_norm: bool,
+}
+
+impl DecoderLayer {
+    fn new(c: &ActConfig, device: &Device) -> Self {
+        Self {
+            self_attn: Attention::new(c.dim_model, c.n_heads, c.dropout, device),
+            cross_attn: Attention::new(c.dim_model, c.n_heads, c.dropout, device),
+            ff: FeedForward::new(c, device),
+            norm1: layer_norm(c.dim_model, device),
+            norm2: layer_norm(c.dim_model, device),
+            norm3: layer_norm(c.dim_model, device),
+            dropout1: dropout(c.dropout),
+            dropout2: dropout(c.dropout),
+            dropout3: dropout(c.dropout),
+            pre_norm: c.pre_norm,
+        }
+    }
+
+    /// Shapes: x and pos `[B, K, D]`, memory and memory_pos `[B, L, D]` -> `[B, K, D]`.
+    pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
+        let skip = x.clone();
+        let x = if self.pre_norm { self.norm1.forward(x) } else { x };
+        let qk = x.clone() + pos.clone();
+        let x = skip + self.dropout1.forward(self.self_attn.forward(qk.clone(), qk, x, None));
+        let (skip, x) = if self.pre_norm {
+            (x.clone(), self.norm2.forward(x))
+        } else {
+            let x = self.norm1.forward(x);
+            (x.clone(), x)
+        };
+        let attended = self.cross_attn.forward(x + pos, memory.clone() + memory_pos, memory, None);
+        let x = skip + self.dropout2.forward(attended);
+        let (skip, x) = if self.pre_norm {
+            (x.clone(), self.norm3.forward(x))
+        } else {
+            let x = self.norm2.forward(x);
+            (x.clone(), x)
+        };
+        let x = skip + self.dropout3.forward(self.ff.forward(x));
+        if self.pre_norm { x } else { self.norm3.forward(x) }
+    }
+}
+
+/// A stack of decoder layers and a final layer norm.
+#[derive(Module, Debug)]
+pub struct Decoder {
+    /// The layers.
+    pub layers: Vec<DecoderLayer>,
+    /// Final norm (always present, as in LeRobot).
+    pub norm: LayerNorm,
+}
+
+impl Decoder {
+    /// Shapes: x and pos `[B, K, D]`, memory and memory_pos `[B, L, D]` -> `[B, K, D]`.
+    pub fn forward(&self, mut x: Tensor<3>, pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
+        for layer in &self.layers {
+            x = layer.forward(x, pos.clone(), memory.clone(), memory_pos.clone());
+        }
+        self.norm.forward(x)
+    }
+}
+
+/// The CVAE encoder: `[cls, state, a_1..a_k]` -> latent mean and log variance.
+#[derive(Module, Debug)]
+pub struct VaeEncoder {
+    /// The learned cls token `[1, D]` (LeRobot: `vae_encoder_cls_embed`).
+    pub cls_embed: Param<Tensor<2>>,
+    /// State -> token (absent without robot state).
+    pub state_proj: Option<Linear>,
+    /// Action -> token.
+    pub action_proj: Linear,
+    /// cls output -> `[mu, log_sigma_x2]`, `2 * latent_dim`.
+    pub latent_out_proj: Linear,
+    /// Fixed sinusoidal positions `[tokens, D]` (a buffer; never trained).
+    pub pos_enc: Param<Tensor<2>>,
+    /// The transformer encoder.
+    pub encoder: Encoder,
+}
+
+impl VaeEncoder {
+    /// Shapes: state `[B, S]`, actions `[B, K, A]`, action_is_pad `[B, K]` -> (mu, log_sigma_x2),
+    /// each `[B, latent]`.
+    pub fn forward(&self, state: Option<Tensor<2>>, actions: Tensor<3>, action_is_pad: Tensor<2, Bool>) -> (Tensor<2>, Tensor<2>) {
+        let [b, k, _] = actions.dims();
+        let cls = self.cls_embed.val();
+        let d = cls.dims()[1];
+        let device = actions.device();
+        let mut tokens = vec![cls.unsqueeze_dim::<3>(0).expand([b, 1, d])];
+        let mut n_unpadded = 1;
+        if let (Some(proj), Some(state)) = (&self.state_proj, state) {
+            tokens.push(proj.forward(state).unsqueeze_dim(1));
+            n_unpadded += 1;
+        }
+        tokens.push(self.action_proj.forward(actions));
+        let x = Tensor::cat(tokens, 1);
+        let l = n_unpadded + k;
+        let pos = self.pos_enc.val().unsqueeze_dim::<3>(0).expand([b, l, d]);
+        let never_pad = Tensor::<2, Bool>::from_data(TensorData::new(vec![false; b * n_unpadded], [b, n_unpadded]), &device);
+        let key_pad = Tensor::cat(vec![never_pad, action_is_pad], 1);
+        let out = self.encoder.forward(x, pos, Some(key_pad));
+        let cls_out = out.narrow(1, 0, 1).squeeze_dim::<2>(1);
+        let params = self.latent_out_proj.forward(cls_out);
+        let latent = params.dims()[1] / 2;
+        (params.clone().narrow(1, 0, latent), params.narrow(1, latent, latent))
+    }
+}
+
+/// The ACT model (LeRobot's `ACT` module).
+#[derive(Module, Debug)]
+pub struct Act {
+    /// The CVAE encoder (absent with `use_vae = false`).
+    pub vae: Option<VaeEncoder>,
+    /// Image backbone shared by every camera (absent without cameras).
+    pub backbone: Option<ResNet>,
+    /// 1x1 convolution of backbone features to `dim_model`.
+    pub img_input_proj: Option<Conv2d>,
+    /// State -> encoder token.
+    pub state_proj: Option<Linear>,
+    /// Environment state -> encoder token.
+    pub env_state_proj: Option<Linear>,
+    /// Latent -> encoder token.
+    pub latent_proj: Linear,
+    /// Learned positions of the 1-D tokens `[n_1d, D]` (latent, state, env state).
+    pub encoder_1d_pos: Param<Tensor<2>>,
+    /// The transformer encoder.
+    pub encoder: Encoder,
+    /// The transformer decoder.
+    pub decoder: Decoder,
+    /// Learned action queries' positions `[K, D]`.
+    pub decoder_pos: Param<Tensor<2>>,
+    /// Decoder output -> action.
+    pub action_head: Linear,
+    /// Size of the latent.
+    pub latent_dim: usize,
+}
+
+/// The inputs of one forward pass, all normalized.
+#[derive(Debug, Clone)]
+pub struct ActInput {
+    /// Robot state `[B, S]` (None when the config has no state).
+    pub state: Option<Tensor<2>>,
+    /// One image batch per camera, `[B, 3, H, W]`, ImageNet-normalized, in config order.
+    pub images: Vec<Tensor<4>>,
+    /// Environment state `[B, E]`, if the config has one.
+    pub env_state: Option<Tensor<2>>,
+}
+
+/// What the training forward returns.
+#[derive(Debug, Clone)]
+pub struct ActTrainOutput {
+    /// Predicted chunk `[B, K, A]`.
+    pub actions: Tensor<3>,
+    /// Latent mean `[B, latent]` (None without the VAE).
+    pub mu: Option<Tensor<2>>,
+    /// Latent log variance `[B, latent]` (None without the VAE).
+    pub log_sigma_x2: Option<Tensor<2>>,
+}
+
+/// The ACT loss and its parts, each a one-element tensor.
+#[derive(Debug, Clone)]
+pub struct ActLoss {
+    /// `l1 + kl_weight * kld`.
+    pub loss: Tensor<1>,
+    /// Masked L1 (mean over all elements, padded ones counting as 0; LeRobot 0.4.4).
+    pub l1: Tensor<1>,
+    /// KL divergence to N(0, I), summed over the latent, averaged over the batch.
+    pub kld: Option<Tensor<1>>,
+}
+
+/// The fixed sinusoid table of the VAE encoder, `[n, d]` row-major: position `p`, channel `c`
+/// holds `sin` (even `c`) or `cos` (odd `c`) of `p / 10000^(2 floor(c/2) / d)` (computed in f64,
+/// as LeRobot does with numpy).
+pub fn sinusoid_table_1d(n: usize, d: usize) -> Vec<f32> {
+    let mut t = Vec::with_capacity(n * d);
+    for p in 0..n {
+        for c in 0..d {
+            let angle = p as f64 / 10000f64.powf((2 * (c / 2)) as f64 / d as f64);
+            t.push(if c % 2 == 0 { angle.sin() } else { angle.cos() } as f32);
+        }
+    }
+    t
+}
+
+/// DETR's 2-D sine position embedding of an `h x w` feature map, `[h * w, d_model]` row-major,
+/// tokens in row-major (y, x) order. The first `d_model / 2` channels encode y, the rest x; for
+/// either, positions `1..=n` are scaled to `(0, 2 pi]` (`p / (n + 1e-6) * 2 pi`) and channel `c`
+/// holds `sin` (even) or `cos` (odd) of `pos / 10000^(2 floor(c/2) / (d_model/2))`, in f32 as in
+/// LeRobot's `ACTSinusoidalPositionEmbedding2d`.
+pub fn sine_embedding_2d(h: usize, w: usize, d_model: usize) -> Vec<f32> {
+    let half = d_model / 2;
+    let two_pi = 2.0 * std::f32::consts::PI;
+    let inv_freq: Vec<f32> = (0..half).map(|c| 10000f32.powf((2 * (c / 2)) as f32 / half as f32)).collect();
+    let embed = |pos: f32, c: usize| {
+        let v = pos / inv_freq[c];
+        if c % 2 == 0 { v.sin() } else { v.cos() }
+    };
+    let mut t = Vec::with_capacity(h * w * d_model);
+    for y in 0..h {
+        let py = (y + 1) as f32 / (h as f32 + 1e-6) * two_pi;
+        for x in 0..w {
+            let px = (x + 1) as f32 / (w as f32 + 1e-6) * two_pi;
+            t.extend((0..half).map(|c| embed(py, c)));
+            t.extend((0..half).map(|c| embed(px, c)));
+        }
+    }
+    t
+}
+
+impl ActConfig {
+    /// A freshly initialized model: Xavier-uniform transformer weights (as LeRobot), burn's
+    /// default convolution init and identity batch norms in the backbone (a pretrained backbone
+    /// comes from an import).
+    ///
+    /// # Panics
+    /// If the config does not [`validate`](ActConfig::validate).
+    pub fn init(&self, device: &Device) -> Act {
+        if let Err(e) = self.validate() {
+            panic!("invalid ACT config: {e}");
+        }
+        let d = self.dim_model;
+        let normal = |shape: [usize; 2]| Param::from_tensor(Tensor::random(shape, Distribution::Normal(0.0, 1.0), device));
+        let state_proj = |dev: &Device| (self.state_dim > 0).then(|| LinearConfig::new(self.state_dim, d).init(dev));
+        let vae = self.use_vae.then(|| {
+            let n = self.n_vae_tokens();
+            VaeEncoder {
+                cls_embed: normal([1, d]),
+                state_proj: state_proj(device),
+                action_proj: LinearConfig::new(self.action_dim, d).init(device),
+                latent_out_proj: LinearConfig::new(d, 2 * self.latent_dim).init(device),
+                pos_enc: frozen(Tensor::from_data(TensorData::new(sinusoid_table_1d(n, d), [n, d]), device)),
+                encoder: Encoder::new(self, self.n_vae_encoder_layers, device),
+            }
+        });
+        let has_cameras = !self.cameras.is_empty();
+        Act {
+            vae,
+            backbone: has_cameras.then(|| self.backbone.init(device)),
+            img_input_proj: has_cameras.then(|| Conv2dConfig::new([self.backbone.out_channels(), d], [1, 1]).init(device)),
+            state_proj: state_proj(device),
+            env_state_proj: (self.env_state_dim > 0).then(|| LinearConfig::new(self.env_state_dim, d).init(device)),
+            latent_proj: LinearConfig::new(self.latent_dim, d).init(device),
+            encoder_1d_pos: normal([self.n_1d_tokens(), d]),
+            encoder: Encoder::new(self, self.n_encoder_layers, device),
+            decoder: Decoder {
+                layers: (0..self.n_decoder_layers).map(|_| DecoderLayer::new(self, device)).collect(),
+                norm: layer_norm(d, device),
+            },
+            decoder_pos: normal([self.chunk_size, d]),
+            action_head: LinearConfig::new(d, self.action_dim).init(device),
+            latent_dim: self.latent_dim,
+        }
+    }
+}
+
+impl Act {
+    /// Inference: the latent is zero.
+    ///
+    /// Shapes: state `[B, S]`, images `[B, 3, H, W]` per camera, env state `[B, E]` -> actions
+    /// `[B, K, A]`.
+    pub fn forward(&self, input: &ActInput) -> Tensor<3> {
+        let (b, device) = batch_size_and_device(input);
+        let latent = Tensor::zeros([b, self.latent_dim], &device);
+        self.decode(input, latent)
+    }
+
+    /// Training: the latent is `mu + exp(log_sigma_x2 / 2) * eps` from the CVAE encoder over the
+    /// target chunk (zero without the VAE).
+    ///
+    /// Shapes: input as [`Self::forward`], actions `[B, K, A]`, action_is_pad `[B, K]`, eps
+    /// `[B, latent]` (standard normal noise) -> actions `[B, K, A]`, mu and log_sigma_x2
+    /// `[B, latent]`.
+    pub fn forward_train(&self, input: &ActInput, actions: Tensor<3>, action_is_pad: Tensor<2, Bool>, eps: Tensor<2>) -> ActTrainOutput {
+        match &self.vae {
+            Some(vae) => {
+                let (mu, log_sigma_x2) = vae.forward(input.state.clone(), actions, action_is_pad);
+                let latent = mu.clone() + (log_sigma_x2.clone() * 0.5).exp() * eps;
+                ActTrainOutput { actions: self.decode(input, latent), mu: Some(mu), log_sigma_x2: Some(log_sigma_x2) }
+            }
+            None => {
+                let latent = eps.zeros_like();
+                ActTrainOutput { actions: self.decode(input, latent), mu: None, log_sigma_x2: None }
+            }
+        }
+    }
+
+    /// The transformer encoder and decoder given the latent.
+    ///
+    /// Shapes: input as [`Self::forward`], latent `[B, latent]` -> actions `[B, K, A]`.
+    pub fn decode(&self, input: &ActInput, latent: Tensor<2>) -> Tensor<3> {
+        let [b, _] = latent.dims();
+        let device = latent.device();
+        let mut tokens = vec![self.latent_proj.forward(latent).unsqueeze_dim::<3>(1)];
+        if let (Some(proj), Some(state)) = (&self.state_proj, &input.state) {
+            tokens.push(proj.forward(state.clone()).unsqueeze_dim(1));
+        }
+        if let (Some(proj), Some(env)) = (&self.env_state_proj, &input.env_state) {
+            tokens.push(proj.forward(env.clone()).unsqueeze_dim(1));
+        }
+        let mut pos = vec![self.encoder_1d_pos.val()];
+        let d = pos[0].dims()[1];
+        if let (Some(backbone), Some(proj)) = (&self.backbone, &self.img_input_proj) {
+            for image in &input.images {
+                let features = proj.forward(backbone.forward(image.clone())); // [B, D, h, w]
+                let [_, _, h, w] = features.dims();
+                tokens.push(features.reshape([b, d, h * w]).swap_dims(1, 2));
+                pos.push(Tensor::from_data(TensorData::new(sine_embedding_2d(h, w, d), [h * w, d]), &device));
+            }
+        }
+        let x = Tensor::cat(tokens, 1);
+        let l = x.dims()[1];
+        let pos = Tensor::cat(pos, 0).unsqueeze_dim::<3>(0).expand([b, l, d]);
+        let memory = self.encoder.forward(x, pos.clone(), None);
+        let queries = self.decoder_pos.val();
+        let k = queries.dims()[0];
+        let query_pos = queries.unsqueeze_dim::<3>(0).expand([b, k, d]);
+        let out = self.decoder.forward(Tensor::zeros([b, k, d], &device), query_pos, memory, pos);
+        self.action_head.forward(out)
+    }
+}
+
+fn batch_size_and_device(input: &ActInput) -> (usize, Device) {
+    if let Some(s) = &input.state {
+        (s.dims()[0], s.device())
+    } else if let Some(i) = input.images.first() {
+        (i.dims()[0], i.device())
+    } else if let Some(e) = &input.env_state {
+        (e.dims()[0], e.device())
+    } else {
+        panic!("ACT input has no state, image or environment state")
+    }
+}
+
+/// LeRobot 0.4.4's ACT loss: `l1 + kl_weight * kld`, with
+/// `l1 = mean over (B, K, A) of |a - a_hat| * (1 - is_pad)` and
+/// `kld = mean over B of sum over latent of -0.5 (1 + log_var - mu^2 - exp(log_var))`.
+///
+/// Shapes: output as [`Act::forward_train`], target `[B, K, A]`, action_is_pad `[B, K]` -> `[1]`s.
+pub fn act_loss(output: &ActTrainOutput, target: Tensor<3>, action_is_pad: Tensor<2, Bool>, kl_weight: f64) -> ActLoss {
+    let dims = target.dims();
+    let valid = action_is_pad.bool_not().float().unsqueeze_dim::<3>(2).expand(dims);
+    let l1 = ((target - output.actions.clone()).abs() * valid).mean();
+    let kld = match (&output.mu, &output.log_sigma_x2) {
+        (Some(mu), Some(log_var)) => {
+            let per = (log_var.clone() + 1.0 - mu.clone().powi_scalar(2) - log_var.clone().exp()) * -0.5;
+            Some(per.sum_dim(1).mean())
+        }
+        _ => None,
+    };
+    let loss = match &kld {
+        Some(kld) => l1.clone() + kld.clone() * kl_weight,
+        None => l1.clone(),
+    };
+    ActLoss { loss, l1, kld }
+}
