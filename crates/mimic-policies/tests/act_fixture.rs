@@ -116,3 +116,65 @@ fn lerobot_export_round_trips() {
     assert_eq!(max_abs_diff(a, b), 0.0);
     std::fs::remove_dir_all(&tmp).unwrap();
 }
+
+/// The VAE encoder's position table is a buffer in LeRobot's weights; a model trained from
+/// scratch computes it, and it must be the same table.
+#[test]
+fn computed_vae_position_table_is_lerobots() {
+    let weights = TensorFile::open(&fixture_dir().join("policy/model.safetensors")).unwrap();
+    let (buffer, shape) = weights.get("model.vae_encoder_pos_enc").unwrap();
+    assert_eq!(shape, vec![1, 12, 64]);
+    let ours = mimic_policies::act::model::sinusoid_table_1d(12, 64);
+    let err = buffer.iter().zip(&ours).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(err < 1e-6, "max abs error {err}");
+}
+
+fn copy_policy_without(dst: &Path, drop_key: Option<&str>, reshape: Option<(&str, Vec<usize>)>) {
+    let src = fixture_dir().join("policy");
+    std::fs::create_dir_all(dst).unwrap();
+    std::fs::copy(src.join("config.json"), dst.join("config.json")).unwrap();
+    let file = TensorFile::open(&src.join("model.safetensors")).unwrap();
+    let mut tensors = mimic_policies::weights::TensorMap::new();
+    for key in file.keys() {
+        if Some(key) == drop_key {
+            continue;
+        }
+        let (data, shape) = file.get(key).unwrap();
+        tensors.insert(key.to_string(), (shape, data));
+    }
+    if let Some((key, shape)) = reshape {
+        let (_, data) = tensors.remove(key).unwrap();
+        let n: usize = shape.iter().product();
+        tensors.insert(key.to_string(), (shape, data[..n].to_vec()));
+    }
+    mimic_policies::weights::write_safetensors(&dst.join("model.safetensors"), &tensors, None).unwrap();
+}
+
+#[test]
+fn bad_checkpoints_are_errors_naming_file_and_key() {
+    let device = inference_device();
+    let base = std::env::temp_dir().join(format!("mimic-act-bad-{}", std::process::id()));
+
+    let missing_dir = base.join("nothing");
+    let err = load_lerobot(&missing_dir, &device).unwrap_err().to_string();
+    assert!(err.contains("nothing/config.json"), "{err}");
+
+    let dir = base.join("missing-key");
+    copy_policy_without(&dir, Some("model.decoder.layers.0.multihead_attn.in_proj_weight"), None);
+    let err = load_lerobot(&dir, &device).unwrap_err().to_string();
+    assert!(err.contains("missing-key/model.safetensors") && err.contains("model.decoder.layers.0.multihead_attn.in_proj_weight"), "{err}");
+
+    let dir = base.join("bad-shape");
+    copy_policy_without(&dir, None, Some(("model.action_head.weight", vec![13, 64])));
+    let err = load_lerobot(&dir, &device).unwrap_err().to_string();
+    assert!(err.contains("bad-shape/model.safetensors") && err.contains("model.action_head.weight") && err.contains("[13, 64]"), "{err}");
+
+    let dir = base.join("bad-config");
+    copy_policy_without(&dir, None, None);
+    let text = std::fs::read_to_string(dir.join("config.json")).unwrap().replace("\"dim_model\": 64", "\"dim_model\": \"big\"");
+    std::fs::write(dir.join("config.json"), text).unwrap();
+    let err = load_lerobot(&dir, &device).unwrap_err().to_string();
+    assert!(err.contains("bad-config/config.json") && err.contains("dim_model"), "{err}");
+
+    std::fs::remove_dir_all(&base).unwrap();
+}

@@ -132,10 +132,10 @@ impl ActConfig {
         if self.temporal_ensemble_coeff.is_some() && self.n_action_steps != 1 {
             return Err("temporal ensembling requires n_action_steps = 1".into());
         }
-        if self.n_heads == 0 || self.dim_model % self.n_heads != 0 {
+        if self.n_heads == 0 || !self.dim_model.is_multiple_of(self.n_heads) {
             return Err(format!("dim_model ({}) must be a multiple of n_heads ({})", self.dim_model, self.n_heads));
         }
-        if self.dim_model % 4 != 0 {
+        if !self.dim_model.is_multiple_of(4) {
             return Err(format!("dim_model ({}) must be a multiple of 4 (2-D sine embedding)", self.dim_model));
         }
         if self.n_encoder_layers == 0 || self.n_decoder_layers == 0 {

@@ -413,7 +413,7 @@ pub fn sine_embedding_2d(h: usize, w: usize, d_model: usize) -> Vec<f32> {
     let inv_freq: Vec<f32> = (0..half).map(|c| 10000f32.powf((2 * (c / 2)) as f32 / half as f32)).collect();
     let embed = |pos: f32, c: usize| {
         let v = pos / inv_freq[c];
-        if c % 2 == 0 { v.sin() } else { v.cos() }
+        if c.is_multiple_of(2) { v.sin() } else { v.cos() }
     };
     let mut t = Vec::with_capacity(h * w * d_model);
     for y in 0..h {
@@ -572,4 +572,195 @@ pub fn act_loss(output: &ActTrainOutput, target: Tensor<3>, action_is_pad: Tenso
         None => l1.clone(),
     };
     ActLoss { loss, l1, kld }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::act::ResNetConfig;
+    use crate::{inference_device, training_device};
+
+    /// A model small enough to train in a unit test.
+    fn tiny(dropout: f64) -> ActConfig {
+        ActConfig::new(3, 2)
+            .with_chunk_size(5)
+            .with_n_action_steps(5)
+            .with_dim_model(16)
+            .with_n_heads(2)
+            .with_dim_feedforward(32)
+            .with_n_encoder_layers(1)
+            .with_n_vae_encoder_layers(1)
+            .with_latent_dim(4)
+            .with_dropout(dropout)
+            .with_image_shape([3, 32, 32])
+            .with_backbone(ResNetConfig::new().with_stem_channels(8).with_stage_channels([8, 8, 16, 16]).with_blocks([1, 1, 1, 1]))
+    }
+
+    fn random<const D: usize>(shape: [usize; D], device: &Device) -> Tensor<D> {
+        Tensor::random(shape, Distribution::Normal(0.0, 1.0), device)
+    }
+
+    fn input(c: &ActConfig, b: usize, device: &Device) -> ActInput {
+        ActInput {
+            state: Some(random([b, c.state_dim], device)),
+            images: c.cameras.iter().map(|_| random([b, 3, 32, 32], device)).collect(),
+            env_state: (c.env_state_dim > 0).then(|| random([b, c.env_state_dim], device)),
+        }
+    }
+
+    fn pad_mask(b: usize, k: usize, first_pad: usize, device: &Device) -> Tensor<2, Bool> {
+        let v: Vec<bool> = (0..b * k).map(|i| i % k >= first_pad).collect();
+        Tensor::from_data(TensorData::new(v, [b, k]), device)
+    }
+
+    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec::<f32>().expect("f32")
+    }
+
+    #[test]
+    fn sine_embedding_2d_separates_rows_and_columns() {
+        let (h, w, d) = (3, 4, 8);
+        let e = sine_embedding_2d(h, w, d);
+        assert_eq!(e.len(), h * w * d);
+        let at = |y: usize, x: usize, c: usize| e[(y * w + x) * d + c];
+        for y in 0..h {
+            for x in 0..w {
+                for c in 0..d / 2 {
+                    assert_eq!(at(y, x, c), at(y, 0, c), "the first half depends on y only");
+                    assert_eq!(at(y, x, c + d / 2), at(0, x, c + d / 2), "the second half on x only");
+                }
+            }
+        }
+        // Channel 0 is sin(2 pi (y+1) / h): the last row wraps to ~0; channel 1 is its cosine.
+        assert!(at(h - 1, 0, 0).abs() < 1e-5 && (at(h - 1, 0, 1) - 1.0).abs() < 1e-5);
+        assert!((at(0, 0, 0) - (2.0 * std::f32::consts::PI / 3.0).sin()).abs() < 1e-5);
+    }
+
+    #[test]
+    fn sinusoid_table_1d_values() {
+        let t = sinusoid_table_1d(3, 4);
+        assert_eq!(&t[0..4], &[0.0, 1.0, 0.0, 1.0]);
+        assert!((t[4] - 1f32.sin()).abs() < 1e-7 && (t[5] - 1f32.cos()).abs() < 1e-7);
+        assert!((t[6] - 0.01f32.sin()).abs() < 1e-7 && (t[7] - 0.01f32.cos()).abs() < 1e-7);
+    }
+
+    #[test]
+    fn shapes_with_two_cameras_and_env_state() {
+        let device = inference_device();
+        let c = tiny(0.0).with_env_state_dim(6).with_cameras(vec!["observation.images.a".into(), "observation.images.b".into()]);
+        let model = c.init(&device);
+        let inp = input(&c, 3, &device);
+        assert_eq!(model.forward(&inp).dims(), [3, 5, 2]);
+        let out = model.forward_train(&inp, random([3, 5, 2], &device), pad_mask(3, 5, 3, &device), random([3, 4], &device));
+        assert_eq!(out.actions.dims(), [3, 5, 2]);
+        assert_eq!(out.mu.map(|m| m.dims()), Some([3, 4]));
+    }
+
+    /// Padded actions are masked out of the CVAE encoder: changing them changes nothing.
+    #[test]
+    fn padded_actions_do_not_reach_the_latent() {
+        let device = inference_device();
+        let c = tiny(0.0);
+        let model = c.init(&device);
+        let inp = input(&c, 2, &device);
+        let actions = random([2, 5, 2], &device);
+        let mask = pad_mask(2, 5, 3, &device);
+        let noise = random([2, 4], &device);
+        // Shift the padded steps by 1 (moderate, so no attention weight saturates to 0).
+        let changed = actions.clone() + mask.clone().float().unsqueeze_dim::<3>(2).expand([2, 5, 2]);
+        let a = model.forward_train(&inp, actions.clone(), mask.clone(), noise.clone());
+        let b = model.forward_train(&inp, changed.clone(), mask, noise.clone());
+        let diff = to_vec(a.mu.clone().expect("vae") - b.mu.expect("vae")).into_iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        assert!(diff < 1e-5, "mu changed by {diff}");
+        // Unmasked, the same change does reach it.
+        let c2 = model.forward_train(&inp, changed, pad_mask(2, 5, 5, &device), noise);
+        let diff = to_vec(a.mu.expect("vae") - c2.mu.expect("vae")).into_iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        assert!(diff > 1e-3, "unmasked change moved mu by only {diff}");
+    }
+
+    #[test]
+    fn loss_formula_on_known_values() {
+        let device = inference_device();
+        let actions = Tensor::<3>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0], [1, 2, 2]), &device);
+        let target = Tensor::<3>::from_data(TensorData::new(vec![0.0f32, 0.0, 0.0, 0.0], [1, 2, 2]), &device);
+        let mu = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 2]), &device);
+        let log_var = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 1.0], [1, 2]), &device);
+        let out = ActTrainOutput { actions, mu: Some(mu), log_sigma_x2: Some(log_var) };
+        let pad = Tensor::<2, Bool>::from_data(TensorData::new(vec![false, true], [1, 2]), &device);
+        let loss = act_loss(&out, target, pad, 10.0);
+        let l1 = loss.l1.into_scalar::<f32>();
+        assert!((l1 - 3.0 / 4.0).abs() < 1e-6, "(1 + 2) / 4 elements, padded ones count as 0: {l1}");
+        let kld = loss.kld.expect("vae").into_scalar::<f32>();
+        let want = 0.5 * 1.0 + -0.5 * (1.0 + 1.0 - 1f32.exp());
+        assert!((kld - want).abs() < 1e-6, "{kld} vs {want}");
+        assert!((loss.loss.into_scalar::<f32>() - (l1 + 10.0 * kld)).abs() < 1e-5);
+    }
+
+    /// On the training device the model is differentiable end to end, the frozen batch norms get
+    /// no gradient, dropout is active, and a few Adam steps fit a fixed batch.
+    #[test]
+    fn trains_on_the_autodiff_device() {
+        use burn::optim::{AdamConfig, GradientsParams};
+        let device = training_device();
+        device.seed(7);
+        let c = tiny(0.1);
+        let mut model = c.init(&device);
+        let inp = input(&c, 4, &device);
+        let target = random([4, 5, 2], &device);
+        let mask = pad_mask(4, 5, 4, &device);
+        let noise = random([4, 4], &device);
+
+        let a = model.forward_train(&inp, target.clone(), mask.clone(), noise.clone());
+        let b = model.forward_train(&inp, target.clone(), mask.clone(), noise.clone());
+        assert_ne!(to_vec(a.actions.clone()), to_vec(b.actions), "dropout draws differ");
+        let plain = model.valid();
+        let inp_plain = ActInput {
+            state: inp.state.clone().map(|s| s.inner()),
+            images: inp.images.iter().map(|i| i.clone().inner()).collect(),
+            env_state: None,
+        };
+        assert_eq!(to_vec(plain.forward(&inp_plain)), to_vec(plain.forward(&inp_plain)), "no dropout in validation");
+
+        let loss = act_loss(&a, target.clone(), mask.clone(), c.kl_weight);
+        let grads = loss.loss.backward();
+        assert!(model.action_head.weight.grad(&grads).is_some());
+        let backbone = model.backbone.as_ref().expect("camera");
+        assert!(backbone.conv1.weight.grad(&grads).is_some(), "the backbone convolutions train");
+        assert!(backbone.bn1.running_mean.grad(&grads).is_none(), "frozen batch norm");
+        assert!(backbone.bn1.weight.grad(&grads).is_none(), "frozen batch norm");
+        let vae = model.vae.as_ref().expect("vae");
+        assert!(vae.cls_embed.grad(&grads).is_some());
+        assert!(vae.pos_enc.grad(&grads).is_none(), "fixed sinusoid table");
+
+        let mut optim = AdamConfig::new().init();
+        let first = loss.loss.into_scalar::<f32>();
+        let mut last = first;
+        for _ in 0..30 {
+            let out = model.forward_train(&inp, target.clone(), mask.clone(), noise.clone());
+            let loss = act_loss(&out, target.clone(), mask.clone(), c.kl_weight);
+            last = loss.loss.clone().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(loss.loss.backward(), &model);
+            model = optim.step(1e-3, model, grads);
+        }
+        assert!(last < 0.7 * first, "loss {first} -> {last}");
+    }
+
+    /// burn's own SafeTensors store (the trainer's checkpoint format) round-trips the model.
+    #[test]
+    fn burn_store_round_trip() {
+        use burn::store::{ModuleSnapshot, SafetensorsStore};
+        let device = inference_device();
+        let c = tiny(0.1);
+        let model = c.init(&device);
+        let dir = std::env::temp_dir().join(format!("mimic-act-store-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("model.safetensors");
+        model.save_into(&mut SafetensorsStore::from_file(&path)).expect("save");
+        let mut other = c.init(&device);
+        let inp = input(&c, 2, &device);
+        assert_ne!(to_vec(model.forward(&inp)), to_vec(other.forward(&inp)));
+        other.load_from(&mut SafetensorsStore::from_file(&path)).expect("load");
+        assert_eq!(to_vec(model.forward(&inp)), to_vec(other.forward(&inp)));
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
 }
