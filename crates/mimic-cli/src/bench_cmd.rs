@@ -102,7 +102,7 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
     let toml = format!("[run]\nname = \"bench\"\n[dataset]\npath = \"-\"\n[policy]\ntype = \"bc\"\nhidden = {hidden:?}\n");
     let exp = mimic_core::config::parse(&toml, "bench", &[])?;
     let mimic_core::config::PolicyConfig::Bc(cfg) = &exp.policy else { bail!("bc") };
-    let f = mimic_policies::data::Features { state_dim: obs, env_dim: 0, action_dim: act, chunk: 1 };
+    let f = mimic_policies::data::Features { state_dim: obs, env_dim: 0, action_dim: act, chunk: 1, cameras: Vec::new(), image_size: None };
     let device = mimic_policies::training_device();
     device.seed(0);
     let mut model = mimic_policies::bc::BcModel::new(cfg, &f, &device);
@@ -111,6 +111,9 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
     let mut data = |n: usize| (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
     let batches: Vec<mimic_policies::data::TensorBatch> = (0..8)
         .map(|_| mimic_policies::data::TensorBatch {
+            state: Tensor::zeros([batch, obs], &device),
+            env_state: None,
+            images: Vec::new(),
             obs: Tensor::from_data(TensorData::new(data(batch * obs), [batch, obs]), &device),
             actions: Tensor::from_data(TensorData::new(data(batch * act), [batch, 1, act]), &device),
             is_pad: Tensor::zeros([batch, 1], &device),

@@ -50,8 +50,17 @@ pub fn run(args: &EvalOfflineArgs) -> anyhow::Result<ExitCode> {
     let mut n = 0usize;
     let mut horizon: Vec<(f64, usize)> = Vec::new();
     let mut panels = Vec::new();
+    let features: Option<mimic_policies::data::Features> = serde_json::from_value(meta["features"].clone()).ok();
+    let (cameras, size) = features.map(|f| (f.cameras, f.image_size)).unwrap_or_default();
+    let mut cache = mimic_data::VideoCache::default();
     for (pi, ep) in ds.episodes().iter().filter(|e| held.contains(&e.index)).enumerate() {
         policy.reset();
+        let rows: Vec<usize> = (ep.from..ep.to).collect();
+        let mut frames_by_cam = Vec::new();
+        for cam in &cameras {
+            let decoded = ds.decode_frames_with(cam, &rows, size.map(|[h, w]| (w as u32, h as u32)), &mut cache)?;
+            frames_by_cam.push((cam.strip_prefix("observation.images.").unwrap_or(cam).to_string(), decoded));
+        }
         let mut pred_series = vec![Vec::new(); a_dim.min(4)];
         let mut demo_series = vec![Vec::new(); a_dim.min(4)];
         for r in ep.from..ep.to {
@@ -59,7 +68,13 @@ pub fn run(args: &EvalOfflineArgs) -> anyhow::Result<ExitCode> {
                 state: frames.vector("observation.state", r).map(<[f32]>::to_vec).context("the dataset has no `observation.state`")?,
                 velocity: None,
                 environment_state: frames.vector("observation.environment_state", r).map(<[f32]>::to_vec),
-                images: Default::default(),
+                images: frames_by_cam
+                    .iter()
+                    .map(|(name, imgs)| {
+                        let im = &imgs[r - ep.from];
+                        (name.clone(), mimic_core::policy::CameraImage { height: im.height, width: im.width, pixels: im.pixels.clone() })
+                    })
+                    .collect(),
             };
             let chunk = match policy.chunk(&obs).map_err(|e| anyhow::anyhow!("{e}"))? {
                 Some(c) => c,

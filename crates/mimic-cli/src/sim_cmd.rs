@@ -293,7 +293,22 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     cfg.episodes = args.episodes;
     cfg.seed = args.seed;
     cfg.workers = args.workers.max(1);
-    if args.video.is_some() {
+    // Image policies see the cameras they were trained on, at the training size.
+    if let Some(dir) = &args.checkpoint {
+        if let Ok(ckpt) = mimic_policies::trainer::resolve_checkpoint(dir, true) {
+            if let Ok((_, f)) = mimic_policies::checkpoint::read_common(&ckpt) {
+                if let (false, Some([h, w])) = (f.cameras.is_empty(), f.image_size) {
+                    cfg.cameras = f.cameras.iter().map(|c| c.strip_prefix("observation.images.").unwrap_or(c).to_string()).collect();
+                    cfg.height = h as u32;
+                    cfg.width = w as u32;
+                    cfg.policy_uses_images = true;
+                }
+            }
+        }
+    }
+    if args.video.is_some() && cfg.policy_uses_images {
+        cfg.record_video = args.video_episodes;
+    } else if args.video.is_some() {
         if matches!(task, EvalTask::Particle(_)) {
             bail!("--video needs an ALOHA task (the particle task has no camera)");
         }

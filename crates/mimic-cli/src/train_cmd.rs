@@ -49,6 +49,7 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
     let (use_env, chunk) = match &exp.policy {
         PolicyConfig::Bc(c) => (c.use_environment_state, c.chunk_size),
         PolicyConfig::Ibc(c) => (c.use_environment_state, 1),
+        PolicyConfig::Act(c) => (c.use_environment_state, c.chunk_size),
         other => bail!("`{}` is not a neural policy", other.type_name()),
     };
     let ds = std::sync::Arc::new(
@@ -64,7 +65,23 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
         mimic_policies::checkpoint::read_common(&run_dir)?
     } else {
         let norm = fit_normalizer(&ds, &train_rows, use_env)?;
-        let feats = features(&norm, use_env, chunk)?;
+        let mut feats = features(&norm, use_env, chunk)?;
+        if let PolicyConfig::Act(c) = &exp.policy {
+            feats.cameras = c.cameras.iter().map(|c| format!("observation.images.{c}")).collect();
+            let mut size = None;
+            for key in &feats.cameras {
+                let f = ds.info().features.iter().find(|f| &f.key == key).with_context(|| {
+                    let have: Vec<String> = ds.info().cameras().map(|c| c.key.clone()).collect();
+                    format!("{}: no camera `{key}` (cameras: {})", ds.root().display(), have.join(", "))
+                })?;
+                let hw = match exp.dataset.image_size {
+                    Some(s) => [s.height as usize, s.width as usize],
+                    None => [f.shape.first().copied().unwrap_or(0), f.shape.get(1).copied().unwrap_or(0)],
+                };
+                size = Some(hw);
+            }
+            feats.image_size = size;
+        }
         let meta = json!({
             "type": exp.policy.type_name(),
             "features": feats,
@@ -108,6 +125,11 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
     let outcome = match &exp.policy {
         PolicyConfig::Bc(c) => {
             let model = mimic_policies::bc::BcModel::new(c, &feats, &device);
+            fit(exp, ds, &train_rows, &held_rows, &norm, &feats, model, &opts)?.1
+        }
+        PolicyConfig::Act(c) => {
+            let config = mimic_policies::act::train::act_config(c, &feats)?;
+            let model = mimic_policies::act::train::ActTrainer { model: config.init(&device), kl_weight: c.kl_weight };
             fit(exp, ds, &train_rows, &held_rows, &norm, &feats, model, &opts)?.1
         }
         PolicyConfig::Ibc(c) => {
@@ -200,7 +222,7 @@ fn write_run(run_dir: &Path, write: impl FnOnce(&Path) -> anyhow::Result<()>) ->
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let exp: Experiment = mimic_core::config::load(&args.config, &args.overrides.set)?;
-    if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_)) {
+    if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
         return train_neural(args, &exp);
     }
     if args.resume.is_some() {
@@ -272,6 +294,10 @@ pub fn load_policy(dir: &Path) -> anyhow::Result<Box<dyn Policy>> {
         PolicyConfig::Bc(c) => {
             let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
             Ok(Box::new(mimic_policies::bc::BcPolicy::load(&ckpt, c)?))
+        }
+        PolicyConfig::Act(c) => {
+            let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
+            Ok(Box::new(mimic_policies::act::train::load_trained(&ckpt, c)?))
         }
         PolicyConfig::Ibc(c) => {
             let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;

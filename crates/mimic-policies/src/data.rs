@@ -24,6 +24,12 @@ pub struct Features {
     pub action_dim: usize,
     /// Actions per query.
     pub chunk: usize,
+    /// Camera keys the policy reads (`observation.images.<name>`), in order.
+    #[serde(default)]
+    pub cameras: Vec<String>,
+    /// `[height, width]` of the camera frames the policy reads.
+    #[serde(default)]
+    pub image_size: Option<[usize; 2]>,
 }
 
 impl Features {
@@ -65,6 +71,8 @@ pub fn features(norm: &Normalizer, use_env: bool, chunk: usize) -> Result<Featur
         env_dim: if use_env { norm.get(ENV_STATE)?.dim() } else { 0 },
         action_dim: norm.get(ACTION)?.dim(),
         chunk,
+        cameras: Vec::new(),
+        image_size: None,
     })
 }
 
@@ -77,6 +85,12 @@ pub struct TensorBatch {
     pub actions: Tensor<3>,
     /// 1 where the chunk ran past the episode's end, `[B, K]`.
     pub is_pad: Tensor<2>,
+    /// Robot state alone `[B, S]`.
+    pub state: Tensor<2>,
+    /// Environment state alone `[B, E]`, when the policy reads it.
+    pub env_state: Option<Tensor<2>>,
+    /// Camera frames `[B, 3, H, W]` in [0, 1], in [`Features::cameras`] order.
+    pub images: Vec<Tensor<4>>,
     /// Samples.
     pub len: usize,
 }
@@ -122,7 +136,24 @@ pub fn to_tensors(batch: &Batch, norm: &Normalizer, f: &Features, device: &Devic
     let mut actions = batch.action.clone();
     norm.get(ACTION)?.normalize(&mut actions);
     let pad: Vec<f32> = batch.action_is_pad.iter().map(|&p| if p { 1.0 } else { 0.0 }).collect();
+    let mut images = Vec::with_capacity(f.cameras.len());
+    for cam in &f.cameras {
+        let (h, w, v) = batch.images.get(cam).ok_or_else(|| PoliciesError::Config(format!("the batch has no camera `{cam}`")))?;
+        images.push(Tensor::from_data(TensorData::new(v.clone(), [b, 3, *h as usize, *w as usize]), device));
+    }
+    let split = |x: &[f32]| -> (Vec<f32>, Vec<f32>) {
+        let (mut s, mut e) = (Vec::with_capacity(b * f.state_dim), Vec::with_capacity(b * f.env_dim));
+        for row in x.chunks(f.obs_dim().max(1)) {
+            s.extend_from_slice(&row[..f.state_dim]);
+            e.extend_from_slice(&row[f.state_dim..]);
+        }
+        (s, e)
+    };
+    let (s_only, e_only) = split(&obs);
     Ok(TensorBatch {
+        state: Tensor::from_data(TensorData::new(s_only, [b, f.state_dim]), device),
+        env_state: (f.env_dim > 0).then(|| Tensor::from_data(TensorData::new(e_only, [b, f.env_dim]), device)),
+        images,
         obs: Tensor::from_data(TensorData::new(obs, [b, f.obs_dim()]), device),
         actions: Tensor::from_data(TensorData::new(actions, [b, f.chunk, f.action_dim]), device),
         is_pad: Tensor::from_data(TensorData::new(pad, [b, f.chunk]), device),

@@ -5,6 +5,13 @@ use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, activation};
 use mimic_core::config::Activation;
 
+/// A standard normal draw (Box-Muller) from our seeded generator.
+pub fn standard_normal(rng: &mut mimic_core::rng::SplitMix64) -> f32 {
+    let u1 = rng.next_f64().max(1e-12);
+    let u2 = rng.next_f64();
+    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+}
+
 /// Applies a hidden-layer nonlinearity (`0` relu, `1` gelu, `2` mish).
 pub fn activate<const D: usize>(kind: usize, x: Tensor<D>) -> Tensor<D> {
     match kind {

@@ -369,7 +369,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         batch_size: bs,
         chunk: f.chunk,
         image_size: exp.dataset.image_size.map(|s| (s.height, s.width)),
-        images: false,
+        images: !f.cameras.is_empty(),
         shuffle: true,
         seed: exp.run.seed,
         workers: opts.workers.max(1),

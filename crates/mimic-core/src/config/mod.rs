@@ -12,7 +12,7 @@ mod validate;
 use std::path::{Path, PathBuf};
 
 pub use validate::{
-    DmpPolicy, PrompPolicy, Activation, AdamW, BcHead, BcPolicy, IbcInference, IbcPolicy, Dataset, Device, EpisodeSplit, Eval, Experiment, ImageSize,
+    ActPolicy, DmpPolicy, PrompPolicy, Activation, AdamW, BcHead, BcPolicy, IbcInference, IbcPolicy, Dataset, Device, EpisodeSplit, Eval, Experiment, ImageSize,
     Optimizer, PolicyConfig, RegressionLoss, Run, Schedule, Train,
 };
 
@@ -124,6 +124,7 @@ fn diagnose_tagged(table: &toml::Table, path: &str) -> Option<(String, String)> 
     match (path, tag) {
         ("policy", "bc") => locate::<RawBcPolicy>(path, inner),
         ("policy", "ibc") => locate::<RawIbcPolicy>(path, inner),
+        ("policy", "act") => locate::<RawActPolicy>(path, inner),
         ("policy", "promp") => locate::<RawPrompPolicy>(path, inner),
         ("policy", "dmp") => locate::<RawDmpPolicy>(path, inner),
         ("train.optimizer", "adamw") => locate::<RawAdamW>(path, inner),

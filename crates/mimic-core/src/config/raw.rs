@@ -77,6 +77,8 @@ pub enum RawPolicy {
     Bc(RawBcPolicy),
     /// Implicit (energy-based) behavioral cloning: an energy MLP minimized over actions.
     Ibc(RawIbcPolicy),
+    /// ACT: the CVAE action-chunking transformer with a ResNet image backbone.
+    Act(RawActPolicy),
     /// A probabilistic movement primitive over the action trajectory, conditioned on the objects.
     Promp(RawPrompPolicy),
     /// A DMP replaying the demonstration whose objects were nearest, goal-adapted.
@@ -165,6 +167,95 @@ fn default_bc_head() -> String {
 }
 fn default_components() -> i64 {
     5
+}
+
+/// `[policy] type = "act"` (defaults: LeRobot's ACTConfig).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawActPolicy {
+    /// Cameras fed to the backbone (dataset keys without `observation.images.`).
+    #[serde(default = "default_act_cameras")]
+    pub cameras: Vec<String>,
+    /// Feed `observation.environment_state` as one more encoder token.
+    #[serde(default)]
+    pub use_environment_state: bool,
+    /// Actions per chunk.
+    #[serde(default = "default_act_chunk")]
+    pub chunk_size: i64,
+    /// Actions executed per query; absent: the whole chunk (1 with temporal ensembling).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_action_steps: Option<i64>,
+    /// Temporal ensembling coefficient m (needs n_action_steps = 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temporal_ensemble_coeff: Option<f64>,
+    /// Image trunk: `resnet18`, `resnet34`, `resnet10` (one block per stage) or `small`
+    /// (one block per stage, 16-128 channels: for CPU training at small image sizes).
+    #[serde(default = "default_act_backbone")]
+    pub backbone: String,
+    /// Transformer width.
+    #[serde(default = "default_act_dim")]
+    pub dim_model: i64,
+    /// Attention heads.
+    #[serde(default = "default_act_heads")]
+    pub n_heads: i64,
+    /// Feed-forward width.
+    #[serde(default = "default_act_ff")]
+    pub dim_feedforward: i64,
+    /// Encoder layers.
+    #[serde(default = "default_act_layers")]
+    pub n_encoder_layers: i64,
+    /// Decoder layers (1, as the original code effectively used).
+    #[serde(default = "default_one")]
+    pub n_decoder_layers: i64,
+    /// VAE encoder layers.
+    #[serde(default = "default_act_layers")]
+    pub n_vae_encoder_layers: i64,
+    /// Latent width.
+    #[serde(default = "default_act_latent")]
+    pub latent_dim: i64,
+    /// Train the CVAE (false: a deterministic transformer).
+    #[serde(default = "default_true")]
+    pub use_vae: bool,
+    /// Dropout in the transformer.
+    #[serde(default = "default_act_dropout")]
+    pub dropout: f64,
+    /// Weight of the KL term.
+    #[serde(default = "default_act_kl")]
+    pub kl_weight: f64,
+    /// Pre-norm transformer layers (default post-norm).
+    #[serde(default)]
+    pub pre_norm: bool,
+}
+
+fn default_act_cameras() -> Vec<String> {
+    vec!["top".into()]
+}
+fn default_act_chunk() -> i64 {
+    100
+}
+fn default_act_backbone() -> String {
+    "resnet18".into()
+}
+fn default_act_dim() -> i64 {
+    512
+}
+fn default_act_heads() -> i64 {
+    8
+}
+fn default_act_ff() -> i64 {
+    3200
+}
+fn default_act_layers() -> i64 {
+    4
+}
+fn default_act_latent() -> i64 {
+    32
+}
+fn default_act_dropout() -> f64 {
+    0.1
+}
+fn default_act_kl() -> f64 {
+    10.0
 }
 
 /// `[policy] type = "ibc"`

@@ -107,6 +107,8 @@ pub enum PolicyConfig {
     Bc(BcPolicy),
     /// `type = "ibc"`
     Ibc(IbcPolicy),
+    /// `type = "act"`
+    Act(ActPolicy),
     /// `type = "promp"`
     Promp(PrompPolicy),
     /// `type = "dmp"`
@@ -139,6 +141,7 @@ impl PolicyConfig {
         match self {
             PolicyConfig::Bc(_) => "bc",
             PolicyConfig::Ibc(_) => "ibc",
+            PolicyConfig::Act(_) => "act",
             PolicyConfig::Promp(_) => "promp",
             PolicyConfig::Dmp(_) => "dmp",
         }
@@ -208,6 +211,45 @@ pub enum IbcInference {
         /// Per-step change clip (fraction of the range).
         delta_clip: f64,
     },
+}
+
+/// ACT hyperparameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActPolicy {
+    /// Camera names.
+    pub cameras: Vec<String>,
+    /// Environment state token.
+    pub use_environment_state: bool,
+    /// Chunk length.
+    pub chunk_size: usize,
+    /// Actions executed per query.
+    pub n_action_steps: usize,
+    /// Temporal ensembling coefficient.
+    pub temporal_ensemble_coeff: Option<f64>,
+    /// `resnet18` or `resnet34`.
+    pub backbone: String,
+    /// Width.
+    pub dim_model: usize,
+    /// Heads.
+    pub n_heads: usize,
+    /// Feed-forward width.
+    pub dim_feedforward: usize,
+    /// Encoder layers.
+    pub n_encoder_layers: usize,
+    /// Decoder layers.
+    pub n_decoder_layers: usize,
+    /// VAE encoder layers.
+    pub n_vae_encoder_layers: usize,
+    /// Latent width.
+    pub latent_dim: usize,
+    /// CVAE on.
+    pub use_vae: bool,
+    /// Dropout.
+    pub dropout: f64,
+    /// KL weight.
+    pub kl_weight: f64,
+    /// Pre-norm.
+    pub pre_norm: bool,
 }
 
 /// Implicit BC hyperparameters.
@@ -374,6 +416,28 @@ fn finite_non_negative(key: &str, v: f64) -> Result<f64, Invalid> {
     }
 }
 
+/// `n_action_steps` of a chunked policy: at most the chunk, 1 with temporal ensembling.
+fn chunk_execution(chunk_size: usize, n_action_steps: Option<i64>, coeff: Option<f64>) -> Result<usize, Invalid> {
+    let n = match n_action_steps {
+        None if coeff.is_some() => 1,
+        None => chunk_size,
+        Some(n) => {
+            let n = positive("policy.n_action_steps", n)? as usize;
+            if n > chunk_size {
+                return Err(invalid("policy.n_action_steps", format!("must not exceed policy.chunk_size ({n} > {chunk_size})")));
+            }
+            n
+        }
+    };
+    if let Some(m) = coeff {
+        finite_non_negative("policy.temporal_ensemble_coeff", m)?;
+        if n != 1 {
+            return Err(invalid("policy.temporal_ensemble_coeff", format!("needs policy.n_action_steps = 1 (got {n})")));
+        }
+    }
+    Ok(n)
+}
+
 fn probability(key: &str, v: f64) -> Result<f64, Invalid> {
     if (0.0..1.0).contains(&v) {
         Ok(v)
@@ -528,23 +592,7 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 .map(|&h| positive("policy.hidden", h).map(|h| h as usize))
                 .collect::<Result<Vec<_>, _>>()?;
             let chunk_size = positive("policy.chunk_size", p.chunk_size)? as usize;
-            let n_action_steps = match p.n_action_steps {
-                None if p.temporal_ensemble_coeff.is_some() => 1,
-                None => chunk_size,
-                Some(n) => {
-                    let n = positive("policy.n_action_steps", n)? as usize;
-                    if n > chunk_size {
-                        return Err(invalid("policy.n_action_steps", format!("must not exceed policy.chunk_size ({n} > {chunk_size})")));
-                    }
-                    n
-                }
-            };
-            if let Some(m) = p.temporal_ensemble_coeff {
-                finite_non_negative("policy.temporal_ensemble_coeff", m)?;
-                if n_action_steps != 1 {
-                    return Err(invalid("policy.temporal_ensemble_coeff", format!("needs policy.n_action_steps = 1 (got {n_action_steps})")));
-                }
-            }
+            let n_action_steps = chunk_execution(chunk_size, p.n_action_steps, p.temporal_ensemble_coeff)?;
             PolicyConfig::Bc(BcPolicy {
                 hidden,
                 activation: one_of(
@@ -579,6 +627,37 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 n_action_steps,
                 temporal_ensemble_coeff: p.temporal_ensemble_coeff,
                 dropout: probability("policy.dropout", p.dropout)?,
+            })
+        }
+        RawPolicy::Act(p) => {
+            let chunk_size = positive("policy.chunk_size", p.chunk_size)? as usize;
+            let n_action_steps = chunk_execution(chunk_size, p.n_action_steps, p.temporal_ensemble_coeff)?;
+            let dim_model = positive("policy.dim_model", p.dim_model)? as usize;
+            let n_heads = positive("policy.n_heads", p.n_heads)? as usize;
+            if dim_model % n_heads != 0 {
+                return Err(invalid("policy.n_heads", format!("must divide policy.dim_model ({dim_model} % {n_heads} != 0)")));
+            }
+            if p.cameras.is_empty() {
+                return Err(invalid("policy.cameras", "ACT needs at least one camera"));
+            }
+            PolicyConfig::Act(ActPolicy {
+                cameras: p.cameras.clone(),
+                use_environment_state: p.use_environment_state,
+                chunk_size,
+                n_action_steps,
+                temporal_ensemble_coeff: p.temporal_ensemble_coeff,
+                backbone: one_of("policy.backbone", &p.backbone, &[("resnet18", "resnet18"), ("resnet34", "resnet34"), ("resnet10", "resnet10"), ("small", "small")])?.to_string(),
+                dim_model,
+                n_heads,
+                dim_feedforward: positive("policy.dim_feedforward", p.dim_feedforward)? as usize,
+                n_encoder_layers: positive("policy.n_encoder_layers", p.n_encoder_layers)? as usize,
+                n_decoder_layers: positive("policy.n_decoder_layers", p.n_decoder_layers)? as usize,
+                n_vae_encoder_layers: positive("policy.n_vae_encoder_layers", p.n_vae_encoder_layers)? as usize,
+                latent_dim: positive("policy.latent_dim", p.latent_dim)? as usize,
+                use_vae: p.use_vae,
+                dropout: probability("policy.dropout", p.dropout)?,
+                kl_weight: finite_non_negative("policy.kl_weight", p.kl_weight)?,
+                pre_norm: p.pre_norm,
             })
         }
         RawPolicy::Ibc(p) => {

@@ -13,6 +13,7 @@ pub mod config;
 pub mod lerobot;
 pub mod model;
 pub mod policy;
+pub mod train;
 
 pub use config::{ActConfig, Activation, ResNetConfig};
 pub use model::{Act, ActInput, ActLoss, ActTrainOutput, act_loss};

@@ -30,11 +30,7 @@ pub fn action_bounds(norm: &Normalizer, chunk: usize, margin: f64) -> Result<(Ve
     Ok((low, high))
 }
 
-fn gaussian(rng: &mut SplitMix64) -> f32 {
-    let u1 = rng.next_f64().max(1e-12);
-    let u2 = rng.next_f64();
-    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
-}
+use crate::nn::standard_normal as gaussian;
 
 /// An implicit BC policy ready to act.
 #[derive(Debug)]
