@@ -1,5 +1,6 @@
 //! `mimic`: train imitation-learning policies from demonstrations on the CPU and evaluate them.
 
+mod act_cmds;
 mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
@@ -48,6 +49,11 @@ enum Command {
     /// Measure throughput (prints numbers).
     #[command(subcommand)]
     Bench(bench_cmd::BenchCommand),
+    /// Import a policy trained elsewhere into a mimic checkpoint.
+    #[command(subcommand)]
+    Import(act_cmds::ImportCommand),
+    /// Run a checkpoint's model on a SafeTensors batch of (normalized) inputs.
+    Predict(act_cmds::PredictArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -80,6 +86,8 @@ fn main() -> ExitCode {
         Command::Config(cmd) => config_cmd::run(&cmd),
         Command::Dataset(cmd) => dataset_cmd::run(&cmd),
         Command::Bench(cmd) => bench_cmd::run(&cmd),
+        Command::Import(cmd) => act_cmds::import(&cmd),
+        Command::Predict(args) => act_cmds::predict(&args),
         Command::Record(args) => sim_cmd::record(&args),
         Command::Train(args) => train_cmd::run(&args),
         Command::Serve(args) => serve_cmd::run(&args),

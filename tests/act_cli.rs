@@ -1,0 +1,76 @@
+//! End-to-end: `mimic import lerobot-act` on the LeRobot fixture, then `mimic predict` on its
+//! inputs reproduces what LeRobot computed (`shared/fixtures/act/act_tiny_a`, written by
+//! `shared/tools/make_act_fixture.py`).
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use mimic_policies::weights::TensorFile;
+
+fn mimic(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mimic")).args(args).env_remove("MIMIC_LOG").output().expect("the mimic binary runs")
+}
+
+fn fixture_dir() -> PathBuf {
+    match std::env::var_os("MIMIC_SHARED_DIR") {
+        Some(d) => PathBuf::from(d).join("fixtures/act/act_tiny_a"),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/act/act_tiny_a"),
+    }
+}
+
+fn max_err(a: &TensorFile, ka: &str, b: &TensorFile, kb: &str) -> f32 {
+    let (x, sx) = a.get(ka).expect("tensor");
+    let (y, sy) = b.get(kb).expect("tensor");
+    assert_eq!(sx, sy, "{ka} vs {kb}");
+    x.iter().zip(&y).map(|(p, q)| (p - q).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn import_then_predict_reproduces_lerobot() {
+    let fixture = fixture_dir();
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let ckpt = tmp.path().join("ckpt");
+    let out = mimic(&["import", "lerobot-act", fixture.join("policy").to_str().expect("utf-8"), "--out", ckpt.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["model.safetensors", "act.json"] {
+        assert!(ckpt.join(f).exists(), "{f}");
+    }
+
+    let pred = tmp.path().join("pred.safetensors");
+    let out = mimic(&[
+        "predict",
+        "--checkpoint",
+        ckpt.to_str().expect("utf-8"),
+        "--inputs",
+        fixture.join("inputs.safetensors").to_str().expect("utf-8"),
+        "--out",
+        pred.to_str().expect("utf-8"),
+        "--train-noise",
+        "latent_noise",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got = TensorFile::open(&pred).expect("predictions");
+    let want = TensorFile::open(&fixture.join("outputs.safetensors")).expect("fixture outputs");
+    for (ours, theirs) in [("actions", "inference_actions"), ("train_actions", "train_actions"), ("mu", "mu"), ("log_sigma_x2", "log_sigma_x2")] {
+        let e = max_err(&got, ours, &want, theirs);
+        assert!(e < 1e-4, "{ours}: max abs error {e}");
+    }
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture.join("expected.json")).expect("expected.json")).expect("JSON");
+    for k in ["loss", "l1_loss", "kld_loss"] {
+        let (a, b) = (report["losses"][k].as_f64().expect(k), expected[k].as_f64().expect(k));
+        assert!((a - b).abs() < 1e-4, "{k}: {a} vs {b}");
+    }
+}
+
+#[test]
+fn import_of_a_missing_folder_is_a_clean_error() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let missing = tmp.path().join("no-such-policy");
+    let out = mimic(&["import", "lerobot-act", missing.to_str().expect("utf-8"), "--out", tmp.path().join("c").to_str().expect("utf-8")]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains("no-such-policy/config.json"), "{stderr}");
+}
