@@ -394,6 +394,17 @@ pub fn read_lerobot_config(path: &Path) -> Result<ActConfig, PolicyLoadError> {
     Ok(c)
 }
 
+/// torchvision's name of the trunk, if it is one LeRobot can build.
+fn lerobot_backbone_name(r: &ResNetConfig) -> Option<&'static str> {
+    if *r == ResNetConfig::resnet18() {
+        Some("resnet18")
+    } else if *r == ResNetConfig::resnet34() {
+        Some("resnet34")
+    } else {
+        None
+    }
+}
+
 /// The LeRobot `config.json` describing `c` (what `ACTPolicy.save_pretrained` writes).
 pub fn lerobot_config_json(c: &ActConfig) -> Value {
     let mut inputs = Map::new();
@@ -406,7 +417,7 @@ pub fn lerobot_config_json(c: &ActConfig) -> Value {
     for cam in &c.cameras {
         inputs.insert(cam.clone(), json!({"type": "VISUAL", "shape": c.image_shape}));
     }
-    let backbone = if c.backbone == ResNetConfig::resnet34() { "resnet34" } else { "resnet18" };
+    let backbone = lerobot_backbone_name(&c.backbone).unwrap_or("resnet18");
     json!({
         "type": "act",
         "n_obs_steps": 1,
@@ -507,10 +518,122 @@ pub fn load_lerobot(dir: &Path, device: &Device) -> Result<LeRobotAct, PolicyLoa
 /// Writes `config.json` and `model.safetensors` as LeRobot's `save_pretrained` does (the same
 /// keys and layouts), into `dir` (created if needed). Statistics are not written here: LeRobot
 /// keeps them in processor files, mimic in its checkpoint's `stats.json`.
+///
+/// A trunk other than ResNet18/34 has no LeRobot name: an error.
 pub fn save_lerobot(dir: &Path, config: &ActConfig, model: &Act) -> Result<(), PolicyLoadError> {
+    if !config.cameras.is_empty() && lerobot_backbone_name(&config.backbone).is_none() {
+        return Err(config_error(&dir.join("config.json"), "vision_backbone", "LeRobot builds only torchvision ResNets (resnet18, resnet34)"));
+    }
     std::fs::create_dir_all(dir).map_err(|e| PolicyLoadError::io(dir, e))?;
     let json = serde_json::to_string_pretty(&lerobot_config_json(config)).expect("JSON values serialize");
     crate::weights::write_atomic(&dir.join("config.json"), json.as_bytes())?;
     let metadata = [("format".to_string(), "pt".to_string())].into_iter().collect();
     write_safetensors(&dir.join("model.safetensors"), &lerobot_tensors(model), Some(metadata))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::act::model::ActInput;
+    use crate::inference_device;
+    use burn::tensor::Distribution;
+
+    fn tiny_variant() -> ActConfig {
+        ActConfig::new(3, 2)
+            .with_env_state_dim(5)
+            .with_cameras(vec!["observation.images.left".into(), "observation.images.right".into()])
+            .with_image_shape([3, 32, 32])
+            .with_chunk_size(4)
+            .with_n_action_steps(4)
+            .with_dim_model(16)
+            .with_n_heads(2)
+            .with_dim_feedforward(24)
+            .with_n_encoder_layers(2)
+            .with_n_vae_encoder_layers(1)
+            .with_latent_dim(3)
+            .with_pre_norm(true)
+            .with_activation(Activation::Gelu)
+    }
+
+    fn temp(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("mimic-act-{name}-{}", std::process::id()))
+    }
+
+    /// Pre-norm, GELU, environment state and two cameras: the export names every tensor once
+    /// and imports back to the same model.
+    #[test]
+    fn variant_round_trips_through_lerobot_format() {
+        let device = inference_device();
+        let c = tiny_variant();
+        let model = c.init(&device);
+        let tensors = lerobot_tensors(&model);
+        for key in ["model.encoder.norm.weight", "model.vae_encoder.norm.bias", "model.encoder_env_state_input_proj.weight"] {
+            assert!(tensors.contains_key(key), "{key}");
+        }
+        assert_eq!(tensors["model.encoder_1d_feature_pos_embed.weight"].0, vec![3, 16]);
+        assert_eq!(tensors["model.vae_encoder_pos_enc"].0, vec![1, 6, 16]);
+        let dir = temp("variant");
+        let small = c.clone().with_backbone(ResNetConfig::new().with_stage_channels([8, 8, 16, 16]));
+        let e = save_lerobot(&dir, &small, &small.init(&device)).unwrap_err().to_string();
+        assert!(e.contains("vision_backbone"), "a trunk LeRobot cannot build: {e}");
+        save_lerobot(&dir, &c, &model).expect("save");
+        let back = load_lerobot(&dir, &device).expect("load");
+        assert_eq!(back.config, c);
+        let input = ActInput {
+            state: Some(Tensor::random([2, 3], Distribution::Default, &device)),
+            images: (0..2).map(|_| Tensor::random([2, 3, 32, 32], Distribution::Default, &device)).collect(),
+            env_state: Some(Tensor::random([2, 5], Distribution::Default, &device)),
+        };
+        // The same values; imported Linear weights are transposed views, so matmul may sum in
+        // another order (last-bit differences).
+        let (a, b) = (values(model.forward(&input)), values(back.model.forward(&input)));
+        let err = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(err < 1e-5, "max abs error {err}");
+        // A config that does not describe the weights (no env state here) is an error naming
+        // the weights file and the first tensor that disagrees (the 1-D positions: one fewer).
+        let mut json: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).expect("config")).expect("json");
+        json["input_features"].as_object_mut().expect("features").remove("observation.environment_state");
+        std::fs::write(dir.join("config.json"), json.to_string()).expect("write");
+        let e = load_lerobot(&dir, &device).unwrap_err().to_string();
+        assert!(e.contains("model.safetensors") && e.contains("model.encoder_1d_feature_pos_embed.weight"), "{e}");
+        // With the positions cut to match, the env-state projection is left over: also an error.
+        let mut t = TensorFile::open(&dir.join("model.safetensors")).expect("weights");
+        let mut map = TensorMap::new();
+        for key in t.keys() {
+            let (v, shape) = t.get(key).expect("tensor");
+            map.insert(key.to_string(), (shape, v));
+        }
+        let pos = map.get_mut("model.encoder_1d_feature_pos_embed.weight").expect("positions");
+        *pos = (vec![2, 16], pos.1[..32].to_vec());
+        write_safetensors(&dir.join("model.safetensors"), &map, None).expect("write");
+        t = TensorFile::open(&dir.join("model.safetensors")).expect("weights");
+        assert!(t.contains("model.encoder_env_state_input_proj.weight"));
+        let e = load_lerobot(&dir, &device).unwrap_err().to_string();
+        assert!(e.contains("model.encoder_env_state_input_proj"), "{e}");
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
+    #[test]
+    fn stats_from_processor_files_or_old_buffers() {
+        let c = ActConfig::new(2, 1);
+        let dir = temp("stats");
+        std::fs::create_dir_all(&dir).expect("dir");
+        assert_eq!(read_lerobot_stats(&dir, &c).expect("read"), None, "no stats anywhere");
+
+        let mut t = TensorMap::new();
+        t.insert("observation.state.mean".into(), (vec![2], vec![1.0, 2.0]));
+        t.insert("observation.state.std".into(), (vec![2], vec![3.0, 4.0]));
+        write_safetensors(&dir.join("policy_preprocessor_step_3_normalizer_processor.safetensors"), &t, None).expect("write");
+        let mut old = TensorMap::new();
+        old.insert("normalize_inputs.buffer_observation_state.mean".into(), (vec![2], vec![9.0, 9.0]));
+        old.insert("normalize_inputs.buffer_observation_state.std".into(), (vec![2], vec![9.0, 9.0]));
+        old.insert("unnormalize_outputs.buffer_action.mean".into(), (vec![1], vec![5.0]));
+        old.insert("unnormalize_outputs.buffer_action.std".into(), (vec![1], vec![6.0]));
+        write_safetensors(&dir.join("model.safetensors"), &old, None).expect("write");
+
+        let stats = read_lerobot_stats(&dir, &c).expect("read").expect("some stats");
+        assert_eq!(stats["observation.state"], FeatureStats { mean: vec![1.0, 2.0], std: vec![3.0, 4.0] }, "processor files first");
+        assert_eq!(stats["action"], FeatureStats { mean: vec![5.0], std: vec![6.0] }, "old buffers fill the rest");
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
 }
