@@ -1,8 +1,9 @@
 //! burn models of mimic and the training loop that serves them.
 //!
-//! So far: the devices every model runs on. Tensors carry their backend in their device in burn
-//! 0.22, so models take a `&Device`; mimic's default build has exactly one backend, `flex` (pure
-//! Rust, threaded with rayon, SIMD kernels).
+//! So far: ACT ([`act`]: the model, LeRobot weight import/export, the closed-loop policy), the
+//! weight-file helpers and their error type ([`weights`]), and the devices every model runs on.
+//! Tensors carry their backend in their device in burn 0.22, so models take a `&Device`; mimic's
+//! default build has exactly one backend, `flex` (pure Rust, threaded with rayon, SIMD kernels).
 #![warn(missing_docs)]
 
 use burn::tensor::Device;
