@@ -3,7 +3,8 @@
 //! The devices every model runs on: tensors carry their backend in their device in burn 0.22, so
 //! models take a `&Device`; mimic's default build has exactly one backend, `flex` (pure Rust,
 //! threaded with rayon, SIMD kernels). The training loop ([`trainer`]) serves every policy:
-//! explicit BC ([`bc`]) and implicit BC ([`ibc`]).
+//! explicit BC ([`bc`]), implicit BC ([`ibc`]) and ACT ([`act`]: the model, LeRobot weight
+//! import/export, the closed-loop policy); [`weights`] has the weight-file helpers.
 #![warn(missing_docs)]
 
 pub mod bc;
