@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The main job on small embedded defaults: fetch the native dependencies, build mimic, check the
-# installation, record scripted transfer-cube demonstrations into a LeRobot v3.0 dataset, read it
-# back, and evaluate the scripted expert in closed loop with a video of its first episode.
-# About 3 minutes after the first build on a 2-core machine (rendering is most of it). Training joins here as it lands.
+# installation, record scripted transfer-cube demonstrations into a LeRobot v3.0 dataset, train
+# a BC policy on them (the fastest policy that succeeds on this CPU), evaluate it on held-out
+# episodes and in closed loop in simulation (seeds disjoint from the demos), with a video.
+# About 4 minutes after the first build on a 2-core machine.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
@@ -11,7 +12,8 @@ cargo build --locked -p mimic-cli --bin mimic
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 export SVT_LOG=1  # keep the AV1 encoder's banner off the terminal
 out=datasets/demo_transfer_cube
-rm -rf "$out" checkpoints/demo_eval.mp4
+run=checkpoints/demo_bc
+rm -rf "$out" "$run" checkpoints/demo_eval.mp4
 
 echo "== mimic doctor"
 "$bin" doctor
@@ -20,14 +22,18 @@ for cfg in configs/*.toml; do
 done
 echo "== configs: all valid"
 
-echo "== mimic record: 5 scripted transfer-cube episodes, 120x160 top camera"
-"$bin" record --task transfer_cube --episodes 5 --seed 0 --width 160 --height 120 --out "$out"
-echo "== mimic dataset info"
-"$bin" dataset info "$out"
-echo "== mimic dataset sample (frame 100, 10-step action chunk)"
-"$bin" dataset sample "$out" --index 100 --chunk 10 --pixel 60,80 --json | cut -c1-300; echo " ..."
+echo "== mimic record: 30 scripted transfer-cube episodes (state and object poses)"
+"$bin" record --task transfer_cube --episodes 30 --seed 0 --no-images --out "$out"
+"$bin" dataset info "$out" | head -6
 
-echo "== mimic eval sim: the scripted expert, 20 episodes on seeds disjoint from the recording"
-"$bin" eval sim --task transfer_cube --episodes 20 --policy scripted --workers 2 \
-  --video checkpoints/demo_eval.mp4 --video-episodes 1 --width 160 --height 120 | head -4
-echo "demo: done (dataset $out, video checkpoints/demo_eval.mp4)"
+echo "== mimic train: BC (MLP on state + object pose), 6000 steps"
+"$bin" train configs/bc_transfer_cube.toml --set dataset.path="$out" --set run.name=demo_bc \
+  --set train.steps=6000 --set train.schedule.warmup_steps=300 --set train.checkpoint_every=2000 --set train.eval_every=1000
+
+echo "== mimic eval offline: the held-out demonstrations"
+"$bin" eval offline --checkpoint "$run" | head -3
+
+echo "== mimic eval sim: 30 episodes in closed loop"
+"$bin" eval sim --task transfer_cube --episodes 30 --checkpoint "$run" --workers 2 \
+  --video checkpoints/demo_eval.mp4 --video-episodes 1 --width 320 --height 240 | head -3
+echo "demo: done (dataset $out, run $run with loss.svg and offline_eval.svg, video checkpoints/demo_eval.mp4)"

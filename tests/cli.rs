@@ -411,3 +411,39 @@ fn train_bc_and_ibc_on_particle_demos_then_evaluate_offline_and_in_closed_loop()
     let stderr = assert_clean_failure(&mimic(&["eval", "sim", "--task", "particle", "--dims", "3", "--episodes", "1", "--checkpoint", runs.join("bc").to_str().expect("utf-8")]));
     assert!(stderr.contains("state") || stderr.contains("values"), "{stderr}");
 }
+
+#[test]
+fn train_act_from_recorded_camera_demos_and_evaluate_it() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("tc");
+    let d = data.to_str().expect("utf-8");
+    let rec = mimic(&["record", "--task", "transfer_cube", "--episodes", "2", "--width", "64", "--height", "48", "--out", d]);
+    assert!(rec.status.success(), "{}", text(&rec.stderr));
+    let runs = tmp.path().join("runs");
+    let cfg = write_config(
+        tmp.path(),
+        "act.toml",
+        &format!(
+            "[run]\nname = \"act\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{d}\"\nheld_out_episodes = [1]\n[policy]\ntype = \"act\"\nchunk_size = 8\nn_action_steps = 4\nbackbone = \"small\"\ndim_model = 32\nn_heads = 4\ndim_feedforward = 64\nn_encoder_layers = 1\nn_vae_encoder_layers = 1\nlatent_dim = 4\n[train]\nsteps = 3\nbatch_size = 4\nlog_every = 1\ncheckpoint_every = 3\neval_every = 3\n[[train.lr_groups]]\npath_contains = \"backbone\"\nlr = 1e-5\n",
+            runs.display()
+        ),
+    );
+    let out = mimic(&["train", &cfg]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let run = runs.join("act");
+    let rows = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
+    assert!(rows.contains("\"kld\"") && rows.contains("\"l1\""), "ACT logs its loss parts: {rows}");
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("policy.json")).expect("meta")).expect("JSON");
+    assert_eq!(meta["features"]["cameras"], serde_json::json!(["observation.images.top"]));
+    assert_eq!(meta["features"]["image_size"], serde_json::json!([48, 64]));
+    let r = run.to_str().expect("utf-8");
+    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "6", "--checkpoint", r, "--json"]);
+    assert!(ev.status.success(), "{}", text(&ev.stderr));
+    let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
+    assert_eq!((rep["errors"].as_u64(), rep["per_episode"][0]["steps"].as_u64()), (Some(0), Some(6)), "{rep}");
+    let off = mimic(&["eval", "offline", "--checkpoint", r, "--json"]);
+    assert!(off.status.success(), "{}", text(&off.stderr));
+    let rep: serde_json::Value = serde_json::from_str(text(&off.stdout).trim()).expect("report");
+    assert_eq!(rep["mse_by_horizon"].as_array().map(Vec::len), Some(8));
+    assert!(rep["gripper_l1"].as_f64().is_some());
+}

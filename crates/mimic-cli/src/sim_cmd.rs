@@ -258,6 +258,9 @@ pub struct EvalSimArgs {
     /// Parallel episodes (each with its own simulation and renderer).
     #[arg(long, default_value_t = 1)]
     workers: usize,
+    /// Control steps per episode (default: the task's limit, 400 for ALOHA, 50 for particle).
+    #[arg(long)]
+    max_steps: Option<usize>,
     /// Write an mp4 of the first episodes (top camera).
     #[arg(long)]
     video: Option<PathBuf>,
@@ -293,6 +296,9 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     cfg.episodes = args.episodes;
     cfg.seed = args.seed;
     cfg.workers = args.workers.max(1);
+    if let Some(n) = args.max_steps {
+        cfg.max_steps = n.max(1);
+    }
     // Image policies see the cameras they were trained on, at the training size.
     if let Some(dir) = &args.checkpoint {
         if let Ok(ckpt) = mimic_policies::trainer::resolve_checkpoint(dir, true) {

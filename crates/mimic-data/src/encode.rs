@@ -74,11 +74,27 @@ impl std::fmt::Debug for VideoEncoder {
 
 impl VideoEncoder {
     /// Creates `path` for `width` x `height` frames at `fps`.
+    ///
+    /// Encoders are tried in order (AV1 first): one that refuses the size (libsvtav1 wants at
+    /// least 64 rows) gives way to the next.
     pub fn create(path: &Path, width: u32, height: u32, fps: u32) -> Result<Self> {
         let err = |message: String| DataError::Video { path: path.to_path_buf(), message };
         ff::init().map_err(|e| err(format!("FFmpeg failed to initialize: {e}")))?;
-        let (name, codec_name) =
-            preferred_encoder().ok_or_else(|| err("the system FFmpeg has no AV1 or H.264 encoder".into()))?;
+        let mut failures = Vec::new();
+        for (name, codec_name) in ENCODERS.into_iter().filter(|(e, _)| ff::encoder::find_by_name(e).is_some()) {
+            match Self::create_with(path, width, height, fps, name, codec_name) {
+                Ok(enc) => return Ok(enc),
+                Err(e) => failures.push(e.to_string()),
+            }
+        }
+        if failures.is_empty() {
+            return Err(err("the system FFmpeg has no AV1 or H.264 encoder".into()));
+        }
+        Err(err(format!("no encoder accepted {width}x{height}: {}", failures.join("; "))))
+    }
+
+    fn create_with(path: &Path, width: u32, height: u32, fps: u32, name: &'static str, codec_name: &'static str) -> Result<Self> {
+        let err = |message: String| DataError::Video { path: path.to_path_buf(), message };
         let codec = ff::encoder::find_by_name(name).ok_or_else(|| err(format!("encoder {name} vanished")))?;
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
