@@ -74,3 +74,31 @@ fn import_of_a_missing_folder_is_a_clean_error() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(stderr.contains("no-such-policy/config.json"), "{stderr}");
 }
+
+#[test]
+fn export_writes_a_lerobot_folder_that_imports_back_to_the_same_weights() {
+    let fixture = fixture_dir();
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let s = |p: &std::path::Path| p.to_str().expect("utf-8").to_string();
+    let (ckpt, exported, again) = (tmp.path().join("ckpt"), tmp.path().join("lerobot"), tmp.path().join("again"));
+    assert!(mimic(&["import", "lerobot-act", &s(&fixture.join("policy")), "--out", &s(&ckpt)]).status.success());
+    let out = mimic(&["export", "lerobot-act", &s(&ckpt), "--out", &s(&exported)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // LeRobot's own keys and config come out: the exported tensors equal the fixture's.
+    let theirs = TensorFile::open(&fixture.join("policy/model.safetensors")).expect("fixture weights");
+    let ours = TensorFile::open(&exported.join("model.safetensors")).expect("exported weights");
+    let mut keys = theirs.keys();
+    keys.sort();
+    let mut ours_keys = ours.keys();
+    ours_keys.sort();
+    assert_eq!(ours_keys, keys, "the same tensor names");
+    for k in &keys {
+        assert_eq!(max_err(&ours, k, &theirs, k), 0.0, "{k}");
+    }
+    let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(exported.join("config.json")).expect("config.json")).expect("JSON");
+    assert_eq!(cfg["type"], "act");
+    assert!(mimic(&["import", "lerobot-act", &s(&exported), "--out", &s(&again)]).status.success());
+    // Exporting over a non-empty folder is refused.
+    let out = mimic(&["export", "lerobot-act", &s(&ckpt), "--out", &s(&exported)]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("not empty"));
+}

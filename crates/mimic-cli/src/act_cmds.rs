@@ -26,6 +26,46 @@ pub enum ImportCommand {
     },
 }
 
+#[derive(Debug, Subcommand)]
+pub enum ExportCommand {
+    /// A mimic ACT checkpoint (imported, or a trained run) into a LeRobot `save_pretrained`
+    /// folder (config.json + model.safetensors) that `ACTPolicy.from_pretrained` loads.
+    LerobotAct {
+        /// The checkpoint or run folder.
+        checkpoint: PathBuf,
+        /// The folder to write (must not exist or be empty).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// The ACT config and model of an imported checkpoint (`act.json`) or a trained run.
+fn load_any_act(dir: &std::path::Path) -> anyhow::Result<(mimic_policies::act::ActConfig, mimic_policies::act::Act)> {
+    if dir.join("act.json").is_file() {
+        let (config, model, _) = load_checkpoint(dir, &inference_device())?;
+        return Ok((config, model));
+    }
+    let exp = mimic_core::config::load(&dir.join("config.toml"), &[]).with_context(|| format!("{} is not a mimic checkpoint", dir.display()))?;
+    let mimic_core::config::PolicyConfig::Act(p) = &exp.policy else { bail!("{}: not an ACT checkpoint (policy `{}`)", dir.display(), exp.policy.type_name()) };
+    let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
+    let (_, features) = mimic_policies::checkpoint::read_common(&ckpt)?;
+    let config = mimic_policies::act::train::act_config(p, &features)?;
+    let trainer = mimic_policies::act::train::ActTrainer { model: config.init(&inference_device()), kl_weight: p.kl_weight };
+    let trainer = mimic_policies::trainer::load_weights(trainer, &ckpt.join(mimic_policies::trainer::WEIGHTS))?;
+    Ok((config, trainer.model))
+}
+
+pub fn export(cmd: &ExportCommand) -> anyhow::Result<ExitCode> {
+    let ExportCommand::LerobotAct { checkpoint, out } = cmd;
+    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+        bail!("{}: exists and is not empty", out.display());
+    }
+    let (config, model) = load_any_act(checkpoint)?;
+    mimic_policies::act::save_lerobot(out, &config, &model)?;
+    println!("{}", json!({"out": out, "params": burn::module::Module::num_params(&model)}));
+    Ok(ExitCode::SUCCESS)
+}
+
 #[derive(Debug, Args)]
 pub struct PredictArgs {
     /// A mimic ACT checkpoint folder.

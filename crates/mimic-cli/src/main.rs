@@ -53,6 +53,9 @@ enum Command {
     /// Import a policy trained elsewhere into a mimic checkpoint.
     #[command(subcommand)]
     Import(act_cmds::ImportCommand),
+    /// Export a mimic checkpoint in another tool's format.
+    #[command(subcommand)]
+    Export(act_cmds::ExportCommand),
     /// Run a checkpoint's model on a SafeTensors batch of (normalized) inputs.
     Predict(act_cmds::PredictArgs),
 }
@@ -90,6 +93,7 @@ fn main() -> ExitCode {
         Command::Dataset(cmd) => dataset_cmd::run(&cmd),
         Command::Bench(cmd) => bench_cmd::run(&cmd),
         Command::Import(cmd) => act_cmds::import(&cmd),
+        Command::Export(cmd) => act_cmds::export(&cmd),
         Command::Predict(args) => act_cmds::predict(&args),
         Command::Record(args) => sim_cmd::record(&args),
         Command::Train(args) => train_cmd::run(&args),

@@ -300,7 +300,13 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         cfg.max_steps = n.max(1);
     }
     // Image policies see the cameras they were trained on, at the training size.
-    if let Some(dir) = &args.checkpoint {
+    if let Some(dir) = args.checkpoint.as_ref().filter(|d| d.join("act.json").is_file()) {
+        let (c, _, _) = mimic_policies::act::load_checkpoint(dir, &mimic_policies::inference_device())?;
+        cfg.cameras = c.cameras.iter().map(|k| k.strip_prefix("observation.images.").unwrap_or(k).to_string()).collect();
+        cfg.height = c.image_shape[1] as u32;
+        cfg.width = c.image_shape[2] as u32;
+        cfg.policy_uses_images = !cfg.cameras.is_empty();
+    } else if let Some(dir) = &args.checkpoint {
         if let Ok(ckpt) = mimic_policies::trainer::resolve_checkpoint(dir, true) {
             if let Ok((_, f)) = mimic_policies::checkpoint::read_common(&ckpt) {
                 if let (false, Some([h, w])) = (f.cameras.is_empty(), f.image_size) {

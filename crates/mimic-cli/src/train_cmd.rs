@@ -289,6 +289,10 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
 /// Loads the policy of a checkpoint folder (for a run folder of a neural policy: its best
 /// checkpoint, else its latest).
 pub fn load_policy(dir: &Path) -> anyhow::Result<Box<dyn Policy>> {
+    if dir.join("act.json").is_file() {
+        // An imported (LeRobot) ACT checkpoint.
+        return Ok(Box::new(mimic_policies::act::ActPolicy::load(dir)?));
+    }
     let exp = mimic_core::config::load(&dir.join("config.toml"), &[]).with_context(|| format!("{} is not a mimic checkpoint", dir.display()))?;
     match &exp.policy {
         PolicyConfig::Bc(c) => {
