@@ -195,6 +195,7 @@ fn every_bc_head_and_ibc_learn_the_map_and_act() {
         ("type = \"bc\"\nhidden = [64, 64]\nhead = \"gaussian\"", 300),
         ("type = \"bc\"\nhidden = [64, 64]\nhead = \"mixture\"\nn_components = 3", 300),
         ("type = \"bc\"\nhidden = [64, 64]\nchunk_size = 4\nn_action_steps = 2", 300),
+        ("type = \"bc\"\nhidden = [64, 64]\nchunk_size = 4\ntemporal_ensemble_coeff = 0.01", 300),
         ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\ndfo_samples = 512", 300),
         ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\ninference = \"langevin\"\nlangevin_samples = 32\nlangevin_steps = 30", 300),
     ];

@@ -2,10 +2,10 @@
 
 pub mod model;
 
-use std::collections::VecDeque;
 use std::path::Path;
 
 use burn::tensor::{Tensor, TensorData};
+use mimic_core::chunking::{ActionQueue, TemporalEnsembler};
 use mimic_core::config::BcPolicy as BcConfig;
 use mimic_core::normalize::Normalizer;
 use mimic_core::policy::{Action, Observation, Policy, PolicyError};
@@ -20,9 +20,15 @@ pub struct BcPolicy {
     model: BcModel,
     norm: Normalizer,
     features: Features,
-    n_action_steps: usize,
-    queue: VecDeque<Vec<f32>>,
+    executor: Executor,
     name: String,
+}
+
+/// How a chunk becomes actions: a queue of the first `n_action_steps`, or temporal ensembling.
+#[derive(Debug)]
+enum Executor {
+    Queue(ActionQueue),
+    Ensemble(TemporalEnsembler),
 }
 
 impl BcPolicy {
@@ -34,14 +40,12 @@ impl BcPolicy {
             mimic_core::config::BcHead::Mixture(m) => format!("mdn{m}"),
         };
         let kind = if cfg.hidden.is_empty() { "linear".to_string() } else { head };
-        Self {
-            model: burn::module::Module::valid(model),
-            norm,
-            n_action_steps: cfg.n_action_steps.min(features.chunk).max(1),
-            features,
-            queue: VecDeque::new(),
-            name: format!("bc-{kind}"),
-        }
+        let (k, a) = (features.chunk, features.action_dim);
+        let executor = match cfg.temporal_ensemble_coeff {
+            Some(m) => Executor::Ensemble(TemporalEnsembler::new(m as f32, k, a)),
+            None => Executor::Queue(ActionQueue::new(k, a, cfg.n_action_steps.min(k).max(1))),
+        };
+        Self { model: burn::module::Module::valid(model), norm, features, executor, name: format!("bc-{kind}") }
     }
 
     /// Loads a checkpoint folder written by training.
@@ -69,15 +73,28 @@ impl Policy for BcPolicy {
     }
 
     fn reset(&mut self) {
-        self.queue.clear();
+        match &mut self.executor {
+            Executor::Queue(q) => q.reset(),
+            Executor::Ensemble(e) => e.reset(),
+        }
     }
 
     fn act(&mut self, obs: &Observation) -> std::result::Result<Action, PolicyError> {
-        if self.queue.is_empty() {
-            let chunk = self.predict_chunk(obs).map_err(|e| PolicyError(e.to_string()))?;
-            self.queue.extend(chunk.into_iter().take(self.n_action_steps));
+        let perr = |e: &dyn std::fmt::Display| PolicyError(e.to_string());
+        let needs = match &self.executor {
+            Executor::Queue(q) => q.needs_chunk(),
+            Executor::Ensemble(_) => true,
+        };
+        let flat = if needs { self.predict_chunk(obs).map_err(|e| perr(&e))?.concat() } else { Vec::new() };
+        match &mut self.executor {
+            Executor::Ensemble(e) => e.update(&flat).map_err(|e| perr(&e)),
+            Executor::Queue(q) => {
+                if needs {
+                    q.push_chunk(&flat).map_err(|e| perr(&e))?;
+                }
+                q.pop().ok_or_else(|| PolicyError("the model returned an empty chunk".into()))
+            }
         }
-        self.queue.pop_front().ok_or_else(|| PolicyError("the model returned an empty chunk".into()))
     }
 
     fn chunk(&mut self, obs: &Observation) -> std::result::Result<Option<Vec<Action>>, PolicyError> {
