@@ -14,6 +14,31 @@ use mimic_data::{LeRobotDataset, Loader, LoaderConfig};
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// ACT training step (AdamW, global-norm clip 10, batch of random normalized inputs) and
+    /// single-observation inference, on a config like LeRobot's ACTConfig.
+    Act {
+        /// Image `HxW` of the one camera.
+        #[arg(long, default_value = "120x160")]
+        size: String,
+        /// Transformer width.
+        #[arg(long, default_value_t = 256)]
+        dim: usize,
+        /// Feed-forward width.
+        #[arg(long, default_value_t = 1024)]
+        ff: usize,
+        /// Chunk length.
+        #[arg(long, default_value_t = 100)]
+        chunk: usize,
+        /// Samples per step.
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        /// Timed steps (after 2 warm-up steps).
+        #[arg(long, default_value_t = 5)]
+        steps: usize,
+        /// Timed inference calls.
+        #[arg(long, default_value_t = 10)]
+        calls: usize,
+    },
     /// BC MLP training speed (AdamW, global-norm clipping, MSE, synthetic batches) and the
     /// per-call latency of the policy's act() on one observation.
     Bc {
@@ -90,6 +115,62 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, steps: usize, calls: usize) -> anyhow::Result<ExitCode> {
+    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::tensor::{Distribution, Tensor};
+    use mimic_policies::act::{ActConfig, ActInput};
+    use mimic_policies::trainer::{TrainableModel, clip_global_norm};
+    let (h, w) = size.split_once('x').and_then(|(h, w)| Some((h.parse::<usize>().ok()?, w.parse::<usize>().ok()?))).context("--size takes HxW")?;
+    let config = ActConfig::new(14, 14).with_image_shape([3, h, w]).with_dim_model(dim).with_dim_feedforward(ff).with_chunk_size(chunk).with_n_action_steps(chunk);
+    config.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let device = mimic_policies::training_device();
+    device.seed(0);
+    let mut model = mimic_policies::act::train::ActTrainer { model: config.init(&device), kl_weight: 10.0 };
+    let params = burn::module::Module::num_params(&model);
+    let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
+    let n = |shape: [usize; 2]| Tensor::<2>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+    let batch_t = mimic_policies::data::TensorBatch {
+        obs: n([batch, 14]),
+        actions: Tensor::random([batch, chunk, 14], Distribution::Normal(0.0, 1.0), &device),
+        is_pad: Tensor::zeros([batch, chunk], &device),
+        state: n([batch, 14]),
+        env_state: None,
+        images: vec![Tensor::random([batch, 3, h, w], Distribution::Uniform(0.0, 1.0), &device)],
+        len: batch,
+    };
+    let mut rng = SplitMix64::new(3);
+    let mut step = |model: &mut mimic_policies::act::train::ActTrainer| {
+        let terms = model.loss(&batch_t, &mut rng);
+        let _ = terms.total.clone().into_scalar::<f32>();
+        let mut grads = GradientsParams::from_grads(terms.total.backward(), &*model);
+        clip_global_norm(&*model, &mut grads, Some(10.0));
+        *model = optim.step(1e-5, model.clone(), grads);
+    };
+    for _ in 0..2 {
+        step(&mut model);
+    }
+    let t = Instant::now();
+    for _ in 0..steps {
+        step(&mut model);
+    }
+    let train_ms = 1e3 * t.elapsed().as_secs_f64() / steps.max(1) as f64;
+    let plain = mimic_policies::inference_device();
+    let valid = burn::module::Module::valid(&model.model);
+    let input = ActInput {
+        state: Some(Tensor::random([1, 14], Distribution::Normal(0.0, 1.0), &plain)),
+        images: vec![Tensor::random([1, 3, h, w], Distribution::Uniform(0.0, 1.0), &plain)],
+        env_state: None,
+    };
+    let _ = valid.forward(&input).into_data();
+    let t = Instant::now();
+    for _ in 0..calls {
+        let _ = valid.forward(&input).into_data();
+    }
+    let infer_ms = 1e3 * t.elapsed().as_secs_f64() / calls.max(1) as f64;
+    println!("{}", json!({"params": params, "train_ms_per_step": train_ms, "inference_ms": infer_ms, "size": [h, w], "dim": dim, "ff": ff, "chunk": chunk, "batch": batch}));
+    Ok(ExitCode::SUCCESS)
 }
 
 fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, calls: usize, json_out: bool) -> anyhow::Result<ExitCode> {
@@ -173,6 +254,7 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
     let (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json) = match cmd {
         BenchCommand::Sim { task, steps, frames, sizes, json } => return bench_sim(task, *steps, *frames, sizes, *json),
         BenchCommand::Bc { obs, act, hidden, batch, steps, calls, json } => return bench_bc(*obs, *act, hidden, *batch, *steps, *calls, *json),
+        BenchCommand::Act { size, dim, ff, chunk, batch, steps, calls } => return bench_act(size, *dim, *ff, *chunk, *batch, *steps, *calls),
         BenchCommand::Data { dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json } => {
             (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json)
         }

@@ -197,6 +197,7 @@ fn every_bc_head_and_ibc_learn_the_map_and_act() {
         ("type = \"bc\"\nhidden = [64, 64]\nchunk_size = 4\nn_action_steps = 2", 300),
         ("type = \"bc\"\nhidden = [64, 64]\nchunk_size = 4\ntemporal_ensemble_coeff = 0.01", 300),
         ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\ndfo_samples = 512", 300),
+        ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\nlocal_fraction = 0.5\ndfo_samples = 512", 300),
         ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\ninference = \"langevin\"\nlangevin_samples = 32\nlangevin_steps = 30", 300),
     ];
     for (i, (policy, steps)) in cases.iter().enumerate() {

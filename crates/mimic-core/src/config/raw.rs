@@ -280,6 +280,14 @@ pub struct RawIbcPolicy {
     /// Softmax temperature of the InfoNCE logits (-E / temperature).
     #[serde(default = "default_temperature")]
     pub temperature: f64,
+    /// Fraction of the counter-examples drawn near the demonstrated action (Gaussian, std
+    /// `local_noise` of the range) instead of uniformly: harder negatives that shape the energy
+    /// near its minimum. 0 is the paper's uniform-only InfoNCE.
+    #[serde(default)]
+    pub local_fraction: f64,
+    /// Std of the local counter-examples, as a fraction of the bounds' range.
+    #[serde(default = "default_local_noise")]
+    pub local_noise: f64,
     /// The action bounds are the training min/max widened by this fraction of the range.
     #[serde(default = "default_bounds_margin")]
     pub bounds_margin: f64,
@@ -329,6 +337,9 @@ fn default_counter_examples() -> i64 {
 }
 fn default_temperature() -> f64 {
     1.0
+}
+fn default_local_noise() -> f64 {
+    0.05
 }
 fn default_bounds_margin() -> f64 {
     0.05

@@ -267,6 +267,10 @@ pub struct IbcPolicy {
     pub counter_examples: usize,
     /// InfoNCE temperature.
     pub temperature: f64,
+    /// Fraction of local counter-examples.
+    pub local_fraction: f64,
+    /// Their std (fraction of the range).
+    pub local_noise: f64,
     /// Bounds widening (fraction of the range).
     pub bounds_margin: f64,
     /// Inference.
@@ -684,6 +688,8 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 use_environment_state: p.use_environment_state,
                 counter_examples: positive("policy.counter_examples", p.counter_examples)? as usize,
                 temperature: finite_positive("policy.temperature", p.temperature)?,
+                local_fraction: probability("policy.local_fraction", p.local_fraction)?,
+                local_noise: finite_positive("policy.local_noise", p.local_noise)?,
                 bounds_margin: finite_non_negative("policy.bounds_margin", p.bounds_margin)?,
                 inference,
             })

@@ -41,6 +41,10 @@ pub struct EnergyModel {
     pub counter_examples: usize,
     /// InfoNCE temperature.
     pub temperature: f64,
+    /// Counter-examples drawn near the demonstrated action (the rest are uniform).
+    pub local_count: usize,
+    /// Their std, as a fraction of the range.
+    pub local_noise: f64,
     /// Lower action bound (normalized units), one per dimension.
     pub low: Vec<f32>,
     /// Upper action bound.
@@ -61,6 +65,8 @@ impl EnergyModel {
             action_dim: a,
             counter_examples: cfg.counter_examples,
             temperature: cfg.temperature,
+            local_count: ((cfg.counter_examples as f64) * cfg.local_fraction).round() as usize,
+            local_noise: cfg.local_noise,
             low,
             high,
         }
@@ -104,7 +110,25 @@ impl TrainableModel for EnergyModel {
         let (n, a) = (self.counter_examples, self.action_dim);
         let device = batch.obs.device();
         let positives = batch.actions.clone().reshape([b, 1, a]);
-        let negatives = Tensor::<3>::from_data(TensorData::new(self.uniform(b, n, rng), [b, n, a]), &device);
+        let local = self.local_count.min(n);
+        let mut neg = self.uniform(b, n - local, rng);
+        if local > 0 {
+            // Local counter-examples: the demonstrated action plus Gaussian noise, in bounds.
+            let demo = crate::data::values(batch.actions.clone().reshape([b, a]));
+            let mut all = Vec::with_capacity(b * n * a);
+            for i in 0..b {
+                all.extend_from_slice(&neg[i * (n - local) * a..(i + 1) * (n - local) * a]);
+                for _ in 0..local {
+                    for j in 0..a {
+                        let range = self.high[j] - self.low[j];
+                        let x = demo[i * a + j] + self.local_noise as f32 * range * crate::nn::standard_normal(rng);
+                        all.push(x.clamp(self.low[j], self.high[j]));
+                    }
+                }
+            }
+            neg = all;
+        }
+        let negatives = Tensor::<3>::from_data(TensorData::new(neg, [b, n, a]), &device);
         let candidates = Tensor::cat(vec![positives, negatives], 1);
         let logits = self.energy(batch.obs.clone(), candidates).neg().div_scalar(self.temperature);
         let logp = activation::log_softmax(logits, 1);
