@@ -25,16 +25,19 @@ echo "== configs: all valid"
 
 echo "== mimic record: 30 scripted transfer-cube episodes (state and object poses)"
 "$bin" record --task transfer_cube --episodes 30 --seed 0 --no-images --out "$out"
-"$bin" dataset info "$out" | head -6
+"$bin" dataset info "$out" > "$out.info.txt"
+head -n 6 "$out.info.txt"
 
 echo "== mimic train: BC (MLP on state + object pose), 6000 steps"
 "$bin" train configs/bc_transfer_cube.toml --set dataset.path="$out" --set run.name=demo_bc \
   --set train.steps=6000 --set train.schedule.warmup_steps=300 --set train.checkpoint_every=2000 --set train.eval_every=1000
 
 echo "== mimic eval offline: the held-out demonstrations"
-"$bin" eval offline --checkpoint "$run" | head -3
+"$bin" eval offline --checkpoint "$run" > "$run/offline_eval.txt"
+head -n 3 "$run/offline_eval.txt"
 
 echo "== mimic eval sim: 30 episodes in closed loop"
 "$bin" eval sim --task transfer_cube --episodes 30 --checkpoint "$run" --workers 2 \
-  --video checkpoints/demo_eval.mp4 --video-episodes 1 --width 320 --height 240 | head -3
+  --video checkpoints/demo_eval.mp4 --video-episodes 1 --width 320 --height 240 > "$run/eval_sim.txt"
+head -n 3 "$run/eval_sim.txt"
 echo "demo: done (dataset $out, run $run with loss.svg and offline_eval.svg, video checkpoints/demo_eval.mp4)"

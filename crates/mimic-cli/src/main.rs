@@ -85,6 +85,16 @@ fn init_logging(verbose: u8) {
 }
 
 fn main() -> ExitCode {
+    // Output piped into `head` and closed early: stop quietly as a SIGPIPE'd program does (exit
+    // 141), instead of a panic report about the failed print.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info.payload().downcast_ref::<String>().map(String::as_str).unwrap_or_default();
+        if msg.contains("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default_hook(info);
+    }));
     let cli = Cli::parse();
     init_logging(cli.verbose);
     let result = match cli.command {

@@ -66,8 +66,13 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
     } else {
         let norm = fit_normalizer(&ds, &train_rows, use_env)?;
         let mut feats = features(&norm, use_env, chunk)?;
-        if let PolicyConfig::Act(c) = &exp.policy {
-            feats.cameras = c.cameras.iter().map(|c| format!("observation.images.{c}")).collect();
+        let cameras = match &exp.policy {
+            PolicyConfig::Act(c) => c.cameras.clone(),
+            PolicyConfig::Bc(c) => c.cameras.clone(),
+            _ => Vec::new(),
+        };
+        if !cameras.is_empty() {
+            feats.cameras = cameras.iter().map(|c| format!("observation.images.{c}")).collect();
             let mut size = None;
             for key in &feats.cameras {
                 let f = ds.info().features.iter().find(|f| &f.key == key).with_context(|| {

@@ -160,6 +160,11 @@ pub struct RawBcPolicy {
     /// Dropout after each hidden layer.
     #[serde(default)]
     pub dropout: f64,
+    /// Cameras read through a small CNN (4 stride-2 3x3 convolutions, 32-256 channels, global
+    /// average pooling, as the IBC paper's pixel networks), late-fused with the state; empty:
+    /// state only.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<String>,
 }
 
 fn default_bc_head() -> String {

@@ -169,6 +169,8 @@ pub struct BcPolicy {
     pub temporal_ensemble_coeff: Option<f64>,
     /// Dropout after hidden layers.
     pub dropout: f64,
+    /// Cameras through the CNN trunk.
+    pub cameras: Vec<String>,
 }
 
 /// The output head of explicit BC.
@@ -631,6 +633,7 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 n_action_steps,
                 temporal_ensemble_coeff: p.temporal_ensemble_coeff,
                 dropout: probability("policy.dropout", p.dropout)?,
+                cameras: p.cameras.clone(),
             })
         }
         RawPolicy::Act(p) => {

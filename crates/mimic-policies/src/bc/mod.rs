@@ -40,6 +40,7 @@ impl BcPolicy {
             mimic_core::config::BcHead::Mixture(m) => format!("mdn{m}"),
         };
         let kind = if cfg.hidden.is_empty() { "linear".to_string() } else { head };
+        let kind = if features.cameras.is_empty() { kind } else { format!("cnn-{kind}") };
         let (k, a) = (features.chunk, features.action_dim);
         let executor = match cfg.temporal_ensemble_coeff {
             Some(m) => Executor::Ensemble(TemporalEnsembler::new(m as f32, k, a)),
@@ -61,7 +62,23 @@ impl BcPolicy {
         let x = observation_vector(&self.norm, &self.features, &obs.state, obs.environment_state.as_deref())?;
         let device = crate::inference_device();
         let t = Tensor::<2>::from_data(TensorData::new(x, [1, self.features.obs_dim()]), &device);
-        let mut out = values(self.model.predict(t));
+        let mut images = Vec::with_capacity(self.features.cameras.len());
+        for key in &self.features.cameras {
+            let name = key.strip_prefix("observation.images.").unwrap_or(key);
+            let img = obs.images.get(name).ok_or_else(|| crate::PoliciesError::Config(format!("the policy reads camera `{name}`, which the observation lacks")))?;
+            let (h, w) = (img.height as usize, img.width as usize);
+            if let Some([eh, ew]) = self.features.image_size.filter(|s| *s != [h, w]) {
+                return Err(crate::PoliciesError::Config(format!("camera `{name}`: {h}x{w} frames, the policy was trained on {eh}x{ew}")));
+            }
+            let mut chw = vec![0f32; 3 * h * w];
+            for (i, px) in img.pixels.chunks_exact(3).enumerate().take(h * w) {
+                for c in 0..3 {
+                    chw[c * h * w + i] = f32::from(px[c]) / 255.0;
+                }
+            }
+            images.push(Tensor::<4>::from_data(TensorData::new(chw, [1, 3, h, w]), &device));
+        }
+        let mut out = values(self.model.predict(t, &images));
         self.norm.get(ACTION)?.unnormalize(&mut out);
         Ok(out.chunks(self.features.action_dim).map(<[f32]>::to_vec).collect())
     }

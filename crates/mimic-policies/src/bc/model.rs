@@ -4,6 +4,8 @@
 //! policy, the cheapest baseline.
 
 use burn::module::Module;
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::{Device, Tensor, activation};
 use mimic_core::config::{BcHead, BcPolicy, RegressionLoss};
 use mimic_core::rng::SplitMix64;
@@ -16,10 +18,47 @@ const LOG_STD_MIN: f32 = -5.0;
 const LOG_STD_MAX: f32 = 2.0;
 const HALF_LOG_2PI: f32 = 0.918_938_5;
 
+/// Widths of the CNN trunk's four stride-2 convolutions.
+pub const CNN_CHANNELS: [usize; 4] = [32, 64, 128, 256];
+
+/// The pixel trunk: four 3x3 stride-2 convolutions with ReLU, then global average pooling.
+#[derive(Module, Debug)]
+pub struct CnnTrunk {
+    /// The convolutions.
+    pub convs: Vec<Conv2d>,
+}
+
+impl CnnTrunk {
+    fn new(device: &Device) -> Self {
+        let mut c_in = 3;
+        let convs = CNN_CHANNELS
+            .iter()
+            .map(|&c| {
+                let conv = Conv2dConfig::new([c_in, c], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device);
+                c_in = c;
+                conv
+            })
+            .collect();
+        Self { convs }
+    }
+
+    /// Shapes: `[B, 3, H, W]` in [0, 1] -> `[B, 256]`.
+    pub fn forward(&self, mut x: Tensor<4>) -> Tensor<2> {
+        x = x.sub_scalar(0.5);
+        for conv in &self.convs {
+            x = activation::relu(conv.forward(x));
+        }
+        let [b, c, h, w] = x.dims();
+        x.reshape([b, c, h * w]).mean_dim(2).reshape([b, c])
+    }
+}
+
 /// The BC network.
 #[derive(Module, Debug)]
 pub struct BcModel {
-    /// Observation to head parameters.
+    /// One CNN trunk per camera (none for state-only BC).
+    pub trunks: Vec<CnnTrunk>,
+    /// Observation (and pooled image features) to head parameters.
     pub mlp: Mlp,
     /// 0 deterministic, 1 Gaussian, 2 mixture.
     pub head: usize,
@@ -42,8 +81,11 @@ impl BcModel {
             BcHead::Gaussian => (1, 1, 2 * d),
             BcHead::Mixture(m) => (2, m, m + 2 * m * d),
         };
+        let trunks: Vec<CnnTrunk> = f.cameras.iter().map(|_| CnnTrunk::new(device)).collect();
+        let input = f.obs_dim() + trunks.len() * CNN_CHANNELS[3];
         Self {
-            mlp: Mlp::new(f.obs_dim(), &cfg.hidden, out, activation_code(cfg.activation), cfg.dropout, device),
+            trunks,
+            mlp: Mlp::new(input, &cfg.hidden, out, activation_code(cfg.activation), cfg.dropout, device),
             head,
             components,
             chunk: f.chunk,
@@ -60,8 +102,14 @@ impl BcModel {
     }
 
     /// Splits the network output: `(logits [B, M], means [B, M, D], log_stds [B, M, D])`.
-    fn heads(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<3>, Tensor<3>) {
-        let out = self.mlp.forward(obs);
+    /// Images `[B, 3, H, W]` per camera, in the trunks' order.
+    fn heads(&self, obs: Tensor<2>, images: &[Tensor<4>]) -> (Tensor<2>, Tensor<3>, Tensor<3>) {
+        let mut parts = vec![obs];
+        for (trunk, img) in self.trunks.iter().zip(images) {
+            parts.push(trunk.forward(img.clone()));
+        }
+        let x = if parts.len() == 1 { parts.remove(0) } else { Tensor::cat(parts, 1) };
+        let out = self.mlp.forward(x);
         let [b, _] = out.dims();
         let (m, d) = (self.components, self.d());
         match self.head {
@@ -83,9 +131,10 @@ impl BcModel {
     /// The action chunk the policy executes: the point prediction, the Gaussian's mean, or the
     /// mean of the most probable mixture component.
     ///
-    /// Shapes: obs `[B, O]` -> actions `[B, K, A]` (normalized).
-    pub fn predict(&self, obs: Tensor<2>) -> Tensor<3> {
-        let (logits, mean, _) = self.heads(obs);
+    /// Shapes: obs `[B, O]`, images `[B, 3, H, W]` per camera -> actions `[B, K, A]`
+    /// (normalized).
+    pub fn predict(&self, obs: Tensor<2>, images: &[Tensor<4>]) -> Tensor<3> {
+        let (logits, mean, _) = self.heads(obs, images);
         let [b, m, d] = mean.dims();
         let best = if m == 1 {
             mean.reshape([b, d])
@@ -107,7 +156,7 @@ impl TrainableModel for BcModel {
         let target = batch.actions.clone().reshape([b, d]);
         let valid = batch.is_pad.clone().neg().add_scalar(1.0).reshape([b, k, 1]).expand([b, k, a]).reshape([b, d]);
         let n_valid = valid.clone().sum().clamp_min(1.0);
-        let (logits, mean, log_std) = self.heads(batch.obs.clone());
+        let (logits, mean, log_std) = self.heads(batch.obs.clone(), &batch.images);
         let total = match self.head {
             0 => {
                 let err = mean.reshape([b, d]) - target;
