@@ -57,7 +57,7 @@ fn load_any_act(dir: &std::path::Path) -> anyhow::Result<(mimic_policies::act::A
 
 pub fn export(cmd: &ExportCommand) -> anyhow::Result<ExitCode> {
     let ExportCommand::LerobotAct { checkpoint, out } = cmd;
-    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+    if mimic_core::occupied(out) {
         bail!("{}: exists and is not empty", out.display());
     }
     let (config, model) = load_any_act(checkpoint)?;

@@ -23,6 +23,23 @@ const MOTORS: [&str; 14] = [
     "right_wrist_rotate", "right_gripper",
 ];
 
+/// `--task` and `--dims`, shared by `record` and `eval sim`.
+#[derive(Debug, Args)]
+pub struct TaskArgs {
+    /// transfer_cube, insertion or particle.
+    #[arg(long)]
+    task: String,
+    /// Dimensions of the particle task.
+    #[arg(long, default_value_t = 2)]
+    dims: usize,
+}
+
+impl TaskArgs {
+    fn parse(&self) -> anyhow::Result<EvalTask> {
+        parse_task(&self.task, self.dims)
+    }
+}
+
 fn parse_task(name: &str, dims: usize) -> anyhow::Result<EvalTask> {
     if name == "particle" {
         if !(1..=64).contains(&dims) {
@@ -44,12 +61,8 @@ fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
-    /// transfer_cube, insertion or particle.
-    #[arg(long)]
-    task: String,
-    /// Dimensions of the particle task.
-    #[arg(long, default_value_t = 2)]
-    dims: usize,
+    #[command(flatten)]
+    task: TaskArgs,
     /// Episodes to run.
     #[arg(long, default_value_t = 50)]
     episodes: usize,
@@ -77,7 +90,7 @@ pub struct RecordArgs {
 }
 
 pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
-    let task = parse_task(&args.task, args.dims)?;
+    let task = args.task.parse()?;
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -237,12 +250,8 @@ fn record_particle(args: &RecordArgs, task: ParticleTask) -> anyhow::Result<Exit
 
 #[derive(Debug, Args)]
 pub struct EvalSimArgs {
-    /// transfer_cube, insertion or particle.
-    #[arg(long)]
-    task: String,
-    /// Dimensions of the particle task.
-    #[arg(long, default_value_t = 2)]
-    dims: usize,
+    #[command(flatten)]
+    task: TaskArgs,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     episodes: usize,
@@ -279,7 +288,7 @@ pub struct EvalSimArgs {
 }
 
 pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
-    let task = parse_task(&args.task, args.dims)?;
+    let task = args.task.parse()?;
     if let Some(dir) = &args.checkpoint {
         crate::train_cmd::load_policy(dir)?;
     } else {

@@ -201,7 +201,7 @@ fn action_rmse(eps: &[Episode], plan: impl Fn(&Episode) -> Result<Vec<Vec<f32>>,
 
 /// Creates the run folder's contents in a temporary sibling and renames it into place.
 fn check_free(run_dir: &Path) -> anyhow::Result<()> {
-    if run_dir.exists() && std::fs::read_dir(run_dir).map(|mut d| d.next().is_some()).unwrap_or(true) {
+    if mimic_core::occupied(run_dir) {
         bail!("{}: the run folder exists and is not empty; choose another name (--set run.name=...)", run_dir.display());
     }
     Ok(())

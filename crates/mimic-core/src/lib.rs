@@ -11,3 +11,9 @@ pub mod normalize;
 pub mod policy;
 pub mod rng;
 pub mod third_party;
+
+/// Whether `path` is there and is not an empty folder (an unreadable folder counts as taken):
+/// the test before writing a run, checkpoint or export folder that must not overwrite anything.
+pub fn occupied(path: &std::path::Path) -> bool {
+    path.exists() && std::fs::read_dir(path).map(|mut d| d.next().is_some()).unwrap_or(true)
+}

@@ -11,6 +11,9 @@ pub enum PoliciesError {
     /// The stats file was unusable.
     #[error(transparent)]
     Stats(#[from] mimic_core::normalize::NormalizerError),
+    /// A weight or checkpoint file could not be read or written.
+    #[error(transparent)]
+    Load(#[from] crate::weights::PolicyLoadError),
     /// The config does not fit the data or the policy.
     #[error("{0}")]
     Config(String),

@@ -30,6 +30,7 @@ use serde_json::{Value, json};
 
 use crate::data::{Features, TensorBatch, to_tensors};
 use crate::error::{PoliciesError, Result};
+use crate::weights::write_atomic;
 
 /// A loss and its named parts (all scalars `[1]`).
 #[derive(Debug)]
@@ -189,12 +190,6 @@ struct TrainState {
     last_loss: f32,
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("partial");
-    std::fs::write(&tmp, bytes).map_err(|e| PoliciesError::file(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| PoliciesError::file(path, e))
-}
-
 /// The checkpoint folder a path names: itself when it holds weights, else a run folder's latest
 /// checkpoint (by step), else its `best`.
 pub fn resolve_checkpoint(path: &Path, prefer_best: bool) -> Result<PathBuf> {
@@ -276,7 +271,7 @@ fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, s
 
 /// Writes `config.toml`, `stats.json` and `policy.json` into a fresh run folder.
 pub fn start_run_dir(run_dir: &Path, exp: &Experiment, norm: &Normalizer, meta: &Value) -> Result<()> {
-    if run_dir.exists() && std::fs::read_dir(run_dir).map(|mut d| d.next().is_some()).unwrap_or(true) {
+    if mimic_core::occupied(run_dir) {
         return Err(PoliciesError::file(run_dir, "the run folder exists and is not empty; choose another name (--set run.name=...) or continue it with --resume"));
     }
     std::fs::create_dir_all(run_dir).map_err(|e| PoliciesError::file(run_dir, e))?;
@@ -327,7 +322,7 @@ fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
         .filter(|l| serde_json::from_str::<Value>(l).ok().and_then(|v| v["step"].as_u64()).is_some_and(|s| s <= step))
         .map(|l| format!("{l}\n"))
         .collect();
-    write_atomic(path, kept.as_bytes())
+    Ok(write_atomic(path, kept.as_bytes())?)
 }
 
 /// Trains `model` (already on the training device) per the experiment, writing the run folder.
@@ -403,7 +398,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     while state.step < t.steps {
         let step = state.step;
         let (epoch, idx) = (step / per_epoch, step % per_epoch);
-        if loader.as_ref().is_none_or(|(e, _)| *e != epoch) || idx == 0 {
+        if loader.as_ref().is_none_or(|(e, _)| *e != epoch) {
             let order = epoch_order(train_rows, &cfg, epoch);
             let rows = &order[(idx as usize * bs).min(order.len())..(per_epoch as usize * bs).min(order.len())];
             let plain = LoaderConfig { shuffle: false, drop_last: true, ..cfg.clone() };

@@ -105,6 +105,8 @@ impl IbcPolicy {
             }
             IbcInference::Langevin { steps, samples, step_start, step_end, noise, delta_clip } => {
                 let device = crate::training_device();
+                let plain = crate::inference_device();
+                let obs_plain = Tensor::<2>::from_data(TensorData::new(x.clone(), [1, self.features.obs_dim()]), &plain);
                 let obs = Tensor::<2>::from_data(TensorData::new(x, [1, self.features.obs_dim()]), &device);
                 let mut cand = self.model.uniform(1, samples, &mut self.rng);
                 for i in 0..steps {
@@ -123,25 +125,12 @@ impl IbcPolicy {
                     }
                     clamp(&mut cand);
                 }
-                let plain = crate::inference_device();
                 let valid = self.model.valid();
-                let obs = obs.inner_like(&plain);
-                let e = values(valid.energy(obs, Tensor::from_data(TensorData::new(cand.clone(), [1, samples, a]), &plain)));
+                let e = values(valid.energy(obs_plain, Tensor::from_data(TensorData::new(cand.clone(), [1, samples, a]), &plain)));
                 let best = e.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1)).map(|(i, _)| i).unwrap_or(0);
                 cand[best * a..(best + 1) * a].to_vec()
             }
         }
-    }
-}
-
-trait InnerLike {
-    fn inner_like(self, device: &burn::tensor::Device) -> Self;
-}
-
-impl InnerLike for Tensor<2> {
-    fn inner_like(self, device: &burn::tensor::Device) -> Self {
-        let dims = self.dims();
-        Tensor::from_data(TensorData::new(values(self), dims), device)
     }
 }
 
