@@ -61,6 +61,9 @@ pub fn interpolate(traj: &[Waypoint], t: usize) -> EeCommand {
     }
 }
 
+/// How far either side of the meeting point the insertion plan ends (the reference: 0.05).
+pub const INSERTION_END_OFFSET: f64 = 0.045;
+
 /// Left and right waypoint lists for the task, planned from the objects' poses.
 pub fn plan(task: AlohaTask, objects: &[f64]) -> (Vec<Waypoint>, Vec<Waypoint>) {
     let id = [1.0, 0.0, 0.0, 0.0];
@@ -95,6 +98,10 @@ pub fn plan(task: AlohaTask, objects: &[f64]) -> (Vec<Waypoint>, Vec<Waypoint>) 
         }
         AlohaTask::Insertion => {
             let meet = [0.0, 0.5, 0.15];
+            // The reference ends 0.05 either side of `meet`. Replayed in joint space under
+            // MuJoCo 3.x the arms stop 1-2 mm short of their targets, which leaves the peg
+            // just outside the socket (0 of 10 insert); 5 mm further in brings it to the pin.
+            let end = INSERTION_END_OFFSET;
             let lift = 0.00715;
             let peg = [objects[0], objects[1], objects[2]];
             let socket = [objects[7], objects[8], objects[9]];
@@ -106,8 +113,8 @@ pub fn plan(task: AlohaTask, objects: &[f64]) -> (Vec<Waypoint>, Vec<Waypoint>) 
                 wp(170, add(socket, [0.0, 0.0, -0.03]), left_q, 1.0),
                 wp(220, add(socket, [0.0, 0.0, -0.03]), left_q, 0.0),
                 wp(285, add(meet, [-0.1, 0.0, 0.0]), left_q, 0.0),
-                wp(340, add(meet, [-0.05, 0.0, 0.0]), left_q, 0.0),
-                wp(400, add(meet, [-0.05, 0.0, 0.0]), left_q, 0.0),
+                wp(340, add(meet, [-end, 0.0, 0.0]), left_q, 0.0),
+                wp(400, add(meet, [-end, 0.0, 0.0]), left_q, 0.0),
             ];
             let right = vec![
                 wp(0, r0, id, 0.0),
@@ -115,8 +122,8 @@ pub fn plan(task: AlohaTask, objects: &[f64]) -> (Vec<Waypoint>, Vec<Waypoint>) 
                 wp(170, add(peg, [0.0, 0.0, -0.03]), right_q, 1.0),
                 wp(220, add(peg, [0.0, 0.0, -0.03]), right_q, 0.0),
                 wp(285, add(meet, [0.1, 0.0, lift]), right_q, 0.0),
-                wp(340, add(meet, [0.05, 0.0, lift]), right_q, 0.0),
-                wp(400, add(meet, [0.05, 0.0, lift]), right_q, 0.0),
+                wp(340, add(meet, [end, 0.0, lift]), right_q, 0.0),
+                wp(400, add(meet, [end, 0.0, lift]), right_q, 0.0),
             ];
             (left, right)
         }

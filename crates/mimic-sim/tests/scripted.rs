@@ -19,17 +19,16 @@ fn scripted_transfer_cube_succeeds() {
     assert!(r.reached_stage[0] >= r.reached_stage[3]);
 }
 
-/// In the mocap twin the insertion plan inserts the peg every time; replayed in joint space under
-/// MuJoCo 3.17 the arms end a few millimetres lower than under MuJoCo 2.3.7 and the peg mostly
-/// stops at the socket's mouth, so what is asserted here is that both objects are grasped and
-/// lifted in every episode (reward stage 2), with the success rate reported by `mimic eval sim`.
+/// The insertion plan ends 5 mm deeper than the reference's (`INSERTION_END_OFFSET`): replayed
+/// in joint space under MuJoCo 3.x the reference's plan leaves the peg just outside the socket.
 #[test]
-fn scripted_insertion_grasps_and_lifts_both_objects() {
+fn scripted_insertion_succeeds() {
     let task = AlohaTask::Insertion;
     let r = run(task, 6);
     eprintln!("insertion: {:?}", r.per_episode.iter().map(|e| e.max_reward).collect::<Vec<_>>());
     assert_eq!(r.errors, 0);
     assert_eq!(r.reached_stage[1], 1.0, "every episode lifts peg and socket");
+    assert!(r.success_rate >= 5.0 / 6.0, "success {}", r.success_rate);
     // The plan itself succeeds in the twin.
     let mut twin = mimic_sim::aloha::EndEffectorTwin::new(task).expect("twin");
     for i in 0..3 {
