@@ -417,7 +417,12 @@ fn train_act_and_cnn_bc_from_recorded_camera_demos_and_evaluate_them() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let data = tmp.path().join("tc");
     let d = data.to_str().expect("utf-8");
-    let rec = mimic(&["record", "--task", "transfer_cube", "--episodes", "2", "--width", "64", "--height", "48", "--out", d]);
+    let bad = mimic(&["record", "--task", "transfer_cube", "--episodes", "1", "--render-quality", "shiny", "--out", d]);
+    assert!(!bad.status.success() && text(&bad.stderr).contains("unknown --render-quality `shiny`"), "{}", text(&bad.stderr));
+    assert!(!data.exists(), "nothing is written on a bad argument");
+    let rec = mimic(&[
+        "record", "--task", "transfer_cube", "--episodes", "2", "--width", "64", "--height", "48", "--render-quality", "fast", "--out", d,
+    ]);
     assert!(rec.status.success(), "{}", text(&rec.stderr));
     let runs = tmp.path().join("runs");
     let cfg = write_config(
@@ -437,7 +442,7 @@ fn train_act_and_cnn_bc_from_recorded_camera_demos_and_evaluate_them() {
     assert_eq!(meta["features"]["cameras"], serde_json::json!(["observation.images.top"]));
     assert_eq!(meta["features"]["image_size"], serde_json::json!([48, 64]));
     let r = run.to_str().expect("utf-8");
-    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "6", "--checkpoint", r, "--json"]);
+    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "6", "--render-quality", "fast", "--checkpoint", r, "--json"]);
     assert!(ev.status.success(), "{}", text(&ev.stderr));
     let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
     assert_eq!((rep["errors"].as_u64(), rep["per_episode"][0]["steps"].as_u64()), (Some(0), Some(6)), "{rep}");
@@ -459,7 +464,7 @@ fn train_act_and_cnn_bc_from_recorded_camera_demos_and_evaluate_them() {
     let out = mimic(&["train", &bc]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let r = runs.join("bc_cnn");
-    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "3", "--checkpoint", r.to_str().expect("utf-8"), "--json"]);
+    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "3", "--render-quality", "fast", "--checkpoint", r.to_str().expect("utf-8"), "--json"]);
     assert!(ev.status.success(), "{}", text(&ev.stderr));
     let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
     assert_eq!((rep["policy"].as_str(), rep["errors"].as_u64()), (Some("bc-cnn-mlp"), Some(0)), "{rep}");

@@ -321,6 +321,7 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn bench_sim(task: &str, steps: usize, frames: usize, sizes: &[String], as_json: bool) -> anyhow::Result<ExitCode> {
+    use mimic_sim::RenderQuality;
     use mimic_sim::aloha::{AlohaEnv, AlohaTask};
     let task = AlohaTask::parse(task).with_context(|| format!("unknown task `{task}`"))?;
     let objects = task.sample_objects(0);
@@ -336,30 +337,38 @@ fn bench_sim(task: &str, steps: usize, frames: usize, sizes: &[String], as_json:
     }
     let step_s = steps as f64 / t.elapsed().as_secs_f64();
     let mut renders = Vec::new();
+    let mut fast = Vec::new();
     for s in sizes {
         let (w, h) = s.split_once('x').with_context(|| format!("--render {s}: expected WIDTHxHEIGHT"))?;
         let (w, h): (u32, u32) = (w.parse().context("--render width")?, h.parse().context("--render height")?);
-        let mut env = AlohaEnv::new(task, &["top"], w, h)?;
-        env.reset_with_objects(&objects)?;
-        // Each step renders once: time steps with rendering minus the physics alone.
-        let t = Instant::now();
-        for i in 0..frames {
-            env.step(&actions[i % actions.len()])?;
+        for (quality, out) in [(RenderQuality::Reference, &mut renders), (RenderQuality::Fast, &mut fast)] {
+            let mut env = AlohaEnv::with_quality(task, &["top"], w, h, quality)?;
+            env.reset_with_objects(&objects)?;
+            // Each step renders once: time steps with rendering minus the physics alone.
+            let t = Instant::now();
+            for i in 0..frames {
+                env.step(&actions[i % actions.len()])?;
+            }
+            let per_step = t.elapsed().as_secs_f64() / frames as f64;
+            let render_fps = 1.0 / (per_step - 1.0 / step_s).max(1e-9);
+            out.push(json!({ "width": w, "height": h, "steps_per_s_with_render": 1.0 / per_step, "render_fps": render_fps }));
         }
-        let per_step = t.elapsed().as_secs_f64() / frames as f64;
-        let render_fps = 1.0 / (per_step - 1.0 / step_s).max(1e-9);
-        renders.push(json!({ "width": w, "height": h, "steps_per_s_with_render": 1.0 / per_step, "render_fps": render_fps }));
     }
-    let report = json!({ "task": task.name(), "steps_per_s": step_s, "render": renders });
+    let report = json!({ "task": task.name(), "steps_per_s": step_s, "render": renders, "render_fast": fast });
     if as_json {
         println!("{report}");
     } else {
         println!("mimic sim {}: {step_s:.0} control steps/s without rendering (10 physics substeps each)", task.name());
-        for r in &renders {
-            println!(
-                "  top camera {}x{}: {:.1} frames/s rendered, {:.1} steps/s with rendering",
-                r["width"], r["height"], r["render_fps"].as_f64().unwrap_or(0.0), r["steps_per_s_with_render"].as_f64().unwrap_or(0.0)
-            );
+        for (quality, list) in [("reference", &renders), ("fast", &fast)] {
+            for r in list {
+                println!(
+                    "  top camera {}x{} ({quality} quality): {:.1} frames/s rendered, {:.1} steps/s with rendering",
+                    r["width"],
+                    r["height"],
+                    r["render_fps"].as_f64().unwrap_or(0.0),
+                    r["steps_per_s_with_render"].as_f64().unwrap_or(0.0)
+                );
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

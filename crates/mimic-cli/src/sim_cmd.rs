@@ -16,6 +16,7 @@ use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, FPS};
 use mimic_sim::eval::{ClosedLoopEnv, EVAL_SEED_OFFSET, EvalConfig, EvalTask, evaluate};
 use mimic_sim::expert::{ScriptedPolicy, scripted_actions_with};
 use mimic_sim::particle::{ParticleEnv, ParticleExpert, ParticleTask};
+use mimic_sim::RenderQuality;
 
 const MOTORS: [&str; 14] = [
     "left_waist", "left_shoulder", "left_elbow", "left_forearm_roll", "left_wrist_angle", "left_wrist_rotate",
@@ -32,11 +33,21 @@ pub struct TaskArgs {
     /// Dimensions of the particle task.
     #[arg(long, default_value_t = 2)]
     dims: usize,
+    /// Camera rendering: `reference` (gym-aloha's 4096 shadow map and 4x multisampling) or
+    /// `fast` (1024 shadow map, no multisampling; several times faster on a CPU). Evaluate an
+    /// image policy with the quality its demonstrations were recorded at.
+    #[arg(long, default_value = "reference")]
+    render_quality: String,
 }
 
 impl TaskArgs {
     fn parse(&self) -> anyhow::Result<EvalTask> {
         parse_task(&self.task, self.dims)
+    }
+
+    fn quality(&self) -> anyhow::Result<RenderQuality> {
+        RenderQuality::parse(&self.render_quality)
+            .with_context(|| format!("unknown --render-quality `{}` (known: reference, fast)", self.render_quality))
     }
 }
 
@@ -91,6 +102,7 @@ pub struct RecordArgs {
 
 pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     let task = args.task.parse()?;
+    let quality = args.task.quality()?;
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -125,7 +137,8 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         });
     }
     let cam_refs: Vec<&str> = cameras.iter().map(String::as_str).collect();
-    let mut env = AlohaEnv::new(task, &cam_refs, args.width, args.height).context("cannot start the simulation")?;
+    let mut env = AlohaEnv::with_quality(task, &cam_refs, args.width, args.height, quality)
+        .context("cannot start the simulation")?;
     let mut twin = mimic_sim::aloha::EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
     let mut writer = DatasetWriter::create(&args.out, FPS, Some("aloha"), features)
         .with_context(|| format!("cannot create the dataset {}", args.out.display()))?;
@@ -289,6 +302,7 @@ pub struct EvalSimArgs {
 
 pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     let task = args.task.parse()?;
+    let quality = args.task.quality()?;
     if let Some(dir) = &args.checkpoint {
         crate::train_cmd::load_policy(dir)?;
     } else {
@@ -302,6 +316,7 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         bail!("--episodes must be at least 1");
     }
     let mut cfg = EvalConfig::new(task);
+    cfg.render_quality = quality;
     cfg.episodes = args.episodes;
     cfg.seed = args.seed;
     cfg.workers = args.workers.max(1);

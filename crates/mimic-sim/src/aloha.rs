@@ -14,7 +14,7 @@ use mimic_core::rng::SplitMix64;
 use mujoco_rs::prelude::MjtObjBase;
 use mujoco_rs::wrappers::mj_editing::MjSpec;
 
-use crate::scene::{Scene, SceneData, SceneRenderer, SimError, scene_path};
+use crate::scene::{RenderQuality, Scene, SceneData, SceneRenderer, SimError, scene_path};
 
 /// Physics substeps per control step (0.02 s / 0.002 s).
 pub const SUBSTEPS: usize = 10;
@@ -255,7 +255,12 @@ impl AlohaEnv {
     /// Loads the task's scene; `cameras` are rendered at `width` x `height` into every
     /// observation (none: no rendering at all).
     pub fn new(task: AlohaTask, cameras: &[&str], width: u32, height: u32) -> Result<Self, SimError> {
-        let scene = Scene::load(&scene_path(task.scene_file()))?;
+        Self::with_quality(task, cameras, width, height, RenderQuality::Reference)
+    }
+
+    /// As [`AlohaEnv::new`], with the cameras rendered at `quality`.
+    pub fn with_quality(task: AlohaTask, cameras: &[&str], width: u32, height: u32, quality: RenderQuality) -> Result<Self, SimError> {
+        let scene = Scene::load_with_quality(&scene_path(task.scene_file()), quality)?;
         let ids = ContactIds::find(&scene, task)?;
         let mut renderers = Vec::new();
         for cam in cameras {

@@ -10,6 +10,7 @@ use serde::Serialize;
 
 use crate::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, Step};
 use crate::particle::{PARTICLE_STEPS, ParticleEnv, ParticleTask};
+use crate::scene::RenderQuality;
 
 /// An environment the evaluator can drive.
 pub trait ClosedLoopEnv {
@@ -84,9 +85,15 @@ impl EvalTask {
     }
 
     /// A fresh environment.
-    pub fn make_env(&self, cameras: &[&str], width: u32, height: u32) -> Result<Box<dyn ClosedLoopEnv>, crate::SimError> {
+    pub fn make_env(
+        &self,
+        cameras: &[&str],
+        width: u32,
+        height: u32,
+        quality: RenderQuality,
+    ) -> Result<Box<dyn ClosedLoopEnv>, crate::SimError> {
         Ok(match self {
-            Self::Aloha(t) => Box::new(AlohaEnv::new(*t, cameras, width, height)?),
+            Self::Aloha(t) => Box::new(AlohaEnv::with_quality(*t, cameras, width, height, quality)?),
             Self::Particle(p) => Box::new(ParticleEnv::new(*p)),
         })
     }
@@ -119,6 +126,8 @@ pub struct EvalConfig {
     pub width: u32,
     /// Camera image size.
     pub height: u32,
+    /// How the cameras render.
+    pub render_quality: RenderQuality,
     /// Keep the frames of the first `record_video` episodes (camera `cameras[0]`).
     pub record_video: usize,
     /// The policy looks at the cameras: render every episode (otherwise only video episodes).
@@ -138,6 +147,7 @@ impl EvalConfig {
             cameras: Vec::new(),
             width: 640,
             height: 480,
+            render_quality: RenderQuality::Reference,
             record_video: 0,
             policy_uses_images: false,
         }
@@ -272,7 +282,7 @@ where
         for _ in 0..workers {
             s.spawn(|| {
                 let cams: Vec<&str> = cfg.cameras.iter().map(String::as_str).collect();
-                let mut env = match cfg.task.make_env(&cams, cfg.width, cfg.height) {
+                let mut env = match cfg.task.make_env(&cams, cfg.width, cfg.height, cfg.render_quality) {
                     Ok(e) => e,
                     Err(e) => {
                         *setup_error.lock().expect("lock") = Some(e);

@@ -10,4 +10,4 @@ pub mod particle;
 mod scene;
 
 pub use mujoco_rs::prelude::MjtObjBase;
-pub use scene::{Frame, Scene, SceneData, SceneRenderer, SimError, mujoco_version, scene_path};
+pub use scene::{Frame, RenderQuality, Scene, SceneData, SceneRenderer, SimError, mujoco_version, scene_path};

@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
+use mujoco_rs::wrappers::mj_auxiliary::MjVfs;
 
 /// Errors of the simulation crate.
 #[derive(Debug, thiserror::Error)]
@@ -66,6 +67,42 @@ pub fn scene_path(file: &str) -> PathBuf {
     mimic_core::third_party::aloha_assets().join(file)
 }
 
+/// How cameras render a scene.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum RenderQuality {
+    /// As gym-aloha ships the scenes: a 4096 shadow map and 4x multisampling, the look of the
+    /// ALOHA sim datasets users already have.
+    #[default]
+    Reference,
+    /// A 1024 shadow map and no multisampling: several times faster on a CPU (llvmpipe) renderer,
+    /// with blockier shadows and aliased edges. Train and evaluate image policies with the same
+    /// quality.
+    Fast,
+}
+
+impl RenderQuality {
+    /// `reference` or `fast`.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "reference" => Some(Self::Reference),
+            "fast" => Some(Self::Fast),
+            _ => None,
+        }
+    }
+
+    /// The name `parse` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Reference => "reference",
+            Self::Fast => "fast",
+        }
+    }
+}
+
+/// The shared part of the ALOHA scenes, which carries the `<visual><quality>` settings.
+const SHARED_SCENE: &str = "scene.xml";
+const FAST_SHADOW_SIZE: i32 = 1024;
+
 /// A loaded MuJoCo model.
 #[derive(Debug)]
 pub struct Scene {
@@ -104,6 +141,37 @@ impl Scene {
             model: Arc::new(model),
             path: path.to_path_buf(),
         })
+    }
+
+    /// Loads an MJCF file that includes the ALOHA `scene.xml`, with that file's render quality
+    /// replaced by `quality` (the files on disk are not touched: the edited `scene.xml` is
+    /// served from memory).
+    pub fn load_with_quality(path: &Path, quality: RenderQuality) -> Result<Self, SimError> {
+        if quality == RenderQuality::Reference {
+            return Self::load(path);
+        }
+        let load_err = |message: String| SimError::SceneLoad { path: path.to_path_buf(), message };
+        let shared = path.with_file_name(SHARED_SCENE);
+        let text = std::fs::read_to_string(&shared).map_err(|e| SimError::SceneLoad {
+            path: shared.clone(),
+            message: format!("cannot read it for fast rendering: {e}"),
+        })?;
+        let tag = "<quality ";
+        let start = text.find(tag).ok_or_else(|| load_err(format!("{} has no <quality> element to change", shared.display())))?;
+        let end = start + text[start..].find("/>").ok_or_else(|| load_err(format!("{}: unterminated <quality> element", shared.display())))? + 2;
+        let fast = format!(
+            "{}<quality shadowsize=\"{FAST_SHADOW_SIZE}\" offsamples=\"0\"/>{}",
+            &text[..start],
+            &text[end..]
+        );
+        let mut vfs = MjVfs::new();
+        vfs.add_from_buffer(SHARED_SCENE, fast.as_bytes()).map_err(|e| load_err(e.to_string()))?;
+        let model = MjModel::from_xml_vfs(path, &vfs).map_err(|e| load_err(e.to_string()))?;
+        let q = &model.ffi().vis.quality;
+        if q.offsamples != 0 || q.shadowsize != FAST_SHADOW_SIZE {
+            return Err(load_err(format!("does not include {SHARED_SCENE}, so fast rendering cannot be applied")));
+        }
+        Ok(Self { model: Arc::new(model), path: path.to_path_buf() })
     }
 
     /// Wraps a model compiled from an edited spec; `path` names it in errors.
