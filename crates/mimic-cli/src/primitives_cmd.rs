@@ -27,6 +27,8 @@ pub enum IntegratorArg {
     Euler,
     /// Runge-Kutta 4, 1 ms steps.
     Rk4,
+    /// Exact transition of the linear system between output samples (forcing linear between them).
+    Exact,
 }
 
 #[derive(Debug, Subcommand)]
@@ -40,11 +42,15 @@ pub enum PrimitivesCommand {
         #[arg(long, default_value_t = 10)]
         weights: usize,
         /// Integrator of the rollouts.
-        #[arg(long, value_enum, default_value_t = IntegratorArg::Euler)]
+        #[arg(long, value_enum, default_value_t = IntegratorArg::Exact)]
         integrator: IntegratorArg,
         /// Scale the forcing term by (g - y0).
         #[arg(long)]
         goal_scaled: bool,
+        /// Evaluate every demonstration's basis features afresh instead of sharing them
+        /// between demonstrations sampled on the same grid (timing without the cache).
+        #[arg(long)]
+        no_cache: bool,
         /// Write an SVG of demonstrations against reproductions for a few shapes.
         #[arg(long)]
         plot: Option<PathBuf>,
@@ -152,7 +158,8 @@ fn svg(shapes: &[LasaShape], results: &[Vec<DemoResult>], picks: &[usize]) -> St
 }
 
 pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
-    let PrimitivesCommand::Lasa { method, weights, integrator, goal_scaled, plot, json } = cmd;
+    let PrimitivesCommand::Lasa { method, weights, integrator, goal_scaled, no_cache, plot, json } = cmd;
+    mimic_primitives::dmp::set_design_cache(!no_cache);
     if *weights == 0 {
         anyhow::bail!("--weights must be at least 1");
     }
@@ -163,6 +170,7 @@ pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
         integrator: match integrator {
             IntegratorArg::Euler => Integrator::Euler,
             IntegratorArg::Rk4 => Integrator::Rk4,
+            IntegratorArg::Exact => Integrator::Exact,
         },
         scale: if *goal_scaled { ForcingScale::GoalScaled } else { ForcingScale::Lecture },
         ..DmpConfig::default()
@@ -203,7 +211,7 @@ pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
             "{}",
             json!({ "method": name, "weights_per_dim": weights, "promp_learn_ms_per_shape": promp_learn_s.map(|s| s * 1e3), "integrator": format!("{:?}", cfg.integrator).to_lowercase(),
                 "demos": flat.len(), "rmse_mean": mean_rmse, "rmse_median": median, "fit_ms_per_demo": fit_ms,
-                "rollout_ms_per_demo": rollout_ms, "total_s": total_s, "per_shape": per_shape })
+                "rollout_ms_per_demo": rollout_ms, "total_s": total_s, "design_cache": !no_cache, "per_shape": per_shape })
         );
     } else {
         for s in &per_shape {

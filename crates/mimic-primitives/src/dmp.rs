@@ -7,10 +7,14 @@
 //! centred evenly in time and overlapping their neighbours at 0.8. [`ForcingScale::GoalScaled`]
 //! multiplies `f` by `(g - y0)` (the survey variant: the shape scales with the new goal);
 //! [`ForcingScale::Lecture`] does not (the lecture formulation, and dfki movement_primitives').
-//! Imitation: velocities and accelerations by finite differences, then ridge regression of the
+//! Imitation: velocities and accelerations by finite differences (zero at the last sample unless
+//! `final_rest` is off: the movement ends at rest on its goal), then ridge regression of the
 //! forcing target on the normalized bases, one weight vector per DoF.
 //! Defaults: `alpha_y = 25`, `beta_y = alpha_y / 4`, `alpha_z = -ln(0.01)` (the phase decays to 1%
-//! at `T`), integration step 1 ms.
+//! at `T`), integration step 1 ms (Euler, RK4) or the output samples up to 10 ms (exact).
+
+use std::cell::{Cell, RefCell};
+use std::rc::Rc;
 
 use nalgebra::{DMatrix, DVector};
 
@@ -30,6 +34,11 @@ pub enum Integrator {
     Euler,
     /// Classical fourth-order Runge-Kutta.
     Rk4,
+    /// Exact: the transformation system is linear in `(y, y')`, so its transition over a step is
+    /// a matrix exponential; the forcing term is held first-order (linear) between steps of at
+    /// most `hold_dt`, which are the requested output times when those are closer. No 1 ms
+    /// substeps: one forcing evaluation per output sample.
+    Exact,
 }
 
 /// DMP hyperparameters.
@@ -45,10 +54,15 @@ pub struct DmpConfig {
     pub alpha_z: f64,
     /// Ridge coefficient of the weight fit.
     pub ridge: f64,
-    /// Integration step in seconds.
+    /// Integration step of [`Integrator::Euler`] and [`Integrator::Rk4`] in seconds.
     pub int_dt: f64,
+    /// Longest step of [`Integrator::Exact`] in seconds.
+    pub hold_dt: f64,
     /// Forcing-term formulation.
     pub scale: ForcingScale,
+    /// The demonstration ends at rest: its last velocity and acceleration are fitted as zero
+    /// (dfki movement_primitives' default). Turn off for demonstrations cut off mid-motion.
+    pub final_rest: bool,
     /// Integrator.
     pub integrator: Integrator,
 }
@@ -62,11 +76,16 @@ impl Default for DmpConfig {
             alpha_z: -(0.01f64.ln()),
             ridge: 1e-10,
             int_dt: 1e-3,
+            hold_dt: 1e-2,
             scale: ForcingScale::Lecture,
+            final_rest: true,
             integrator: Integrator::Euler,
         }
     }
 }
+
+/// Basis activations more than this exponent below the largest are taken as zero.
+const NEGLIGIBLE_EXPONENT: f64 = 40.0;
 
 /// Why a DMP could not be fitted.
 #[derive(Debug, thiserror::Error)]
@@ -89,6 +108,64 @@ pub fn gradient(t: &[f64], y: &[f64]) -> Vec<f64> {
             i => (y[i + 1] - y[i - 1]) / (t[i + 1] - t[i - 1]),
         })
         .collect()
+}
+
+/// Basis features over a grid of phases, stored banded: row `r` is non-zero only in
+/// `bands[r].0..bands[r].1` of `values[r * k..(r + 1) * k]`.
+#[derive(Debug)]
+struct Design {
+    k: usize,
+    alpha_z: u64,
+    phases: Vec<f64>,
+    values: Vec<f64>,
+    bands: Vec<(usize, usize)>,
+    /// Cholesky factor of `Phi^T Phi + ridge I` for the ridge with these bits, once needed.
+    normal: RefCell<Option<(u64, nalgebra::Cholesky<f64, nalgebra::Dyn>)>>,
+}
+
+impl Design {
+    fn row(&self, r: usize) -> (usize, &[f64]) {
+        let (lo, hi) = self.bands[r];
+        (lo, &self.values[r * self.k + lo..r * self.k + hi])
+    }
+}
+
+const DESIGN_CACHE_SIZE: usize = 4;
+
+thread_local! {
+    /// The last few designs this thread built: demonstrations sampled on the same normalized
+    /// grid (a fixed rate and length, as LASA's and most recorded datasets are) share their
+    /// basis features and the factor of their normal equations, so only the first pays for them.
+    static DESIGNS: RefCell<Vec<Rc<Design>>> = const { RefCell::new(Vec::new()) };
+    static DESIGN_CACHE: Cell<bool> = const { Cell::new(true) };
+}
+
+/// Turns the per-thread cache of basis features on or off (on by default). Results are the
+/// same either way; off, every fit and rollout evaluates its bases afresh (what
+/// `mimic primitives lasa --no-cache` measures).
+pub fn set_design_cache(on: bool) {
+    DESIGN_CACHE.with(|c| c.set(on));
+    if !on {
+        DESIGNS.with(|d| d.borrow_mut().clear());
+    }
+}
+
+/// `points / duration`, where points that are evenly spaced from 0 (to 1e-9 of their span)
+/// become exactly `i / (n - 1)` of their span: demonstrations recorded at a fixed rate then share
+/// one grid of phases bit for bit, whatever rounding their time stamps carry.
+fn normalized(points: &[f64], duration: f64) -> Vec<f64> {
+    let n = points.len();
+    let span = points[n - 1];
+    let even = n > 1
+        && points[0] == 0.0
+        && span > 0.0
+        && points.iter().enumerate().all(|(i, &p)| (p - span * i as f64 / (n - 1) as f64).abs() <= 1e-9 * span);
+    if even {
+        let scale = span / duration;
+        (0..n).map(|i| i as f64 / (n - 1) as f64 * scale).collect()
+    } else {
+        points.iter().map(|p| p / duration).collect()
+    }
 }
 
 /// A fitted discrete DMP.
@@ -121,16 +198,73 @@ impl Dmp {
         (centers, widths)
     }
 
-    /// Normalized, phase-weighted basis activations at phase `z`.
-    fn features(&self, z: f64, out: &mut [f64]) {
-        let mut sum = 0.0;
+    /// Normalized, phase-weighted basis activations at phase `z`; returns the range of
+    /// indices outside which they are zero.
+    ///
+    /// Activations below `e^-40` of the largest are set to zero without evaluating them: the
+    /// normalized features then differ from the full sum by under 1e-17 relative, and a phase
+    /// only meets the dozen or so bases near it (neighbours overlap at 0.8, so the k-th
+    /// neighbour weighs about 0.8^(k^2)).
+    fn features(&self, z: f64, out: &mut [f64]) -> (usize, usize) {
+        let mut amin = f64::INFINITY;
         for (i, o) in out.iter_mut().enumerate() {
             let d = z - self.centers[i];
-            *o = (-self.widths[i] * d * d).exp();
-            sum += *o;
+            *o = self.widths[i] * d * d;
+            amin = amin.min(*o);
         }
-        let s = z / sum.max(1e-300);
-        out.iter_mut().for_each(|o| *o *= s);
+        let cut = amin + NEGLIGIBLE_EXPONENT;
+        let (mut lo, mut hi, mut sum) = (out.len(), 0, 0.0);
+        for (i, o) in out.iter_mut().enumerate() {
+            if *o < cut {
+                // Relative to the largest activation, so nothing underflows far from the centres.
+                *o = (amin - *o).exp();
+                sum += *o;
+                lo = lo.min(i);
+                hi = i + 1;
+            } else {
+                *o = 0.0;
+            }
+        }
+        let s = z / sum;
+        out[lo..hi].iter_mut().for_each(|o| *o *= s);
+        (lo, hi)
+    }
+
+    /// The forcing term at phase `z`, per DoF, without the goal scaling.
+    fn forcing(&self, z: f64, feat: &mut [f64], out: &mut [f64]) {
+        let (lo, hi) = self.features(z, feat);
+        for (d, o) in out.iter_mut().enumerate() {
+            let w = self.weights.column(d);
+            *o = (lo..hi).map(|i| feat[i] * w[i]).sum();
+        }
+    }
+
+    /// The features at `phases`, from the cache when this grid was seen before.
+    fn design(&self, phases: Vec<f64>) -> Rc<Design> {
+        let (k, alpha_z) = (self.centers.len(), self.cfg.alpha_z.to_bits());
+        let use_cache = DESIGN_CACHE.with(Cell::get);
+        if use_cache {
+            let hit = DESIGNS.with(|d| d.borrow().iter().find(|x| x.k == k && x.alpha_z == alpha_z && x.phases == phases).cloned());
+            if let Some(x) = hit {
+                return x;
+            }
+        }
+        let mut values = vec![0.0; phases.len() * k];
+        let mut bands = Vec::with_capacity(phases.len());
+        for (r, &z) in phases.iter().enumerate() {
+            bands.push(self.features(z, &mut values[r * k..(r + 1) * k]));
+        }
+        let x = Rc::new(Design { k, alpha_z, phases, values, bands, normal: RefCell::new(None) });
+        if use_cache {
+            DESIGNS.with(|d| {
+                let mut d = d.borrow_mut();
+                if d.len() == DESIGN_CACHE_SIZE {
+                    d.remove(0);
+                }
+                d.push(x.clone());
+            });
+        }
+        x
     }
 
     /// Fits a DMP to one demonstration: `y[k]` is the `dims`-vector at time `t[k]`.
@@ -159,21 +293,21 @@ impl Dmp {
         };
         let tt: Vec<f64> = t.iter().map(|x| x - t[0]).collect();
         let k = dmp.centers.len();
-        let mut phi = DMatrix::zeros(n, k);
-        let mut row = vec![0.0; k];
-        for (r, &ti) in tt.iter().enumerate() {
-            dmp.features((-cfg.alpha_z * ti / duration).exp(), &mut row);
-            for (c, v) in row.iter().enumerate() {
-                phi[(r, c)] = *v;
-            }
-        }
-        let a = phi.transpose() * &phi + DMatrix::identity(k, k) * cfg.ridge;
-        let chol = a.clone().cholesky();
         let big_t = duration;
+        // Forcing targets, per DoF.
+        let mut targets = Vec::with_capacity(dims);
         for d in 0..dims {
             let yd: Vec<f64> = y.iter().map(|v| v[d]).collect();
-            let v = gradient(&tt, &yd);
-            let acc = gradient(&tt, &v);
+            // A discrete DMP comes to rest at its goal: with `final_rest` the demonstration's last
+            // velocity and acceleration are taken as zero, whatever the last difference says.
+            let mut v = gradient(&tt, &yd);
+            if cfg.final_rest {
+                v[n - 1] = 0.0;
+            }
+            let mut acc = gradient(&tt, &v);
+            if cfg.final_rest {
+                acc[n - 1] = 0.0;
+            }
             let amp = dmp.goal[d] - dmp.start[d];
             let scale = match cfg.scale {
                 ForcingScale::Lecture => 1.0,
@@ -185,19 +319,60 @@ impl Dmp {
                     }
                 }
             };
-            let f = DVector::from_iterator(
-                n,
-                (0..n).map(|i| {
-                    (big_t * big_t * acc[i] - cfg.alpha_y * (cfg.beta_y * (dmp.goal[d] - yd[i]) - big_t * v[i])) / scale
-                }),
+            let g = dmp.goal[d];
+            targets.push(
+                (0..n)
+                    .map(|i| (big_t * big_t * acc[i] - cfg.alpha_y * (cfg.beta_y * (g - yd[i]) - big_t * v[i])) / scale)
+                    .collect::<Vec<f64>>(),
             );
-            let rhs = phi.transpose() * f;
-            let w = match &chol {
-                Some(c) => c.solve(&rhs),
-                None => a.clone().svd(true, true).solve(&rhs, 1e-12).map_err(|e| DmpError::BadDemo(e.to_string()))?,
-            };
+        }
+        // Normal equations of the ridge fit, accumulated over each sample's non-zero bases.
+        let design = dmp.design(normalized(&tt, duration).into_iter().map(|u| (-cfg.alpha_z * u).exp()).collect());
+        let mut atf = vec![0.0; k * dims];
+        for r in 0..n {
+            let (lo, row) = design.row(r);
+            for (d, target) in targets.iter().enumerate() {
+                let f = target[r];
+                atf[d * k + lo..d * k + lo + row.len()].iter_mut().zip(row).for_each(|(a, &p)| *a += p * f);
+            }
+        }
+        let mut normal = design.normal.borrow_mut();
+        if normal.as_ref().is_none_or(|(ridge, _)| *ridge != cfg.ridge.to_bits()) {
+            let mut ata = vec![0.0; k * k];
+            for r in 0..n {
+                let (lo, row) = design.row(r);
+                for (a, &ri) in row.iter().enumerate() {
+                    let i = lo + a;
+                    ata[i * k + i..i * k + lo + row.len()].iter_mut().zip(&row[a..]).for_each(|(x, &rj)| *x += ri * rj);
+                }
+            }
+            for i in 0..k {
+                ata[i * k + i] += cfg.ridge;
+                for j in 0..i {
+                    ata[i * k + j] = ata[j * k + i];
+                }
+            }
+            let a = DMatrix::from_row_slice(k, k, &ata);
+            match a.clone().cholesky() {
+                Some(c) => *normal = Some((cfg.ridge.to_bits(), c)),
+                None => {
+                    // Singular without a ridge (more bases than the samples resolve).
+                    for d in 0..dims {
+                        let rhs = DVector::from_column_slice(&atf[d * k..(d + 1) * k]);
+                        let w = a.clone().svd(true, true).solve(&rhs, 1e-12).map_err(|e| DmpError::BadDemo(e.to_string()))?;
+                        dmp.weights.set_column(d, &w);
+                    }
+                    drop(normal);
+                    return Ok(dmp);
+                }
+            }
+        }
+        let (_, chol) = normal.as_ref().expect("factored above");
+        for d in 0..dims {
+            let w = chol.solve(&DVector::from_column_slice(&atf[d * k..(d + 1) * k]));
             dmp.weights.set_column(d, &w);
         }
+        drop(normal);
         Ok(dmp)
     }
 
@@ -207,11 +382,12 @@ impl Dmp {
     }
 
     /// Acceleration of the transformation system.
+    #[allow(clippy::too_many_arguments)]
     fn accel(&self, duration: f64, t: f64, y: &[f64], v: &[f64], start: &[f64], goal: &[f64], feat: &mut [f64], out: &mut [f64]) {
         let z = (-self.cfg.alpha_z * t / duration).exp();
-        self.features(z, feat);
+        self.forcing(z, feat, out);
         for d in 0..y.len() {
-            let mut f: f64 = feat.iter().enumerate().map(|(i, p)| p * self.weights[(i, d)]).sum();
+            let mut f = out[d];
             if self.cfg.scale == ForcingScale::GoalScaled {
                 f *= goal[d] - start[d];
             }
@@ -222,6 +398,9 @@ impl Dmp {
     /// Rolls out from `start` (at rest) towards `goal` at speed `tau` (2 = twice as fast),
     /// returning the positions at `times` (seconds from the start, increasing).
     pub fn rollout(&self, times: &[f64], start: &[f64], goal: &[f64], tau: f64) -> Vec<Vec<f64>> {
+        if self.cfg.integrator == Integrator::Exact {
+            return self.rollout_exact(times, start, goal, tau);
+        }
         let dims = start.len();
         let duration = self.duration / tau.max(1e-9);
         let h = self.cfg.int_dt;
@@ -269,6 +448,7 @@ impl Dmp {
                             v[d] += step / 6.0 * (k1[d] + 2.0 * k2[d] + 2.0 * k3[d] + k4[d]);
                         }
                     }
+                    Integrator::Exact => unreachable!("handled by rollout_exact"),
                 }
                 t += step;
             }
@@ -276,6 +456,145 @@ impl Dmp {
         }
         out
     }
+
+    /// [`Integrator::Exact`]: with `e = y - g`, `e'' = -(a b / T^2) e - (a / T) e' + f(t) / T^2`
+    /// is propagated exactly over each step, `f` linear between the step's ends.
+    fn rollout_exact(&self, times: &[f64], start: &[f64], goal: &[f64], tau: f64) -> Vec<Vec<f64>> {
+        let dims = start.len();
+        let duration = self.duration / tau.max(1e-9);
+        let scale: Vec<f64> = (0..dims)
+            .map(|d| if self.cfg.scale == ForcingScale::GoalScaled { goal[d] - start[d] } else { 1.0 })
+            .collect();
+        let system = SpringDamper {
+            stiffness: self.cfg.alpha_y * self.cfg.beta_y / (duration * duration),
+            damping: self.cfg.alpha_y / duration,
+            gain: 1.0 / (duration * duration),
+        };
+        // Every point the forcing term is needed at: the start, then each output time reached
+        // in equal steps of at most `hold_dt`.
+        let mut points = vec![0.0];
+        let mut steps = Vec::with_capacity(times.len());
+        let mut t = 0.0;
+        for &target in times {
+            let gap = target - t;
+            let m = if gap > 0.0 { (gap / self.cfg.hold_dt.max(1e-9)).ceil().max(1.0) as usize } else { 0 };
+            for s in 1..=m {
+                points.push(t + gap * s as f64 / m as f64);
+            }
+            steps.push((m, if m > 0 { gap / m as f64 } else { 0.0 }));
+            t = t.max(target);
+        }
+        let design = self.design(normalized(&points, duration).into_iter().map(|u| (-self.cfg.alpha_z * u).exp()).collect());
+        let forcing_at = |r: usize, out: &mut [f64]| {
+            let (lo, row) = design.row(r);
+            for (d, o) in out.iter_mut().enumerate() {
+                let w = &self.weights.as_slice()[d * self.weights.nrows() + lo..d * self.weights.nrows() + lo + row.len()];
+                *o = scale[d] * row.iter().zip(w).map(|(p, w)| p * w).sum::<f64>();
+            }
+        };
+        let mut e: Vec<f64> = start.iter().zip(goal).map(|(y, g)| y - g).collect();
+        let mut v = vec![0.0; dims];
+        let (mut f0, mut f1) = (vec![0.0; dims], vec![0.0; dims]);
+        forcing_at(0, &mut f0);
+        let mut cached: Option<(f64, Transition)> = None;
+        let mut out = Vec::with_capacity(times.len());
+        let mut r = 0;
+        for &(m, h) in &steps {
+            if m > 0 {
+                let tr = match cached {
+                    Some((h0, tr)) if (h0 - h).abs() <= 1e-12 * h => tr,
+                    _ => {
+                        let tr = system.transition(h);
+                        cached = Some((h, tr));
+                        tr
+                    }
+                };
+                for _ in 0..m {
+                    r += 1;
+                    forcing_at(r, &mut f1);
+                    for d in 0..dims {
+                        let (e0, v0, slope) = (e[d], v[d], (f1[d] - f0[d]) / h);
+                        e[d] = tr.phi[0][0] * e0 + tr.phi[0][1] * v0 + tr.hold[0] * f0[d] + tr.ramp[0] * slope;
+                        v[d] = tr.phi[1][0] * e0 + tr.phi[1][1] * v0 + tr.hold[1] * f0[d] + tr.ramp[1] * slope;
+                    }
+                    std::mem::swap(&mut f0, &mut f1);
+                }
+            }
+            out.push(e.iter().zip(goal).map(|(e, g)| e + g).collect());
+        }
+        out
+    }
+}
+
+/// `x' = A x + B u` with `x = (e, e')`, `A = [[0, 1], [-stiffness, -damping]]`, `B = (0, gain)`.
+#[derive(Debug, Clone, Copy)]
+struct SpringDamper {
+    stiffness: f64,
+    damping: f64,
+    gain: f64,
+}
+
+/// The exact transition over one step `h` for an input linear in time:
+/// `x(h) = phi x(0) + hold u(0) + ramp u'`.
+#[derive(Debug, Clone, Copy)]
+struct Transition {
+    phi: [[f64; 2]; 2],
+    hold: [f64; 2],
+    ramp: [f64; 2],
+}
+
+impl SpringDamper {
+    /// Van Loan's block exponential: `exp(h [[A, B, 0], [0, 0, 1], [0, 0, 0]])` holds `phi`,
+    /// `hold = int_0^h e^{A(h-s)} B ds` and `ramp = int_0^h e^{A(h-s)} B s ds` in its first rows.
+    fn transition(&self, h: f64) -> Transition {
+        let mut m = [[0.0f64; 4]; 4];
+        m[0][1] = h;
+        m[1][0] = -self.stiffness * h;
+        m[1][1] = -self.damping * h;
+        m[1][2] = self.gain * h;
+        m[2][3] = h;
+        let x = expm4(m);
+        Transition { phi: [[x[0][0], x[0][1]], [x[1][0], x[1][1]]], hold: [x[0][2], x[1][2]], ramp: [x[0][3], x[1][3]] }
+    }
+}
+
+fn matmul4(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
+    let mut c = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for k in 0..4 {
+            for j in 0..4 {
+                c[i][j] += a[i][k] * b[k][j];
+            }
+        }
+    }
+    c
+}
+
+/// Matrix exponential of a 4x4 matrix: scaling and squaring around a Taylor series, to
+/// machine precision for the small, well-conditioned matrices of [`SpringDamper`].
+fn expm4(m: [[f64; 4]; 4]) -> [[f64; 4]; 4] {
+    let norm = m.iter().map(|r| r.iter().map(|x| x.abs()).sum::<f64>()).fold(0.0, f64::max);
+    let squarings = if norm > 0.5 { (norm / 0.5).log2().ceil() as u32 } else { 0 };
+    let scale = 0.5f64.powi(squarings as i32);
+    let a = m.map(|r| r.map(|x| x * scale));
+    let mut result = [[0.0; 4]; 4];
+    let mut term = [[0.0; 4]; 4];
+    for i in 0..4 {
+        result[i][i] = 1.0;
+        term[i][i] = 1.0;
+    }
+    for k in 1..=20 {
+        term = matmul4(&term, &a).map(|r| r.map(|x| x / k as f64));
+        for i in 0..4 {
+            for j in 0..4 {
+                result[i][j] += term[i][j];
+            }
+        }
+    }
+    for _ in 0..squarings {
+        result = matmul4(&result, &result);
+    }
+    result
 }
 
 /// A rhythmic DMP: periodic phase `phi = 2 pi t / period`, von Mises bases
@@ -391,7 +710,8 @@ mod tests {
             .map(|&s| {
                 let u = s / 1.99;
                 let smooth = u * u * (3.0 - 2.0 * u);
-                vec![2.0 * smooth + 0.3 * (std::f64::consts::PI * u).sin(), -1.0 + smooth]
+                // Starts and ends at rest, as a discrete movement does.
+                vec![2.0 * smooth + 0.3 * (std::f64::consts::PI * u).sin().powi(2), -1.0 + smooth]
             })
             .collect();
         (t, y)
@@ -400,7 +720,7 @@ mod tests {
     #[test]
     fn reproduces_the_demonstration_and_reaches_the_goal() {
         let (t, y) = demo();
-        for integrator in [Integrator::Euler, Integrator::Rk4] {
+        for integrator in [Integrator::Euler, Integrator::Rk4, Integrator::Exact] {
             for scale in [ForcingScale::Lecture, ForcingScale::GoalScaled] {
                 let cfg = DmpConfig { n_weights: 30, integrator, scale, ..DmpConfig::default() };
                 let dmp = Dmp::imitate(&cfg, &t, &y).expect("fits");
@@ -412,6 +732,98 @@ mod tests {
                 assert!((later[0][0] - 2.0).abs() < 1e-2 && (later[0][1] - 0.0).abs() < 1e-2, "{later:?}");
             }
         }
+    }
+
+    #[test]
+    fn the_exact_integrator_agrees_with_fine_runge_kutta() {
+        let (t, y) = demo();
+        for scale in [ForcingScale::Lecture, ForcingScale::GoalScaled] {
+            let fit = |integrator, int_dt| {
+                Dmp::imitate(&DmpConfig { n_weights: 25, integrator, int_dt, scale, ..DmpConfig::default() }, &t, &y).expect("fits")
+            };
+            let (exact, rk4) = (fit(Integrator::Exact, 1e-3), fit(Integrator::Rk4, 1e-4));
+            let goal = vec![2.5, 0.5];
+            // The output samples (10 ms apart), a sparse sampling that forces substeps, and
+            // twice the speed.
+            for (times, tau) in [(t.clone(), 1.0), (vec![0.3, 1.1, 2.5], 1.0), (t.clone(), 2.0)] {
+                let a = exact.rollout(&times, &[0.2, -1.0], &goal, tau);
+                let b = rk4.rollout(&times, &[0.2, -1.0], &goal, tau);
+                let worst = a.iter().flatten().zip(b.iter().flatten()).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+                assert!(worst < 2e-4, "{scale:?} tau {tau}: exact and RK4 differ by {worst}");
+            }
+        }
+    }
+
+    #[test]
+    fn truncated_features_and_banded_fit_match_the_full_computation() {
+        let (t, y) = demo();
+        for n_weights in [5, 50, 200] {
+            let cfg = DmpConfig { n_weights, ..DmpConfig::default() };
+            let dmp = Dmp::imitate(&cfg, &t, &y).expect("fits");
+            // Every basis evaluated, as the formula reads.
+            let full = |z: f64| {
+                let psi: Vec<f64> = (0..n_weights).map(|i| (-dmp.widths[i] * (z - dmp.centers[i]).powi(2)).exp()).collect();
+                let sum: f64 = psi.iter().sum();
+                psi.iter().map(|p| p * z / sum).collect::<Vec<f64>>()
+            };
+            let mut row = vec![0.0; n_weights];
+            let mut phi = DMatrix::zeros(t.len(), n_weights);
+            for (r, &ti) in t.iter().enumerate() {
+                let z = (-cfg.alpha_z * ti / dmp.duration).exp();
+                let (lo, hi) = dmp.features(z, &mut row);
+                let want = full(z);
+                for i in 0..n_weights {
+                    assert!((row[i] - want[i]).abs() <= 1e-15 * z, "{n_weights} bases, z {z}, basis {i}: {} vs {}", row[i], want[i]);
+                    assert!(row[i] == 0.0 || (lo..hi).contains(&i));
+                    phi[(r, i)] = want[i];
+                }
+            }
+            // The weights solve the dense normal equations.
+            let a = phi.transpose() * &phi + DMatrix::identity(n_weights, n_weights) * cfg.ridge;
+            for d in 0..2 {
+                let lhs = &a * dmp.weights.column(d);
+                let yd: Vec<f64> = y.iter().map(|v| v[d]).collect();
+                let mut v = gradient(&t, &yd);
+                v[t.len() - 1] = 0.0;
+                let mut acc = gradient(&t, &v);
+                acc[t.len() - 1] = 0.0;
+                assert!(cfg.final_rest);
+                let big_t = dmp.duration;
+                let f = DVector::from_iterator(
+                    t.len(),
+                    (0..t.len()).map(|i| big_t * big_t * acc[i] - cfg.alpha_y * (cfg.beta_y * (dmp.goal[d] - yd[i]) - big_t * v[i])),
+                );
+                let rhs = phi.transpose() * f;
+                let rel = (&lhs - &rhs).norm() / rhs.norm();
+                assert!(rel < 1e-9, "{n_weights} bases, dof {d}: normal equations residual {rel}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_design_cache_changes_nothing() {
+        let (t, y) = demo();
+        let run = || {
+            let mut all = Vec::new();
+            for n_weights in [10, 40, 10] {
+                for integrator in [Integrator::Exact, Integrator::Euler] {
+                    let cfg = DmpConfig { n_weights, integrator, ..DmpConfig::default() };
+                    let dmp = Dmp::imitate(&cfg, &t, &y).expect("fits");
+                    // Twice the same grid (a hit the second time), then a shifted goal.
+                    all.push(dmp.rollout(&t, &dmp.start, &dmp.goal, 1.0));
+                    all.push(dmp.rollout(&t, &dmp.start, &dmp.goal, 1.0));
+                    all.push(dmp.rollout(&t[..50], &[0.0, 0.0], &[1.0, 1.0], 1.5));
+                    all.push(vec![dmp.weights.as_slice().to_vec()]);
+                }
+            }
+            all
+        };
+        set_design_cache(false);
+        let cold = run();
+        set_design_cache(true);
+        let warm = run();
+        assert_eq!(cold, warm);
+        assert_eq!(cold[0], cold[1]);
     }
 
     #[test]
