@@ -413,7 +413,7 @@ fn train_bc_and_ibc_on_particle_demos_then_evaluate_offline_and_in_closed_loop()
 }
 
 #[test]
-fn train_act_and_cnn_bc_from_recorded_camera_demos_and_evaluate_them() {
+fn train_act_and_image_bc_from_recorded_camera_demos_and_evaluate_them() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let data = tmp.path().join("tc");
     let d = data.to_str().expect("utf-8");
@@ -452,20 +452,27 @@ fn train_act_and_cnn_bc_from_recorded_camera_demos_and_evaluate_them() {
     assert_eq!(rep["mse_by_horizon"].as_array().map(Vec::len), Some(8));
     assert!(rep["gripper_l1"].as_f64().is_some());
 
-    // BC through the CNN trunk on the same camera demos.
-    let bc = write_config(
-        tmp.path(),
-        "bc_cnn.toml",
-        &format!(
-            "[run]\nname = \"bc_cnn\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{d}\"\nheld_out_episodes = [1]\n[policy]\ntype = \"bc\"\nhidden = [16]\ncameras = [\"top\"]\n[train]\nsteps = 2\nbatch_size = 4\nlog_every = 1\ncheckpoint_every = 2\neval_every = 2\n",
-            runs.display()
-        ),
-    );
-    let out = mimic(&["train", &bc]);
-    assert!(out.status.success(), "{}", text(&out.stderr));
-    let r = runs.join("bc_cnn");
-    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "3", "--render-quality", "fast", "--checkpoint", r.to_str().expect("utf-8"), "--json"]);
-    assert!(ev.status.success(), "{}", text(&ev.stderr));
-    let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
-    assert_eq!((rep["policy"].as_str(), rep["errors"].as_u64()), (Some("bc-cnn-mlp"), Some(0)), "{rep}");
+    // BC through the CNN trunk and through a ResNet18 trunk on the same camera demos.
+    for trunk in ["cnn", "resnet18"] {
+        let name = format!("bc_{trunk}");
+        let bc = write_config(
+            tmp.path(),
+            &format!("{name}.toml"),
+            &format!(
+                "[run]\nname = \"{name}\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{d}\"\nheld_out_episodes = [1]\n[policy]\ntype = \"bc\"\nhidden = [16]\ncameras = [\"top\"]\ntrunk = \"{trunk}\"\n[train]\nsteps = 2\nbatch_size = 4\nlog_every = 1\ncheckpoint_every = 2\neval_every = 2\n",
+                runs.display()
+            ),
+        );
+        let out = mimic(&["train", &bc]);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let r = runs.join(&name);
+        let ev = mimic(&[
+            "eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "3", "--render-quality", "fast", "--checkpoint",
+            r.to_str().expect("utf-8"), "--json",
+        ]);
+        assert!(ev.status.success(), "{}", text(&ev.stderr));
+        let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
+        let want = format!("bc-{trunk}-mlp");
+        assert_eq!((rep["policy"].as_str(), rep["errors"].as_u64()), (Some(want.as_str()), Some(0)), "{rep}");
+    }
 }

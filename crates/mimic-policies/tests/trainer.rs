@@ -199,6 +199,10 @@ fn every_bc_head_and_ibc_learn_the_map_and_act() {
         ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\ndfo_samples = 512", 300),
         ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\nlocal_fraction = 0.5\ndfo_samples = 512", 300),
         ("type = \"ibc\"\nwidth = 64\ncounter_examples = 64\ninference = \"langevin\"\nlangevin_samples = 32\nlangevin_steps = 30", 300),
+        (
+            "type = \"ibc\"\nwidth = 64\ncounter_examples = 32\ntrain_langevin_steps = 5\ngradient_penalty = 1.0\nspectral_norm = true\ninference = \"langevin\"\nlangevin_samples = 32\nlangevin_steps = 30",
+            300,
+        ),
     ];
     for (i, (policy, steps)) in cases.iter().enumerate() {
         let exp = experiment(&data, &tmp.path().join(format!("run{i}")), policy, *steps, "");

@@ -12,7 +12,7 @@ mod validate;
 use std::path::{Path, PathBuf};
 
 pub use validate::{
-    ActPolicy, DmpPolicy, PrompPolicy, Activation, AdamW, BcHead, BcPolicy, IbcInference, IbcPolicy, Dataset, Device, EpisodeSplit, Eval, Experiment, ImageSize,
+    ActPolicy, DmpPolicy, PrompPolicy, Activation, AdamW, BcHead, BcPolicy, IbcInference, IbcPolicy, LangevinSchedule, Dataset, Device, EpisodeSplit, Eval, Experiment, ImageSize,
     Optimizer, PolicyConfig, RegressionLoss, Run, Schedule, Train,
 };
 

@@ -160,11 +160,19 @@ pub struct RawBcPolicy {
     /// Dropout after each hidden layer.
     #[serde(default)]
     pub dropout: f64,
-    /// Cameras read through a small CNN (4 stride-2 3x3 convolutions, 32-256 channels, global
-    /// average pooling, as the IBC paper's pixel networks), late-fused with the state; empty:
-    /// state only.
+    /// Cameras read through the image trunk, late-fused with the state; empty: state only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<String>,
+    /// Image trunk per camera, globally average-pooled: `cnn` (4 stride-2 3x3 convolutions,
+    /// 32-256 channels, as the IBC paper's pixel networks), or a ResNet with frozen batch norm
+    /// on ImageNet-normalized pixels, as ACT's backbone: `resnet18`, `resnet34`, `resnet10`,
+    /// `small`.
+    #[serde(default = "default_bc_trunk")]
+    pub trunk: String,
+}
+
+fn default_bc_trunk() -> String {
+    "cnn".into()
 }
 
 fn default_bc_head() -> String {
@@ -296,6 +304,21 @@ pub struct RawIbcPolicy {
     /// The action bounds are the training min/max widened by this fraction of the range.
     #[serde(default = "default_bounds_margin")]
     pub bounds_margin: f64,
+    /// Langevin steps that refine the counter-examples during training, with the `langevin_*`
+    /// step schedule, noise and clip (0: uniform counter-examples, as with DFO).
+    #[serde(default)]
+    pub train_langevin_steps: i64,
+    /// Weight of the gradient penalty `mean(max(0, |dE/da|_inf - gradient_margin)^2)` on the
+    /// counter-examples (0: off).
+    #[serde(default)]
+    pub gradient_penalty: f64,
+    /// Its margin.
+    #[serde(default = "default_gradient_margin")]
+    pub gradient_margin: f64,
+    /// Spectrally normalize every linear layer of the energy network (largest singular value
+    /// by power iteration), as the reference recommends with Langevin.
+    #[serde(default)]
+    pub spectral_norm: bool,
     /// Inference: `dfo` (derivative-free optimization) or `langevin` (Langevin MCMC).
     #[serde(default = "default_ibc_inference")]
     pub inference: String,
@@ -348,6 +371,9 @@ fn default_local_noise() -> f64 {
 }
 fn default_bounds_margin() -> f64 {
     0.05
+}
+fn default_gradient_margin() -> f64 {
+    1.0
 }
 fn default_ibc_inference() -> String {
     "dfo".into()

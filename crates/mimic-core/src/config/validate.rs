@@ -171,6 +171,8 @@ pub struct BcPolicy {
     pub dropout: f64,
     /// Cameras through the CNN trunk.
     pub cameras: Vec<String>,
+    /// Image trunk: `cnn`, `resnet18`, `resnet34`, `resnet10` or `small`.
+    pub trunk: String,
 }
 
 /// The output head of explicit BC.
@@ -277,6 +279,31 @@ pub struct IbcPolicy {
     pub bounds_margin: f64,
     /// Inference.
     pub inference: IbcInference,
+    /// Langevin refinement of the training counter-examples (absent: uniform ones).
+    pub train_langevin: Option<LangevinSchedule>,
+    /// Weight of the gradient penalty (0: off).
+    pub gradient_penalty: f64,
+    /// Its margin on `|dE/da|_inf`.
+    pub gradient_margin: f64,
+    /// Spectrally normalized linear layers.
+    pub spectral_norm: bool,
+}
+
+/// A Langevin MCMC schedule: `steps` updates `a -= clip(lr (0.5 dE/da + noise w))`, `w` standard
+/// normal, `lr` decaying polynomially (power 2) from `step_start` to `step_end`, the update
+/// clipped to `delta_clip` of each dimension's range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LangevinSchedule {
+    /// Updates.
+    pub steps: usize,
+    /// First step size.
+    pub step_start: f64,
+    /// Last step size.
+    pub step_end: f64,
+    /// Noise scale.
+    pub noise: f64,
+    /// Largest update, as a fraction of the range.
+    pub delta_clip: f64,
 }
 
 /// Hidden-layer nonlinearity.
@@ -634,6 +661,12 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 temporal_ensemble_coeff: p.temporal_ensemble_coeff,
                 dropout: probability("policy.dropout", p.dropout)?,
                 cameras: p.cameras.clone(),
+                trunk: one_of(
+                    "policy.trunk",
+                    &p.trunk,
+                    &[("cnn", "cnn"), ("resnet18", "resnet18"), ("resnet34", "resnet34"), ("resnet10", "resnet10"), ("small", "small")],
+                )?
+                .to_string(),
             })
         }
         RawPolicy::Act(p) => {
@@ -644,8 +677,8 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
             if dim_model % n_heads != 0 {
                 return Err(invalid("policy.n_heads", format!("must divide policy.dim_model ({dim_model} % {n_heads} != 0)")));
             }
-            if p.cameras.is_empty() {
-                return Err(invalid("policy.cameras", "ACT needs at least one camera"));
+            if p.cameras.is_empty() && !p.use_environment_state {
+                return Err(invalid("policy.cameras", "ACT needs at least one camera or use_environment_state = true"));
             }
             PolicyConfig::Act(ActPolicy {
                 cameras: p.cameras.clone(),
@@ -695,6 +728,19 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 local_noise: finite_positive("policy.local_noise", p.local_noise)?,
                 bounds_margin: finite_non_negative("policy.bounds_margin", p.bounds_margin)?,
                 inference,
+                train_langevin: match non_negative("policy.train_langevin_steps", p.train_langevin_steps)? {
+                    0 => None,
+                    steps => Some(LangevinSchedule {
+                        steps: steps as usize,
+                        step_start: finite_positive("policy.langevin_step_start", p.langevin_step_start)?,
+                        step_end: finite_positive("policy.langevin_step_end", p.langevin_step_end)?,
+                        noise: finite_non_negative("policy.langevin_noise", p.langevin_noise)?,
+                        delta_clip: finite_positive("policy.langevin_delta_clip", p.langevin_delta_clip)?,
+                    }),
+                },
+                gradient_penalty: finite_non_negative("policy.gradient_penalty", p.gradient_penalty)?,
+                gradient_margin: finite_non_negative("policy.gradient_margin", p.gradient_margin)?,
+                spectral_norm: p.spectral_norm,
             })
         }
 

@@ -30,7 +30,12 @@ pub fn backbone(name: &str) -> ResNetConfig {
 
 /// The model config for the experiment's settings over the dataset's features.
 pub fn act_config(p: &ActSettings, f: &Features) -> Result<ActConfig> {
-    let [h, w] = f.image_size.ok_or_else(|| PoliciesError::Config("ACT needs camera images; the dataset has none".into()))?;
+    let [h, w] = match (p.cameras.is_empty(), f.image_size) {
+        (false, Some(size)) => size,
+        (false, None) => return Err(PoliciesError::Config("ACT needs camera images; the dataset has none".into())),
+        // No camera: the image shape is unused.
+        (true, _) => [1, 1],
+    };
     let c = ActConfig::new(f.state_dim, f.action_dim)
         .with_env_state_dim(f.env_dim)
         .with_cameras(p.cameras.iter().map(|c| format!("observation.images.{c}")).collect())
@@ -64,7 +69,7 @@ pub struct ActTrainer {
 }
 
 /// `[B, 3, H, W]` in [0, 1] to ImageNet-normalized.
-fn imagenet(x: Tensor<4>) -> Tensor<4> {
+pub(crate) fn imagenet(x: Tensor<4>) -> Tensor<4> {
     let device = x.device();
     let mean = Tensor::<4>::from_data(TensorData::new(IMAGENET_MEAN.to_vec(), [1, 3, 1, 1]), &device);
     let std = Tensor::<4>::from_data(TensorData::new(IMAGENET_STD.to_vec(), [1, 3, 1, 1]), &device);

@@ -40,7 +40,7 @@ impl BcPolicy {
             mimic_core::config::BcHead::Mixture(m) => format!("mdn{m}"),
         };
         let kind = if cfg.hidden.is_empty() { "linear".to_string() } else { head };
-        let kind = if features.cameras.is_empty() { kind } else { format!("cnn-{kind}") };
+        let kind = if features.cameras.is_empty() { kind } else { format!("{}-{kind}", cfg.trunk) };
         let (k, a) = (features.chunk, features.action_dim);
         let executor = match cfg.temporal_ensemble_coeff {
             Some(m) => Executor::Ensemble(TemporalEnsembler::new(m as f32, k, a)),

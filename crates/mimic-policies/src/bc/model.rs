@@ -10,6 +10,7 @@ use burn::tensor::{Device, Tensor, activation};
 use mimic_core::config::{BcHead, BcPolicy, RegressionLoss};
 use mimic_core::rng::SplitMix64;
 
+use crate::act::backbone::ResNet;
 use crate::data::{Features, TensorBatch};
 use crate::nn::{Mlp, activation_code};
 use crate::trainer::{LossTerms, TrainableModel};
@@ -53,11 +54,30 @@ impl CnnTrunk {
     }
 }
 
+/// A ResNet trunk (ACT's backbone, frozen batch norm) on ImageNet-normalized pixels, globally
+/// average-pooled.
+#[derive(Module, Debug)]
+pub struct ResNetTrunk {
+    /// The ResNet.
+    pub resnet: ResNet,
+}
+
+impl ResNetTrunk {
+    /// Shapes: `[B, 3, H, W]` in [0, 1] -> `[B, C]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let x = self.resnet.forward(crate::act::train::imagenet(x));
+        let [b, c, h, w] = x.dims();
+        x.reshape([b, c, h * w]).mean_dim(2).reshape([b, c])
+    }
+}
+
 /// The BC network.
 #[derive(Module, Debug)]
 pub struct BcModel {
-    /// One CNN trunk per camera (none for state-only BC).
+    /// One CNN trunk per camera with `trunk = "cnn"` (none for state-only BC).
     pub trunks: Vec<CnnTrunk>,
+    /// One ResNet trunk per camera with a ResNet `trunk`.
+    pub resnets: Vec<ResNetTrunk>,
     /// Observation (and pooled image features) to head parameters.
     pub mlp: Mlp,
     /// 0 deterministic, 1 Gaussian, 2 mixture.
@@ -81,10 +101,17 @@ impl BcModel {
             BcHead::Gaussian => (1, 1, 2 * d),
             BcHead::Mixture(m) => (2, m, m + 2 * m * d),
         };
-        let trunks: Vec<CnnTrunk> = f.cameras.iter().map(|_| CnnTrunk::new(device)).collect();
-        let input = f.obs_dim() + trunks.len() * CNN_CHANNELS[3];
+        let (trunks, resnets, pooled) = if cfg.trunk == "cnn" {
+            (f.cameras.iter().map(|_| CnnTrunk::new(device)).collect(), Vec::new(), CNN_CHANNELS[3])
+        } else {
+            let config = crate::act::train::backbone(&cfg.trunk);
+            let resnets: Vec<ResNetTrunk> = f.cameras.iter().map(|_| ResNetTrunk { resnet: config.init(device) }).collect();
+            (Vec::new(), resnets, config.out_channels())
+        };
+        let input = f.obs_dim() + f.cameras.len() * pooled;
         Self {
             trunks,
+            resnets,
             mlp: Mlp::new(input, &cfg.hidden, out, activation_code(cfg.activation), cfg.dropout, device),
             head,
             components,
@@ -106,6 +133,9 @@ impl BcModel {
     fn heads(&self, obs: Tensor<2>, images: &[Tensor<4>]) -> (Tensor<2>, Tensor<3>, Tensor<3>) {
         let mut parts = vec![obs];
         for (trunk, img) in self.trunks.iter().zip(images) {
+            parts.push(trunk.forward(img.clone()));
+        }
+        for (trunk, img) in self.resnets.iter().zip(images) {
             parts.push(trunk.forward(img.clone()));
         }
         let x = if parts.len() == 1 { parts.remove(0) } else { Tensor::cat(parts, 1) };
@@ -177,5 +207,68 @@ impl TrainableModel for BcModel {
             }
         };
         LossTerms { total: total.reshape([1]), parts: Vec::new() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Distribution, TensorData};
+    use mimic_core::config::Activation;
+
+    fn config(trunk: &str) -> BcPolicy {
+        BcPolicy {
+            hidden: vec![8],
+            activation: Activation::Relu,
+            loss: RegressionLoss::Mse,
+            use_environment_state: false,
+            chunk_size: 1,
+            head: BcHead::Deterministic,
+            n_action_steps: 1,
+            temporal_ensemble_coeff: None,
+            dropout: 0.0,
+            cameras: vec!["top".into()],
+            trunk: trunk.into(),
+        }
+    }
+
+    #[test]
+    fn a_resnet18_trunk_reads_the_camera_and_trains() {
+        let device = crate::training_device();
+        let f = Features {
+            state_dim: 3,
+            env_dim: 0,
+            action_dim: 2,
+            chunk: 1,
+            cameras: vec!["observation.images.top".into()],
+            image_size: Some([64, 64]),
+        };
+        let model = BcModel::new(&config("resnet18"), &f, &device);
+        assert!(model.trunks.is_empty());
+        assert_eq!(model.resnets.len(), 1);
+        // 512 pooled ResNet18 channels and the 3 state values feed the MLP.
+        let first = model.mlp.layers[0].weight.dims();
+        assert_eq!(first[0], 512 + 3, "{first:?}");
+        let obs = Tensor::<2>::zeros([2, 3], &device);
+        let img = Tensor::<4>::random([2, 3, 64, 64], Distribution::Uniform(0.0, 1.0), &device);
+        let black = Tensor::<4>::zeros([2, 3, 64, 64], &device);
+        let out = model.predict(obs.clone(), std::slice::from_ref(&img));
+        assert_eq!(out.dims(), [2, 1, 2]);
+        let other = model.predict(obs.clone(), &[black]);
+        assert_ne!(out.into_data().try_to_vec::<f32>().ok(), other.into_data().try_to_vec::<f32>().ok(), "the image changes the action");
+        let batch = TensorBatch {
+            obs: obs.clone(),
+            actions: Tensor::<3>::from_data(TensorData::new(vec![0.5f32, -0.5, 1.0, 0.0], [2, 1, 2]), &device),
+            is_pad: Tensor::<2>::zeros([2, 1], &device),
+            state: obs,
+            env_state: None,
+            images: vec![img],
+            len: 2,
+        };
+        let loss = model.loss(&batch, &mut SplitMix64::new(0)).total;
+        let grads = loss.backward();
+        let resnet = &model.resnets[0].resnet;
+        assert!(resnet.conv1.weight.grad(&grads).is_some(), "the trunk trains");
+        assert!(resnet.bn1.weight.grad(&grads).is_none(), "frozen batch norm");
     }
 }

@@ -110,20 +110,12 @@ impl IbcPolicy {
                 let obs = Tensor::<2>::from_data(TensorData::new(x, [1, self.features.obs_dim()]), &device);
                 let mut cand = self.model.uniform(1, samples, &mut self.rng);
                 for i in 0..steps {
-                    let frac = 1.0 - i as f64 / steps.max(1) as f64;
-                    let lr = ((step_start - step_end) * frac * frac + step_end) as f32;
+                    let lr = model::langevin_lr(i, steps, step_start, step_end);
                     let t = Tensor::<3>::from_data(TensorData::new(cand.clone(), [1, samples, a]), &device).require_grad();
                     let e = self.model.energy(obs.clone(), t.clone()).sum();
                     let grads = e.backward();
                     let g = t.grad(&grads).map(values).unwrap_or_else(|| vec![0.0; cand.len()]);
-                    for (k, c) in cand.iter_mut().enumerate() {
-                        let j = k % a;
-                        let range = high[j] - low[j];
-                        let delta = lr * (0.5 * g[k] + noise as f32 * gaussian(&mut self.rng));
-                        let lim = delta_clip as f32 * range;
-                        *c -= delta.clamp(-lim, lim);
-                    }
-                    clamp(&mut cand);
+                    model::langevin_update(&mut cand, &g, lr, noise as f32, delta_clip as f32, &low, &high, &mut self.rng);
                 }
                 let valid = self.model.valid();
                 let e = values(valid.energy(obs_plain, Tensor::from_data(TensorData::new(cand.clone(), [1, samples, a]), &plain)));
