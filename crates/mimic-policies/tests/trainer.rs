@@ -17,6 +17,15 @@ use mimic_policies::PoliciesError;
 use mimic_policies::data::{TensorBatch, features, fit_normalizer};
 use mimic_policies::trainer::{LossTerms, TrainOptions, TrainableModel, fit, resolve_checkpoint, start_run_dir};
 
+/// burn's device seed is process-wide and parameter initialization draws from it: tests that
+/// build models in parallel threads would interleave their draws and change each other's
+/// initial weights, so every test here holds this lock.
+static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device_rng() -> std::sync::MutexGuard<'static, ()> {
+    DEVICE_RNG.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// 12 episodes of 20 frames: the action is a fixed linear map of state and environment state.
 fn tiny_dataset(root: &Path) {
     let f = |key: &str, dim: usize| Feature { key: key.into(), dtype: Dtype::Float32, shape: vec![dim], names: serde_json::Value::Null, info: None };
@@ -117,6 +126,7 @@ fn losses(run_dir: &Path) -> Vec<(u64, f64)> {
 
 #[test]
 fn same_seed_same_curve_and_resume_continues_it() {
+    let _rng = device_rng();
     let tmp = tempfile::tempdir().expect("tmp");
     let data = tmp.path().join("data");
     tiny_dataset(&data);
@@ -159,6 +169,7 @@ impl TrainableModel for Sqrt {
 
 #[test]
 fn a_nan_loss_stops_training_naming_the_step_and_keeps_the_checkpoint() {
+    let _rng = device_rng();
     let tmp = tempfile::tempdir().expect("tmp");
     let data = tmp.path().join("data");
     tiny_dataset(&data);
@@ -186,6 +197,7 @@ fn obs(x: [f32; 2], goal: [f32; 2]) -> Observation {
 
 #[test]
 fn every_bc_head_and_ibc_learn_the_map_and_act() {
+    let _rng = device_rng();
     let tmp = tempfile::tempdir().expect("tmp");
     let data = tmp.path().join("data");
     tiny_dataset(&data);
