@@ -147,7 +147,8 @@ impl Scene {
     /// replaced by `quality` (the files on disk are not touched: the edited `scene.xml` is
     /// served from memory).
     pub fn load_with_quality(path: &Path, quality: RenderQuality) -> Result<Self, SimError> {
-        if quality == RenderQuality::Reference {
+        if quality == RenderQuality::Reference || !path.is_file() {
+            // `load` reports a missing file with the fix.
             return Self::load(path);
         }
         let load_err = |message: String| SimError::SceneLoad { path: path.to_path_buf(), message };

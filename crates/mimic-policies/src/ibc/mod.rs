@@ -111,10 +111,7 @@ impl IbcPolicy {
                 let mut cand = self.model.uniform(1, samples, &mut self.rng);
                 for i in 0..steps {
                     let lr = model::langevin_lr(i, steps, step_start, step_end);
-                    let t = Tensor::<3>::from_data(TensorData::new(cand.clone(), [1, samples, a]), &device).require_grad();
-                    let e = self.model.energy(obs.clone(), t.clone()).sum();
-                    let grads = e.backward();
-                    let g = t.grad(&grads).map(values).unwrap_or_else(|| vec![0.0; cand.len()]);
+                    let g = self.model.action_gradient(&obs, &cand, [1, samples, a]);
                     model::langevin_update(&mut cand, &g, lr, noise as f32, delta_clip as f32, &low, &high, &mut self.rng);
                 }
                 let valid = self.model.valid();

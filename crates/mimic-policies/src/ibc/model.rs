@@ -74,13 +74,13 @@ fn spectral_linear(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
     let w = layer.weight.val(); // [in, out]
     let [n_in, _] = w.dims();
     let wd = w.clone().detach();
-    let mut v = Tensor::<2>::ones([n_in, 1], &w.device()).div_scalar((n_in as f64).sqrt());
-    let mut u = wd.clone().transpose().matmul(v.clone());
-    for _ in 0..POWER_ITERATIONS {
-        u = wd.clone().transpose().matmul(v.clone());
-        u = u.clone().div(u.clone().powf_scalar(2.0).sum().sqrt().add_scalar(1e-12).reshape([1, 1]));
-        v = wd.clone().matmul(u.clone());
-        v = v.clone().div(v.clone().powf_scalar(2.0).sum().sqrt().add_scalar(1e-12).reshape([1, 1]));
+    let unit = |x: Tensor<2>| x.clone().div(x.powf_scalar(2.0).sum().sqrt().add_scalar(1e-12).reshape([1, 1]));
+    let v0 = Tensor::<2>::ones([n_in, 1], &w.device()).div_scalar((n_in as f64).sqrt());
+    let mut u = unit(wd.clone().transpose().matmul(v0));
+    let mut v = unit(wd.clone().matmul(u.clone()));
+    for _ in 1..POWER_ITERATIONS {
+        u = unit(wd.clone().transpose().matmul(v));
+        v = unit(wd.clone().matmul(u.clone()));
     }
     let sigma = v.transpose().matmul(w.clone()).matmul(u).reshape([1, 1]).clamp_min(1e-6);
     let mut y = x.matmul(w.div(sigma));
@@ -154,9 +154,9 @@ impl EnergyModel {
         lin(&self.output, activation::relu(h)).reshape([b, n])
     }
 
-    /// Gradients `dE/da` of flat candidates `[B, N, A]` for detached observations, computed
-    /// without touching the parameters' gradients.
-    fn action_gradient(&self, obs: &Tensor<2>, cand: &[f32], shape: [usize; 3]) -> Vec<f32> {
+    /// Gradients `dE/da` of flat candidates `[B, N, A]` (observations on an autodiff device);
+    /// the parameters' gradients of this backward pass are dropped.
+    pub(crate) fn action_gradient(&self, obs: &Tensor<2>, cand: &[f32], shape: [usize; 3]) -> Vec<f32> {
         let t = Tensor::<3>::from_data(TensorData::new(cand.to_vec(), shape), &obs.device()).require_grad();
         let grads = self.energy(obs.clone(), t.clone()).sum().backward();
         t.grad(&grads).map(crate::data::values).unwrap_or_else(|| vec![0.0; cand.len()])
