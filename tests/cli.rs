@@ -400,6 +400,21 @@ fn train_bc_and_ibc_on_particle_demos_then_evaluate_offline_and_in_closed_loop()
         assert_eq!(rep["per_joint_mse"].as_array().map(Vec::len), Some(2));
         assert_eq!(rep["mse_by_horizon"].as_array().map(Vec::len), Some(if name == "mdn" { 3 } else { 1 }));
         assert!(run.join("offline_eval.svg").is_file());
+        // `--set policy.*` changes how a trained policy acts, not what it learned.
+        if name == "ibc" {
+            let few = mimic(&["eval", "offline", "--checkpoint", r, "--json", "--set", "policy.dfo_samples=4", "--set", "policy.dfo_iterations=1"]);
+            assert!(few.status.success(), "{}", text(&few.stderr));
+            let few: serde_json::Value = serde_json::from_str(text(&few.stdout).trim()).expect("report");
+            assert_ne!(few["per_joint_mse"], rep["per_joint_mse"], "4 samples and 1 iteration act differently from 64 and 3");
+        }
+        if name == "mdn" {
+            let ev = mimic(&["eval", "sim", "--task", "particle", "--dims", "2", "--episodes", "1", "--checkpoint", r, "--json", "--set", "policy.n_action_steps=1"]);
+            assert!(ev.status.success(), "{}", text(&ev.stderr));
+            let stderr = assert_clean_failure(&mimic(&["eval", "sim", "--task", "particle", "--dims", "2", "--episodes", "1", "--checkpoint", r, "--set", "policy.n_action_steps=4"]));
+            assert!(stderr.contains("policy.n_action_steps") && stderr.contains("--set"), "{stderr}");
+        }
+        let stderr = assert_clean_failure(&mimic(&["eval", "offline", "--checkpoint", r, "--set", "train.steps=3"]));
+        assert!(stderr.contains("policy.*"), "{stderr}");
         // The run folder is not overwritten; a finished run resumes to no further steps.
         let stderr = assert_clean_failure(&mimic(&["train", &cfg]));
         assert!(stderr.contains("not empty"), "{stderr}");

@@ -28,6 +28,9 @@ pub struct EvalOfflineArgs {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
+    /// Override how the policy acts, e.g. `--set policy.n_action_steps=10` (repeatable).
+    #[arg(long = "set", value_name = "policy.KEY=VALUE")]
+    set: Vec<String>,
 }
 
 pub fn run(args: &EvalOfflineArgs) -> anyhow::Result<ExitCode> {
@@ -42,7 +45,7 @@ pub fn run(args: &EvalOfflineArgs) -> anyhow::Result<ExitCode> {
     }
     let root = args.dataset.clone().unwrap_or_else(|| exp.dataset.path.clone());
     let ds = LeRobotDataset::open(&root).with_context(|| format!("cannot open the dataset {}", root.display()))?;
-    let mut policy = crate::train_cmd::load_policy(&args.checkpoint)?;
+    let mut policy = crate::train_cmd::load_policy(&args.checkpoint, &args.set)?;
     let frames = ds.frames();
     let (a_dim, actions) = frames.vectors.get("action").map(|(w, v)| (*w, v)).context("the dataset has no `action`")?;
     let mut sq = vec![0f64; a_dim];

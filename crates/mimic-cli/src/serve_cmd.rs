@@ -31,6 +31,9 @@ pub struct ServeArgs {
     /// A trained checkpoint folder.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Override how the policy acts, e.g. `--set policy.n_action_steps=10` (repeatable).
+    #[arg(long = "set", value_name = "policy.KEY=VALUE", requires = "checkpoint")]
+    set: Vec<String>,
 }
 
 fn floats(v: &Value, key: &str) -> Result<Option<Vec<f32>>, String> {
@@ -76,7 +79,7 @@ fn observation(req: &Value) -> Result<Observation, String> {
 pub fn run(args: &ServeArgs) -> anyhow::Result<ExitCode> {
     let task = AlohaTask::parse(&args.task).with_context(|| format!("unknown task `{}`", args.task))?;
     let mut policy: Box<dyn Policy> = match (&args.checkpoint, args.policy.as_deref()) {
-        (Some(dir), _) => crate::train_cmd::load_policy(dir)?,
+        (Some(dir), _) => crate::train_cmd::load_policy(dir, &args.set)?,
         (None, Some("scripted")) => Box::new(ScriptedPolicy::new(task)),
         (None, Some(other)) => bail!("unknown --policy `{other}` (known: scripted)"),
         (None, None) => bail!("give --policy scripted or --checkpoint DIR"),

@@ -277,6 +277,9 @@ pub struct EvalSimArgs {
     /// A trained checkpoint folder.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Override how the policy acts, e.g. `--set policy.n_action_steps=10` (repeatable).
+    #[arg(long = "set", value_name = "policy.KEY=VALUE")]
+    set: Vec<String>,
     /// Parallel episodes (each with its own simulation and renderer).
     #[arg(long, default_value_t = 1)]
     workers: usize,
@@ -304,8 +307,11 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     let task = args.task.parse()?;
     let quality = args.task.quality()?;
     if let Some(dir) = &args.checkpoint {
-        crate::train_cmd::load_policy(dir)?;
+        crate::train_cmd::load_policy(dir, &args.set)?;
     } else {
+        if !args.set.is_empty() {
+            bail!("--set applies to a trained policy: give --checkpoint DIR");
+        }
         match args.policy.as_deref() {
             Some("scripted") => {}
             Some(other) => bail!("unknown --policy `{other}` (known: scripted)"),
@@ -355,9 +361,10 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     }
     let bar = progress_bar(args.episodes as u64, &format!("evaluating {}", task.name()));
     let checkpoint = args.checkpoint.clone();
+    let set = args.set.clone();
     let make = || -> Result<Box<dyn Policy>, String> {
         match &checkpoint {
-            Some(dir) => crate::train_cmd::load_policy(dir).map_err(|e| format!("{e:#}")),
+            Some(dir) => crate::train_cmd::load_policy(dir, &set).map_err(|e| format!("{e:#}")),
             None => Ok(match task {
                 EvalTask::Aloha(t) => Box::new(ScriptedPolicy::new(t)),
                 EvalTask::Particle(p) => Box::new(ParticleExpert::new(p)),

@@ -292,13 +292,40 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// Loads the policy of a checkpoint folder (for a run folder of a neural policy: its best
-/// checkpoint, else its latest).
-pub fn load_policy(dir: &Path) -> anyhow::Result<Box<dyn Policy>> {
-    if dir.join("act.json").is_file() {
-        // An imported (LeRobot) ACT checkpoint.
-        return Ok(Box::new(mimic_policies::act::ActPolicy::load(dir)?));
+/// checkpoint, else its latest). `set` holds `policy.KEY=VALUE` overrides of how the policy
+/// acts (`policy.n_action_steps`, `policy.temporal_ensemble_coeff`, IBC's inference settings...);
+/// a key that changes the model's shape fails to load.
+pub fn load_policy(dir: &Path, set: &[String]) -> anyhow::Result<Box<dyn Policy>> {
+    if let Some(bad) = set.iter().find(|s| !s.trim_start().starts_with("policy.")) {
+        bail!("--set {bad}: a trained policy takes only `policy.*` settings here (e.g. --set policy.n_action_steps=10)");
     }
-    let exp = mimic_core::config::load(&dir.join("config.toml"), &[]).with_context(|| format!("{} is not a mimic checkpoint", dir.display()))?;
+    if dir.join("act.json").is_file() {
+        // An imported (LeRobot) ACT checkpoint: its settings live in act.json.
+        let (mut config, model, stats) = mimic_policies::act::load_checkpoint(dir, &mimic_policies::inference_device())?;
+        for arg in set {
+            let (key, value) = arg.split_once('=').with_context(|| format!("--set {arg}: expected policy.key=value"))?;
+            let value = value.trim();
+            match key.trim() {
+                "policy.n_action_steps" => {
+                    config.n_action_steps = value.parse().with_context(|| format!("--set {arg}: not a whole number"))?;
+                }
+                "policy.temporal_ensemble_coeff" => {
+                    config.temporal_ensemble_coeff = match value {
+                        "" | "none" => None,
+                        v => Some(v.parse().with_context(|| format!("--set {arg}: not a number"))?),
+                    };
+                }
+                other => bail!("--set {arg}: an imported ACT takes only policy.n_action_steps and policy.temporal_ensemble_coeff, not `{other}`"),
+            }
+        }
+        config.validate().map_err(|e| anyhow::anyhow!("{}: {e} (after --set)", dir.display()))?;
+        return Ok(Box::new(mimic_policies::act::ActPolicy::new(config, model, stats)));
+    }
+    let config = dir.join("config.toml");
+    if !config.is_file() {
+        bail!("{} is not a mimic checkpoint (no config.toml or act.json)", dir.display());
+    }
+    let exp = mimic_core::config::load(&config, set).with_context(|| format!("cannot load the policy of {}", dir.display()))?;
     match &exp.policy {
         PolicyConfig::Bc(c) => {
             let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
