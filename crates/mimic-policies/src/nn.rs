@@ -2,8 +2,39 @@
 
 use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
-use burn::tensor::{Device, Tensor, activation};
+use burn::tensor::{Device, Distribution, Tensor, TensorData, activation};
 use mimic_core::config::Activation;
+
+/// Applies `d` as burn's `Dropout::forward` does (identity unless the layer trains on an autodiff
+/// device; kept values scaled by `1 / (1 - p)`), drawing the mask from a SplitMix64 stream seeded
+/// by one draw from the device's generator. burn samples every mask element through its
+/// ChaCha-backed distribution sampler, which took a quarter of a state-only ACT training step;
+/// this keeps the masks seeded by the device seed (and so the loss curve deterministic) at a
+/// fraction of the cost.
+pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
+    if !d.training.is_enabled() || d.prob == 0.0 || !x.device().is_autodiff() {
+        return x;
+    }
+    let device = x.device();
+    let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &device).into_data().try_into_vec::<f32>().unwrap_or_default();
+    let bits = |i: usize| u64::from(seed.get(i).map_or(0, |v| v.to_bits()));
+    let mut rng = mimic_core::rng::SplitMix64::new(bits(0) << 32 | bits(1));
+    let keep = 1.0 - d.prob;
+    // A draw of 32 bits below `threshold` keeps the element: probability `keep` to 2^-32.
+    let threshold = (keep * 4_294_967_296.0) as u64;
+    let scale = (1.0 / keep) as f32;
+    let shape = x.shape();
+    let n = shape.num_elements();
+    let mut mask = Vec::with_capacity(n + 1);
+    let pick = |r: u64| if r < threshold { scale } else { 0.0 };
+    while mask.len() < n {
+        let r = rng.next_u64();
+        mask.push(pick(r & 0xFFFF_FFFF));
+        mask.push(pick(r >> 32));
+    }
+    mask.truncate(n);
+    x * Tensor::<D>::from_data(TensorData::new(mask, shape), &device)
+}
 
 /// A standard normal draw (Box-Muller) from our seeded generator.
 pub fn standard_normal(rng: &mut mimic_core::rng::SplitMix64) -> f32 {
@@ -57,9 +88,49 @@ impl Mlp {
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i + 1 < n {
-                x = self.dropout.forward(activate(self.activation, x));
+                x = dropout(&self.dropout, activate(self.activation, x));
             }
         }
         x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ones_through(d: &Dropout, seed: u64, device: &Device) -> Vec<f32> {
+        device.seed(seed);
+        dropout(d, Tensor::<2>::ones([64, 1000], device)).into_data().try_into_vec::<f32>().expect("f32")
+    }
+
+    #[test]
+    fn dropout_keeps_the_expected_fraction_scaled_and_follows_the_device_seed() {
+        let device = crate::training_device();
+        let d = DropoutConfig::new(0.25).init();
+        let a = ones_through(&d, 7, &device);
+        let kept = a.iter().filter(|&&v| v != 0.0).count() as f64 / a.len() as f64;
+        // 64000 Bernoulli(0.75) draws: the standard deviation of the fraction is 0.0017.
+        assert!((kept - 0.75).abs() < 0.01, "kept {kept}");
+        assert!(a.iter().all(|&v| v == 0.0 || (v - 1.0 / 0.75).abs() < 1e-6), "kept values are scaled by 1/(1-p)");
+        assert_eq!(a, ones_through(&d, 7, &device), "the same device seed gives the same mask");
+        assert_ne!(a, ones_through(&d, 8, &device), "another seed gives another mask");
+        // Masks are independent between calls, and the gradient flows through the kept elements.
+        let x = Tensor::<2>::ones([64, 1000], &device).require_grad();
+        let y = dropout(&d, x.clone());
+        let g: Vec<f32> = x.grad(&y.clone().sum().backward()).expect("grad").into_data().try_into_vec::<f32>().expect("f32");
+        let y: Vec<f32> = y.into_data().try_into_vec::<f32>().expect("f32");
+        assert_eq!(g, y, "d(sum(mask * x))/dx is the mask");
+    }
+
+    #[test]
+    fn dropout_is_the_identity_off_training() {
+        let x = Tensor::<2>::ones([4, 5], &crate::inference_device());
+        let y = dropout(&DropoutConfig::new(0.5).init(), x.clone());
+        assert_eq!(y.into_data(), x.into_data(), "inference device");
+        let device = crate::training_device();
+        let x = Tensor::<2>::ones([4, 5], &device);
+        let y = dropout(&DropoutConfig::new(0.0).init(), x.clone());
+        assert_eq!(y.into_data(), x.into_data(), "p = 0");
     }
 }

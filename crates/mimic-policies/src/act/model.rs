@@ -71,7 +71,7 @@ impl Attention {
         if let Some(pad) = key_pad {
             scores = scores.mask_fill(pad.reshape([b, 1, 1, lk]).expand([b, h, lq, lk]), f32::NEG_INFINITY);
         }
-        let weights = self.dropout.forward(softmax(scores, 3));
+        let weights = crate::nn::dropout(&self.dropout, softmax(scores, 3));
         let y = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
         self.out.forward(y)
     }
@@ -104,7 +104,7 @@ impl FeedForward {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let h = self.linear1.forward(x);
         let h = if self.gelu { gelu(h) } else { relu(h) };
-        self.linear2.forward(self.dropout.forward(h))
+        self.linear2.forward(crate::nn::dropout(&self.dropout, h))
     }
 }
 
@@ -154,14 +154,14 @@ impl EncoderLayer {
         let skip = x.clone();
         let x = if self.pre_norm { self.norm1.forward(x) } else { x };
         let qk = x.clone() + pos;
-        let x = skip + self.dropout1.forward(self.self_attn.forward(qk.clone(), qk, x, key_pad));
+        let x = skip + crate::nn::dropout(&self.dropout1, self.self_attn.forward(qk.clone(), qk, x, key_pad));
         let (skip, x) = if self.pre_norm {
             (x.clone(), self.norm2.forward(x))
         } else {
             let x = self.norm1.forward(x);
             (x.clone(), x)
         };
-        let x = skip + self.dropout2.forward(self.ff.forward(x));
+        let x = skip + crate::nn::dropout(&self.dropout2, self.ff.forward(x));
         if self.pre_norm { x } else { self.norm2.forward(x) }
     }
 }
@@ -242,7 +242,7 @@ impl DecoderLayer {
         let skip = x.clone();
         let x = if self.pre_norm { self.norm1.forward(x) } else { x };
         let qk = x.clone() + pos.clone();
-        let x = skip + self.dropout1.forward(self.self_attn.forward(qk.clone(), qk, x, None));
+        let x = skip + crate::nn::dropout(&self.dropout1, self.self_attn.forward(qk.clone(), qk, x, None));
         let (skip, x) = if self.pre_norm {
             (x.clone(), self.norm2.forward(x))
         } else {
@@ -250,14 +250,14 @@ impl DecoderLayer {
             (x.clone(), x)
         };
         let attended = self.cross_attn.forward(x + pos, memory.clone() + memory_pos, memory, None);
-        let x = skip + self.dropout2.forward(attended);
+        let x = skip + crate::nn::dropout(&self.dropout2, attended);
         let (skip, x) = if self.pre_norm {
             (x.clone(), self.norm3.forward(x))
         } else {
             let x = self.norm2.forward(x);
             (x.clone(), x)
         };
-        let x = skip + self.dropout3.forward(self.ff.forward(x));
+        let x = skip + crate::nn::dropout(&self.dropout3, self.ff.forward(x));
         if self.pre_norm { x } else { self.norm3.forward(x) }
     }
 }

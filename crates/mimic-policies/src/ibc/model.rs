@@ -148,7 +148,7 @@ impl EnergyModel {
         let mut h = lin(&self.input, x);
         for blk in &self.blocks {
             let y = lin(&blk.fc1, activation::relu(h.clone()));
-            let y = lin(&blk.fc2, self.dropout.forward(activation::relu(y)));
+            let y = lin(&blk.fc2, crate::nn::dropout(&self.dropout, activation::relu(y)));
             h = h + y;
         }
         lin(&self.output, activation::relu(h)).reshape([b, n])
