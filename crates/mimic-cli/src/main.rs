@@ -84,12 +84,6 @@ fn init_logging(verbose: u8) {
         .init();
 }
 
-/// mimalloc keeps the large, short-lived tensor buffers of a training step in reusable pages;
-/// glibc's malloc served each from fresh pages it faulted in (about 4% of a BC step was page
-/// faults, and BC trained about a quarter faster with its thresholds raised).
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 fn main() -> ExitCode {
     // Output piped into `head` and closed early: stop quietly as a SIGPIPE'd program does (exit
     // 141), instead of a panic report about the failed print.
