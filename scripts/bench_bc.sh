@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # BC MLP training speed and act() latency, mimic (burn flex) beside PyTorch on this machine in
 # the same run, on the same model, optimizer, clipping and batch.
-#   scripts/bench_bc.sh [OBS ACT HIDDEN BATCH STEPS CALLS]   (default 21 14 256,256 256 300 2000)
+#   scripts/bench_bc.sh [OBS ACT HIDDEN BATCH STEPS CALLS]   (default 21 14 256,256 256 1000 2000)
 # PyTorch runs from the venv named by TORCH_VENV (default third_party/venv-torch, created with
-# `pip install torch` from the CPU index when missing).
+# `pip install torch` from the CPU index when missing). The two alternate ROUNDS times (default 3)
+# and the medians are compared: on a shared VM one run can be 30% off another.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
-obs="${1:-21}" act="${2:-14}" hidden="${3:-256,256}" batch="${4:-256}" steps="${5:-300}" calls="${6:-2000}"
+obs="${1:-21}" act="${2:-14}" hidden="${3:-256,256}" batch="${4:-256}" steps="${5:-1000}" calls="${6:-2000}" rounds="${ROUNDS:-3}"
 cargo build --locked -q -p mimic-cli --bin mimic
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 venv="${TORCH_VENV:-third_party/venv-torch}"
@@ -14,13 +15,22 @@ if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install -q torch --index-url https://download.pytorch.org/whl/cpu || "$venv/bin/pip" install -q torch
 fi
-ours=$("$bin" bench bc --obs "$obs" --act "$act" --hidden "$hidden" --batch "$batch" --steps "$steps" --calls "$calls" --json)
-theirs=$("$venv/bin/python" scripts/bench_bc_torch.py "$obs" "$act" "$hidden" "$batch" "$steps" "$calls" | tail -n 1)
-echo "mimic:   $ours"
-echo "pytorch: $theirs"
-python3 - "$ours" "$theirs" <<'PY'
-import json, sys
-a, b = json.loads(sys.argv[1]), json.loads(sys.argv[2])
-print(f"training steps/s: mimic {a['steps_per_s']:.0f}, PyTorch {b['steps_per_s']:.0f} ({b['torch']}, {b['threads']} threads): {a['steps_per_s'] / b['steps_per_s']:.2f}x")
-print(f"act() median: mimic {a['act_median_us']:.0f} us, PyTorch forward {b['act_median_us']:.0f} us: {b['act_median_us'] / a['act_median_us']:.2f}x")
+ours=() theirs=()
+for _ in $(seq "$rounds"); do
+  ours+=("$("$bin" bench bc --obs "$obs" --act "$act" --hidden "$hidden" --batch "$batch" --steps "$steps" --calls "$calls" --json)")
+  theirs+=("$("$venv/bin/python" scripts/bench_bc_torch.py "$obs" "$act" "$hidden" "$batch" "$steps" "$calls" | tail -n 1)")
+  echo "mimic:   ${ours[-1]}"
+  echo "pytorch: ${theirs[-1]}"
+done
+python3 - "$rounds" "${ours[@]}" "${theirs[@]}" <<'PY'
+import json, statistics, sys
+n = int(sys.argv[1])
+a = [json.loads(x) for x in sys.argv[2:2 + n]]
+b = [json.loads(x) for x in sys.argv[2 + n:2 + 2 * n]]
+med = lambda rows, k: statistics.median(r[k] for r in rows)
+sa, sb = med(a, "steps_per_s"), med(b, "steps_per_s")
+la, lb = med(a, "act_median_us"), med(b, "act_median_us")
+print(f"medians of {n} alternating rounds:")
+print(f"training steps/s: mimic {sa:.0f}, PyTorch {sb:.0f} ({b[0]['torch']}, {b[0]['threads']} threads): {sa / sb:.2f}x")
+print(f"act() median: mimic {la:.0f} us, PyTorch forward {lb:.0f} us: {lb / la:.2f}x")
 PY
