@@ -15,11 +15,16 @@ pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
     if !d.training.is_enabled() || d.prob == 0.0 || !x.device().is_autodiff() {
         return x;
     }
-    let device = x.device();
-    let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &device).into_data().try_into_vec::<f32>().unwrap_or_default();
+    let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &x.device()).into_data().try_into_vec::<f32>().unwrap_or_default();
     let bits = |i: usize| u64::from(seed.get(i).map_or(0, |v| v.to_bits()));
-    let mut rng = mimic_core::rng::SplitMix64::new(bits(0) << 32 | bits(1));
-    let keep = 1.0 - d.prob;
+    dropout_seeded(d.prob, x, bits(0) << 32 | bits(1))
+}
+
+/// Multiplies `x` by a dropout mask for probability `p` drawn from SplitMix64 seeded with `seed`
+/// (the same seed, the same mask), kept values scaled by `1 / (1 - p)`.
+pub fn dropout_seeded<const D: usize>(p: f64, x: Tensor<D>, seed: u64) -> Tensor<D> {
+    let mut rng = mimic_core::rng::SplitMix64::new(seed);
+    let keep = 1.0 - p;
     // A draw of 32 bits below `threshold` keeps the element: probability `keep` to 2^-32.
     let threshold = (keep * 4_294_967_296.0) as u64;
     let scale = (1.0 / keep) as f32;
@@ -33,6 +38,7 @@ pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
         mask.push(pick(r >> 32));
     }
     mask.truncate(n);
+    let device = x.device();
     x * Tensor::<D>::from_data(TensorData::new(mask, shape), &device)
 }
 
@@ -99,28 +105,35 @@ impl Mlp {
 mod tests {
     use super::*;
 
-    fn ones_through(d: &Dropout, seed: u64, device: &Device) -> Vec<f32> {
-        device.seed(seed);
-        dropout(d, Tensor::<2>::ones([64, 1000], device)).into_data().try_into_vec::<f32>().expect("f32")
+    fn mask(seed: u64, device: &Device) -> Vec<f32> {
+        dropout_seeded(0.25, Tensor::<2>::ones([64, 1000], device), seed).into_data().try_into_vec::<f32>().expect("f32")
     }
 
     #[test]
-    fn dropout_keeps_the_expected_fraction_scaled_and_follows_the_device_seed() {
+    fn dropout_keeps_the_expected_fraction_scaled_and_follows_its_seed() {
         let device = crate::training_device();
-        let d = DropoutConfig::new(0.25).init();
-        let a = ones_through(&d, 7, &device);
+        let a = mask(7, &device);
         let kept = a.iter().filter(|&&v| v != 0.0).count() as f64 / a.len() as f64;
         // 64000 Bernoulli(0.75) draws: the standard deviation of the fraction is 0.0017.
         assert!((kept - 0.75).abs() < 0.01, "kept {kept}");
         assert!(a.iter().all(|&v| v == 0.0 || (v - 1.0 / 0.75).abs() < 1e-6), "kept values are scaled by 1/(1-p)");
-        assert_eq!(a, ones_through(&d, 7, &device), "the same device seed gives the same mask");
-        assert_ne!(a, ones_through(&d, 8, &device), "another seed gives another mask");
-        // Masks are independent between calls, and the gradient flows through the kept elements.
+        // (Compared as booleans: a failing comparison of 64000 values would print them all.)
+        assert!(a == mask(7, &device), "the same seed gives the same mask");
+        assert!(a != mask(8, &device), "another seed gives another mask");
+        // On the training device the seed comes from the device's generator (seeded per training
+        // step; the trainer's same-seed-same-curve test covers it): masks differ between calls,
+        // and the gradient is the mask.
+        let d = DropoutConfig::new(0.25).init();
         let x = Tensor::<2>::ones([64, 1000], &device).require_grad();
         let y = dropout(&d, x.clone());
+        let z = dropout(&d, x.clone());
         let g: Vec<f32> = x.grad(&y.clone().sum().backward()).expect("grad").into_data().try_into_vec::<f32>().expect("f32");
         let y: Vec<f32> = y.into_data().try_into_vec::<f32>().expect("f32");
-        assert_eq!(g, y, "d(sum(mask * x))/dx is the mask");
+        let z: Vec<f32> = z.into_data().try_into_vec::<f32>().expect("f32");
+        assert!(g == y, "d(sum(mask * x))/dx is the mask");
+        assert!(y != z, "two calls draw two masks");
+        let kept = y.iter().filter(|&&v| v != 0.0).count() as f64 / y.len() as f64;
+        assert!((kept - 0.75).abs() < 0.01, "kept {kept} through the device-seeded path");
     }
 
     #[test]

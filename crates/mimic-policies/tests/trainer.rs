@@ -130,7 +130,8 @@ fn same_seed_same_curve_and_resume_continues_it() {
     let tmp = tempfile::tempdir().expect("tmp");
     let data = tmp.path().join("data");
     tiny_dataset(&data);
-    let bc = "type = \"bc\"\nhidden = [32, 32]";
+    // With dropout: its masks are drawn from the device generator the trainer seeds per step.
+    let bc = "type = \"bc\"\nhidden = [32, 32]\ndropout = 0.2";
     let exp_a = experiment(&data, &tmp.path().join("a"), bc, 12, "");
     let exp_b = experiment(&data, &tmp.path().join("b"), bc, 12, "");
     let a = train_bc(&exp_a, &options(&exp_a.run_dir(), None, None), true).expect("train a");
