@@ -4,7 +4,8 @@
 #   scripts/bench_bc.sh [OBS ACT HIDDEN BATCH STEPS CALLS]   (default 21 14 256,256 256 1000 2000)
 # PyTorch runs from the venv named by TORCH_VENV (default third_party/venv-torch, created with
 # `pip install torch` from the CPU index when missing). The two alternate ROUNDS times (default 3)
-# and the medians are compared: on a shared VM one run can be 30% off another.
+# and the medians are compared: on a shared VM one run can be 30% off another. mimic runs with
+# `--threads ${MIMIC_THREADS:-1}` (this MLP trains faster on one thread than on two), PyTorch with 2.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 obs="${1:-21}" act="${2:-14}" hidden="${3:-256,256}" batch="${4:-256}" steps="${5:-1000}" calls="${6:-2000}" rounds="${ROUNDS:-3}"
@@ -17,20 +18,20 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 ours=() theirs=()
 for _ in $(seq "$rounds"); do
-  ours+=("$("$bin" bench bc --obs "$obs" --act "$act" --hidden "$hidden" --batch "$batch" --steps "$steps" --calls "$calls" --json)")
+  ours+=("$("$bin" --threads "${MIMIC_THREADS:-1}" bench bc --obs "$obs" --act "$act" --hidden "$hidden" --batch "$batch" --steps "$steps" --calls "$calls" --json)")
   theirs+=("$("$venv/bin/python" scripts/bench_bc_torch.py "$obs" "$act" "$hidden" "$batch" "$steps" "$calls" | tail -n 1)")
   echo "mimic:   ${ours[-1]}"
   echo "pytorch: ${theirs[-1]}"
 done
-python3 - "$rounds" "${ours[@]}" "${theirs[@]}" <<'PY'
+python3 - "$rounds" "${MIMIC_THREADS:-1}" "${ours[@]}" "${theirs[@]}" <<'PY'
 import json, statistics, sys
-n = int(sys.argv[1])
-a = [json.loads(x) for x in sys.argv[2:2 + n]]
-b = [json.loads(x) for x in sys.argv[2 + n:2 + 2 * n]]
+n, threads = int(sys.argv[1]), sys.argv[2]
+a = [json.loads(x) for x in sys.argv[3:3 + n]]
+b = [json.loads(x) for x in sys.argv[3 + n:3 + 2 * n]]
 med = lambda rows, k: statistics.median(r[k] for r in rows)
 sa, sb = med(a, "steps_per_s"), med(b, "steps_per_s")
 la, lb = med(a, "act_median_us"), med(b, "act_median_us")
 print(f"medians of {n} alternating rounds:")
-print(f"training steps/s: mimic {sa:.0f}, PyTorch {sb:.0f} ({b[0]['torch']}, {b[0]['threads']} threads): {sa / sb:.2f}x")
+print(f"training steps/s: mimic {sa:.0f} ({threads} thread(s)), PyTorch {sb:.0f} ({b[0]['torch']}, {b[0]['threads']} threads): {sa / sb:.2f}x")
 print(f"act() median: mimic {la:.0f} us, PyTorch forward {lb:.0f} us: {lb / la:.2f}x")
 PY

@@ -21,6 +21,11 @@ struct Cli {
     /// More log output on stderr (-v info, -vv debug, -vvv trace).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
+    /// Worker threads for tensor work, decoding and parallel episodes (default: one per core; also
+    /// RAYON_NUM_THREADS). Small MLP policies train faster on 1: their matrix products are too
+    /// small to split across cores, and waking the second thread costs more than it gains.
+    #[arg(long, global = true, value_name = "N")]
+    threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
@@ -97,6 +102,16 @@ fn main() -> ExitCode {
     }));
     let cli = Cli::parse();
     init_logging(cli.verbose);
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            eprintln!("Error: --threads must be at least 1");
+            return ExitCode::from(2);
+        }
+        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+            eprintln!("Error: cannot set up {n} worker threads: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
     let result = match cli.command {
         Command::Doctor(args) => doctor::run(&args),
         Command::Config(cmd) => config_cmd::run(&cmd),
