@@ -76,6 +76,22 @@ fn import_of_a_missing_folder_is_a_clean_error() {
 }
 
 #[test]
+fn an_imported_act_takes_only_its_acting_settings_through_set() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let ckpt = tmp.path().join("ckpt");
+    let c = ckpt.to_str().expect("utf-8");
+    let out = mimic(&["import", "lerobot-act", fixture_dir().join("policy").to_str().expect("utf-8"), "--out", c]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // `serve` loads the policy before it reads a request: a bad setting fails at once.
+    for (set, expect) in [("policy.dim_model=8", "takes only policy.n_action_steps"), ("policy.n_action_steps=0", "n_action_steps"), ("policy.temporal_ensemble_coeff=0.01", "temporal ensembling requires n_action_steps = 1")] {
+        let out = mimic(&["serve", "--task", "transfer_cube", "--checkpoint", c, "--set", set]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && !stderr.contains("panicked"), "{set}: {stderr}");
+        assert!(stderr.contains(expect), "{set}: {stderr}");
+    }
+}
+
+#[test]
 fn export_writes_a_lerobot_folder_that_imports_back_to_the_same_weights() {
     let fixture = fixture_dir();
     let tmp = tempfile::tempdir().expect("temp dir");
