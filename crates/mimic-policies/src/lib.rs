@@ -9,6 +9,7 @@
 
 pub mod bc;
 pub mod checkpoint;
+pub mod conv;
 pub mod data;
 pub mod error;
 pub mod ibc;

@@ -44,13 +44,25 @@ impl FrozenBatchNorm2d {
         }
     }
 
-    /// Shapes: `[B, C, H, W] -> [B, C, H, W]`.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// The map as `x * scale + shift`, both `[C]`.
+    pub fn scale_shift(&self) -> (Tensor<1>, Tensor<1>) {
         let scale = self.weight.val() * (self.running_var.val() + self.eps).sqrt().recip();
         let shift = self.bias.val() - self.running_mean.val() * scale.clone();
+        (scale, shift)
+    }
+
+    /// Shapes: `[B, C, H, W] -> [B, C, H, W]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let (scale, shift) = self.scale_shift();
         let [c] = scale.dims();
         x * scale.reshape([1, c, 1, 1]) + shift.reshape([1, c, 1, 1])
     }
+}
+
+/// A convolution and the frozen batch norm after it, run as one convolution with the norm folded
+/// into its weight and bias (see [`crate::conv::conv2d_module`]).
+pub fn conv_bn(conv: &Conv2d, bn: &FrozenBatchNorm2d, x: Tensor<4>) -> Tensor<4> {
+    crate::conv::conv2d_module(conv, x, Some(bn.scale_shift()))
 }
 
 /// A 1x1 strided convolution and batch norm matching a block's input to its output.
@@ -103,11 +115,11 @@ impl BasicBlock {
     /// Shapes: `[B, C_in, H, W] -> [B, C_out, H / stride, W / stride]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let shortcut = match &self.downsample {
-            Some(d) => d.bn.forward(d.conv.forward(x.clone())),
+            Some(d) => conv_bn(&d.conv, &d.bn, x.clone()),
             None => x.clone(),
         };
-        let y = relu(self.bn1.forward(self.conv1.forward(x)));
-        let y = self.bn2.forward(self.conv2.forward(y));
+        let y = relu(conv_bn(&self.conv1, &self.bn1, x));
+        let y = conv_bn(&self.conv2, &self.bn2, y);
         relu(y + shortcut)
     }
 }
@@ -166,7 +178,7 @@ impl ResNet {
     /// Shapes: images `[B, 3, H, W]` -> features `[B, C, ceil(H/32), ceil(W/32)]` (C = 512 for
     /// ResNet18).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = relu(self.bn1.forward(self.conv1.forward(x)));
+        let x = relu(conv_bn(&self.conv1, &self.bn1, x));
         let mut x = self.maxpool.forward(x);
         for stage in &self.stages {
             for block in &stage.blocks {

@@ -521,7 +521,7 @@ impl Act {
         let d = pos[0].dims()[1];
         if let (Some(backbone), Some(proj)) = (&self.backbone, &self.img_input_proj) {
             for image in &input.images {
-                let features = proj.forward(backbone.forward(image.clone())); // [B, D, h, w]
+                let features = crate::conv::conv2d_module(proj, backbone.forward(image.clone()), None); // [B, D, h, w]
                 let [_, _, h, w] = features.dims();
                 tokens.push(features.reshape([b, d, h * w]).swap_dims(1, 2));
                 pos.push(Tensor::from_data(TensorData::new(sine_embedding_2d(h, w, d), [h * w, d]), &device));

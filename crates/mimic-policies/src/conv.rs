@@ -1,0 +1,451 @@
+//! Our own 2-D convolution for the image backbones: im2col + one matrix product per image on the
+//! forward pass, and a backward pass that computes the weight gradient as
+//! `sum_b dY_b @ cols_b^T` and the input gradient as `col2im(W^T @ dY_b)`.
+//!
+//! burn-flex's generic convolution converts every input to NHWC on one thread, multiplies in tiles
+//! of 512 output pixels and, through burn's default backward, computes the weight gradient as a
+//! convolution with the batch as channels and the output map as the kernel: a product with 9
+//! columns for a 3x3 kernel. That made ACT's ResNet the larger part of a training step. This op
+//! keeps the tensors NCHW, splits the batch across the worker threads (or the product itself for
+//! a batch of one) and uses the same `gemm` crate for the products.
+//!
+//! It is a burn backend extension with a hand-written backward for `Autodiff<Flex>`; the model
+//! calls it through [`conv2d`], which takes and returns ordinary tensors. Only f32 is supported,
+//! the dtype every mimic model uses.
+#![allow(unsafe_code)]
+
+use std::borrow::Cow;
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, Flex, backend_extension};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
+use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
+
+/// The convolution as a backend operation (flex, with or without autodiff).
+#[backend_extension(Flex, Autodiff)]
+pub trait ConvOps: Backend {
+    /// `x [B, C_in, H, W]`, `weight [C_out, C_in, kh, kw]`, `bias [C_out]` -> `[B, C_out, H_out,
+    /// W_out]`, the same `stride` and zero `padding` on both axes.
+    fn mimic_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self>;
+}
+
+/// A 2-D convolution with bias, the same stride and zero padding on both axes, no dilation or
+/// groups.
+///
+/// Shapes: x `[B, C_in, H, W]`, weight `[C_out, C_in, kh, kw]`, bias `[C_out]` -> `[B, C_out,
+/// (H + 2 padding - kh) / stride + 1, (W + 2 padding - kw) / stride + 1]`.
+pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as ConvOps>::mimic_conv2d(x.into_dispatch(), weight.into_dispatch(), bias.into_dispatch(), stride, padding))
+}
+
+/// Runs a burn `Conv2d` module through [`conv2d`], optionally followed by a per-channel affine map
+/// `y * scale + shift` (a frozen batch norm) folded into its weight and bias. A module this op
+/// does not cover (dilation, groups, unequal strides or padding) runs through burn's own
+/// convolution and the affine map after it.
+///
+/// Shapes: x `[B, C_in, H, W]`, scale and shift `[C_out]` -> `[B, C_out, H_out, W_out]`.
+pub fn conv2d_module(conv: &Conv2d, x: Tensor<4>, affine: Option<(Tensor<1>, Tensor<1>)>) -> Tensor<4> {
+    let pad = match conv.padding {
+        PaddingConfig2d::Explicit(t, l, b, r) if t == l && t == b && t == r => Some(t),
+        PaddingConfig2d::Valid => Some(0),
+        _ => None,
+    };
+    let plain = conv.dilation == [1, 1] && conv.groups == 1 && conv.stride[0] == conv.stride[1];
+    let w = conv.weight.val();
+    let [c_out, ..] = w.dims();
+    match (pad, plain) {
+        (Some(pad), true) => {
+            let bias = conv.bias.as_ref().map(|b| b.val());
+            let (w, bias) = match affine {
+                Some((scale, shift)) => {
+                    let bias = match bias {
+                        Some(b) => b * scale.clone() + shift,
+                        None => shift,
+                    };
+                    (w * scale.reshape([c_out, 1, 1, 1]), bias)
+                }
+                None => {
+                    let device = w.device();
+                    (w, bias.unwrap_or_else(|| Tensor::zeros([c_out], &device)))
+                }
+            };
+            conv2d(x, w, bias, conv.stride[0], pad)
+        }
+        _ => {
+            let y = conv.forward(x);
+            match affine {
+                Some((scale, shift)) => y * scale.reshape([1, c_out, 1, 1]) + shift.reshape([1, c_out, 1, 1]),
+                None => y,
+            }
+        }
+    }
+}
+
+impl ConvOps for Flex {
+    fn mimic_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, padding: usize) -> FlexTensor {
+        forward(&x, &weight, &bias, stride, padding)
+    }
+}
+
+impl<C: CheckpointStrategy> ConvOps for Autodiff<Flex, C> {
+    fn mimic_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
+        let (x, gx) = x.into_parts();
+        let (weight, gw) = weight.into_parts();
+        let (bias, gb) = bias.into_parts();
+        let out = forward(&x, &weight, &bias, stride, padding);
+        match ConvBackward.prepare::<C>([gx, gw, gb]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((x, weight, stride, padding), out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct ConvBackward;
+
+impl Backward<Flex, 3> for ConvBackward {
+    type State = (FlexTensor, FlexTensor, usize, usize);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let (x, w, stride, padding) = ops.state;
+        let g = backward(&x, &w, &dy, stride, padding, node_x.is_some(), node_w.is_some());
+        if let (Some(node), Some(dx)) = (node_x, g.dx) {
+            grads.register::<Flex>(node.id, dx);
+        }
+        if let (Some(node), Some(dw)) = (node_w, g.dw) {
+            grads.register::<Flex>(node.id, dw);
+        }
+        if let Some(node) = node_b {
+            grads.register::<Flex>(node.id, g.db);
+        }
+    }
+}
+
+/// The geometry of one convolution.
+#[derive(Debug, Clone, Copy)]
+struct Geometry {
+    batch: usize,
+    c_in: usize,
+    h: usize,
+    w: usize,
+    c_out: usize,
+    kh: usize,
+    kw: usize,
+    stride: usize,
+    pad: usize,
+    ho: usize,
+    wo: usize,
+}
+
+impl Geometry {
+    fn new(x: &FlexTensor, w: &FlexTensor, stride: usize, pad: usize) -> Self {
+        let xs = x.layout().shape();
+        let ws = w.layout().shape();
+        assert!(xs.num_dims() == 4 && ws.num_dims() == 4, "conv2d: x and weight must be 4-D");
+        let (batch, c_in, h, wd) = (xs[0], xs[1], xs[2], xs[3]);
+        let (c_out, kh, kw) = (ws[0], ws[2], ws[3]);
+        assert_eq!(ws[1], c_in, "conv2d: the weight's input channels must match x's");
+        assert!(stride >= 1 && h + 2 * pad >= kh && wd + 2 * pad >= kw, "conv2d: the kernel is larger than the padded input");
+        Self { batch, c_in, h, w: wd, c_out, kh, kw, stride, pad, ho: (h + 2 * pad - kh) / stride + 1, wo: (wd + 2 * pad - kw) / stride + 1 }
+    }
+
+    /// Rows of the column matrix: `C_in * kh * kw`.
+    fn k(&self) -> usize {
+        self.c_in * self.kh * self.kw
+    }
+
+    /// Output pixels per image.
+    fn n(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    fn image(&self) -> usize {
+        self.c_in * self.h * self.w
+    }
+
+    /// The output columns `lo..hi` whose input column `ox * stride + j - pad` lies inside the
+    /// image.
+    fn valid_cols(&self, j: usize) -> (usize, usize) {
+        let lo = self.pad.saturating_sub(j).div_ceil(self.stride).min(self.wo);
+        let hi = if self.w + self.pad > j { ((self.w + self.pad - j - 1) / self.stride + 1).min(self.wo) } else { 0 };
+        (lo, hi.max(lo))
+    }
+
+    /// Row `r = (c kh + i) kw + j` of the batch's column matrix `[C_in kh kw, B H_out W_out]`:
+    /// for every image, channel `c` of `x [B, C_in, H, W]` shifted by kernel tap `(i, j)`.
+    fn fill_row(&self, x: &[f32], r: usize, row: &mut [f32]) {
+        let (n, s, p, hw) = (self.n(), self.stride, self.pad, self.h * self.w);
+        let (c, i, j) = (r / (self.kh * self.kw), r / self.kw % self.kh, r % self.kw);
+        let (lo, hi) = self.valid_cols(j);
+        for (b, image_row) in row.chunks_mut(n).enumerate() {
+            let plane = &x[b * self.image() + c * hw..][..hw];
+            for (oy, out) in image_row.chunks_mut(self.wo).enumerate() {
+                let iy = (oy * s + i) as isize - p as isize;
+                if iy < 0 || iy >= self.h as isize {
+                    out.fill(0.0);
+                    continue;
+                }
+                let src = &plane[iy as usize * self.w..][..self.w];
+                out[..lo].fill(0.0);
+                out[hi..].fill(0.0);
+                if s == 1 {
+                    let start = lo + j - p;
+                    out[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
+                } else {
+                    for (ox, o) in out.iter_mut().enumerate().take(hi).skip(lo) {
+                        *o = src[ox * s + j - p];
+                    }
+                }
+            }
+        }
+    }
+
+    /// The batch's column matrix `[C_in kh kw, B H_out W_out]`, rows filled in parallel.
+    fn im2col(&self, x: &[f32]) -> Vec<f32> {
+        let width = self.batch * self.n();
+        let mut cols = vec![0.0f32; self.k() * width];
+        cols.par_chunks_mut(width.max(1)).enumerate().for_each(|(r, row)| self.fill_row(x, r, row));
+        cols
+    }
+
+    /// The input gradient `[B, C_in, H, W]` from the column matrix's gradient `[C_in kh kw, B
+    /// H_out W_out]`: every entry added back onto the pixel it was read from, channels in
+    /// parallel.
+    fn col2im(&self, dcols: &[f32]) -> Vec<f32> {
+        let (n, s, p, hw) = (self.n(), self.stride, self.pad, self.h * self.w);
+        let width = self.batch * n;
+        let taps = self.kh * self.kw;
+        let mut dx_t = vec![0.0f32; self.c_in * self.batch * hw];
+        dx_t.par_chunks_mut((self.batch * hw).max(1)).enumerate().for_each(|(c, planes)| {
+            for t in 0..taps {
+                let (i, j) = (t / self.kw, t % self.kw);
+                let (lo, hi) = self.valid_cols(j);
+                let row = &dcols[(c * taps + t) * width..][..width];
+                for (b, plane) in planes.chunks_mut(hw).enumerate() {
+                    for oy in 0..self.ho {
+                        let iy = (oy * s + i) as isize - p as isize;
+                        if iy < 0 || iy >= self.h as isize {
+                            continue;
+                        }
+                        let src = &row[b * n + oy * self.wo..][..self.wo];
+                        let dst = &mut plane[iy as usize * self.w..][..self.w];
+                        if s == 1 {
+                            let start = lo + j - p;
+                            dst[start..start + (hi - lo)].iter_mut().zip(&src[lo..hi]).for_each(|(d, v)| *d += v);
+                        } else {
+                            for ox in lo..hi {
+                                dst[ox * s + j - p] += src[ox];
+                            }
+                        }
+                    }
+                }
+            }
+        });
+        swap01(&dx_t, self.c_in, self.batch, hw)
+    }
+}
+
+/// `[a, b, inner]` -> `[b, a, inner]`, in parallel over the output's outer index.
+fn swap01(src: &[f32], a: usize, b: usize, inner: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; a * b * inner];
+    out.par_chunks_mut((a * inner).max(1)).enumerate().for_each(|(j, dst)| {
+        for (i, d) in dst.chunks_mut(inner.max(1)).enumerate() {
+            d.copy_from_slice(&src[(i * b + j) * inner..][..inner]);
+        }
+    });
+    out
+}
+
+/// Contiguous f32 data of a tensor, borrowed when it already is.
+fn data(t: &FlexTensor) -> Cow<'_, [f32]> {
+    match t.layout().contiguous_offsets() {
+        Some((start, end)) => Cow::Borrowed(&t.storage::<f32>()[start..end]),
+        None => Cow::Owned(t.to_contiguous().into_data().try_to_vec::<f32>().expect("conv2d: f32 tensor")),
+    }
+}
+
+fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
+}
+
+/// Row-major `dst [m, n] (+)= lhs @ rhs`, where `lhs` is `[m, k]` and `rhs` `[k, n]`, each given
+/// with its (column, row) strides.
+#[allow(clippy::too_many_arguments)]
+fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
+    assert!(dst.len() >= m * n);
+    let last = |cs: isize, rs: isize, rows: usize, cols: usize| (rows.max(1) - 1) as isize * rs + (cols.max(1) - 1) as isize * cs;
+    assert!(m == 0 || n == 0 || k == 0 || (last(lhs.1, lhs.2, m, k) < lhs.0.len() as isize && last(rhs.1, rhs.2, k, n) < rhs.0.len() as isize));
+    let parallelism = if threads { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
+    // SAFETY: the asserts above keep every element the strides address inside the three slices,
+    // and `dst` is borrowed mutably, so it aliases neither operand.
+    unsafe {
+        gemm::gemm(m, n, k, dst.as_mut_ptr(), 1, n as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr(), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, parallelism);
+    }
+}
+
+// The batch is cut into groups of images whose columns sit side by side in one product: wide
+// enough (about `GROUP_WIDTH` output pixels) that the deep layers' few pixels per image still make
+// a product worth packing the weight for, small enough that the column matrix stays in cache.
+// With a group per worker thread the groups run in parallel, each product on one thread;
+// otherwise the groups run in turn and gemm threads each product (splitting the output, not the
+// sum). Either way every value is summed in the same order, whatever the thread count.
+
+const GROUP_WIDTH: usize = 1024;
+
+/// Images per group and whether the products themselves are threaded.
+fn grouping(g: &Geometry) -> (usize, bool) {
+    let per = GROUP_WIDTH.div_ceil(g.n().max(1)).clamp(1, g.batch.max(1));
+    let groups = g.batch.div_ceil(per);
+    (per, groups < rayon::current_num_threads())
+}
+
+fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: usize, pad: usize) -> FlexTensor {
+    let g = Geometry::new(x, weight, stride, pad);
+    let (xd, wd, bd) = (data(x), data(weight), data(bias));
+    assert_eq!(bd.len(), g.c_out, "conv2d: bias must have one value per output channel");
+    let (k, img, per_out) = (g.k(), g.image(), g.c_out * g.n());
+    let (per, threaded) = grouping(&g);
+    let mut out = vec![0.0f32; g.batch * per_out];
+    let run = |(i, chunk): (usize, &mut [f32])| {
+        let sub = Geometry { batch: chunk.len() / per_out.max(1), ..g };
+        let width = sub.batch * g.n();
+        let cols = sub.im2col(&xd[i * per * img..][..sub.batch * img]);
+        let mut y_t = vec![0.0f32; g.c_out * width];
+        for (row, b) in y_t.chunks_mut(width.max(1)).zip(bd.iter()) {
+            row.fill(*b);
+        }
+        matmul(&mut y_t, true, g.c_out, width, k, (&wd, 1, k as isize), (&cols, 1, width as isize), threaded);
+        chunk.copy_from_slice(&swap01(&y_t, g.c_out, sub.batch, g.n()));
+    };
+    if threaded {
+        out.chunks_mut((per * per_out).max(1)).enumerate().for_each(run);
+    } else {
+        out.par_chunks_mut((per * per_out).max(1)).enumerate().for_each(run);
+    }
+    tensor(out, &[g.batch, g.c_out, g.ho, g.wo])
+}
+
+struct Grads {
+    dx: Option<FlexTensor>,
+    dw: Option<FlexTensor>,
+    db: FlexTensor,
+}
+
+fn backward(x: &FlexTensor, weight: &FlexTensor, dy: &FlexTensor, stride: usize, pad: usize, want_dx: bool, want_dw: bool) -> Grads {
+    let g = Geometry::new(x, weight, stride, pad);
+    let (xd, wd, dyd) = (data(x), data(weight), data(dy));
+    let (k, img, per_out, n) = (g.k(), g.image(), g.c_out * g.n(), g.n());
+    let mut db = vec![0.0f32; g.c_out];
+    for image in dyd.chunks(per_out.max(1)) {
+        for (d, row) in db.iter_mut().zip(image.chunks(n.max(1))) {
+            *d += row.iter().sum::<f32>();
+        }
+    }
+    let (per, threaded) = grouping(&g);
+    let groups = g.batch.div_ceil(per);
+    let mut dx = vec![0.0f32; if want_dx { g.batch * img } else { 0 }];
+    let dx_parts: Vec<Option<&mut [f32]>> = if want_dx { dx.chunks_mut((per * img).max(1)).map(Some).collect() } else { (0..groups).map(|_| None).collect() };
+    let run = |(i, dx_part): (usize, Option<&mut [f32]>)| -> Vec<f32> {
+        let first = i * per;
+        let sub = Geometry { batch: per.min(g.batch - first), ..g };
+        let width = sub.batch * n;
+        // dY of the group as [C_out, group pixels], the layout of the forward product's output.
+        let dy_t = swap01(&dyd[first * per_out..][..sub.batch * per_out], sub.batch, g.c_out, n);
+        let mut dw = vec![0.0f32; if want_dw { g.c_out * k } else { 0 }];
+        if want_dw {
+            let cols = sub.im2col(&xd[first * img..][..sub.batch * img]);
+            // dW [C_out, K] = dY [C_out, W] @ cols^T [W, K]
+            matmul(&mut dw, false, g.c_out, k, width, (&dy_t, 1, width as isize), (&cols, width as isize, 1), threaded);
+        }
+        if let Some(part) = dx_part {
+            let mut dcols = vec![0.0f32; k * width];
+            // dcols [K, W] = W^T [K, C_out] @ dY [C_out, W]
+            matmul(&mut dcols, false, k, width, g.c_out, (&wd, k as isize, 1), (&dy_t, 1, width as isize), threaded);
+            part.copy_from_slice(&sub.col2im(&dcols));
+        }
+        dw
+    };
+    let partial: Vec<Vec<f32>> = if threaded { dx_parts.into_iter().enumerate().map(run).collect() } else { dx_parts.into_par_iter().enumerate().map(run).collect() };
+    let dw = want_dw.then(|| {
+        let mut parts = partial.into_iter();
+        let mut total = parts.next().unwrap_or_default();
+        for part in parts {
+            total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
+        }
+        tensor(total, &[g.c_out, g.c_in, g.kh, g.kw])
+    });
+    Grads { dx: want_dx.then(|| tensor(dx, &[g.batch, g.c_in, g.h, g.w])), dw, db: tensor(db, &[g.c_out]) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::module::conv2d as burn_conv2d;
+    use burn::tensor::ops::ConvOptions;
+    use burn::tensor::{Device, Distribution};
+
+    fn close(a: Tensor<4>, b: Tensor<4>, what: &str) {
+        let (a, b): (Vec<f32>, Vec<f32>) = (a.into_data().try_to_vec().expect("f32"), b.into_data().try_to_vec().expect("f32"));
+        assert_eq!(a.len(), b.len(), "{what}: sizes");
+        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0f32, f32::max);
+        assert!(worst < 1e-4, "{what}: worst relative difference {worst}");
+    }
+
+    /// Our forward and all three gradients against burn's own convolution, for the shapes a
+    /// ResNet has: the 7x7/2 stem, 3x3/1 and 3x3/2 convolutions and the 1x1/2 and 1x1/1 ones,
+    /// odd sizes included, one group of images per product and (the last case, 1600 pixels per
+    /// image) one image per product with the groups in parallel.
+    #[test]
+    fn matches_burn_conv2d_forward_and_gradients() {
+        let cases = [(2, 3, 13, 17, 8, 7, 2, 3), (3, 5, 9, 11, 6, 3, 1, 1), (1, 4, 10, 7, 5, 3, 2, 1), (3, 6, 9, 8, 4, 1, 2, 0), (2, 6, 5, 6, 7, 1, 1, 0), (3, 2, 40, 40, 3, 3, 1, 1)];
+        for (case, &(b, ci, h, w, co, k, s, p)) in cases.iter().enumerate() {
+            for device in [Device::flex(), Device::flex().autodiff()] {
+                device.seed(case as u64);
+                let grad = |t: Tensor<4>| if device.is_autodiff() { t.require_grad() } else { t };
+                let x = grad(Tensor::<4>::random([b, ci, h, w], Distribution::Normal(0.0, 1.0), &device));
+                let wt = grad(Tensor::<4>::random([co, ci, k, k], Distribution::Normal(0.0, 1.0), &device));
+                let bias = Tensor::<1>::random([co], Distribution::Normal(0.0, 1.0), &device);
+                let bias = if device.is_autodiff() { bias.require_grad() } else { bias };
+                let ours = conv2d(x.clone(), wt.clone(), bias.clone(), s, p);
+                let theirs = burn_conv2d(x.clone(), wt.clone(), Some(bias.clone()), ConvOptions::new([s, s], [p, p], [1, 1], 1));
+                assert_eq!(ours.dims(), theirs.dims(), "case {case}: output shape");
+                if !device.is_autodiff() {
+                    close(ours, theirs, &format!("case {case}: forward"));
+                    continue;
+                }
+                let upstream = Tensor::<4>::random(ours.dims(), Distribution::Normal(0.0, 1.0), &device);
+                let ga = (ours.clone() * upstream.clone()).sum().backward();
+                let gb = (theirs.clone() * upstream).sum().backward();
+                close(ours, theirs, &format!("case {case}: forward on autodiff"));
+                close(x.grad(&ga).expect("dx"), x.grad(&gb).expect("dx"), &format!("case {case}: dx"));
+                close(wt.grad(&ga).expect("dw"), wt.grad(&gb).expect("dw"), &format!("case {case}: dw"));
+                let (db_a, db_b) = (bias.grad(&ga).expect("db"), bias.grad(&gb).expect("db"));
+                close(db_a.reshape([1, 1, 1, co]), db_b.reshape([1, 1, 1, co]), &format!("case {case}: db"));
+            }
+        }
+    }
+
+    /// An input that needs no gradient (the images) gets none, and the weight's still flows.
+    #[test]
+    fn gradient_only_where_required() {
+        let device = Device::flex().autodiff();
+        let x = Tensor::<4>::ones([2, 2, 5, 5], &device);
+        let wt = Tensor::<4>::ones([3, 2, 3, 3], &device).require_grad();
+        let bias = Tensor::<1>::zeros([3], &device);
+        let grads = conv2d(x.clone(), wt.clone(), bias, 1, 1).sum().backward();
+        assert!(x.grad(&grads).is_none());
+        let dw: Vec<f32> = wt.grad(&grads).expect("dw").into_data().try_to_vec().expect("f32");
+        // The centre tap sees all 25 pixels of both images, a corner tap 16.
+        assert_eq!(dw[4], 50.0);
+        assert_eq!(dw[0], 32.0);
+    }
+}
