@@ -31,9 +31,11 @@ use rayon::prelude::*;
 /// The convolution as a backend operation (flex, with or without autodiff).
 #[backend_extension(Flex, Autodiff)]
 pub trait ConvOps: Backend {
-    /// `x [B, C_in, H, W]`, `weight [C_out, C_in, kh, kw]`, `bias [C_out]` -> `[B, C_out, H_out,
-    /// W_out]`, the same `stride` and zero `padding` on both axes.
-    fn mimic_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self>;
+    /// `x [B, C_in, H, W]`, `weight [C_out, C_in, kh, kw]`, `scale` and `bias [C_out]` -> `[B,
+    /// C_out, H_out, W_out]`: the convolution's output channel `c` times `scale[c]` plus
+    /// `bias[c]`, the same `stride` and zero `padding` on both axes. `scale` is a constant (a
+    /// frozen batch norm's): it gets no gradient.
+    fn mimic_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, scale: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self>;
 }
 
 /// A 2-D convolution with bias, the same stride and zero padding on both axes, no dilation or
@@ -42,11 +44,19 @@ pub trait ConvOps: Backend {
 /// Shapes: x `[B, C_in, H, W]`, weight `[C_out, C_in, kh, kw]`, bias `[C_out]` -> `[B, C_out,
 /// (H + 2 padding - kh) / stride + 1, (W + 2 padding - kw) / stride + 1]`.
 pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
-    Tensor::from_dispatch(<burn::backend::Dispatch as ConvOps>::mimic_conv2d(x.into_dispatch(), weight.into_dispatch(), bias.into_dispatch(), stride, padding))
+    let scale = bias.ones_like().detach();
+    conv2d_scaled(x, weight, scale, bias, stride, padding)
+}
+
+/// [`conv2d`] with each output channel `c` multiplied by the constant `scale[c]` before the bias
+/// is added: a convolution and the frozen batch norm after it in one pass, without scaling the
+/// weight (which, at inference, would read and write every weight on every call).
+pub fn conv2d_scaled(x: Tensor<4>, weight: Tensor<4>, scale: Tensor<1>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as ConvOps>::mimic_conv2d(x.into_dispatch(), weight.into_dispatch(), scale.detach().into_dispatch(), bias.into_dispatch(), stride, padding))
 }
 
 /// Runs a burn `Conv2d` module through [`conv2d`], optionally followed by a per-channel affine map
-/// `y * scale + shift` (a frozen batch norm) folded into its weight and bias. A module this op
+/// `y * scale + shift` (a frozen batch norm, `scale` constant) applied in the same pass. A module this op
 /// does not cover (dilation, groups, unequal strides or padding) runs through burn's own
 /// convolution and the affine map after it.
 ///
@@ -62,21 +72,19 @@ pub fn conv2d_module(conv: &Conv2d, x: Tensor<4>, affine: Option<(Tensor<1>, Ten
     let [c_out, ..] = w.dims();
     match (pad, plain) {
         (Some(pad), true) => {
+            let device = w.device();
             let bias = conv.bias.as_ref().map(|b| b.val());
-            let (w, bias) = match affine {
+            let (scale, bias) = match affine {
                 Some((scale, shift)) => {
                     let bias = match bias {
                         Some(b) => b * scale.clone() + shift,
                         None => shift,
                     };
-                    (w * scale.reshape([c_out, 1, 1, 1]), bias)
+                    (scale, bias)
                 }
-                None => {
-                    let device = w.device();
-                    (w, bias.unwrap_or_else(|| Tensor::zeros([c_out], &device)))
-                }
+                None => (Tensor::ones([c_out], &device), bias.unwrap_or_else(|| Tensor::zeros([c_out], &device))),
             };
-            conv2d(x, w, bias, conv.stride[0], pad)
+            conv2d_scaled(x, w, scale, bias, conv.stride[0], pad)
         }
         _ => {
             let y = conv.forward(x);
@@ -89,19 +97,21 @@ pub fn conv2d_module(conv: &Conv2d, x: Tensor<4>, affine: Option<(Tensor<1>, Ten
 }
 
 impl ConvOps for Flex {
-    fn mimic_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, padding: usize) -> FlexTensor {
-        forward(&x, &weight, &bias, stride, padding)
+    fn mimic_conv2d(x: FlexTensor, weight: FlexTensor, scale: FlexTensor, bias: FlexTensor, stride: usize, padding: usize) -> FlexTensor {
+        forward(&x, &weight, &scale, &bias, stride, padding)
     }
 }
 
 impl<C: CheckpointStrategy> ConvOps for Autodiff<Flex, C> {
-    fn mimic_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
+    fn mimic_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, scale: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
+        // The scale is a constant: not a parent of the output in the graph.
+        let scale = scale.into_primitive();
         let (x, gx) = x.into_parts();
         let (weight, gw) = weight.into_parts();
         let (bias, gb) = bias.into_parts();
-        let out = forward(&x, &weight, &bias, stride, padding);
+        let out = forward(&x, &weight, &scale, &bias, stride, padding);
         match ConvBackward.prepare::<C>([gx, gw, gb]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => prep.finish((x, weight, stride, padding), out),
+            OpsKind::Tracked(prep) => prep.finish((x, weight, scale, stride, padding), out),
             OpsKind::UnTracked(prep) => prep.finish(out),
         }
     }
@@ -111,13 +121,13 @@ impl<C: CheckpointStrategy> ConvOps for Autodiff<Flex, C> {
 struct ConvBackward;
 
 impl Backward<Flex, 3> for ConvBackward {
-    type State = (FlexTensor, FlexTensor, usize, usize);
+    type State = (FlexTensor, FlexTensor, FlexTensor, usize, usize);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
         let [node_x, node_w, node_b] = ops.parents;
         let dy = grads.consume::<Flex>(&ops.node);
-        let (x, w, stride, padding) = ops.state;
-        let g = backward(&x, &w, &dy, stride, padding, node_x.is_some(), node_w.is_some());
+        let (x, w, scale, stride, padding) = ops.state;
+        let g = backward(&x, &w, &scale, &dy, stride, padding, node_x.is_some(), node_w.is_some());
         if let (Some(node), Some(dx)) = (node_x, g.dx) {
             grads.register::<Flex>(node.id, dx);
         }
@@ -250,16 +260,17 @@ impl Geometry {
                 }
             }
         });
-        swap01(&dx_t, self.c_in, self.batch, hw)
+        swap01(&dx_t, self.c_in, self.batch, hw, |_, _, v| v)
     }
 }
 
-/// `[a, b, inner]` -> `[b, a, inner]`, in parallel over the output's outer index.
-fn swap01(src: &[f32], a: usize, b: usize, inner: usize) -> Vec<f32> {
+/// `[a, b, inner]` -> `[b, a, inner]` with `f(i, j, value)` applied to the element at `[i, j, _]`,
+/// in parallel over the output's outer index.
+fn swap01(src: &[f32], a: usize, b: usize, inner: usize, f: impl Fn(usize, usize, f32) -> f32 + Sync) -> Vec<f32> {
     let mut out = vec![0.0f32; a * b * inner];
     out.par_chunks_mut((a * inner).max(1)).enumerate().for_each(|(j, dst)| {
         for (i, d) in dst.chunks_mut(inner.max(1)).enumerate() {
-            d.copy_from_slice(&src[(i * b + j) * inner..][..inner]);
+            d.iter_mut().zip(&src[(i * b + j) * inner..][..inner]).for_each(|(d, v)| *d = f(i, j, *v));
         }
     });
     out
@@ -308,10 +319,10 @@ fn grouping(g: &Geometry) -> (usize, bool) {
     (per, groups < rayon::current_num_threads())
 }
 
-fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: usize, pad: usize) -> FlexTensor {
+fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexTensor, stride: usize, pad: usize) -> FlexTensor {
     let g = Geometry::new(x, weight, stride, pad);
-    let (xd, wd, bd) = (data(x), data(weight), data(bias));
-    assert_eq!(bd.len(), g.c_out, "conv2d: bias must have one value per output channel");
+    let (xd, wd, sd, bd) = (data(x), data(weight), data(scale), data(bias));
+    assert!(bd.len() == g.c_out && sd.len() == g.c_out, "conv2d: scale and bias must have one value per output channel");
     let (k, img, per_out) = (g.k(), g.image(), g.c_out * g.n());
     let (per, threaded) = grouping(&g);
     let mut out = vec![0.0f32; g.batch * per_out];
@@ -320,11 +331,8 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: usize
         let width = sub.batch * g.n();
         let cols = sub.im2col(&xd[i * per * img..][..sub.batch * img]);
         let mut y_t = vec![0.0f32; g.c_out * width];
-        for (row, b) in y_t.chunks_mut(width.max(1)).zip(bd.iter()) {
-            row.fill(*b);
-        }
-        matmul(&mut y_t, true, g.c_out, width, k, (&wd, 1, k as isize), (&cols, 1, width as isize), threaded);
-        chunk.copy_from_slice(&swap01(&y_t, g.c_out, sub.batch, g.n()));
+        matmul(&mut y_t, false, g.c_out, width, k, (&wd, 1, k as isize), (&cols, 1, width as isize), threaded);
+        chunk.copy_from_slice(&swap01(&y_t, g.c_out, sub.batch, g.n(), |c, _, v| v * sd[c] + bd[c]));
     };
     if threaded {
         out.chunks_mut((per * per_out).max(1)).enumerate().for_each(run);
@@ -340,9 +348,10 @@ struct Grads {
     db: FlexTensor,
 }
 
-fn backward(x: &FlexTensor, weight: &FlexTensor, dy: &FlexTensor, stride: usize, pad: usize, want_dx: bool, want_dw: bool) -> Grads {
+#[allow(clippy::too_many_arguments)]
+fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTensor, stride: usize, pad: usize, want_dx: bool, want_dw: bool) -> Grads {
     let g = Geometry::new(x, weight, stride, pad);
-    let (xd, wd, dyd) = (data(x), data(weight), data(dy));
+    let (xd, wd, sd, dyd) = (data(x), data(weight), data(scale), data(dy));
     let (k, img, per_out, n) = (g.k(), g.image(), g.c_out * g.n(), g.n());
     let mut db = vec![0.0f32; g.c_out];
     for image in dyd.chunks(per_out.max(1)) {
@@ -358,8 +367,8 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, dy: &FlexTensor, stride: usize,
         let first = i * per;
         let sub = Geometry { batch: per.min(g.batch - first), ..g };
         let width = sub.batch * n;
-        // dY of the group as [C_out, group pixels], the layout of the forward product's output.
-        let dy_t = swap01(&dyd[first * per_out..][..sub.batch * per_out], sub.batch, g.c_out, n);
+        // dY of the group, scaled, as [C_out, group pixels]: the gradient of the product's output.
+        let dy_t = swap01(&dyd[first * per_out..][..sub.batch * per_out], sub.batch, g.c_out, n, |_, c, v| v * sd[c]);
         let mut dw = vec![0.0f32; if want_dw { g.c_out * k } else { 0 }];
         if want_dw {
             let cols = sub.im2col(&xd[first * img..][..sub.batch * img]);
@@ -400,7 +409,8 @@ mod tests {
         assert!(worst < 1e-4, "{what}: worst relative difference {worst}");
     }
 
-    /// Our forward and all three gradients against burn's own convolution, for the shapes a
+    /// Our forward and all three gradients against burn's own convolution followed by the
+    /// per-channel scale and bias, for the shapes a
     /// ResNet has: the 7x7/2 stem, 3x3/1 and 3x3/2 convolutions and the 1x1/2 and 1x1/1 ones,
     /// odd sizes included, one group of images per product and (the last case, 1600 pixels per
     /// image) one image per product with the groups in parallel.
@@ -415,8 +425,9 @@ mod tests {
                 let wt = grad(Tensor::<4>::random([co, ci, k, k], Distribution::Normal(0.0, 1.0), &device));
                 let bias = Tensor::<1>::random([co], Distribution::Normal(0.0, 1.0), &device);
                 let bias = if device.is_autodiff() { bias.require_grad() } else { bias };
-                let ours = conv2d(x.clone(), wt.clone(), bias.clone(), s, p);
-                let theirs = burn_conv2d(x.clone(), wt.clone(), Some(bias.clone()), ConvOptions::new([s, s], [p, p], [1, 1], 1));
+                let scale = Tensor::<1>::random([co], Distribution::Uniform(0.5, 2.0), &device);
+                let ours = conv2d_scaled(x.clone(), wt.clone(), scale.clone(), bias.clone(), s, p);
+                let theirs = burn_conv2d(x.clone(), wt.clone(), None, ConvOptions::new([s, s], [p, p], [1, 1], 1)) * scale.reshape([1, co, 1, 1]) + bias.clone().reshape([1, co, 1, 1]);
                 assert_eq!(ours.dims(), theirs.dims(), "case {case}: output shape");
                 if !device.is_autodiff() {
                     close(ours, theirs, &format!("case {case}: forward"));
