@@ -445,6 +445,30 @@ mod tests {
         }
     }
 
+    /// The same inputs give bit-identical outputs and gradients, through both the threaded
+    /// products (a small batch) and the groups in parallel (a large one): training's same seed,
+    /// same curve depends on it.
+    #[test]
+    fn repeated_runs_are_bit_identical() {
+        for (b, h) in [(1, 24), (4, 40)] {
+            let device = Device::flex().autodiff();
+            device.seed(7);
+            let x = Tensor::<4>::random([b, 8, h, h], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let wt = Tensor::<4>::random([16, 8, 3, 3], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let bias = Tensor::<1>::zeros([16], &device).require_grad();
+            let run = || {
+                let y = conv2d(x.clone(), wt.clone(), bias.clone(), 2, 1);
+                let g = (y.clone() * y.clone()).sum().backward();
+                let v = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().expect("f32");
+                (v(y), v(x.grad(&g).expect("dx")), v(wt.grad(&g).expect("dw")))
+            };
+            let first = run();
+            for _ in 0..3 {
+                assert!(run() == first, "batch {b}: a rerun differs");
+            }
+        }
+    }
+
     /// An input that needs no gradient (the images) gets none, and the weight's still flows.
     #[test]
     fn gradient_only_where_required() {
