@@ -1,17 +1,20 @@
-//! Our own 2-D convolution for the image backbones: im2col + one matrix product per image on the
-//! forward pass, and a backward pass that computes the weight gradient as
-//! `sum_b dY_b @ cols_b^T` and the input gradient as `col2im(W^T @ dY_b)`.
+//! Our own 2-D convolution for the image backbones: im2col + one matrix product per group of
+//! images on the forward pass, and a backward pass that computes the weight gradient as
+//! `dY @ cols^T` and the input gradient as `col2im(W^T @ dY)`, a frozen batch norm's scale applied
+//! to the product's output ([`conv2d_scaled`]).
 //!
 //! burn-flex's generic convolution converts every input to NHWC on one thread, multiplies in tiles
 //! of 512 output pixels and, through burn's default backward, computes the weight gradient as a
 //! convolution with the batch as channels and the output map as the kernel: a product with 9
 //! columns for a 3x3 kernel. That made ACT's ResNet the larger part of a training step. This op
-//! keeps the tensors NCHW, splits the batch across the worker threads (or the product itself for
-//! a batch of one) and uses the same `gemm` crate for the products.
+//! keeps the tensors NCHW, runs groups of images across the worker threads (or threads the
+//! product itself when there are fewer groups than threads) and uses the same `gemm` crate for
+//! the products.
 //!
-//! It is a burn backend extension with a hand-written backward for `Autodiff<Flex>`; the model
-//! calls it through [`conv2d`], which takes and returns ordinary tensors. Only f32 is supported,
-//! the dtype every mimic model uses.
+//! It is a burn backend extension with a hand-written backward for `Autodiff<Flex>`; models call
+//! it through [`conv2d`], [`conv2d_scaled`] or [`conv2d_module`], which take and return ordinary
+//! tensors. Only f32 is supported, the dtype every mimic model uses. The one unsafe call is
+//! `gemm::gemm`, with its operands' bounds asserted before it.
 #![allow(unsafe_code)]
 
 use std::borrow::Cow;
