@@ -118,7 +118,7 @@ pub enum BenchCommand {
 }
 
 fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, steps: usize, calls: usize) -> anyhow::Result<ExitCode> {
-    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::optim::GradientsParams;
     use burn::tensor::{Distribution, Tensor};
     use mimic_policies::act::{ActConfig, ActInput};
     use mimic_policies::trainer::{TrainableModel, clip_global_norm};
@@ -129,7 +129,7 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
     device.seed(0);
     let mut model = mimic_policies::act::train::ActTrainer { model: config.init(&device), kl_weight: 10.0 };
     let params = burn::module::Module::num_params(&model);
-    let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
+    let mut optim = mimic_policies::optim::FusedAdamW { beta_1: 0.9, beta_2: 0.999, epsilon: 1e-5, weight_decay: 1e-4 }.init();
     let n = |shape: [usize; 2]| Tensor::<2>::random(shape, Distribution::Normal(0.0, 1.0), &device);
     let batch_t = mimic_policies::data::TensorBatch {
         obs: n([batch, 14]),
@@ -174,7 +174,7 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
 }
 
 fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, calls: usize, json_out: bool) -> anyhow::Result<ExitCode> {
-    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::optim::GradientsParams;
     use burn::tensor::{Tensor, TensorData};
     use mimic_core::normalize::{FeatureNorm, Normalizer};
     use mimic_core::policy::{Observation, Policy};
@@ -187,7 +187,7 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
     let device = mimic_policies::training_device();
     device.seed(0);
     let mut model = mimic_policies::bc::BcModel::new(cfg, &f, &device);
-    let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
+    let mut optim = mimic_policies::optim::FusedAdamW { beta_1: 0.9, beta_2: 0.999, epsilon: 1e-5, weight_decay: 1e-4 }.init();
     let mut rng = SplitMix64::new(1);
     let mut data = |n: usize| (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
     let batches: Vec<mimic_policies::data::TensorBatch> = (0..8)

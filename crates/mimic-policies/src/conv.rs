@@ -222,23 +222,24 @@ impl Geometry {
         }
     }
 
-    /// The batch's column matrix `[C_in kh kw, B H_out W_out]`, rows filled in parallel.
-    fn im2col(&self, x: &[f32]) -> Vec<f32> {
+    /// The batch's column matrix `[C_in kh kw, B H_out W_out]`, rows filled in parallel when
+    /// `parallel`.
+    fn im2col(&self, x: &[f32], parallel: bool) -> Vec<f32> {
         let width = self.batch * self.n();
         let mut cols = vec![0.0f32; self.k() * width];
-        cols.par_chunks_mut(width.max(1)).enumerate().for_each(|(r, row)| self.fill_row(x, r, row));
+        chunks(&mut cols, width, parallel, |r, row| self.fill_row(x, r, row));
         cols
     }
 
     /// The input gradient `[B, C_in, H, W]` from the column matrix's gradient `[C_in kh kw, B
     /// H_out W_out]`: every entry added back onto the pixel it was read from, channels in
-    /// parallel.
-    fn col2im(&self, dcols: &[f32]) -> Vec<f32> {
+    /// parallel when `parallel`.
+    fn col2im(&self, dcols: &[f32], parallel: bool) -> Vec<f32> {
         let (n, s, p, hw) = (self.n(), self.stride, self.pad, self.h * self.w);
         let width = self.batch * n;
         let taps = self.kh * self.kw;
         let mut dx_t = vec![0.0f32; self.c_in * self.batch * hw];
-        dx_t.par_chunks_mut((self.batch * hw).max(1)).enumerate().for_each(|(c, planes)| {
+        chunks(&mut dx_t, self.batch * hw, parallel, |c, planes| {
             for t in 0..taps {
                 let (i, j) = (t / self.kw, t % self.kw);
                 let (lo, hi) = self.valid_cols(j);
@@ -263,15 +264,28 @@ impl Geometry {
                 }
             }
         });
-        swap01(&dx_t, self.c_in, self.batch, hw, |_, _, v| v)
+        swap01(&dx_t, self.c_in, self.batch, hw, parallel, |_, _, v| v)
+    }
+}
+
+/// Below this many values a pass is not worth waking the other worker threads for.
+const PARALLEL_MIN: usize = 1 << 18;
+
+/// `f(i, chunk)` for the consecutive `len`-long chunks of `data`, in parallel when `parallel` and
+/// `data` is large enough to be worth it.
+fn chunks(data: &mut [f32], len: usize, parallel: bool, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
+    if parallel && data.len() >= PARALLEL_MIN {
+        data.par_chunks_mut(len.max(1)).enumerate().for_each(|(i, c)| f(i, c));
+    } else {
+        data.chunks_mut(len.max(1)).enumerate().for_each(|(i, c)| f(i, c));
     }
 }
 
 /// `[a, b, inner]` -> `[b, a, inner]` with `f(i, j, value)` applied to the element at `[i, j, _]`,
-/// in parallel over the output's outer index.
-fn swap01(src: &[f32], a: usize, b: usize, inner: usize, f: impl Fn(usize, usize, f32) -> f32 + Sync) -> Vec<f32> {
+/// in parallel over the output's outer index when `parallel`.
+fn swap01(src: &[f32], a: usize, b: usize, inner: usize, parallel: bool, f: impl Fn(usize, usize, f32) -> f32 + Sync) -> Vec<f32> {
     let mut out = vec![0.0f32; a * b * inner];
-    out.par_chunks_mut((a * inner).max(1)).enumerate().for_each(|(j, dst)| {
+    chunks(&mut out, a * inner, parallel, |j, dst| {
         for (i, d) in dst.chunks_mut(inner.max(1)).enumerate() {
             d.iter_mut().zip(&src[(i * b + j) * inner..][..inner]).for_each(|(d, v)| *d = f(i, j, *v));
         }
@@ -332,10 +346,10 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexT
     let run = |(i, chunk): (usize, &mut [f32])| {
         let sub = Geometry { batch: chunk.len() / per_out.max(1), ..g };
         let width = sub.batch * g.n();
-        let cols = sub.im2col(&xd[i * per * img..][..sub.batch * img]);
+        let cols = sub.im2col(&xd[i * per * img..][..sub.batch * img], threaded);
         let mut y_t = vec![0.0f32; g.c_out * width];
         matmul(&mut y_t, false, g.c_out, width, k, (&wd, 1, k as isize), (&cols, 1, width as isize), threaded);
-        chunk.copy_from_slice(&swap01(&y_t, g.c_out, sub.batch, g.n(), |c, _, v| v * sd[c] + bd[c]));
+        chunk.copy_from_slice(&swap01(&y_t, g.c_out, sub.batch, g.n(), threaded, |c, _, v| v * sd[c] + bd[c]));
     };
     if threaded {
         out.chunks_mut((per * per_out).max(1)).enumerate().for_each(run);
@@ -371,10 +385,10 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
         let sub = Geometry { batch: per.min(g.batch - first), ..g };
         let width = sub.batch * n;
         // dY of the group, scaled, as [C_out, group pixels]: the gradient of the product's output.
-        let dy_t = swap01(&dyd[first * per_out..][..sub.batch * per_out], sub.batch, g.c_out, n, |_, c, v| v * sd[c]);
+        let dy_t = swap01(&dyd[first * per_out..][..sub.batch * per_out], sub.batch, g.c_out, n, threaded, |_, c, v| v * sd[c]);
         let mut dw = vec![0.0f32; if want_dw { g.c_out * k } else { 0 }];
         if want_dw {
-            let cols = sub.im2col(&xd[first * img..][..sub.batch * img]);
+            let cols = sub.im2col(&xd[first * img..][..sub.batch * img], threaded);
             // dW [C_out, K] = dY [C_out, W] @ cols^T [W, K]
             matmul(&mut dw, false, g.c_out, k, width, (&dy_t, 1, width as isize), (&cols, width as isize, 1), threaded);
         }
@@ -382,7 +396,7 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
             let mut dcols = vec![0.0f32; k * width];
             // dcols [K, W] = W^T [K, C_out] @ dY [C_out, W]
             matmul(&mut dcols, false, k, width, g.c_out, (&wd, k as isize, 1), (&dy_t, 1, width as isize), threaded);
-            part.copy_from_slice(&sub.col2im(&dcols));
+            part.copy_from_slice(&sub.col2im(&dcols, threaded));
         }
         dw
     };
@@ -415,11 +429,12 @@ mod tests {
     /// Our forward and all three gradients against burn's own convolution followed by the
     /// per-channel scale and bias, for the shapes a
     /// ResNet has: the 7x7/2 stem, 3x3/1 and 3x3/2 convolutions and the 1x1/2 and 1x1/1 ones,
-    /// odd sizes included, one group of images per product and (the last case, 1600 pixels per
-    /// image) one image per product with the groups in parallel.
+    /// odd sizes included, one group of images per product, one image per product with the
+    /// groups in parallel (1600 pixels per image) and a single image large enough for the
+    /// column passes to run in parallel (the last case).
     #[test]
     fn matches_burn_conv2d_forward_and_gradients() {
-        let cases = [(2, 3, 13, 17, 8, 7, 2, 3), (3, 5, 9, 11, 6, 3, 1, 1), (1, 4, 10, 7, 5, 3, 2, 1), (3, 6, 9, 8, 4, 1, 2, 0), (2, 6, 5, 6, 7, 1, 1, 0), (3, 2, 40, 40, 3, 3, 1, 1)];
+        let cases = [(2, 3, 13, 17, 8, 7, 2, 3), (3, 5, 9, 11, 6, 3, 1, 1), (1, 4, 10, 7, 5, 3, 2, 1), (3, 6, 9, 8, 4, 1, 2, 0), (2, 6, 5, 6, 7, 1, 1, 0), (3, 2, 40, 40, 3, 3, 1, 1), (1, 16, 64, 64, 8, 3, 1, 1)];
         for (case, &(b, ci, h, w, co, k, s, p)) in cases.iter().enumerate() {
             for device in [Device::flex(), Device::flex().autodiff()] {
                 device.seed(case as u64);

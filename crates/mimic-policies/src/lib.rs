@@ -14,6 +14,7 @@ pub mod data;
 pub mod error;
 pub mod ibc;
 pub mod nn;
+pub mod optim;
 pub mod plot;
 pub mod trainer;
 

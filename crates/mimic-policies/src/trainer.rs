@@ -5,7 +5,7 @@
 //! is seeded from the run seed and `s`. So a run is a pure function of its config, and a run
 //! resumed from a checkpoint continues the very same loss curve.
 //!
-//! AdamW from burn with a warmup + cosine or constant schedule, per-group learning rates, and
+//! AdamW (one fused pass per parameter, [`crate::optim::FusedAdamW`]) with a warmup + cosine or constant schedule, per-group learning rates, and
 //! gradient clipping by the global norm over all parameters (as PyTorch's `clip_grad_norm_`;
 //! burn's own clipping works per parameter). Checkpoints are folders written into a temporary
 //! sibling and renamed into place.
@@ -18,7 +18,7 @@ use std::time::Instant;
 
 use burn::lr_scheduler::{LrScheduler, LrSchedulerRecord, module_lr_scheduler::ModuleLrScheduler};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamGroup, ParamId};
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::{Device, Tensor};
 use mimic_core::config::{Experiment, Optimizer, Schedule};
@@ -334,14 +334,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     let run_dir = &opts.run_dir;
     let metrics_path = run_dir.join("metrics.jsonl");
     let Optimizer::AdamW(o) = &t.optimizer;
-    let make_optim = || {
-        AdamWConfig::new()
-            .with_beta_1(o.betas.0 as f32)
-            .with_beta_2(o.betas.1 as f32)
-            .with_epsilon(o.eps as f32)
-            .with_weight_decay(o.weight_decay as f32)
-            .init()
-    };
+    let make_optim = || crate::optim::FusedAdamW { beta_1: o.betas.0 as f32, beta_2: o.betas.1 as f32, epsilon: o.eps as f32, weight_decay: o.weight_decay as f32 }.init();
     let mut optim = make_optim();
     model = number_params(model);
     let mut state = TrainState { step: 0, best_held_out_loss: None, last_loss: f32::NAN };
