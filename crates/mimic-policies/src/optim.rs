@@ -61,13 +61,20 @@ impl Optimizer for FusedAdamW {
         let decay_rate = lr * self.weight_decay as f64;
         let keep = (1.0 - decay_rate) as f32;
         let lr32 = lr as f32;
+        // Without decay `keep` is 1 and `w * 1` is `w`: the same values as skipping it.
+        let keep = if decay_rate == 0.0 { 1.0 } else { keep };
+        // Indexed over equal lengths so the loop compiles to vector instructions.
         let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| {
-            for (((w, m), v), g) in w.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
-                *m = *m * b1 + *g * f1;
-                *v = *v * b2 + *g * *g * f2;
-                let delta = (*m / c1) / ((*v / c2).sqrt() + eps);
-                let decayed = if decay_rate == 0.0 { *w } else { *w * keep };
-                *w = decayed - delta * lr32;
+            let n = w.len();
+            let (m, v, g) = (&mut m[..n], &mut v[..n], &g[..n]);
+            for i in 0..n {
+                let gi = g[i];
+                let mi = m[i] * b1 + gi * f1;
+                let vi = v[i] * b2 + gi * gi * f2;
+                m[i] = mi;
+                v[i] = vi;
+                let delta = (mi / c1) / ((vi / c2).sqrt() + eps);
+                w[i] = w[i] * keep - delta * lr32;
             }
         };
         if n < 2 * PIECE {
