@@ -12,6 +12,7 @@ pub mod checkpoint;
 pub mod conv;
 pub mod data;
 pub mod error;
+pub mod fused;
 pub mod ibc;
 pub mod nn;
 pub mod optim;

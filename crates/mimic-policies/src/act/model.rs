@@ -15,7 +15,7 @@
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Dropout, DropoutConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::{gelu, relu, softmax};
+use burn::tensor::activation::{gelu, relu};
 use burn::tensor::{Bool, Device, Distribution, Tensor, TensorData};
 
 use super::backbone::{ResNet, frozen};
@@ -71,7 +71,7 @@ impl Attention {
         if let Some(pad) = key_pad {
             scores = scores.mask_fill(pad.reshape([b, 1, 1, lk]).expand([b, h, lq, lk]), f32::NEG_INFINITY);
         }
-        let weights = crate::nn::dropout(&self.dropout, softmax(scores, 3));
+        let weights = crate::nn::dropout(&self.dropout, crate::fused::softmax_last(scores));
         let y = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
         self.out.forward(y)
     }
