@@ -306,12 +306,25 @@ fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
 }
 
 /// Row-major `dst [m, n] (+)= lhs @ rhs`, where `lhs` is `[m, k]` and `rhs` `[k, n]`, each given
-/// with its (column, row) strides.
+/// with its (column, row) strides. With `threads`, the rows are split across the worker pool,
+/// each part one single-threaded product: gemm's own threading left the second core idle on
+/// products of these sizes (an `816x256 @ 256x1024` ran as fast on one thread as on two).
 #[allow(clippy::too_many_arguments)]
-fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
+pub(crate) fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
     assert!(dst.len() >= m * n);
     let last = |cs: isize, rs: isize, rows: usize, cols: usize| (rows.max(1) - 1) as isize * rs + (cols.max(1) - 1) as isize * cs;
     assert!(m == 0 || n == 0 || k == 0 || (last(lhs.1, lhs.2, m, k) < lhs.0.len() as isize && last(rhs.1, rhs.2, k, n) < rhs.0.len() as isize));
+    let parts = if threads { rayon::current_num_threads() } else { 1 };
+    if parts > 1 && m >= 32 * parts {
+        // Rows split across the workers, each product on one thread.
+        let rows = m.div_ceil(parts).next_multiple_of(16);
+        dst[..m * n].par_chunks_mut(rows * n).enumerate().for_each(|(i, d)| {
+            let r0 = i * rows;
+            let lhs_part = &lhs.0[(r0 as isize * lhs.2) as usize..];
+            matmul(d, accumulate, d.len() / n, n, k, (lhs_part, lhs.1, lhs.2), rhs, false);
+        });
+        return;
+    }
     let parallelism = if threads { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
     // SAFETY: the asserts above keep every element the strides address inside the three slices,
     // and `dst` is borrowed mutably, so it aliases neither operand.

@@ -1,9 +1,19 @@
-//! Softmax over the last dimension as one pass per row, with its own backward pass
-//! (`dx = y * (dy - sum(dy * y))`). burn composes softmax from five tensor operations (max,
-//! subtract, exp, sum, divide), each a full pass with broadcasting, and differentiates each of
-//! them; on ACT's attention weights (`[8, 8, 102, 102]` in the CVAE encoder) that took 5.5 ms per
-//! layer forward. Like [`crate::conv`], a burn backend extension for flex with a hand-written
-//! backward for `Autodiff<Flex>`, f32 only.
+//! Two element-wise operations of the transformers as single passes with their own backward:
+//!
+//! - [`softmax_last`], softmax over the last dimension, one pass per row, backward
+//!   `dx = y * (dy - sum(dy * y))`. burn composes softmax from five tensor operations (max,
+//!   subtract, exp, sum, divide), each a full pass with broadcasting, and differentiates each of
+//!   them: forward and backward on ACT's attention weights (`[8, 8, 102, 102]` in the CVAE
+//!   encoder) took 15.5 ms, this takes 4.
+//! - [`dropout_mask`], multiplication by a dropout mask computed from a seed as it is applied,
+//!   in independent pieces across the worker threads; the backward recomputes it, so no mask is
+//!   stored or built as a tensor.
+//!
+//! - [`linear`], `x @ w + b` over the rows of `x` with every product's rows split across the
+//!   worker threads (see [`crate::conv`]'s products), forward and backward.
+//!
+//! Like [`crate::conv`], a burn backend extension for flex with a hand-written backward for
+//! `Autodiff<Flex>`, f32 only.
 
 use std::borrow::Cow;
 
@@ -22,6 +32,34 @@ use rayon::prelude::*;
 pub trait FusedOps: Backend {
     /// Softmax over the last dimension; the shape is kept.
     fn mimic_softmax(x: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `x` times the dropout mask of drop probability `p` drawn from `seed` (kept values scaled by
+    /// `1 / (1 - p)`).
+    fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64) -> FloatTensor<Self>;
+    /// `x [rows, in] @ weight [in, out] + bias [out]`.
+    fn mimic_linear(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+/// A burn `Linear` applied to `x [.., in]` -> `[.., out]` through [`FusedOps::mimic_linear`].
+pub fn linear<const D: usize>(layer: &burn::nn::Linear, x: Tensor<D>) -> Tensor<D> {
+    let dims = x.dims();
+    let w = layer.weight.val();
+    let [d_in, d_out] = w.dims();
+    let rows = dims[..D - 1].iter().product::<usize>();
+    let bias = match &layer.bias {
+        Some(b) => b.val(),
+        None => Tensor::zeros([d_out], &w.device()),
+    };
+    let y = Tensor::<2>::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_linear(x.reshape([rows, d_in]).into_dispatch(), w.into_dispatch(), bias.into_dispatch()));
+    let mut out = dims;
+    out[D - 1] = d_out;
+    y.reshape(out)
+}
+
+/// `x` times a dropout mask for probability `p`: each element kept with probability `1 - p` and
+/// scaled by `1 / (1 - p)`, else zero. The mask is a pure function of `seed` and the element's
+/// position (the same seed, the same mask, whatever the thread count); the gradient is the mask.
+pub fn dropout_mask<const D: usize>(x: Tensor<D>, p: f64, seed: u64) -> Tensor<D> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_dropout(x.into_dispatch(), p, seed))
 }
 
 /// Softmax over the last dimension of `x`: `exp(x - max) / sum(exp(x - max))` per row (a row of
@@ -34,6 +72,14 @@ impl FusedOps for Flex {
     fn mimic_softmax(x: FlexTensor) -> FlexTensor {
         softmax_forward(&x)
     }
+
+    fn mimic_dropout(x: FlexTensor, p: f64, seed: u64) -> FlexTensor {
+        apply_mask(&x, p, seed)
+    }
+
+    fn mimic_linear(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
+        linear_forward(&x, &weight, &bias)
+    }
 }
 
 impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
@@ -45,6 +91,118 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
+
+    fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64) -> FloatTensor<Self> {
+        let (x, guard) = x.into_parts();
+        let y = apply_mask(&x, p, seed);
+        match DropoutBackward.prepare::<C>([guard]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((p, seed), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn mimic_linear(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
+        let (x, gx) = x.into_parts();
+        let (weight, gw) = weight.into_parts();
+        let (bias, gb) = bias.into_parts();
+        let y = linear_forward(&x, &weight, &bias);
+        match LinearBackward.prepare::<C>([gx, gw, gb]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((x, weight), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct LinearBackward;
+
+impl Backward<Flex, 3> for LinearBackward {
+    type State = (FlexTensor, FlexTensor);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let (x, w) = ops.state;
+        let (xd, wd, dyd) = (data(&x), data(&w), data(&dy));
+        let (rows, d_in) = (xd.len() / w.layout().shape()[0].max(1), w.layout().shape()[0]);
+        let d_out = w.layout().shape()[1];
+        if let Some(node) = node_x {
+            // dx [rows, in] = dy [rows, out] @ w^T [out, in]
+            let mut dx = vec![0.0f32; rows * d_in];
+            crate::conv::matmul(&mut dx, false, rows, d_in, d_out, (&dyd, 1, d_out as isize), (&wd, d_out as isize, 1), true);
+            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dx, vec![rows, d_in])));
+        }
+        if let Some(node) = node_w {
+            // dw [in, out] = x^T [in, rows] @ dy [rows, out]
+            let mut dw = vec![0.0f32; d_in * d_out];
+            crate::conv::matmul(&mut dw, false, d_in, d_out, rows, (&xd, d_in as isize, 1), (&dyd, 1, d_out as isize), true);
+            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dw, vec![d_in, d_out])));
+        }
+        if let Some(node) = node_b {
+            let mut db = vec![0.0f32; d_out];
+            for row in dyd.chunks(d_out.max(1)) {
+                db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
+            }
+            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(db, vec![d_out])));
+        }
+    }
+}
+
+fn linear_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor {
+    let ws = weight.layout().shape();
+    let (d_in, d_out) = (ws[0], ws[1]);
+    let (xd, wd, bd) = (data(x), data(weight), data(bias));
+    assert!(xd.len() % d_in.max(1) == 0 && bd.len() == d_out, "linear: x, weight and bias do not fit together");
+    let rows = xd.len() / d_in.max(1);
+    let mut y = vec![0.0f32; rows * d_out];
+    for row in y.chunks_mut(d_out.max(1)) {
+        row.copy_from_slice(&bd);
+    }
+    crate::conv::matmul(&mut y, true, rows, d_out, d_in, (&xd, 1, d_in as isize), (&wd, 1, d_out as isize), true);
+    FlexTensor::from_data(TensorData::new(y, vec![rows, d_out]))
+}
+
+#[derive(Debug)]
+struct DropoutBackward;
+
+impl Backward<Flex, 1> for DropoutBackward {
+    type State = (f64, u64);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        if let Some(node) = node {
+            let (p, seed) = ops.state;
+            grads.register::<Flex>(node.id, apply_mask(&dy, p, seed));
+        }
+    }
+}
+
+/// Elements per piece of the mask, each piece drawn from its own stream.
+const MASK_PIECE: usize = 1 << 12;
+
+/// `x` times the mask of `(p, seed)`: piece `i` (elements `i * MASK_PIECE..`) draws from a
+/// SplitMix64 stream seeded with a hash of `seed` and `i`, two 32-bit draws per 64-bit output,
+/// and a draw below `(1 - p) * 2^32` keeps its element.
+fn apply_mask(x: &FlexTensor, p: f64, seed: u64) -> FlexTensor {
+    let (dims, _) = shape_of(x);
+    let xd = data(x);
+    let keep = 1.0 - p;
+    let threshold = (keep * 4_294_967_296.0) as u64;
+    let scale = (1.0 / keep) as f32;
+    let mut y = vec![0.0f32; xd.len()];
+    y.par_chunks_mut(MASK_PIECE).zip(xd.par_chunks(MASK_PIECE)).enumerate().for_each(|(i, (yp, xp))| {
+        let mut rng = mimic_core::rng::SplitMix64::new(mimic_core::rng::SplitMix64::new(seed ^ (i as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93)).next_u64());
+        let pick = |r: u64| if r < threshold { scale } else { 0.0 };
+        for (yc, xc) in yp.chunks_mut(2).zip(xp.chunks(2)) {
+            let r = rng.next_u64();
+            yc[0] = xc[0] * pick(r & 0xFFFF_FFFF);
+            if yc.len() > 1 {
+                yc[1] = xc[1] * pick(r >> 32);
+            }
+        }
+    });
+    FlexTensor::from_data(TensorData::new(y, dims))
 }
 
 #[derive(Debug)]
@@ -153,6 +311,49 @@ mod tests {
             assert_close(&values(ours.clone()), &values(theirs), "values");
             assert!(values(ours).iter().all(|v| v.is_finite()), "a masked entry gives 0, not NaN");
             assert_close(&values(x.grad(&ga).expect("dx")), &values(x.grad(&gb).expect("dx")), "gradients");
+        }
+    }
+
+    /// The mask depends on the seed and the element's position only: one worker thread and the
+    /// whole pool draw the same one, across many pieces.
+    #[test]
+    fn dropout_mask_is_the_same_on_any_thread_count() {
+        let device = Device::flex();
+        let x = Tensor::<2>::ones([37, 1000], &device);
+        let on_pool = values(dropout_mask(x.clone(), 0.3, 11));
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+        let on_one = one.install(|| values(dropout_mask(x, 0.3, 11)));
+        assert!(on_pool == on_one, "the mask changed with the thread count");
+        // Each piece keeps about 70%, so no piece's stream repeats another's zeros.
+        for piece in on_pool.chunks(MASK_PIECE) {
+            let kept = piece.iter().filter(|&&v| v != 0.0).count() as f64 / piece.len() as f64;
+            assert!((kept - 0.7).abs() < 0.05, "a piece kept {kept}");
+        }
+    }
+
+    /// Our linear layer's output and its three gradients match burn's `Linear`, for a row count
+    /// that splits across threads and one that does not.
+    #[test]
+    fn linear_matches_burns_forward_and_gradients() {
+        for (b, l, d_in, d_out) in [(2, 3, 5, 4), (8, 40, 64, 96)] {
+            let device = Device::flex().autodiff();
+            device.seed(9);
+            let layer = burn::nn::LinearConfig::new(d_in, d_out).init(&device);
+            let x = Tensor::<3>::random([b, l, d_in], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let up = Tensor::<3>::random([b, l, d_out], Distribution::Normal(0.0, 1.0), &device);
+            let ours = linear(&layer, x.clone());
+            let theirs = layer.forward(x.clone());
+            let ga = (ours.clone() * up.clone()).sum().backward();
+            let gb = (theirs.clone() * up).sum().backward();
+            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| {
+                let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0f32, f32::max);
+                assert!(a.len() == b.len() && worst < 1e-4, "{what}: worst {worst}");
+            };
+            close(values(ours), values(theirs), "forward");
+            close(values(x.grad(&ga).expect("dx")), values(x.grad(&gb).expect("dx")), "dx");
+            close(values(layer.weight.grad(&ga).expect("dw")), values(layer.weight.grad(&gb).expect("dw")), "dw");
+            let bias = layer.bias.as_ref().expect("bias");
+            close(values(bias.grad(&ga).expect("db")), values(bias.grad(&gb).expect("db")), "db");
         }
     }
 

@@ -2,7 +2,7 @@
 
 use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
-use burn::tensor::{Device, Distribution, Tensor, TensorData, activation};
+use burn::tensor::{Device, Distribution, Tensor, activation};
 use mimic_core::config::Activation;
 
 /// Applies `d` as burn's `Dropout::forward` does (identity unless the layer trains on an autodiff
@@ -20,26 +20,11 @@ pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
     dropout_seeded(d.prob, x, bits(0) << 32 | bits(1))
 }
 
-/// Multiplies `x` by a dropout mask for probability `p` drawn from SplitMix64 seeded with `seed`
-/// (the same seed, the same mask), kept values scaled by `1 / (1 - p)`.
+/// Multiplies `x` by a dropout mask for probability `p` drawn from `seed` (the same seed, the same
+/// mask), kept values scaled by `1 / (1 - p)`: [`crate::fused::dropout_mask`], one pass that
+/// computes the mask as it applies it.
 pub fn dropout_seeded<const D: usize>(p: f64, x: Tensor<D>, seed: u64) -> Tensor<D> {
-    let mut rng = mimic_core::rng::SplitMix64::new(seed);
-    let keep = 1.0 - p;
-    // A draw of 32 bits below `threshold` keeps the element: probability `keep` to 2^-32.
-    let threshold = (keep * 4_294_967_296.0) as u64;
-    let scale = (1.0 / keep) as f32;
-    let shape = x.shape();
-    let n = shape.num_elements();
-    let mut mask = Vec::with_capacity(n + 1);
-    let pick = |r: u64| if r < threshold { scale } else { 0.0 };
-    while mask.len() < n {
-        let r = rng.next_u64();
-        mask.push(pick(r & 0xFFFF_FFFF));
-        mask.push(pick(r >> 32));
-    }
-    mask.truncate(n);
-    let device = x.device();
-    x * Tensor::<D>::from_data(TensorData::new(mask, shape), &device)
+    crate::fused::dropout_mask(x, p, seed)
 }
 
 /// A standard normal draw (Box-Muller) from our seeded generator.

@@ -64,16 +64,16 @@ impl Attention {
         let h = self.n_heads;
         let hd = d / h;
         let heads = |x: Tensor<3>, l: usize| x.reshape([b, l, h, hd]).swap_dims(1, 2);
-        let q = heads(self.query.forward(query) * (1.0 / (hd as f64).sqrt()), lq);
-        let k = heads(self.key.forward(key), lk);
-        let v = heads(self.value.forward(value), lk);
+        let q = heads(crate::fused::linear(&self.query, query) * (1.0 / (hd as f64).sqrt()), lq);
+        let k = heads(crate::fused::linear(&self.key, key), lk);
+        let v = heads(crate::fused::linear(&self.value, value), lk);
         let mut scores = q.matmul(k.swap_dims(2, 3)); // [B, H, Lq, Lk]
         if let Some(pad) = key_pad {
             scores = scores.mask_fill(pad.reshape([b, 1, 1, lk]).expand([b, h, lq, lk]), f32::NEG_INFINITY);
         }
         let weights = crate::nn::dropout(&self.dropout, crate::fused::softmax_last(scores));
         let y = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
-        self.out.forward(y)
+        crate::fused::linear(&self.out, y)
     }
 }
 
@@ -102,9 +102,9 @@ impl FeedForward {
 
     /// Shapes: `[B, L, D] -> [B, L, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let h = self.linear1.forward(x);
+        let h = crate::fused::linear(&self.linear1, x);
         let h = if self.gelu { gelu(h) } else { relu(h) };
-        self.linear2.forward(crate::nn::dropout(&self.dropout, h))
+        crate::fused::linear(&self.linear2, crate::nn::dropout(&self.dropout, h))
     }
 }
 
