@@ -3,12 +3,16 @@
 //!
 //! burn's `AdamW` computes the same update as about fifteen separate tensor operations, each a
 //! full pass over the parameter with a fresh allocation; on ACT's 18.8M parameters that was about
-//! 120-170 ms of a training step. [`FusedAdamW`] does the same arithmetic in the same order on
-//! the raw values, so its results match burn's, and it keeps burn's state type
-//! ([`AdamWState`]): optimizer files written by either load into the other.
+//! 110-170 ms of a training step. [`FusedAdamW`] does the same arithmetic in the same order on
+//! the raw values, in place where nothing else holds them (a burn backend extension on flex), so
+//! its results match burn's, and it keeps burn's state type ([`AdamWState`]): optimizer files
+//! written by either load into the other.
 
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend, Flex, backend_extension};
 use burn::optim::{AdamWState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use rayon::prelude::*;
 
 /// AdamW with decoupled weight decay, no AMSGrad.
@@ -34,35 +38,35 @@ impl FusedAdamW {
 /// Values per parallel piece: below this a parameter is updated on the calling thread.
 const PIECE: usize = 1 << 16;
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().expect("AdamW: f32 values")
+/// The update as a backend operation on plain flex tensors (the optimizer sees the parameters
+/// without autodiff): the moments, and the parameter when no other tensor shares it, are
+/// updated in place.
+#[backend_extension(Flex)]
+pub trait AdamWOps: Backend {
+    /// One AdamW step: `hyper` is `[beta_1, beta_2, epsilon, 1 - lr * weight_decay, lr, 1 -
+    /// beta_1^t, 1 - beta_2^t]`. Returns the parameter and the two moments.
+    fn mimic_adamw(w: FloatTensor<Self>, g: FloatTensor<Self>, m: FloatTensor<Self>, v: FloatTensor<Self>, hyper: Vec<f32>) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
-impl Optimizer for FusedAdamW {
-    type State<const D: usize> = AdamWState<D>;
+/// A tensor's values as one mutable slice: in place when it is contiguous from the start
+/// (copied first when shared), else a contiguous copy.
+fn owned_contiguous(t: FlexTensor) -> FlexTensor {
+    let n = t.layout().num_elements();
+    match t.layout().contiguous_offsets() {
+        Some((0, end)) if end == n => t,
+        _ => FlexTensor::from_data(t.into_data()),
+    }
+}
 
-    fn step<const D: usize>(&self, lr: LearningRate, tensor: Tensor<D>, grad: Tensor<D>, state: Option<Self::State<D>>) -> (Tensor<D>, Option<Self::State<D>>) {
-        let device = tensor.device();
-        let shape = tensor.shape();
-        let mut w = values(tensor);
-        let g = values(grad);
-        let n = w.len();
-        // A first step starts from zero moments: `beta * 0 + (1 - beta) * g` is exactly burn's
-        // initial `(1 - beta) * g`.
-        let (time, mut m, mut v) = match state {
-            Some(s) => (s.momentum.time + 1, values(s.momentum.moment_1), values(s.momentum.moment_2)),
-            None => (1, vec![0.0f32; n], vec![0.0f32; n]),
-        };
-        assert!(g.len() == n && m.len() == n && v.len() == n, "AdamW: parameter, gradient and moments differ in size");
-        let (b1, b2, eps) = (self.beta_1, self.beta_2, self.epsilon);
+impl AdamWOps for Flex {
+    fn mimic_adamw(w: FlexTensor, g: FlexTensor, m: FlexTensor, v: FlexTensor, hyper: Vec<f32>) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let [b1, b2, eps, keep, lr, c1, c2] = hyper[..] else { panic!("AdamW: seven hyperparameters") };
         let (f1, f2) = (1.0 - b1, 1.0 - b2);
-        let t = time as i32;
-        let (c1, c2) = (1f32 - b1.powi(t), 1f32 - b2.powi(t));
-        let decay_rate = lr * self.weight_decay as f64;
-        let keep = (1.0 - decay_rate) as f32;
-        let lr32 = lr as f32;
-        // Without decay `keep` is 1 and `w * 1` is `w`: the same values as skipping it.
-        let keep = if decay_rate == 0.0 { 1.0 } else { keep };
+        let (mut w, mut m, mut v) = (owned_contiguous(w), owned_contiguous(m), owned_contiguous(v));
+        let g = owned_contiguous(g);
+        let gd: &[f32] = g.storage::<f32>();
+        let n = w.layout().num_elements();
+        assert!(gd.len() >= n && m.layout().num_elements() == n && v.layout().num_elements() == n, "AdamW: parameter, gradient and moments differ in size");
         // Indexed over equal lengths so the loop compiles to vector instructions.
         let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| {
             let n = w.len();
@@ -74,17 +78,40 @@ impl Optimizer for FusedAdamW {
                 m[i] = mi;
                 v[i] = vi;
                 let delta = (mi / c1) / ((vi / c2).sqrt() + eps);
-                w[i] = w[i] * keep - delta * lr32;
+                w[i] = w[i] * keep - delta * lr;
             }
         };
-        if n < 2 * PIECE {
-            update(&mut w, &mut m, &mut v, &g);
-        } else {
-            w.par_chunks_mut(PIECE).zip(m.par_chunks_mut(PIECE)).zip(v.par_chunks_mut(PIECE)).zip(g.par_chunks(PIECE)).for_each(|(((w, m), v), g)| update(w, m, v, g));
+        {
+            let (ws, ms, vs) = (&mut w.storage_mut::<f32>()[..n], &mut m.storage_mut::<f32>()[..n], &mut v.storage_mut::<f32>()[..n]);
+            if n < 2 * PIECE {
+                update(ws, ms, vs, &gd[..n]);
+            } else {
+                ws.par_chunks_mut(PIECE).zip(ms.par_chunks_mut(PIECE)).zip(vs.par_chunks_mut(PIECE)).zip(gd[..n].par_chunks(PIECE)).for_each(|(((w, m), v), g)| update(w, m, v, g));
+            }
         }
-        let tensor = |x: Vec<f32>| Tensor::<D>::from_data(TensorData::new(x, shape.clone()), &device);
-        let momentum = AdaptiveMomentumState { time, moment_1: tensor(m), moment_2: tensor(v), max_moment_2: None };
-        (tensor(w), Some(AdamWState { momentum }))
+        (w, m, v)
+    }
+}
+
+impl Optimizer for FusedAdamW {
+    type State<const D: usize> = AdamWState<D>;
+
+    fn step<const D: usize>(&self, lr: LearningRate, tensor: Tensor<D>, grad: Tensor<D>, state: Option<Self::State<D>>) -> (Tensor<D>, Option<Self::State<D>>) {
+        // A first step starts from zero moments: `beta * 0 + (1 - beta) * g` is exactly burn's
+        // initial `(1 - beta) * g`.
+        let (time, m, v) = match state {
+            Some(s) => (s.momentum.time + 1, s.momentum.moment_1, s.momentum.moment_2),
+            None => (1, tensor.zeros_like(), tensor.zeros_like()),
+        };
+        let (b1, b2) = (self.beta_1, self.beta_2);
+        let t = time as i32;
+        let decay_rate = lr * self.weight_decay as f64;
+        // Without decay the factor is 1 and `w * 1` is `w`: the same values as skipping it.
+        let keep = if decay_rate == 0.0 { 1.0 } else { (1.0 - decay_rate) as f32 };
+        let hyper = vec![b1, b2, self.epsilon, keep, lr as f32, 1f32 - b1.powi(t), 1f32 - b2.powi(t)];
+        let (w, m, v) = <burn::backend::Dispatch as AdamWOps>::mimic_adamw(tensor.into_dispatch(), grad.into_dispatch(), m.into_dispatch(), v.into_dispatch(), hyper);
+        let momentum = AdaptiveMomentumState { time, moment_1: Tensor::from_dispatch(m), moment_2: Tensor::from_dispatch(v), max_moment_2: None };
+        (Tensor::from_dispatch(w), Some(AdamWState { momentum }))
     }
 
     fn to_device<const D: usize>(mut state: Self::State<D>, device: &Device) -> Self::State<D> {
