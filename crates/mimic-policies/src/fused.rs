@@ -9,6 +9,8 @@
 //!   in independent pieces across the worker threads; the backward recomputes it, so no mask is
 //!   stored or built as a tensor.
 //!
+//! - [`layer_norm`], layer normalization over the last dimension, one pass per row forward and
+//!   one backward (burn composes it from eight operations).
 //! - [`linear`], `x @ w + b` over the rows of `x` with every product's rows split across the
 //!   worker threads (see [`crate::conv`]'s products), forward and backward.
 //!
@@ -35,8 +37,21 @@ pub trait FusedOps: Backend {
     /// `x` times the dropout mask of drop probability `p` drawn from `seed` (kept values scaled by
     /// `1 / (1 - p)`).
     fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64) -> FloatTensor<Self>;
+    /// Layer norm over the last dimension: `(x - mean) / sqrt(var + eps) * gamma + beta`.
+    fn mimic_layer_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, eps: f64) -> FloatTensor<Self>;
     /// `x [rows, in] @ weight [in, out] + bias [out]`.
     fn mimic_linear(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+/// A burn `LayerNorm` (built with epsilon `eps`) applied to `x [.., d]` through
+/// [`FusedOps::mimic_layer_norm`].
+pub fn layer_norm<const D: usize>(ln: &burn::nn::LayerNorm, x: Tensor<D>, eps: f64) -> Tensor<D> {
+    let gamma = ln.gamma.val();
+    let beta = match &ln.beta {
+        Some(b) => b.val(),
+        None => gamma.zeros_like(),
+    };
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_layer_norm(x.into_dispatch(), gamma.into_dispatch(), beta.into_dispatch(), eps))
 }
 
 /// A burn `Linear` applied to `x [.., in]` -> `[.., out]` through [`FusedOps::mimic_linear`].
@@ -80,6 +95,10 @@ impl FusedOps for Flex {
     fn mimic_linear(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
         linear_forward(&x, &weight, &bias)
     }
+
+    fn mimic_layer_norm(x: FlexTensor, gamma: FlexTensor, beta: FlexTensor, eps: f64) -> FlexTensor {
+        layer_norm_forward(&x, &gamma, &beta, eps).0
+    }
 }
 
 impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
@@ -101,6 +120,17 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         }
     }
 
+    fn mimic_layer_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, eps: f64) -> FloatTensor<Self> {
+        let (x, gx) = x.into_parts();
+        let (gamma, gg) = gamma.into_parts();
+        let (beta, gb) = beta.into_parts();
+        let (y, xhat, rstd) = layer_norm_forward(&x, &gamma, &beta, eps);
+        match LayerNormBackward.prepare::<C>([gx, gg, gb]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((xhat, rstd, gamma), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
     fn mimic_linear(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self> {
         let (x, gx) = x.into_parts();
         let (weight, gw) = weight.into_parts();
@@ -111,6 +141,83 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
+}
+
+#[derive(Debug)]
+struct LayerNormBackward;
+
+impl Backward<Flex, 3> for LayerNormBackward {
+    /// The normalized input, each row's `1 / sqrt(var + eps)`, gamma.
+    type State = (FlexTensor, Vec<f32>, FlexTensor);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x, node_g, node_b] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let (xhat, rstd, gamma) = ops.state;
+        let (xh, gd, dyd) = (data(&xhat), data(&gamma), data(&dy));
+        let d = gd.len().max(1);
+        let (dims, _) = shape_of(&xhat);
+        if node_x.is_some() {
+            // dx = rstd * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = dy * gamma
+            let mut dx = vec![0.0f32; xh.len()];
+            let per = rows_per_piece(d) * d;
+            dx.par_chunks_mut(per).zip(xh.par_chunks(per).zip(dyd.par_chunks(per))).enumerate().for_each(|(p, (dp, (xp, gp)))| {
+                for (r, ((dr, xr), yr)) in dp.chunks_mut(d).zip(xp.chunks(d)).zip(gp.chunks(d)).enumerate() {
+                    let (mut s1, mut s2) = (0.0f32, 0.0f32);
+                    for ((&x, &g), &gm) in xr.iter().zip(yr).zip(gd.iter()) {
+                        let dxh = g * gm;
+                        s1 += dxh;
+                        s2 += dxh * x;
+                    }
+                    let (m1, m2) = (s1 / d as f32, s2 / d as f32);
+                    let rs = rstd[p * per / d + r];
+                    for (((o, &x), &g), &gm) in dr.iter_mut().zip(xr).zip(yr).zip(gd.iter()) {
+                        *o = rs * (g * gm - m1 - x * m2);
+                    }
+                }
+            });
+            grads.register::<Flex>(node_x.expect("checked").id, FlexTensor::from_data(TensorData::new(dx, dims)));
+        }
+        if node_g.is_some() || node_b.is_some() {
+            let (mut dg, mut db) = (vec![0.0f32; d], vec![0.0f32; d]);
+            for (xr, yr) in xh.chunks(d).zip(dyd.chunks(d)) {
+                for (((g, b), &x), &y) in dg.iter_mut().zip(db.iter_mut()).zip(xr).zip(yr) {
+                    *g += y * x;
+                    *b += y;
+                }
+            }
+            if let Some(node) = node_g {
+                grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dg, vec![d])));
+            }
+            if let Some(node) = node_b {
+                grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(db, vec![d])));
+            }
+        }
+    }
+}
+
+/// The layer norm's output, its normalized input and each row's `1 / sqrt(var + eps)`.
+fn layer_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, eps: f64) -> (FlexTensor, FlexTensor, Vec<f32>) {
+    let (dims, cols) = shape_of(x);
+    let (xd, gd, bd) = (data(x), data(gamma), data(beta));
+    let d = cols.max(1);
+    assert!(gd.len() == d && bd.len() == d && xd.len() % d == 0, "layer norm: gamma and beta must match the last dimension");
+    let rows = xd.len() / d;
+    let (mut y, mut xhat, mut rstd) = (vec![0.0f32; xd.len()], vec![0.0f32; xd.len()], vec![0.0f32; rows]);
+    let per_rows = rows_per_piece(d);
+    y.par_chunks_mut(per_rows * d).zip(xhat.par_chunks_mut(per_rows * d)).zip(rstd.par_chunks_mut(per_rows).zip(xd.par_chunks(per_rows * d))).for_each(|((yp, hp), (rp, xp))| {
+        for (((yr, hr), r), xr) in yp.chunks_mut(d).zip(hp.chunks_mut(d)).zip(rp.iter_mut()).zip(xp.chunks(d)) {
+            let mean = xr.iter().sum::<f32>() / d as f32;
+            let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+            let rs = 1.0 / (var + eps as f32).sqrt();
+            *r = rs;
+            for ((((o, h), &v), &g), &b) in yr.iter_mut().zip(hr.iter_mut()).zip(xr).zip(gd.iter()).zip(bd.iter()) {
+                *h = (v - mean) * rs;
+                *o = *h * g + b;
+            }
+        }
+    });
+    (FlexTensor::from_data(TensorData::new(y, dims.clone())), FlexTensor::from_data(TensorData::new(xhat, dims)), rstd)
 }
 
 #[derive(Debug)]
@@ -354,6 +461,33 @@ mod tests {
             close(values(layer.weight.grad(&ga).expect("dw")), values(layer.weight.grad(&gb).expect("dw")), "dw");
             let bias = layer.bias.as_ref().expect("bias");
             close(values(bias.grad(&ga).expect("db")), values(bias.grad(&gb).expect("db")), "db");
+        }
+    }
+
+    /// The layer norm's output and its three gradients match burn's `LayerNorm`, for a row count
+    /// that splits across threads and one that does not.
+    #[test]
+    fn layer_norm_matches_burns_forward_and_gradients() {
+        for (b, l, d) in [(2, 3, 5), (8, 60, 256)] {
+            let device = Device::flex().autodiff();
+            device.seed(4);
+            let mut ln = burn::nn::LayerNormConfig::new(d).with_epsilon(1e-5).init(&device);
+            ln.gamma = burn::module::Param::from_tensor(Tensor::random([d], Distribution::Normal(1.0, 0.3), &device));
+            let x = (Tensor::<3>::random([b, l, d], Distribution::Normal(0.5, 2.0), &device)).require_grad();
+            let up = Tensor::<3>::random([b, l, d], Distribution::Normal(0.0, 1.0), &device);
+            let ours = layer_norm(&ln, x.clone(), 1e-5);
+            let theirs = ln.forward(x.clone());
+            let ga = (ours.clone() * up.clone()).sum().backward();
+            let gb = (theirs.clone() * up).sum().backward();
+            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| {
+                let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0f32, f32::max);
+                assert!(a.len() == b.len() && worst < 1e-4, "{what}: worst {worst}");
+            };
+            close(values(ours), values(theirs), "forward");
+            close(values(x.grad(&ga).expect("dx")), values(x.grad(&gb).expect("dx")), "dx");
+            close(values(ln.gamma.grad(&ga).expect("dgamma")), values(ln.gamma.grad(&gb).expect("dgamma")), "dgamma");
+            let beta = ln.beta.as_ref().expect("beta");
+            close(values(beta.grad(&ga).expect("dbeta")), values(beta.grad(&gb).expect("dbeta")), "dbeta");
         }
     }
 

@@ -108,8 +108,11 @@ impl FeedForward {
     }
 }
 
+/// The epsilon of every layer norm (PyTorch's default, as LeRobot uses it).
+const LN_EPS: f64 = 1e-5;
+
 fn layer_norm(d: usize, device: &Device) -> LayerNorm {
-    LayerNormConfig::new(d).with_epsilon(1e-5).init(device)
+    LayerNormConfig::new(d).with_epsilon(LN_EPS).init(device)
 }
 
 fn dropout(p: f64) -> Dropout {
@@ -152,17 +155,17 @@ impl EncoderLayer {
     /// Shapes: x and pos `[B, L, D]`, key_pad `[B, L]` -> `[B, L, D]`.
     pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
         let skip = x.clone();
-        let x = if self.pre_norm { self.norm1.forward(x) } else { x };
+        let x = if self.pre_norm { crate::fused::layer_norm(&self.norm1, x, LN_EPS) } else { x };
         let qk = x.clone() + pos;
         let x = skip + crate::nn::dropout(&self.dropout1, self.self_attn.forward(qk.clone(), qk, x, key_pad));
         let (skip, x) = if self.pre_norm {
-            (x.clone(), self.norm2.forward(x))
+            (x.clone(), crate::fused::layer_norm(&self.norm2, x, LN_EPS))
         } else {
-            let x = self.norm1.forward(x);
+            let x = crate::fused::layer_norm(&self.norm1, x, LN_EPS);
             (x.clone(), x)
         };
         let x = skip + crate::nn::dropout(&self.dropout2, self.ff.forward(x));
-        if self.pre_norm { x } else { self.norm2.forward(x) }
+        if self.pre_norm { x } else { crate::fused::layer_norm(&self.norm2, x, LN_EPS) }
     }
 }
 
@@ -189,7 +192,7 @@ impl Encoder {
             x = layer.forward(x, pos.clone(), key_pad.clone());
         }
         match &self.norm {
-            Some(norm) => norm.forward(x),
+            Some(norm) => crate::fused::layer_norm(norm, x, LN_EPS),
             None => x,
         }
     }
@@ -240,25 +243,25 @@ impl DecoderLayer {
     /// Shapes: x and pos `[B, K, D]`, memory and memory_pos `[B, L, D]` -> `[B, K, D]`.
     pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
         let skip = x.clone();
-        let x = if self.pre_norm { self.norm1.forward(x) } else { x };
+        let x = if self.pre_norm { crate::fused::layer_norm(&self.norm1, x, LN_EPS) } else { x };
         let qk = x.clone() + pos.clone();
         let x = skip + crate::nn::dropout(&self.dropout1, self.self_attn.forward(qk.clone(), qk, x, None));
         let (skip, x) = if self.pre_norm {
-            (x.clone(), self.norm2.forward(x))
+            (x.clone(), crate::fused::layer_norm(&self.norm2, x, LN_EPS))
         } else {
-            let x = self.norm1.forward(x);
+            let x = crate::fused::layer_norm(&self.norm1, x, LN_EPS);
             (x.clone(), x)
         };
         let attended = self.cross_attn.forward(x + pos, memory.clone() + memory_pos, memory, None);
         let x = skip + crate::nn::dropout(&self.dropout2, attended);
         let (skip, x) = if self.pre_norm {
-            (x.clone(), self.norm3.forward(x))
+            (x.clone(), crate::fused::layer_norm(&self.norm3, x, LN_EPS))
         } else {
-            let x = self.norm2.forward(x);
+            let x = crate::fused::layer_norm(&self.norm2, x, LN_EPS);
             (x.clone(), x)
         };
         let x = skip + crate::nn::dropout(&self.dropout3, self.ff.forward(x));
-        if self.pre_norm { x } else { self.norm3.forward(x) }
+        if self.pre_norm { x } else { crate::fused::layer_norm(&self.norm3, x, LN_EPS) }
     }
 }
 
@@ -277,7 +280,7 @@ impl Decoder {
         for layer in &self.layers {
             x = layer.forward(x, pos.clone(), memory.clone(), memory_pos.clone());
         }
-        self.norm.forward(x)
+        crate::fused::layer_norm(&self.norm, x, LN_EPS)
     }
 }
 
