@@ -121,7 +121,7 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
     use burn::optim::GradientsParams;
     use burn::tensor::{Distribution, Tensor};
     use mimic_policies::act::{ActConfig, ActInput};
-    use mimic_policies::trainer::{TrainableModel, clip_global_norm};
+    use mimic_policies::trainer::{TrainableModel, global_norm_factor};
     let (h, w) = size.split_once('x').and_then(|(h, w)| Some((h.parse::<usize>().ok()?, w.parse::<usize>().ok()?))).context("--size takes HxW")?;
     let config = ActConfig::new(14, 14).with_image_shape([3, h, w]).with_dim_model(dim).with_dim_feedforward(ff).with_chunk_size(chunk).with_n_action_steps(chunk);
     config.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -129,7 +129,9 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
     device.seed(0);
     let mut model = mimic_policies::act::train::ActTrainer { model: config.init(&device), kl_weight: 10.0 };
     let params = burn::module::Module::num_params(&model);
-    let mut optim = mimic_policies::optim::FusedAdamW { beta_1: 0.9, beta_2: 0.999, epsilon: 1e-5, weight_decay: 1e-4 }.init();
+    let adamw = mimic_policies::optim::FusedAdamW::new(0.9, 0.999, 1e-5, 1e-4);
+    let grad_scale = adamw.grad_scale();
+    let mut optim = adamw.init();
     let n = |shape: [usize; 2]| Tensor::<2>::random(shape, Distribution::Normal(0.0, 1.0), &device);
     let batch_t = mimic_policies::data::TensorBatch {
         obs: n([batch, 14]),
@@ -144,8 +146,8 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
     let mut step = |model: &mut mimic_policies::act::train::ActTrainer| {
         let terms = model.loss(&batch_t, &mut rng);
         let _ = terms.total.clone().into_scalar::<f32>();
-        let mut grads = GradientsParams::from_grads(terms.total.backward(), &*model);
-        clip_global_norm(&*model, &mut grads, Some(10.0));
+        let grads = GradientsParams::from_grads(terms.total.backward(), &*model);
+        grad_scale.set(global_norm_factor(&*model, &grads, Some(10.0)).1);
         *model = optim.step(1e-5, model.clone(), grads);
     };
     for _ in 0..2 {
@@ -178,7 +180,7 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
     use burn::tensor::{Tensor, TensorData};
     use mimic_core::normalize::{FeatureNorm, Normalizer};
     use mimic_core::policy::{Observation, Policy};
-    use mimic_policies::trainer::{TrainableModel, clip_global_norm};
+    use mimic_policies::trainer::{TrainableModel, global_norm_factor};
     let hidden: Vec<usize> = hidden.split(',').filter(|s| !s.is_empty()).map(|s| s.trim().parse()).collect::<Result<_, _>>().context("--hidden takes widths like 256,256")?;
     let toml = format!("[run]\nname = \"bench\"\n[dataset]\npath = \"-\"\n[policy]\ntype = \"bc\"\nhidden = {hidden:?}\n");
     let exp = mimic_core::config::parse(&toml, "bench", &[])?;
@@ -187,7 +189,9 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
     let device = mimic_policies::training_device();
     device.seed(0);
     let mut model = mimic_policies::bc::BcModel::new(cfg, &f, &device);
-    let mut optim = mimic_policies::optim::FusedAdamW { beta_1: 0.9, beta_2: 0.999, epsilon: 1e-5, weight_decay: 1e-4 }.init();
+    let adamw = mimic_policies::optim::FusedAdamW::new(0.9, 0.999, 1e-5, 1e-4);
+    let grad_scale = adamw.grad_scale();
+    let mut optim = adamw.init();
     let mut rng = SplitMix64::new(1);
     let mut data = |n: usize| (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
     let batches: Vec<mimic_policies::data::TensorBatch> = (0..8)
@@ -207,8 +211,8 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
         for i in 0..n {
             let terms = model.loss(&batches[i % batches.len()], &mut step_rng);
             last = terms.total.clone().into_scalar::<f32>();
-            let mut grads = GradientsParams::from_grads(terms.total.backward(), &*model);
-            clip_global_norm(&*model, &mut grads, Some(10.0));
+            let grads = GradientsParams::from_grads(terms.total.backward(), &*model);
+            grad_scale.set(global_norm_factor(&*model, &grads, Some(10.0)).1);
             *model = optim.step(1e-3, model.clone(), grads);
         }
         last

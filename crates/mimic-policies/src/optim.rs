@@ -14,9 +14,11 @@ use burn::backend::{Backend, Flex, backend_extension};
 use burn::optim::{AdamWState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer};
 use burn::tensor::{Device, Tensor};
 use rayon::prelude::*;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 /// AdamW with decoupled weight decay, no AMSGrad.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct FusedAdamW {
     /// Decay of the first moment.
     pub beta_1: f32,
@@ -26,9 +28,43 @@ pub struct FusedAdamW {
     pub epsilon: f32,
     /// Weight decay, multiplied by the learning rate.
     pub weight_decay: f32,
+    /// The factor every gradient is multiplied by first (clipping by the global norm).
+    grad_scale: GradScale,
+}
+
+/// A factor the optimizer multiplies every gradient by as it reads it, shared between the
+/// optimizer and the training loop: clipping by the global norm sets it each step instead of
+/// rewriting every gradient in a pass of its own. 1 until set.
+#[derive(Debug, Clone)]
+pub struct GradScale(Arc<AtomicU32>);
+
+impl GradScale {
+    fn new() -> Self {
+        Self(Arc::new(AtomicU32::new(1f32.to_bits())))
+    }
+
+    /// Sets the factor for the next steps.
+    pub fn set(&self, factor: f32) {
+        self.0.store(factor.to_bits(), Ordering::Relaxed);
+    }
+
+    /// The current factor.
+    pub fn get(&self) -> f32 {
+        f32::from_bits(self.0.load(Ordering::Relaxed))
+    }
 }
 
 impl FusedAdamW {
+    /// AdamW with these moments' decays, epsilon and weight decay; gradients unscaled.
+    pub fn new(beta_1: f32, beta_2: f32, epsilon: f32, weight_decay: f32) -> Self {
+        Self { beta_1, beta_2, epsilon, weight_decay, grad_scale: GradScale::new() }
+    }
+
+    /// The handle that scales the gradients of this optimizer and of its clones.
+    pub fn grad_scale(&self) -> GradScale {
+        self.grad_scale.clone()
+    }
+
     /// A module optimizer applying this to every parameter.
     pub fn init(self) -> ModuleOptimizer {
         ModuleOptimizer::from(self)
@@ -44,8 +80,16 @@ const PIECE: usize = 1 << 16;
 #[backend_extension(Flex)]
 pub trait AdamWOps: Backend {
     /// One AdamW step: `hyper` is `[beta_1, beta_2, epsilon, 1 - lr * weight_decay, lr, 1 -
-    /// beta_1^t, 1 - beta_2^t]`. Returns the parameter and the two moments.
+    /// beta_1^t, 1 - beta_2^t, gradient scale]`. Returns the parameter and the two moments.
     fn mimic_adamw(w: FloatTensor<Self>, g: FloatTensor<Self>, m: FloatTensor<Self>, v: FloatTensor<Self>, hyper: Vec<f32>) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+    /// The sum of the squares of all values, as a one-element tensor (summed in f64).
+    fn mimic_sum_squares(x: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+/// `sum(x^2)` over all of a gradient's values in one pass (for clipping by the global norm).
+pub fn sum_squares<const D: usize>(x: Tensor<D>) -> f64 {
+    let s = Tensor::<1>::from_dispatch(<burn::backend::Dispatch as AdamWOps>::mimic_sum_squares(x.into_dispatch()));
+    f64::from(s.into_scalar::<f32>())
 }
 
 /// A tensor's values as one mutable slice: in place when it is contiguous from the start
@@ -60,7 +104,7 @@ fn owned_contiguous(t: FlexTensor) -> FlexTensor {
 
 impl AdamWOps for Flex {
     fn mimic_adamw(w: FlexTensor, g: FlexTensor, m: FlexTensor, v: FlexTensor, hyper: Vec<f32>) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let [b1, b2, eps, keep, lr, c1, c2] = hyper[..] else { panic!("AdamW: seven hyperparameters") };
+        let [b1, b2, eps, keep, lr, c1, c2, scale] = hyper[..] else { panic!("AdamW: eight hyperparameters") };
         let (f1, f2) = (1.0 - b1, 1.0 - b2);
         let (mut w, mut m, mut v) = (owned_contiguous(w), owned_contiguous(m), owned_contiguous(v));
         let g = owned_contiguous(g);
@@ -72,7 +116,8 @@ impl AdamWOps for Flex {
             let n = w.len();
             let (m, v, g) = (&mut m[..n], &mut v[..n], &g[..n]);
             for i in 0..n {
-                let gi = g[i];
+                // `g * 1` is `g`: unscaled gradients are read as they are.
+                let gi = g[i] * scale;
                 let mi = m[i] * b1 + gi * f1;
                 let vi = v[i] * b2 + gi * gi * f2;
                 m[i] = mi;
@@ -91,6 +136,15 @@ impl AdamWOps for Flex {
         }
         (w, m, v)
     }
+
+    fn mimic_sum_squares(x: FlexTensor) -> FlexTensor {
+        let x = owned_contiguous(x);
+        let n = x.layout().num_elements();
+        let xs = &x.storage::<f32>()[..n];
+        let part = |c: &[f32]| c.iter().map(|&v| f64::from(v * v)).sum::<f64>();
+        let total: f64 = if n < 2 * PIECE { part(xs) } else { xs.par_chunks(PIECE).map(part).collect::<Vec<f64>>().iter().sum() };
+        FlexTensor::from_data(burn::tensor::TensorData::new(vec![total as f32], vec![1]))
+    }
 }
 
 impl Optimizer for FusedAdamW {
@@ -108,7 +162,7 @@ impl Optimizer for FusedAdamW {
         let decay_rate = lr * self.weight_decay as f64;
         // Without decay the factor is 1 and `w * 1` is `w`: the same values as skipping it.
         let keep = if decay_rate == 0.0 { 1.0 } else { (1.0 - decay_rate) as f32 };
-        let hyper = vec![b1, b2, self.epsilon, keep, lr as f32, 1f32 - b1.powi(t), 1f32 - b2.powi(t)];
+        let hyper = vec![b1, b2, self.epsilon, keep, lr as f32, 1f32 - b1.powi(t), 1f32 - b2.powi(t), self.grad_scale.get()];
         let (w, m, v) = <burn::backend::Dispatch as AdamWOps>::mimic_adamw(tensor.into_dispatch(), grad.into_dispatch(), m.into_dispatch(), v.into_dispatch(), hyper);
         let momentum = AdaptiveMomentumState { time, moment_1: Tensor::from_dispatch(m), moment_2: Tensor::from_dispatch(v), max_moment_2: None };
         (Tensor::from_dispatch(w), Some(AdamWState { momentum }))
@@ -134,6 +188,28 @@ mod tests {
         v
     }
 
+    /// A gradient scale of `c` steps exactly as gradients multiplied by `c` beforehand.
+    #[test]
+    fn grad_scale_equals_scaling_the_gradients() {
+        let device = crate::training_device();
+        device.seed(6);
+        let start = LinearConfig::new(300, 500).init(&device);
+        let x = Tensor::<2>::random([16, 300], Distribution::Normal(0.0, 1.0), &device);
+        let grads = |m: &Linear| GradientsParams::from_grads((m.forward(x.clone()).powi_scalar(2)).mean().backward(), m);
+        let scaled = FusedAdamW::new(0.9, 0.999, 1e-5, 0.01);
+        scaled.grad_scale().set(0.25);
+        let (mut a, mut b) = (scaled.init(), FusedAdamW::new(0.9, 0.999, 1e-5, 0.01).init());
+        let (mut ma, mut mb) = (start.clone(), start);
+        for _ in 0..3 {
+            let ga = grads(&ma);
+            let mut gb = grads(&mb);
+            crate::trainer::scale_grads(&mb, &mut gb, 0.25);
+            ma = a.step(1e-2, ma, ga);
+            mb = b.step(1e-2, mb, gb);
+        }
+        assert!(weights(&ma) == weights(&mb), "the scaled steps differ");
+    }
+
     /// Five steps of ours and of burn's AdamW from the same start on the same gradients reach
     /// the same weights (to f32 rounding), for a parameter below and one above the parallel
     /// threshold; and ours resumes from burn's saved state.
@@ -144,8 +220,8 @@ mod tests {
         for (d_in, d_out) in [(7, 5), (400, 400)] {
             let start = LinearConfig::new(d_in, d_out).init(&device);
             let x = Tensor::<2>::random([16, d_in], Distribution::Normal(0.0, 1.0), &device);
-            let ours = FusedAdamW { beta_1: 0.9, beta_2: 0.999, epsilon: 1e-5, weight_decay: 0.01 };
-            let mut optims = [ours.init(), AdamWConfig::new().with_epsilon(1e-5).with_weight_decay(0.01).init()];
+            let ours = FusedAdamW::new(0.9, 0.999, 1e-5, 0.01);
+            let mut optims = [ours.clone().init(), AdamWConfig::new().with_epsilon(1e-5).with_weight_decay(0.01).init()];
             let mut models = [start.clone(), start.clone()];
             for _ in 0..5 {
                 for (model, optim) in models.iter_mut().zip(optims.iter_mut()) {
@@ -163,7 +239,7 @@ mod tests {
             // burn's saved moments drive our next step as they drive its own.
             let dir = tempfile::tempdir().expect("tempdir");
             optims[1].save(dir.path().join("optim")).expect("save");
-            let mut resumed = ours.init().load(dir.path().join("optim")).expect("our AdamW loads burn's state");
+            let mut resumed = ours.clone().init().load(dir.path().join("optim")).expect("our AdamW loads burn's state");
             let grads = || GradientsParams::from_grads((models[1].forward(x.clone()).powi_scalar(2)).mean().backward(), &models[1]);
             let theirs = optims[1].step(1e-2, models[1].clone(), grads());
             let mine = resumed.step(1e-2, models[1].clone(), grads());

@@ -124,17 +124,13 @@ impl LrScheduler for FixedLr {
 
 struct SquaredNorm<'a> {
     grads: &'a GradientsParams,
-    total: Option<Tensor<1>>,
+    total: f64,
 }
 
 impl ModuleVisitor for SquaredNorm<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.get::<D>(param.id) {
-            let s = g.square().sum();
-            self.total = Some(match self.total.take() {
-                Some(t) => t + s,
-                None => s,
-            });
+            self.total += crate::optim::sum_squares(g);
         }
     }
 }
@@ -152,16 +148,29 @@ impl ModuleVisitor for Scale<'_> {
     }
 }
 
+/// The global L2 norm of `grads` and the factor that clips it to at most `max_norm` (1 when it
+/// is within, or when there is no limit).
+pub fn global_norm_factor<M: Module>(model: &M, grads: &GradientsParams, max_norm: Option<f64>) -> (f32, f32) {
+    let mut v = SquaredNorm { grads, total: 0.0 };
+    model.visit(&mut v);
+    let norm = v.total.sqrt() as f32;
+    let factor = match max_norm {
+        Some(max) if norm.is_finite() && norm > max as f32 => max as f32 / (norm + 1e-6),
+        _ => 1.0,
+    };
+    (norm, factor)
+}
+
+/// Multiplies every gradient by `factor`.
+pub fn scale_grads<M: Module>(model: &M, grads: &mut GradientsParams, factor: f32) {
+    model.visit(&mut Scale { grads, factor });
+}
+
 /// Clips `grads` to a global L2 norm of at most `max_norm`; returns the norm before clipping.
 pub fn clip_global_norm<M: Module>(model: &M, grads: &mut GradientsParams, max_norm: Option<f64>) -> f32 {
-    let mut v = SquaredNorm { grads, total: None };
-    model.visit(&mut v);
-    let norm = v.total.map(|t| t.into_scalar::<f32>().sqrt()).unwrap_or(0.0);
-    if let Some(max) = max_norm {
-        let max = max as f32;
-        if norm.is_finite() && norm > max {
-            model.visit(&mut Scale { grads, factor: max / (norm + 1e-6) });
-        }
+    let (norm, factor) = global_norm_factor(model, grads, max_norm);
+    if factor != 1.0 {
+        scale_grads(model, grads, factor);
     }
     norm
 }
@@ -334,7 +343,10 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     let run_dir = &opts.run_dir;
     let metrics_path = run_dir.join("metrics.jsonl");
     let Optimizer::AdamW(o) = &t.optimizer;
-    let make_optim = || crate::optim::FusedAdamW { beta_1: o.betas.0 as f32, beta_2: o.betas.1 as f32, epsilon: o.eps as f32, weight_decay: o.weight_decay as f32 }.init();
+    // Clipping sets the optimizer's gradient scale instead of rewriting the gradients.
+    let adamw = crate::optim::FusedAdamW::new(o.betas.0 as f32, o.betas.1 as f32, o.eps as f32, o.weight_decay as f32);
+    let grad_scale = adamw.grad_scale();
+    let make_optim = || adamw.clone().init();
     let mut optim = make_optim();
     model = number_params(model);
     let mut state = TrainState { step: 0, best_held_out_loss: None, last_loss: f32::NAN };
@@ -413,8 +425,9 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             let _ = append_metrics(&metrics_path, &json!({"step": step + 1, "diverged": true, "loss": value.to_string()}));
             return Err(PoliciesError::Diverged { step: step + 1, value, kept });
         }
-        let mut grads = GradientsParams::from_grads(terms.total.backward(), &model);
-        let grad_norm = clip_global_norm(&model, &mut grads, t.grad_clip_norm);
+        let grads = GradientsParams::from_grads(terms.total.backward(), &model);
+        let (grad_norm, factor) = global_norm_factor(&model, &grads, t.grad_clip_norm);
+        grad_scale.set(factor);
         let lr = learning_rate(&t.schedule, o.lr, step, t.steps);
         let mut sched = ModuleLrScheduler::new(FixedLr(lr));
         for (g, glr) in &groups {
