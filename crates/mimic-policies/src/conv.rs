@@ -305,6 +305,21 @@ fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
 }
 
+/// The destination of a product whose column blocks are written by several tasks at once.
+struct SharedOut(*mut f32);
+
+// SAFETY: the pointer is only used by `matmul`'s column split, whose tasks write disjoint
+// columns of a buffer that outlives them.
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    /// The address of column `c` of the first row.
+    fn at(&self, c: usize) -> *mut f32 {
+        self.0.wrapping_add(c)
+    }
+}
+
 /// Row-major `dst [m, n] (+)= lhs @ rhs`, where `lhs` is `[m, k]` and `rhs` `[k, n]`, each given
 /// with its (column, row) strides. With `threads`, the rows are split across the worker pool,
 /// each part one single-threaded product: gemm's own threading left the second core idle on
@@ -315,6 +330,24 @@ pub(crate) fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: u
     let last = |cs: isize, rs: isize, rows: usize, cols: usize| (rows.max(1) - 1) as isize * rs + (cols.max(1) - 1) as isize * cs;
     assert!(m == 0 || n == 0 || k == 0 || (last(lhs.1, lhs.2, m, k) < lhs.0.len() as isize && last(rhs.1, rhs.2, k, n) < rhs.0.len() as isize));
     let parts = if threads { rayon::current_num_threads() } else { 1 };
+    if parts > 1 && n >= 2 * m && n >= 128 * parts {
+        // A wide product (the shallow layers of a single image): columns split across the
+        // workers, so each packs only its part of the right-hand side.
+        let cols = n.div_ceil(parts).next_multiple_of(16);
+        let out = SharedOut(dst.as_mut_ptr());
+        (0..n.div_ceil(cols)).into_par_iter().for_each(|i| {
+            let c0 = i * cols;
+            let nc = cols.min(n - c0);
+            // SAFETY: the asserts above keep every element the strides address inside the
+            // operands, and `dst` holds `m * n` values; each task writes only the columns
+            // `c0..c0 + nc` of `dst`, so no two tasks write the same element, and nothing reads
+            // `dst` until all of them have finished.
+            unsafe {
+                gemm::gemm(m, nc, k, out.at(c0), 1, n as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr().offset(c0 as isize * rhs.1), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None);
+            }
+        });
+        return;
+    }
     if parts > 1 && m >= 32 * parts {
         // Rows split across the workers, each product on one thread.
         let rows = m.div_ceil(parts).next_multiple_of(16);
@@ -435,8 +468,11 @@ mod tests {
     fn close(a: Tensor<4>, b: Tensor<4>, what: &str) {
         let (a, b): (Vec<f32>, Vec<f32>) = (a.into_data().try_to_vec().expect("f32"), b.into_data().try_to_vec().expect("f32"));
         assert_eq!(a.len(), b.len(), "{what}: sizes");
-        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0f32, f32::max);
-        assert!(worst < 1e-4, "{what}: worst relative difference {worst}");
+        // Relative to the tensor's largest value: a weight gradient sums thousands of products,
+        // and its small entries carry the rounding of the large ones.
+        let scale = 1.0 + b.iter().fold(0.0f32, |m, y| m.max(y.abs()));
+        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale;
+        assert!(worst < 1e-5, "{what}: worst difference {worst} of the largest value");
     }
 
     /// Our forward and all three gradients against burn's own convolution followed by the

@@ -391,6 +391,15 @@ mod tests {
         t.into_data().try_to_vec::<f32>().expect("f32")
     }
 
+    /// Within 1e-5 of the reference's largest value: gradients that sum many products carry
+    /// their large entries' rounding into the small ones.
+    fn assert_near(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}: sizes");
+        let scale = 1.0 + b.iter().fold(0.0f32, |m, y| m.max(y.abs()));
+        let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale;
+        assert!(worst < 1e-5, "{what}: worst difference {worst} of the largest value");
+    }
+
     fn assert_close(a: &[f32], b: &[f32], what: &str) {
         assert_eq!(a.len(), b.len());
         let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
@@ -452,10 +461,7 @@ mod tests {
             let theirs = layer.forward(x.clone());
             let ga = (ours.clone() * up.clone()).sum().backward();
             let gb = (theirs.clone() * up).sum().backward();
-            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| {
-                let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0f32, f32::max);
-                assert!(a.len() == b.len() && worst < 1e-4, "{what}: worst {worst}");
-            };
+            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| assert_near(&a, &b, what);
             close(values(ours), values(theirs), "forward");
             close(values(x.grad(&ga).expect("dx")), values(x.grad(&gb).expect("dx")), "dx");
             close(values(layer.weight.grad(&ga).expect("dw")), values(layer.weight.grad(&gb).expect("dw")), "dw");
@@ -479,10 +485,7 @@ mod tests {
             let theirs = ln.forward(x.clone());
             let ga = (ours.clone() * up.clone()).sum().backward();
             let gb = (theirs.clone() * up).sum().backward();
-            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| {
-                let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0f32, f32::max);
-                assert!(a.len() == b.len() && worst < 1e-4, "{what}: worst {worst}");
-            };
+            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| assert_near(&a, &b, what);
             close(values(ours), values(theirs), "forward");
             close(values(x.grad(&ga).expect("dx")), values(x.grad(&gb).expect("dx")), "dx");
             close(values(ln.gamma.grad(&ga).expect("dgamma")), values(ln.gamma.grad(&gb).expect("dgamma")), "dgamma");
