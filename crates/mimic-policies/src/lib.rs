@@ -5,6 +5,10 @@
 //! threaded with rayon, SIMD kernels). The training loop ([`trainer`]) serves every policy:
 //! explicit BC ([`bc`]), implicit BC ([`ibc`]) and ACT ([`act`]: the model, LeRobot weight
 //! import/export, the closed-loop policy); [`weights`] has the weight-file helpers.
+//!
+//! The hot operations are our own burn backend extensions on flex, each with a hand-written
+//! backward pass: the convolution ([`conv`]), softmax, layer norm, dropout and linear layers
+//! ([`fused`]), and AdamW as one in-place pass per parameter ([`optim`]).
 #![warn(missing_docs)]
 
 pub mod bc;
