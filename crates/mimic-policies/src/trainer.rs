@@ -166,14 +166,6 @@ pub fn scale_grads<M: Module>(model: &M, grads: &mut GradientsParams, factor: f3
     model.visit(&mut Scale { grads, factor });
 }
 
-/// Clips `grads` to a global L2 norm of at most `max_norm`; returns the norm before clipping.
-pub fn clip_global_norm<M: Module>(model: &M, grads: &mut GradientsParams, max_norm: Option<f64>) -> f32 {
-    let (norm, factor) = global_norm_factor(model, grads, max_norm);
-    if factor != 1.0 {
-        scale_grads(model, grads, factor);
-    }
-    norm
-}
 
 struct NumberParams(u64);
 
@@ -501,5 +493,29 @@ fn prune(dir: &Path, keep: usize) {
     let n = steps.len().saturating_sub(keep);
     for p in steps.into_iter().take(n) {
         let _ = std::fs::remove_dir_all(p);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::LinearConfig;
+    use burn::tensor::TensorData;
+
+    /// The global norm runs over every parameter's gradient; the factor clips it to the limit
+    /// and is 1 within it or without one.
+    #[test]
+    fn global_norm_and_clipping_factor() {
+        let device = crate::training_device();
+        let layer = LinearConfig::new(2, 1).init(&device);
+        // loss = sum(x @ w + b) over one row x = [3, 4]: dL/dw = [3, 4], dL/db = 1.
+        let x = Tensor::<2>::from_data(TensorData::from([[3.0f32, 4.0]]), &device);
+        let grads = GradientsParams::from_grads(layer.forward(x).sum().backward(), &layer);
+        let norm = (9.0f32 + 16.0 + 1.0).sqrt();
+        let (n, f) = global_norm_factor(&layer, &grads, Some(1.0));
+        assert!((n - norm).abs() < 1e-5, "norm {n}, expected {norm}");
+        assert!((f - 1.0 / (norm + 1e-6)).abs() < 1e-6, "factor {f}");
+        assert_eq!(global_norm_factor(&layer, &grads, Some(10.0)).1, 1.0, "within the limit");
+        assert_eq!(global_norm_factor(&layer, &grads, None).1, 1.0, "no limit");
     }
 }
