@@ -293,15 +293,17 @@ fn swap01(src: &[f32], a: usize, b: usize, inner: usize, parallel: bool, f: impl
     out
 }
 
-/// Contiguous f32 data of a tensor, borrowed when it already is.
-fn data(t: &FlexTensor) -> Cow<'_, [f32]> {
+/// Contiguous f32 data of a tensor, borrowed when it already is (shared by the crate's own
+/// operations: [`crate::fused`], [`crate::optim`]).
+pub(crate) fn data(t: &FlexTensor) -> Cow<'_, [f32]> {
     match t.layout().contiguous_offsets() {
         Some((start, end)) => Cow::Borrowed(&t.storage::<f32>()[start..end]),
-        None => Cow::Owned(t.to_contiguous().into_data().try_to_vec::<f32>().expect("conv2d: f32 tensor")),
+        None => Cow::Owned(t.to_contiguous().into_data().try_to_vec::<f32>().expect("mimic's own operations take f32 tensors")),
     }
 }
 
-fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
+/// A contiguous f32 tensor of `shape` holding `values`.
+pub(crate) fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
 }
 

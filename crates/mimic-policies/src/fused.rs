@@ -1,4 +1,4 @@
-//! Two element-wise operations of the transformers as single passes with their own backward:
+//! The transformers' element-wise and linear operations as single passes with their own backward:
 //!
 //! - [`softmax_last`], softmax over the last dimension, one pass per row, backward
 //!   `dx = y * (dy - sum(dy * y))`. burn composes softmax from five tensor operations (max,
@@ -8,7 +8,6 @@
 //! - [`dropout_mask`], multiplication by a dropout mask computed from a seed as it is applied,
 //!   in independent pieces across the worker threads; the backward recomputes it, so no mask is
 //!   stored or built as a tensor.
-//!
 //! - [`layer_norm`], layer normalization over the last dimension, one pass per row forward and
 //!   one backward (burn composes it from eight operations).
 //! - [`linear`], `x @ w + b` over the rows of `x` with every product's rows split across the
@@ -17,8 +16,6 @@
 //! Like [`crate::conv`], a burn backend extension for flex with a hand-written backward for
 //! `Autodiff<Flex>`, f32 only.
 
-use std::borrow::Cow;
-
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -26,8 +23,10 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Flex, backend_extension};
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
+
+use crate::conv::{data, tensor};
 
 /// The fused operations as backend operations (flex, with or without autodiff).
 #[backend_extension(Flex, Autodiff)]
@@ -176,7 +175,7 @@ impl Backward<Flex, 3> for LayerNormBackward {
                     }
                 }
             });
-            grads.register::<Flex>(node_x.expect("checked").id, FlexTensor::from_data(TensorData::new(dx, dims)));
+            grads.register::<Flex>(node_x.expect("checked").id, tensor(dx, &dims));
         }
         if node_g.is_some() || node_b.is_some() {
             let (mut dg, mut db) = (vec![0.0f32; d], vec![0.0f32; d]);
@@ -187,10 +186,10 @@ impl Backward<Flex, 3> for LayerNormBackward {
                 }
             }
             if let Some(node) = node_g {
-                grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dg, vec![d])));
+                grads.register::<Flex>(node.id, tensor(dg, &[d]));
             }
             if let Some(node) = node_b {
-                grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(db, vec![d])));
+                grads.register::<Flex>(node.id, tensor(db, &[d]));
             }
         }
     }
@@ -217,7 +216,7 @@ fn layer_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, eps
             }
         }
     });
-    (FlexTensor::from_data(TensorData::new(y, dims.clone())), FlexTensor::from_data(TensorData::new(xhat, dims)), rstd)
+    (tensor(y, &dims), tensor(xhat, &dims), rstd)
 }
 
 #[derive(Debug)]
@@ -231,26 +230,26 @@ impl Backward<Flex, 3> for LinearBackward {
         let dy = grads.consume::<Flex>(&ops.node);
         let (x, w) = ops.state;
         let (xd, wd, dyd) = (data(&x), data(&w), data(&dy));
-        let (rows, d_in) = (xd.len() / w.layout().shape()[0].max(1), w.layout().shape()[0]);
-        let d_out = w.layout().shape()[1];
+        let (d_in, d_out) = (w.layout().shape()[0], w.layout().shape()[1]);
+        let rows = xd.len() / d_in.max(1);
         if let Some(node) = node_x {
             // dx [rows, in] = dy [rows, out] @ w^T [out, in]
             let mut dx = vec![0.0f32; rows * d_in];
             crate::conv::matmul(&mut dx, false, rows, d_in, d_out, (&dyd, 1, d_out as isize), (&wd, d_out as isize, 1), true);
-            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dx, vec![rows, d_in])));
+            grads.register::<Flex>(node.id, tensor(dx, &[rows, d_in]));
         }
         if let Some(node) = node_w {
             // dw [in, out] = x^T [in, rows] @ dy [rows, out]
             let mut dw = vec![0.0f32; d_in * d_out];
             crate::conv::matmul(&mut dw, false, d_in, d_out, rows, (&xd, d_in as isize, 1), (&dyd, 1, d_out as isize), true);
-            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dw, vec![d_in, d_out])));
+            grads.register::<Flex>(node.id, tensor(dw, &[d_in, d_out]));
         }
         if let Some(node) = node_b {
             let mut db = vec![0.0f32; d_out];
             for row in dyd.chunks(d_out.max(1)) {
                 db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
             }
-            grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(db, vec![d_out])));
+            grads.register::<Flex>(node.id, tensor(db, &[d_out]));
         }
     }
 }
@@ -266,7 +265,7 @@ fn linear_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> Fle
         row.copy_from_slice(&bd);
     }
     crate::conv::matmul(&mut y, true, rows, d_out, d_in, (&xd, 1, d_in as isize), (&wd, 1, d_out as isize), true);
-    FlexTensor::from_data(TensorData::new(y, vec![rows, d_out]))
+    tensor(y, &[rows, d_out])
 }
 
 #[derive(Debug)]
@@ -309,7 +308,7 @@ fn apply_mask(x: &FlexTensor, p: f64, seed: u64) -> FlexTensor {
             }
         }
     });
-    FlexTensor::from_data(TensorData::new(y, dims))
+    tensor(y, &dims)
 }
 
 #[derive(Debug)]
@@ -324,13 +323,6 @@ impl Backward<Flex, 1> for SoftmaxBackward {
         if let Some(node) = node {
             grads.register::<Flex>(node.id, softmax_backward(&ops.state, &dy));
         }
-    }
-}
-
-fn data(t: &FlexTensor) -> Cow<'_, [f32]> {
-    match t.layout().contiguous_offsets() {
-        Some((start, end)) => Cow::Borrowed(&t.storage::<f32>()[start..end]),
-        None => Cow::Owned(t.to_contiguous().into_data().try_to_vec::<f32>().expect("softmax: f32 tensor")),
     }
 }
 
@@ -361,7 +353,7 @@ fn softmax_forward(x: &FlexTensor) -> FlexTensor {
             yr.iter_mut().for_each(|o| *o /= sum);
         }
     });
-    FlexTensor::from_data(TensorData::new(y, dims))
+    tensor(y, &dims)
 }
 
 fn softmax_backward(y: &FlexTensor, dy: &FlexTensor) -> FlexTensor {
@@ -378,14 +370,14 @@ fn softmax_backward(y: &FlexTensor, dy: &FlexTensor) -> FlexTensor {
             }
         }
     });
-    FlexTensor::from_data(TensorData::new(dx, dims))
+    tensor(dx, &dims)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use burn::tensor::activation::softmax;
-    use burn::tensor::{Device, Distribution};
+    use burn::tensor::{Device, Distribution, TensorData};
 
     fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         t.into_data().try_to_vec::<f32>().expect("f32")

@@ -6,8 +6,8 @@ use burn::tensor::{Device, Distribution, Tensor, activation};
 use mimic_core::config::Activation;
 
 /// Applies `d` as burn's `Dropout::forward` does (identity unless the layer trains on an autodiff
-/// device; kept values scaled by `1 / (1 - p)`), drawing the mask from a SplitMix64 stream seeded
-/// by one draw from the device's generator. burn samples every mask element through its
+/// device; kept values scaled by `1 / (1 - p)`), with the mask of [`crate::fused::dropout_mask`]
+/// for a seed from one draw of the device's generator. burn samples every mask element through its
 /// ChaCha-backed distribution sampler, which took a quarter of a state-only ACT training step;
 /// this keeps the masks seeded by the device seed (and so the loss curve deterministic) at a
 /// fraction of the cost.
@@ -17,14 +17,7 @@ pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
     }
     let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &x.device()).into_data().try_into_vec::<f32>().unwrap_or_default();
     let bits = |i: usize| u64::from(seed.get(i).map_or(0, |v| v.to_bits()));
-    dropout_seeded(d.prob, x, bits(0) << 32 | bits(1))
-}
-
-/// Multiplies `x` by a dropout mask for probability `p` drawn from `seed` (the same seed, the same
-/// mask), kept values scaled by `1 / (1 - p)`: [`crate::fused::dropout_mask`], one pass that
-/// computes the mask as it applies it.
-pub fn dropout_seeded<const D: usize>(p: f64, x: Tensor<D>, seed: u64) -> Tensor<D> {
-    crate::fused::dropout_mask(x, p, seed)
+    crate::fused::dropout_mask(x, d.prob, bits(0) << 32 | bits(1))
 }
 
 /// A standard normal draw (Box-Muller) from our seeded generator.
@@ -91,7 +84,7 @@ mod tests {
     use super::*;
 
     fn mask(seed: u64, device: &Device) -> Vec<f32> {
-        dropout_seeded(0.25, Tensor::<2>::ones([64, 1000], device), seed).into_data().try_into_vec::<f32>().expect("f32")
+        crate::fused::dropout_mask(Tensor::<2>::ones([64, 1000], device), 0.25, seed).into_data().try_into_vec::<f32>().expect("f32")
     }
 
     #[test]

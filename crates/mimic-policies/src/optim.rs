@@ -92,8 +92,8 @@ pub fn sum_squares<const D: usize>(x: Tensor<D>) -> f64 {
     f64::from(s.into_scalar::<f32>())
 }
 
-/// A tensor's values as one mutable slice: in place when it is contiguous from the start
-/// (copied first when shared), else a contiguous copy.
+/// A tensor to update in place: itself when contiguous from the start (its storage is copied on
+/// write when shared), else a contiguous copy. Read-only inputs go through [`crate::conv::data`].
 fn owned_contiguous(t: FlexTensor) -> FlexTensor {
     let n = t.layout().num_elements();
     match t.layout().contiguous_offsets() {
@@ -107,10 +107,9 @@ impl AdamWOps for Flex {
         let [b1, b2, eps, keep, lr, c1, c2, scale] = hyper[..] else { panic!("AdamW: eight hyperparameters") };
         let (f1, f2) = (1.0 - b1, 1.0 - b2);
         let (mut w, mut m, mut v) = (owned_contiguous(w), owned_contiguous(m), owned_contiguous(v));
-        let g = owned_contiguous(g);
-        let gd: &[f32] = g.storage::<f32>();
+        let gd = crate::conv::data(&g);
         let n = w.layout().num_elements();
-        assert!(gd.len() >= n && m.layout().num_elements() == n && v.layout().num_elements() == n, "AdamW: parameter, gradient and moments differ in size");
+        assert!(gd.len() == n && m.layout().num_elements() == n && v.layout().num_elements() == n, "AdamW: parameter, gradient and moments differ in size");
         // Indexed over equal lengths so the loop compiles to vector instructions.
         let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| {
             let n = w.len();
@@ -138,12 +137,10 @@ impl AdamWOps for Flex {
     }
 
     fn mimic_sum_squares(x: FlexTensor) -> FlexTensor {
-        let x = owned_contiguous(x);
-        let n = x.layout().num_elements();
-        let xs = &x.storage::<f32>()[..n];
+        let xs = crate::conv::data(&x);
         let part = |c: &[f32]| c.iter().map(|&v| f64::from(v * v)).sum::<f64>();
-        let total: f64 = if n < 2 * PIECE { part(xs) } else { xs.par_chunks(PIECE).map(part).collect::<Vec<f64>>().iter().sum() };
-        FlexTensor::from_data(burn::tensor::TensorData::new(vec![total as f32], vec![1]))
+        let total: f64 = if xs.len() < 2 * PIECE { part(&xs) } else { xs.par_chunks(PIECE).map(part).collect::<Vec<f64>>().iter().sum() };
+        crate::conv::tensor(vec![total as f32], &[1])
     }
 }
 
@@ -203,7 +200,12 @@ mod tests {
         for _ in 0..3 {
             let ga = grads(&ma);
             let mut gb = grads(&mb);
-            crate::trainer::scale_grads(&mb, &mut gb, 0.25);
+            // The same gradients multiplied by 0.25 before the step.
+            let (w_id, b_id) = (mb.weight.id, mb.bias.as_ref().expect("bias").id);
+            let dw = gb.remove::<2>(w_id).expect("weight gradient");
+            gb.register(w_id, dw.mul_scalar(0.25));
+            let db = gb.remove::<1>(b_id).expect("bias gradient");
+            gb.register(b_id, db.mul_scalar(0.25));
             ma = a.step(1e-2, ma, ga);
             mb = b.step(1e-2, mb, gb);
         }

@@ -5,10 +5,11 @@
 //! is seeded from the run seed and `s`. So a run is a pure function of its config, and a run
 //! resumed from a checkpoint continues the very same loss curve.
 //!
-//! AdamW (one fused pass per parameter, [`crate::optim::FusedAdamW`]) with a warmup + cosine or constant schedule, per-group learning rates, and
-//! gradient clipping by the global norm over all parameters (as PyTorch's `clip_grad_norm_`;
-//! burn's own clipping works per parameter). Checkpoints are folders written into a temporary
-//! sibling and renamed into place.
+//! AdamW (one fused pass per parameter, [`crate::optim::FusedAdamW`]) with a warmup + cosine or
+//! constant schedule, per-group learning rates, and gradient clipping by the global norm over all
+//! parameters (as PyTorch's `clip_grad_norm_`; burn's own clipping works per parameter), applied
+//! as the optimizer reads each gradient. Checkpoints are folders written into a temporary sibling
+//! and renamed into place.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -135,19 +136,6 @@ impl ModuleVisitor for SquaredNorm<'_> {
     }
 }
 
-struct Scale<'a> {
-    grads: &'a mut GradientsParams,
-    factor: f32,
-}
-
-impl ModuleVisitor for Scale<'_> {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        if let Some(g) = self.grads.remove::<D>(param.id) {
-            self.grads.register(param.id, g.mul_scalar(self.factor));
-        }
-    }
-}
-
 /// The global L2 norm of `grads` and the factor that clips it to at most `max_norm` (1 when it
 /// is within, or when there is no limit).
 pub fn global_norm_factor<M: Module>(model: &M, grads: &GradientsParams, max_norm: Option<f64>) -> (f32, f32) {
@@ -160,12 +148,6 @@ pub fn global_norm_factor<M: Module>(model: &M, grads: &GradientsParams, max_nor
     };
     (norm, factor)
 }
-
-/// Multiplies every gradient by `factor`.
-pub fn scale_grads<M: Module>(model: &M, grads: &mut GradientsParams, factor: f32) {
-    model.visit(&mut Scale { grads, factor });
-}
-
 
 struct NumberParams(u64);
 

@@ -50,17 +50,11 @@ impl FrozenBatchNorm2d {
         let shift = self.bias.val() - self.running_mean.val() * scale.clone();
         (scale, shift)
     }
-
-    /// Shapes: `[B, C, H, W] -> [B, C, H, W]`.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let (scale, shift) = self.scale_shift();
-        let [c] = scale.dims();
-        x * scale.reshape([1, c, 1, 1]) + shift.reshape([1, c, 1, 1])
-    }
 }
 
-/// A convolution and the frozen batch norm after it, run as one convolution with the norm folded
-/// into its weight and bias (see [`crate::conv::conv2d_module`]).
+/// A convolution and the frozen batch norm after it, in one pass: the norm's scale applied to the
+/// product's output and its shift as the bias (see [`crate::conv::conv2d_module`], which also
+/// applies the norm to a convolution the op does not cover).
 pub fn conv_bn(conv: &Conv2d, bn: &FrozenBatchNorm2d, x: Tensor<4>) -> Tensor<4> {
     crate::conv::conv2d_module(conv, x, Some(bn.scale_shift()))
 }
