@@ -75,6 +75,27 @@ impl Attention {
         let y = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
         crate::fused::linear(&self.out, y)
     }
+
+    /// Self-attention whose queries and keys are the same for every batch element and whose
+    /// values are one row repeated: what the first decoder layer sees, whose input is all
+    /// zeros. The projections run once instead of once per element; only the dropout on the
+    /// weights (in training) differs between elements. Equal to [`Self::forward`] with `qk`
+    /// and `value_row` expanded to `[b, L, D]` (up to rounding).
+    ///
+    /// Shapes: qk `[1, L, D]`, value_row `[1, 1, D]` -> `[b, L, D]`.
+    pub fn forward_batch_constant(&self, qk: Tensor<3>, value_row: Tensor<3>, b: usize) -> Tensor<3> {
+        let [_, l, d] = qk.dims();
+        let h = self.n_heads;
+        let hd = d / h;
+        let q = (crate::fused::linear(&self.query, qk.clone()) * (1.0 / (hd as f64).sqrt())).reshape([1, l, h, hd]).swap_dims(1, 2);
+        let k = crate::fused::linear(&self.key, qk).reshape([1, l, h, hd]).swap_dims(1, 2);
+        let v = crate::fused::linear(&self.value, value_row).reshape([1, h, 1, hd]);
+        let weights = crate::fused::softmax_last(q.matmul(k.swap_dims(2, 3))).expand([b, h, l, l]);
+        // Every value row is `v`, so weights @ V is each weight row's sum times `v`.
+        let mass = crate::nn::dropout(&self.dropout, weights).sum_dim(3); // [b, H, L, 1]
+        let y = (mass * v).swap_dims(1, 2).reshape([b, l, d]);
+        crate::fused::linear(&self.out, y)
+    }
 }
 
 /// The position-wise feed-forward block `linear2(dropout(act(linear1(x))))`.
@@ -154,10 +175,23 @@ impl EncoderLayer {
 
     /// Shapes: x and pos `[B, L, D]`, key_pad `[B, L]` -> `[B, L, D]`.
     pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
-        let skip = x.clone();
+        let rows = x.dims()[1];
+        self.forward_rows(x, pos, key_pad, rows)
+    }
+
+    /// The layer's output for the first `rows` tokens only: every token is still a key and a
+    /// value of the attention, but only the first `rows` are queries and go through the
+    /// feed-forward block (the rest of the output would be thrown away: the CVAE encoder's last
+    /// layer reads only its cls token).
+    ///
+    /// Shapes: x and pos `[B, L, D]`, key_pad `[B, L]` -> `[B, rows, D]`.
+    pub fn forward_rows(&self, x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>, rows: usize) -> Tensor<3> {
+        let all = x.dims()[1];
+        let first = |t: Tensor<3>| if rows == all { t } else { t.narrow(1, 0, rows) };
+        let skip = first(x.clone());
         let x = if self.pre_norm { crate::fused::layer_norm(&self.norm1, x, LN_EPS) } else { x };
         let qk = x.clone() + pos;
-        let x = skip + crate::nn::dropout(&self.dropout1, self.self_attn.forward(qk.clone(), qk, x, key_pad));
+        let x = skip + crate::nn::dropout(&self.dropout1, self.self_attn.forward(first(qk.clone()), qk, x, key_pad));
         let (skip, x) = if self.pre_norm {
             (x.clone(), crate::fused::layer_norm(&self.norm2, x, LN_EPS))
         } else {
@@ -187,9 +221,23 @@ impl Encoder {
     }
 
     /// Shapes: x and pos `[B, L, D]`, key_pad `[B, L]` -> `[B, L, D]`.
-    pub fn forward(&self, mut x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
-        for layer in &self.layers {
-            x = layer.forward(x, pos.clone(), key_pad.clone());
+    pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
+        let rows = x.dims()[1];
+        self.forward_rows(x, pos, key_pad, rows)
+    }
+
+    /// The output of the first `rows` tokens only (the last layer computes no other; see
+    /// [`EncoderLayer::forward_rows`]).
+    ///
+    /// Shapes: x and pos `[B, L, D]`, key_pad `[B, L]` -> `[B, rows, D]`.
+    pub fn forward_rows(&self, mut x: Tensor<3>, pos: Tensor<3>, key_pad: Option<Tensor<2, Bool>>, rows: usize) -> Tensor<3> {
+        let all = x.dims()[1];
+        for (i, layer) in self.layers.iter().enumerate() {
+            let keep = if i + 1 == self.layers.len() { rows } else { all };
+            x = layer.forward_rows(x, pos.clone(), key_pad.clone(), keep);
+        }
+        if self.layers.is_empty() && rows < all {
+            x = x.narrow(1, 0, rows);
         }
         match &self.norm {
             Some(norm) => crate::fused::layer_norm(norm, x, LN_EPS),
@@ -246,6 +294,27 @@ impl DecoderLayer {
         let x = if self.pre_norm { crate::fused::layer_norm(&self.norm1, x, LN_EPS) } else { x };
         let qk = x.clone() + pos.clone();
         let x = skip + crate::nn::dropout(&self.dropout1, self.self_attn.forward(qk.clone(), qk, x, None));
+        self.after_self_attention(x, pos, memory, memory_pos)
+    }
+
+    /// [`Self::forward`] of an all-zero `x` (the first layer's input): the self-attention's
+    /// queries, keys and values are then the same for every element and are computed once
+    /// ([`Attention::forward_batch_constant`]).
+    ///
+    /// Shapes: pos `[1, K, D]`, memory and memory_pos `[B, L, D]` -> `[B, K, D]`.
+    pub fn forward_zeros(&self, pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
+        let [b, _, _] = memory.dims();
+        let [_, k, d] = pos.dims();
+        let zero = Tensor::zeros([1, 1, d], &pos.device());
+        let x = if self.pre_norm { crate::fused::layer_norm(&self.norm1, zero, LN_EPS) } else { zero };
+        let qk = pos.clone() + x.clone().expand([1, k, d]);
+        let x = crate::nn::dropout(&self.dropout1, self.self_attn.forward_batch_constant(qk, x, b));
+        self.after_self_attention(x, pos.expand([b, k, d]), memory, memory_pos)
+    }
+
+    /// The layer from the self-attention's residual sum `x` on: cross-attention and
+    /// feed-forward.
+    fn after_self_attention(&self, x: Tensor<3>, pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
         let (skip, x) = if self.pre_norm {
             (x.clone(), crate::fused::layer_norm(&self.norm2, x, LN_EPS))
         } else {
@@ -278,6 +347,24 @@ impl Decoder {
     /// Shapes: x and pos `[B, K, D]`, memory and memory_pos `[B, L, D]` -> `[B, K, D]`.
     pub fn forward(&self, mut x: Tensor<3>, pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
         for layer in &self.layers {
+            x = layer.forward(x, pos.clone(), memory.clone(), memory_pos.clone());
+        }
+        crate::fused::layer_norm(&self.norm, x, LN_EPS)
+    }
+
+    /// [`Self::forward`] of an all-zero input (ACT's: the queries carry only their positions),
+    /// the first layer through [`DecoderLayer::forward_zeros`].
+    ///
+    /// Shapes: pos `[1, K, D]`, memory and memory_pos `[B, L, D]` -> `[B, K, D]`.
+    pub fn forward_zeros(&self, pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
+        let [b, _, _] = memory.dims();
+        let [_, k, d] = pos.dims();
+        let Some((first, rest)) = self.layers.split_first() else {
+            return crate::fused::layer_norm(&self.norm, Tensor::zeros([b, k, d], &pos.device()), LN_EPS);
+        };
+        let mut x = first.forward_zeros(pos.clone(), memory.clone(), memory_pos.clone());
+        let pos = pos.expand([b, k, d]);
+        for layer in rest {
             x = layer.forward(x, pos.clone(), memory.clone(), memory_pos.clone());
         }
         crate::fused::layer_norm(&self.norm, x, LN_EPS)
@@ -321,8 +408,7 @@ impl VaeEncoder {
         let pos = self.pos_enc.val().unsqueeze_dim::<3>(0).expand([b, l, d]);
         let never_pad = Tensor::<2, Bool>::from_data(TensorData::new(vec![false; b * n_unpadded], [b, n_unpadded]), &device);
         let key_pad = Tensor::cat(vec![never_pad, action_is_pad], 1);
-        let out = self.encoder.forward(x, pos, Some(key_pad));
-        let cls_out = out.narrow(1, 0, 1).squeeze_dim::<2>(1);
+        let cls_out = self.encoder.forward_rows(x, pos, Some(key_pad), 1).squeeze_dim::<2>(1);
         let params = self.latent_out_proj.forward(cls_out);
         let latent = params.dims()[1] / 2;
         (params.clone().narrow(1, 0, latent), params.narrow(1, latent, latent))
@@ -534,10 +620,7 @@ impl Act {
         let l = x.dims()[1];
         let pos = Tensor::cat(pos, 0).unsqueeze_dim::<3>(0).expand([b, l, d]);
         let memory = self.encoder.forward(x, pos.clone(), None);
-        let queries = self.decoder_pos.val();
-        let k = queries.dims()[0];
-        let query_pos = queries.unsqueeze_dim::<3>(0).expand([b, k, d]);
-        let out = self.decoder.forward(Tensor::zeros([b, k, d], &device), query_pos, memory, pos);
+        let out = self.decoder.forward_zeros(self.decoder_pos.val().unsqueeze_dim::<3>(0), memory, pos);
         self.action_head.forward(out)
     }
 }
@@ -746,6 +829,55 @@ mod tests {
             model = optim.step(1e-3, model, grads);
         }
         assert!(last < 0.7 * first, "loss {first} -> {last}");
+    }
+
+    fn worst(a: Vec<f32>, b: Vec<f32>) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+    }
+
+    /// The two shortcuts (the decoder's first layer from a zero input, the CVAE encoder's last
+    /// layer for the cls token only) give the full computation's values and gradients, post-
+    /// and pre-norm.
+    #[test]
+    fn shortcuts_match_the_full_computation() {
+        let device = training_device();
+        for pre_norm in [false, true] {
+            let c = tiny(0.0).with_pre_norm(pre_norm).with_n_encoder_layers(2);
+            let (b, k, l, d) = (3, c.chunk_size, 7, c.dim_model);
+            let decoder = Decoder { layers: vec![DecoderLayer::new(&c, &device), DecoderLayer::new(&c, &device)], norm: layer_norm(d, &device) };
+            let pos = random([1, k, d], &device);
+            let memory = random([b, l, d], &device).require_grad();
+            let memory_pos = random([b, l, d], &device);
+            let up = random([b, k, d], &device);
+            let full = decoder.forward(Tensor::zeros([b, k, d], &device), pos.clone().expand([b, k, d]), memory.clone(), memory_pos.clone());
+            let short = decoder.forward_zeros(pos, memory.clone(), memory_pos.clone());
+            assert!(worst(to_vec(full.clone()), to_vec(short.clone())) < 1e-5, "decoder values (pre_norm {pre_norm})");
+            let (ga, gb) = ((full * up.clone()).sum().backward(), (short * up).sum().backward());
+            let first = &decoder.layers[0];
+            for (what, p) in [("query", &first.self_attn.query.weight), ("key", &first.self_attn.key.weight), ("out", &first.self_attn.out.weight)] {
+                let (a, b) = (p.grad(&ga).expect("grad"), p.grad(&gb).expect("grad"));
+                let scale = to_vec(a.clone().abs()).into_iter().fold(0.0f32, f32::max).max(1e-3);
+                assert!(worst(to_vec(a), to_vec(b)) < 1e-5 * scale.max(1.0), "decoder {what} gradient (pre_norm {pre_norm})");
+            }
+            let bias = |g| first.self_attn.value.bias.as_ref().expect("bias").grad(g).expect("grad");
+            assert!(worst(to_vec(bias(&ga)), to_vec(bias(&gb))) < 1e-5, "value bias gradient");
+            assert!(worst(to_vec(memory.grad(&ga).expect("dm")), to_vec(memory.grad(&gb).expect("dm"))) < 1e-5, "memory gradient");
+
+            let encoder = Encoder::new(&c, 2, &device);
+            let x = random([b, l, d], &device).require_grad();
+            let xpos = random([b, l, d], &device);
+            let pad = pad_mask(b, l, 5, &device);
+            let up = random([b, 1, d], &device);
+            let full = encoder.forward(x.clone(), xpos.clone(), Some(pad.clone())).narrow(1, 0, 1);
+            let short = encoder.forward_rows(x.clone(), xpos, Some(pad), 1);
+            assert_eq!(short.dims(), [b, 1, d]);
+            assert!(worst(to_vec(full.clone()), to_vec(short.clone())) < 1e-5, "encoder values (pre_norm {pre_norm})");
+            let (ga, gb) = ((full * up.clone()).sum().backward(), (short * up).sum().backward());
+            assert!(worst(to_vec(x.grad(&ga).expect("dx")), to_vec(x.grad(&gb).expect("dx"))) < 1e-5, "encoder input gradient");
+            let w = &encoder.layers[1].ff.linear1.weight;
+            assert!(worst(to_vec(w.grad(&ga).expect("grad")), to_vec(w.grad(&gb).expect("grad"))) < 1e-5, "last layer's weights");
+        }
     }
 
     /// burn's own SafeTensors store (the trainer's checkpoint format) round-trips the model.
