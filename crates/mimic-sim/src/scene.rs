@@ -252,12 +252,33 @@ impl Scene {
     }
 }
 
+/// Serializes every OpenGL call of the process: creating, using and dropping renderers. Each
+/// renderer has its own EGL context, but two camera evaluations with two workers ended in a
+/// segmentation fault inside Mesa's software driver (`swrast_dri.so`, the same address both
+/// times, mid-run) while the two threads rendered at once. The lock costs parallel evaluation
+/// time: 4 insertion episodes on two workers took 37-42 s with it and 26-27 s without (96x128,
+/// fast quality), still less than one worker alone.
+static GL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn gl_lock() -> std::sync::MutexGuard<'static, ()> {
+    // A panic while rendering poisons nothing the lock protects (it guards no data).
+    GL.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// A headless renderer bound to one camera of a scene.
 #[derive(Debug)]
 pub struct SceneRenderer {
-    renderer: MjRenderer,
+    /// Always `Some` but while dropping (taken out to drop under the GL lock).
+    renderer: Option<MjRenderer>,
     width: u32,
     height: u32,
+}
+
+impl Drop for SceneRenderer {
+    fn drop(&mut self) {
+        let _gl = gl_lock();
+        drop(self.renderer.take());
+    }
 }
 
 impl SceneRenderer {
@@ -275,6 +296,7 @@ impl SceneRenderer {
                 available: scene.camera_names().join(", "),
             }
         })?;
+        let _gl = gl_lock();
         let renderer = MjRenderer::builder()
             .width(width)
             .height(height)
@@ -284,7 +306,7 @@ impl SceneRenderer {
             .build(&scene.model)
             .map_err(|e| render_err(e.to_string()))?;
         Ok(Self {
-            renderer,
+            renderer: Some(renderer),
             width,
             height,
         })
@@ -297,10 +319,11 @@ impl SceneRenderer {
             height: self.height,
             message,
         };
-        self.renderer.sync_data(data).map_err(|e| render_err(e.to_string()))?;
-        self.renderer.render().map_err(|e| render_err(e.to_string()))?;
-        let rgb = self
-            .renderer
+        let _gl = gl_lock();
+        let renderer = self.renderer.as_mut().ok_or_else(|| render_err("the renderer was dropped".into()))?;
+        renderer.sync_data(data).map_err(|e| render_err(e.to_string()))?;
+        renderer.render().map_err(|e| render_err(e.to_string()))?;
+        let rgb = renderer
             .rgb_flat()
             .ok_or_else(|| render_err("the renderer returned no RGB buffer".into()))?
             .to_vec();
