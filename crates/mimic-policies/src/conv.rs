@@ -222,49 +222,45 @@ impl Geometry {
         }
     }
 
-    /// The batch's column matrix `[C_in kh kw, B H_out W_out]`, rows filled in parallel when
-    /// `parallel`.
-    fn im2col(&self, x: &[f32], parallel: bool) -> Vec<f32> {
+    /// The batch's column matrix `[C_in kh kw, B H_out W_out]` written over `cols`, rows filled
+    /// in parallel when `parallel`.
+    fn im2col(&self, x: &[f32], cols: &mut [f32], parallel: bool) {
         let width = self.batch * self.n();
-        let mut cols = vec![0.0f32; self.k() * width];
-        chunks(&mut cols, width, parallel, |r, row| self.fill_row(x, r, row));
-        cols
+        chunks(&mut cols[..self.k() * width], width, parallel, |r, row| self.fill_row(x, r, row));
     }
 
     /// The input gradient `[B, C_in, H, W]` from the column matrix's gradient `[C_in kh kw, B
-    /// H_out W_out]`: every entry added back onto the pixel it was read from, channels in
-    /// parallel when `parallel`.
-    fn col2im(&self, dcols: &[f32], parallel: bool) -> Vec<f32> {
+    /// H_out W_out]`, written over `dx`: every entry added back onto the pixel it was read from,
+    /// one `(image, channel)` plane per task, in parallel when `parallel`.
+    fn col2im(&self, dcols: &[f32], dx: &mut [f32], parallel: bool) {
         let (n, s, p, hw) = (self.n(), self.stride, self.pad, self.h * self.w);
         let width = self.batch * n;
         let taps = self.kh * self.kw;
-        let mut dx_t = vec![0.0f32; self.c_in * self.batch * hw];
-        chunks(&mut dx_t, self.batch * hw, parallel, |c, planes| {
+        chunks(&mut dx[..self.batch * self.c_in * hw], hw, parallel, |plane_index, plane| {
+            let (b, c) = (plane_index / self.c_in, plane_index % self.c_in);
+            plane.fill(0.0);
             for t in 0..taps {
                 let (i, j) = (t / self.kw, t % self.kw);
                 let (lo, hi) = self.valid_cols(j);
-                let row = &dcols[(c * taps + t) * width..][..width];
-                for (b, plane) in planes.chunks_mut(hw).enumerate() {
-                    for oy in 0..self.ho {
-                        let iy = (oy * s + i) as isize - p as isize;
-                        if iy < 0 || iy >= self.h as isize {
-                            continue;
-                        }
-                        let src = &row[b * n + oy * self.wo..][..self.wo];
-                        let dst = &mut plane[iy as usize * self.w..][..self.w];
-                        if s == 1 {
-                            let start = lo + j - p;
-                            dst[start..start + (hi - lo)].iter_mut().zip(&src[lo..hi]).for_each(|(d, v)| *d += v);
-                        } else {
-                            for ox in lo..hi {
-                                dst[ox * s + j - p] += src[ox];
-                            }
+                let row = &dcols[(c * taps + t) * width + b * n..][..n];
+                for oy in 0..self.ho {
+                    let iy = (oy * s + i) as isize - p as isize;
+                    if iy < 0 || iy >= self.h as isize {
+                        continue;
+                    }
+                    let src = &row[oy * self.wo..][..self.wo];
+                    let dst = &mut plane[iy as usize * self.w..][..self.w];
+                    if s == 1 {
+                        let start = lo + j - p;
+                        dst[start..start + (hi - lo)].iter_mut().zip(&src[lo..hi]).for_each(|(d, v)| *d += v);
+                    } else {
+                        for ox in lo..hi {
+                            dst[ox * s + j - p] += src[ox];
                         }
                     }
                 }
             }
         });
-        swap01(&dx_t, self.c_in, self.batch, hw, parallel, |_, _, v| v)
     }
 }
 
@@ -281,16 +277,33 @@ fn chunks(data: &mut [f32], len: usize, parallel: bool, f: impl Fn(usize, &mut [
     }
 }
 
-/// `[a, b, inner]` -> `[b, a, inner]` with `f(i, j, value)` applied to the element at `[i, j, _]`,
-/// in parallel over the output's outer index when `parallel`.
-fn swap01(src: &[f32], a: usize, b: usize, inner: usize, parallel: bool, f: impl Fn(usize, usize, f32) -> f32 + Sync) -> Vec<f32> {
-    let mut out = vec![0.0f32; a * b * inner];
-    chunks(&mut out, a * inner, parallel, |j, dst| {
+/// `[a, b, inner]` -> `[b, a, inner]` written over `out`, with `f(i, j, value)` applied to the
+/// element at `[i, j, _]`, in parallel over the output's outer index when `parallel`.
+#[allow(clippy::too_many_arguments)]
+fn swap01(src: &[f32], out: &mut [f32], a: usize, b: usize, inner: usize, parallel: bool, f: impl Fn(usize, usize, f32) -> f32 + Sync) {
+    chunks(&mut out[..a * b * inner], a * inner, parallel, |j, dst| {
         for (i, d) in dst.chunks_mut(inner.max(1)).enumerate() {
             d.iter_mut().zip(&src[(i * b + j) * inner..][..inner]).for_each(|(d, v)| *d = f(i, j, *v));
         }
     });
-    out
+}
+
+thread_local! {
+    /// Each thread's reusable work buffers (column matrices, products before reordering):
+    /// allocating and zeroing them on every call cost more than some of the passes that use them.
+    static SCRATCH: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` with a buffer of at least `n` values from this thread's scratch (its contents are
+/// whatever the last user left: `f` must write every value it reads).
+fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    let mut buf = SCRATCH.with(|s| s.borrow_mut().pop()).unwrap_or_default();
+    if buf.len() < n {
+        buf.resize(n, 0.0);
+    }
+    let r = f(&mut buf[..n]);
+    SCRATCH.with(|s| s.borrow_mut().push(buf));
+    r
 }
 
 /// Contiguous f32 data of a tensor, borrowed when it already is (shared by the crate's own
@@ -394,10 +407,13 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexT
     let run = |(i, chunk): (usize, &mut [f32])| {
         let sub = Geometry { batch: chunk.len() / per_out.max(1), ..g };
         let width = sub.batch * g.n();
-        let cols = sub.im2col(&xd[i * per * img..][..sub.batch * img], threaded);
-        let mut y_t = vec![0.0f32; g.c_out * width];
-        matmul(&mut y_t, false, g.c_out, width, k, (&wd, 1, k as isize), (&cols, 1, width as isize), threaded);
-        chunk.copy_from_slice(&swap01(&y_t, g.c_out, sub.batch, g.n(), threaded, |c, _, v| v * sd[c] + bd[c]));
+        with_scratch(k * width, |cols| {
+            sub.im2col(&xd[i * per * img..][..sub.batch * img], cols, threaded);
+            with_scratch(g.c_out * width, |y_t| {
+                matmul(y_t, false, g.c_out, width, k, (&wd, 1, k as isize), (cols, 1, width as isize), threaded);
+                swap01(y_t, chunk, g.c_out, sub.batch, g.n(), threaded, |c, _, v| v * sd[c] + bd[c]);
+            });
+        });
     };
     if threaded {
         out.chunks_mut((per * per_out).max(1)).enumerate().for_each(run);
@@ -432,21 +448,26 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
         let first = i * per;
         let sub = Geometry { batch: per.min(g.batch - first), ..g };
         let width = sub.batch * n;
-        // dY of the group, scaled, as [C_out, group pixels]: the gradient of the product's output.
-        let dy_t = swap01(&dyd[first * per_out..][..sub.batch * per_out], sub.batch, g.c_out, n, threaded, |_, c, v| v * sd[c]);
-        let mut dw = vec![0.0f32; if want_dw { g.c_out * k } else { 0 }];
-        if want_dw {
-            let cols = sub.im2col(&xd[first * img..][..sub.batch * img], threaded);
-            // dW [C_out, K] = dY [C_out, W] @ cols^T [W, K]
-            matmul(&mut dw, false, g.c_out, k, width, (&dy_t, 1, width as isize), (&cols, width as isize, 1), threaded);
-        }
-        if let Some(part) = dx_part {
-            let mut dcols = vec![0.0f32; k * width];
-            // dcols [K, W] = W^T [K, C_out] @ dY [C_out, W]
-            matmul(&mut dcols, false, k, width, g.c_out, (&wd, k as isize, 1), (&dy_t, 1, width as isize), threaded);
-            part.copy_from_slice(&sub.col2im(&dcols, threaded));
-        }
-        dw
+        with_scratch(g.c_out * width, |dy_t| {
+            // dY of the group, scaled, as [C_out, group pixels]: the gradient of the product's output.
+            swap01(&dyd[first * per_out..][..sub.batch * per_out], dy_t, sub.batch, g.c_out, n, threaded, |_, c, v| v * sd[c]);
+            let mut dw = vec![0.0f32; if want_dw { g.c_out * k } else { 0 }];
+            if want_dw {
+                with_scratch(k * width, |cols| {
+                    sub.im2col(&xd[first * img..][..sub.batch * img], cols, threaded);
+                    // dW [C_out, K] = dY [C_out, W] @ cols^T [W, K]
+                    matmul(&mut dw, false, g.c_out, k, width, (dy_t, 1, width as isize), (cols, width as isize, 1), threaded);
+                });
+            }
+            if let Some(part) = dx_part {
+                with_scratch(k * width, |dcols| {
+                    // dcols [K, W] = W^T [K, C_out] @ dY [C_out, W]
+                    matmul(dcols, false, k, width, g.c_out, (&wd, k as isize, 1), (dy_t, 1, width as isize), threaded);
+                    sub.col2im(dcols, part, threaded);
+                });
+            }
+            dw
+        })
     };
     let partial: Vec<Vec<f32>> = if threaded { dx_parts.into_iter().enumerate().map(run).collect() } else { dx_parts.into_par_iter().enumerate().map(run).collect() };
     let dw = want_dw.then(|| {
