@@ -213,10 +213,10 @@ impl Geometry {
                 if s == 1 {
                     let start = lo + j - p;
                     out[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
-                } else {
-                    for (ox, o) in out.iter_mut().enumerate().take(hi).skip(lo) {
-                        *o = src[ox * s + j - p];
-                    }
+                } else if hi > lo {
+                    // Every `s`-th input from the first valid output's; no per-element index check.
+                    let taken = src[lo * s + j - p..].iter().step_by(s);
+                    out[lo..hi].iter_mut().zip(taken).for_each(|(o, v)| *o = *v);
                 }
             }
         }
@@ -253,10 +253,8 @@ impl Geometry {
                     if s == 1 {
                         let start = lo + j - p;
                         dst[start..start + (hi - lo)].iter_mut().zip(&src[lo..hi]).for_each(|(d, v)| *d += v);
-                    } else {
-                        for ox in lo..hi {
-                            dst[ox * s + j - p] += src[ox];
-                        }
+                    } else if hi > lo {
+                        dst[lo * s + j - p..].iter_mut().step_by(s).zip(&src[lo..hi]).for_each(|(d, v)| *d += v);
                     }
                 }
             }
