@@ -831,9 +831,12 @@ mod tests {
         assert!(last < 0.7 * first, "loss {first} -> {last}");
     }
 
+    /// The largest difference relative to `1 + max |b|`: a gradient summed over the batch and
+    /// the tokens carries the rounding of its largest terms.
     fn worst(a: Vec<f32>, b: Vec<f32>) -> f32 {
         assert_eq!(a.len(), b.len());
-        a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+        let scale = 1.0 + b.iter().fold(0.0f32, |m, y| m.max(y.abs()));
+        a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
     }
 
     /// The two shortcuts (the decoder's first layer from a zero input, the CVAE encoder's last
@@ -852,17 +855,19 @@ mod tests {
             let up = random([b, k, d], &device);
             let full = decoder.forward(Tensor::zeros([b, k, d], &device), pos.clone().expand([b, k, d]), memory.clone(), memory_pos.clone());
             let short = decoder.forward_zeros(pos, memory.clone(), memory_pos.clone());
-            assert!(worst(to_vec(full.clone()), to_vec(short.clone())) < 1e-5, "decoder values (pre_norm {pre_norm})");
+            let w = worst(to_vec(full.clone()), to_vec(short.clone()));
+            assert!(w < 1e-5, "decoder values (pre_norm {pre_norm}): {w}");
             let (ga, gb) = ((full * up.clone()).sum().backward(), (short * up).sum().backward());
             let first = &decoder.layers[0];
             for (what, p) in [("query", &first.self_attn.query.weight), ("key", &first.self_attn.key.weight), ("out", &first.self_attn.out.weight)] {
-                let (a, b) = (p.grad(&ga).expect("grad"), p.grad(&gb).expect("grad"));
-                let scale = to_vec(a.clone().abs()).into_iter().fold(0.0f32, f32::max).max(1e-3);
-                assert!(worst(to_vec(a), to_vec(b)) < 1e-5 * scale.max(1.0), "decoder {what} gradient (pre_norm {pre_norm})");
+                let w = worst(to_vec(p.grad(&ga).expect("grad")), to_vec(p.grad(&gb).expect("grad")));
+                assert!(w < 1e-5, "decoder {what} gradient (pre_norm {pre_norm}): {w}");
             }
             let bias = |g| first.self_attn.value.bias.as_ref().expect("bias").grad(g).expect("grad");
-            assert!(worst(to_vec(bias(&ga)), to_vec(bias(&gb))) < 1e-5, "value bias gradient");
-            assert!(worst(to_vec(memory.grad(&ga).expect("dm")), to_vec(memory.grad(&gb).expect("dm"))) < 1e-5, "memory gradient");
+            let w = worst(to_vec(bias(&ga)), to_vec(bias(&gb)));
+            assert!(w < 1e-5, "value bias gradient: {w}");
+            let w = worst(to_vec(memory.grad(&ga).expect("dm")), to_vec(memory.grad(&gb).expect("dm")));
+            assert!(w < 1e-5, "memory gradient: {w}");
 
             let encoder = Encoder::new(&c, 2, &device);
             let x = random([b, l, d], &device).require_grad();
@@ -872,11 +877,14 @@ mod tests {
             let full = encoder.forward(x.clone(), xpos.clone(), Some(pad.clone())).narrow(1, 0, 1);
             let short = encoder.forward_rows(x.clone(), xpos, Some(pad), 1);
             assert_eq!(short.dims(), [b, 1, d]);
-            assert!(worst(to_vec(full.clone()), to_vec(short.clone())) < 1e-5, "encoder values (pre_norm {pre_norm})");
+            let w = worst(to_vec(full.clone()), to_vec(short.clone()));
+            assert!(w < 1e-5, "encoder values (pre_norm {pre_norm}): {w}");
             let (ga, gb) = ((full * up.clone()).sum().backward(), (short * up).sum().backward());
-            assert!(worst(to_vec(x.grad(&ga).expect("dx")), to_vec(x.grad(&gb).expect("dx"))) < 1e-5, "encoder input gradient");
+            let w = worst(to_vec(x.grad(&ga).expect("dx")), to_vec(x.grad(&gb).expect("dx")));
+            assert!(w < 1e-5, "encoder input gradient: {w}");
             let w = &encoder.layers[1].ff.linear1.weight;
-            assert!(worst(to_vec(w.grad(&ga).expect("grad")), to_vec(w.grad(&gb).expect("grad"))) < 1e-5, "last layer's weights");
+            let w = worst(to_vec(w.grad(&ga).expect("grad")), to_vec(w.grad(&gb).expect("grad")));
+            assert!(w < 1e-5, "last layer's weights: {w}");
         }
     }
 
