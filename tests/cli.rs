@@ -263,6 +263,20 @@ fn recorded_episodes_replay_to_the_same_states() {
     assert_eq!(ds.frames().vector("next.done", 398), Some(&[0.0f32][..]));
 }
 
+/// With stderr not a terminal (here a pipe), where the progress bar hides itself, an evaluation
+/// logs a line at every tenth of its episodes.
+#[test]
+fn eval_sim_logs_progress_when_stderr_is_not_a_terminal() {
+    let out = mimic(&["eval", "sim", "--task", "particle", "--dims", "2", "--episodes", "20", "--policy", "scripted", "--workers", "2"]);
+    let stderr = text(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("evaluating particle_2d: ")).collect();
+    assert_eq!(lines.len(), 10, "one line per tenth: {stderr}");
+    for (i, line) in lines.iter().enumerate() {
+        assert!(line.starts_with(&format!("evaluating particle_2d: {}/20 episodes, ", 2 * (i + 1))), "in order: {stderr}");
+    }
+}
+
 #[test]
 fn eval_sim_reports_scripted_success() {
     let out = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "2", "--policy", "scripted", "--workers", "2", "--json"]);

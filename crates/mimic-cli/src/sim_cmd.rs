@@ -61,6 +61,18 @@ fn parse_task(name: &str, dims: usize) -> anyhow::Result<EvalTask> {
     AlohaTask::parse(name).map(EvalTask::Aloha).with_context(|| format!("unknown task `{name}` (tasks: transfer_cube, insertion, particle)"))
 }
 
+/// Where stderr is not a terminal (a log file, CI), indicatif hides its bar: a line at every tenth
+/// of the episodes instead, so a long run shows how far it got. `done` counts finished episodes
+/// one at a time.
+fn log_progress(what: &str, done: usize, len: usize, start: std::time::Instant) {
+    if done == 0 || len == 0 || std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        return;
+    }
+    if done * 10 / len != (done - 1) * 10 / len {
+        eprintln!("{what}: {done}/{len} episodes, {:.0} s", start.elapsed().as_secs_f64());
+    }
+}
+
 fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(len);
     bar.set_style(
@@ -188,6 +200,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         }
         bar.set_message(format!("{successes}/{} successful", i + 1));
         bar.inc(1);
+        log_progress(&format!("recording {}", task.name()), i + 1, args.episodes, start);
     }
     bar.finish_and_clear();
     let rate = successes as f64 / args.episodes as f64;
@@ -371,8 +384,10 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
             }),
         }
     };
-    let report = evaluate(&cfg, make, |done, _| {
+    let (what, start) = (format!("evaluating {}", task.name()), std::time::Instant::now());
+    let report = evaluate(&cfg, make, |done, total| {
         bar.set_position(done as u64);
+        log_progress(&what, done, total, start);
     })
     .context("the evaluation could not start")?;
     bar.finish_and_clear();

@@ -307,8 +307,10 @@ where
                     env.set_rendering(cfg.policy_uses_images || cam.is_some());
                     let r = run_episode(env.as_mut(), policy.as_mut(), i, eval_seed(cfg.seed, i), cam);
                     results.lock().expect("lock").push(r);
+                    // Counted under the lock, so the callback sees 1, 2, 3... in order.
+                    let mut report = progress.lock().expect("lock");
                     let d = done.fetch_add(1, Ordering::SeqCst) + 1;
-                    (progress.lock().expect("lock"))(d, cfg.episodes);
+                    (report)(d, cfg.episodes);
                 }
             });
         }
