@@ -22,11 +22,18 @@ fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// A progress line an evaluation or recording logs before it fails (see
+/// `eval_sim_logs_progress_when_stderr_is_not_a_terminal`).
+fn is_progress_line(line: &str) -> bool {
+    (line.starts_with("evaluating ") || line.starts_with("recording ")) && line.contains(" episodes, ")
+}
+
 fn assert_clean_failure(out: &Output) -> String {
     let stderr = text(&out.stderr);
     assert!(!out.status.success(), "expected a failure, stderr: {stderr}");
     assert!(!stderr.contains("panicked"), "a bad input must not panic: {stderr}");
-    assert!(stderr.starts_with("error: "), "errors go to stderr as `error: ...`: {stderr}");
+    let rest: String = stderr.lines().skip_while(|l| is_progress_line(l)).collect::<Vec<_>>().join("\n");
+    assert!(rest.starts_with("error: "), "errors go to stderr as `error: ...` (after any progress lines): {stderr}");
     stderr
 }
 
