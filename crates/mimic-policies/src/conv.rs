@@ -486,14 +486,10 @@ mod tests {
     use burn::tensor::ops::ConvOptions;
     use burn::tensor::{Device, Distribution};
 
+    /// Relative to the tensor's largest value: a weight gradient sums thousands of products, and
+    /// its small entries carry the rounding of the large ones.
     fn close(a: Tensor<4>, b: Tensor<4>, what: &str) {
-        let (a, b): (Vec<f32>, Vec<f32>) = (a.into_data().try_to_vec().expect("f32"), b.into_data().try_to_vec().expect("f32"));
-        assert_eq!(a.len(), b.len(), "{what}: sizes");
-        // Relative to the tensor's largest value: a weight gradient sums thousands of products,
-        // and its small entries carry the rounding of the large ones.
-        let scale = 1.0 + b.iter().fold(0.0f32, |m, y| m.max(y.abs()));
-        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale;
-        assert!(worst < 1e-5, "{what}: worst difference {worst} of the largest value");
+        crate::test_util::assert_near(&crate::test_util::values(a), &crate::test_util::values(b), what);
     }
 
     /// Our forward and all three gradients against burn's own convolution followed by the

@@ -376,20 +376,23 @@ fn softmax_backward(y: &FlexTensor, dy: &FlexTensor) -> FlexTensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_util::{assert_near, values};
     use burn::tensor::activation::softmax;
     use burn::tensor::{Device, Distribution, TensorData};
 
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().expect("f32")
+    /// Checks `ours` against `theirs`, both computed from the input `x`: the outputs, and `x`'s
+    /// gradients for the upstream gradient `up`; returns both backward passes.
+    fn forward_and_dx_near(ours: Tensor<3>, theirs: Tensor<3>, x: &Tensor<3>, up: Tensor<3>) -> (burn::tensor::Gradients, burn::tensor::Gradients) {
+        let ga = (ours.clone() * up.clone()).sum().backward();
+        let gb = (theirs.clone() * up).sum().backward();
+        assert_near(&values(ours), &values(theirs), "forward");
+        assert_near(&values(x.grad(&ga).expect("dx")), &values(x.grad(&gb).expect("dx")), "dx");
+        (ga, gb)
     }
 
-    /// Within 1e-5 of the reference's largest value: gradients that sum many products carry
-    /// their large entries' rounding into the small ones.
-    fn assert_near(a: &[f32], b: &[f32], what: &str) {
-        assert_eq!(a.len(), b.len(), "{what}: sizes");
-        let scale = 1.0 + b.iter().fold(0.0f32, |m, y| m.max(y.abs()));
-        let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale;
-        assert!(worst < 1e-5, "{what}: worst difference {worst} of the largest value");
+    /// A parameter's gradients in the two backward passes agree.
+    fn param_grad_near<const D: usize>(p: &burn::module::Param<Tensor<D>>, ga: &burn::tensor::Gradients, gb: &burn::tensor::Gradients, what: &str) {
+        assert_near(&values(p.grad(ga).expect("gradient")), &values(p.grad(gb).expect("gradient")), what);
     }
 
     fn assert_close(a: &[f32], b: &[f32], what: &str) {
@@ -449,16 +452,9 @@ mod tests {
             let layer = burn::nn::LinearConfig::new(d_in, d_out).init(&device);
             let x = Tensor::<3>::random([b, l, d_in], Distribution::Normal(0.0, 1.0), &device).require_grad();
             let up = Tensor::<3>::random([b, l, d_out], Distribution::Normal(0.0, 1.0), &device);
-            let ours = linear(&layer, x.clone());
-            let theirs = layer.forward(x.clone());
-            let ga = (ours.clone() * up.clone()).sum().backward();
-            let gb = (theirs.clone() * up).sum().backward();
-            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| assert_near(&a, &b, what);
-            close(values(ours), values(theirs), "forward");
-            close(values(x.grad(&ga).expect("dx")), values(x.grad(&gb).expect("dx")), "dx");
-            close(values(layer.weight.grad(&ga).expect("dw")), values(layer.weight.grad(&gb).expect("dw")), "dw");
-            let bias = layer.bias.as_ref().expect("bias");
-            close(values(bias.grad(&ga).expect("db")), values(bias.grad(&gb).expect("db")), "db");
+            let (ga, gb) = forward_and_dx_near(linear(&layer, x.clone()), layer.forward(x.clone()), &x, up);
+            param_grad_near(&layer.weight, &ga, &gb, "dw");
+            param_grad_near(layer.bias.as_ref().expect("bias"), &ga, &gb, "db");
         }
     }
 
@@ -473,16 +469,9 @@ mod tests {
             ln.gamma = burn::module::Param::from_tensor(Tensor::random([d], Distribution::Normal(1.0, 0.3), &device));
             let x = (Tensor::<3>::random([b, l, d], Distribution::Normal(0.5, 2.0), &device)).require_grad();
             let up = Tensor::<3>::random([b, l, d], Distribution::Normal(0.0, 1.0), &device);
-            let ours = layer_norm(&ln, x.clone(), 1e-5);
-            let theirs = ln.forward(x.clone());
-            let ga = (ours.clone() * up.clone()).sum().backward();
-            let gb = (theirs.clone() * up).sum().backward();
-            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| assert_near(&a, &b, what);
-            close(values(ours), values(theirs), "forward");
-            close(values(x.grad(&ga).expect("dx")), values(x.grad(&gb).expect("dx")), "dx");
-            close(values(ln.gamma.grad(&ga).expect("dgamma")), values(ln.gamma.grad(&gb).expect("dgamma")), "dgamma");
-            let beta = ln.beta.as_ref().expect("beta");
-            close(values(beta.grad(&ga).expect("dbeta")), values(beta.grad(&gb).expect("dbeta")), "dbeta");
+            let (ga, gb) = forward_and_dx_near(layer_norm(&ln, x.clone(), 1e-5), ln.forward(x.clone()), &x, up);
+            param_grad_near(&ln.gamma, &ga, &gb, "dgamma");
+            param_grad_near(ln.beta.as_ref().expect("beta"), &ga, &gb, "dbeta");
         }
     }
 

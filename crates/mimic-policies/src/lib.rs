@@ -21,6 +21,8 @@ pub mod ibc;
 pub mod nn;
 pub mod optim;
 pub mod plot;
+#[cfg(test)]
+mod test_util;
 pub mod trainer;
 
 pub use error::{PoliciesError, Result};
