@@ -156,7 +156,7 @@ impl Backward<Flex, 3> for LayerNormBackward {
         let (xh, gd, dyd) = (data(&xhat), data(&gamma), data(&dy));
         let d = gd.len().max(1);
         let (dims, _) = shape_of(&xhat);
-        if node_x.is_some() {
+        if let Some(node) = node_x {
             // dx = rstd * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = dy * gamma
             let mut dx = vec![0.0f32; xh.len()];
             let per = rows_per_piece(d) * d;
@@ -175,7 +175,7 @@ impl Backward<Flex, 3> for LayerNormBackward {
                     }
                 }
             });
-            grads.register::<Flex>(node_x.expect("checked").id, tensor(dx, &dims));
+            grads.register::<Flex>(node.id, tensor(dx, &dims));
         }
         if node_g.is_some() || node_b.is_some() {
             let (mut dg, mut db) = (vec![0.0f32; d], vec![0.0f32; d]);
