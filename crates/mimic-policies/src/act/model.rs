@@ -62,11 +62,9 @@ impl Attention {
         let [b, lq, d] = query.dims();
         let lk = key.dims()[1];
         let h = self.n_heads;
-        let hd = d / h;
-        let heads = |x: Tensor<3>, l: usize| x.reshape([b, l, h, hd]).swap_dims(1, 2);
-        let q = heads(crate::fused::linear(&self.query, query) * (1.0 / (hd as f64).sqrt()), lq);
-        let k = heads(crate::fused::linear(&self.key, key), lk);
-        let v = heads(crate::fused::linear(&self.value, value), lk);
+        let q = self.heads(&self.query, query) * self.score_scale(d);
+        let k = self.heads(&self.key, key);
+        let v = self.heads(&self.value, value);
         let mut scores = q.matmul(k.swap_dims(2, 3)); // [B, H, Lq, Lk]
         if let Some(pad) = key_pad {
             scores = scores.mask_fill(pad.reshape([b, 1, 1, lk]).expand([b, h, lq, lk]), f32::NEG_INFINITY);
@@ -74,6 +72,17 @@ impl Attention {
         let weights = crate::nn::dropout(&self.dropout, crate::fused::softmax_last(scores));
         let y = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
         crate::fused::linear(&self.out, y)
+    }
+
+    /// `x [B, L, D]` through the projection `proj`, split into heads: `[B, H, L, D/H]`.
+    fn heads(&self, proj: &Linear, x: Tensor<3>) -> Tensor<4> {
+        let [b, l, d] = x.dims();
+        crate::fused::linear(proj, x).reshape([b, l, self.n_heads, d / self.n_heads]).swap_dims(1, 2)
+    }
+
+    /// The queries' scale, `1 / sqrt(D/H)`.
+    fn score_scale(&self, d: usize) -> f64 {
+        1.0 / ((d / self.n_heads) as f64).sqrt()
     }
 
     /// Self-attention whose queries and keys are the same for every batch element and whose
@@ -86,10 +95,9 @@ impl Attention {
     pub fn forward_batch_constant(&self, qk: Tensor<3>, value_row: Tensor<3>, b: usize) -> Tensor<3> {
         let [_, l, d] = qk.dims();
         let h = self.n_heads;
-        let hd = d / h;
-        let q = (crate::fused::linear(&self.query, qk.clone()) * (1.0 / (hd as f64).sqrt())).reshape([1, l, h, hd]).swap_dims(1, 2);
-        let k = crate::fused::linear(&self.key, qk).reshape([1, l, h, hd]).swap_dims(1, 2);
-        let v = crate::fused::linear(&self.value, value_row).reshape([1, h, 1, hd]);
+        let q = self.heads(&self.query, qk.clone()) * self.score_scale(d);
+        let k = self.heads(&self.key, qk);
+        let v = self.heads(&self.value, value_row); // [1, H, 1, D/H]
         let weights = crate::fused::softmax_last(q.matmul(k.swap_dims(2, 3))).expand([b, h, l, l]);
         // Every value row is `v`, so weights @ V is each weight row's sum times `v`.
         let mass = crate::nn::dropout(&self.dropout, weights).sum_dim(3); // [b, H, L, 1]
@@ -664,6 +672,7 @@ pub fn act_loss(output: &ActTrainOutput, target: Tensor<3>, action_is_pad: Tenso
 mod tests {
     use super::*;
     use crate::act::ResNetConfig;
+    use crate::test_util::{assert_near, values as to_vec};
     use crate::{inference_device, training_device};
 
     /// A model small enough to train in a unit test.
@@ -699,9 +708,6 @@ mod tests {
         Tensor::from_data(TensorData::new(v, [b, k]), device)
     }
 
-    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_into_vec::<f32>().expect("f32")
-    }
 
     #[test]
     fn sine_embedding_2d_separates_rows_and_columns() {
@@ -831,14 +837,6 @@ mod tests {
         assert!(last < 0.7 * first, "loss {first} -> {last}");
     }
 
-    /// The largest difference relative to `1 + max |b|`: a gradient summed over the batch and
-    /// the tokens carries the rounding of its largest terms.
-    fn worst(a: Vec<f32>, b: Vec<f32>) -> f32 {
-        assert_eq!(a.len(), b.len());
-        let scale = 1.0 + b.iter().fold(0.0f32, |m, y| m.max(y.abs()));
-        a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
-    }
-
     /// The two shortcuts (the decoder's first layer from a zero input, the CVAE encoder's last
     /// layer for the cls token only) give the full computation's values and gradients, post-
     /// and pre-norm.
@@ -855,19 +853,15 @@ mod tests {
             let up = random([b, k, d], &device);
             let full = decoder.forward(Tensor::zeros([b, k, d], &device), pos.clone().expand([b, k, d]), memory.clone(), memory_pos.clone());
             let short = decoder.forward_zeros(pos, memory.clone(), memory_pos.clone());
-            let w = worst(to_vec(full.clone()), to_vec(short.clone()));
-            assert!(w < 1e-5, "decoder values (pre_norm {pre_norm}): {w}");
+            assert_near(&to_vec(full.clone()), &to_vec(short.clone()), &format!("decoder values (pre_norm {pre_norm})"));
             let (ga, gb) = ((full * up.clone()).sum().backward(), (short * up).sum().backward());
             let first = &decoder.layers[0];
             for (what, p) in [("query", &first.self_attn.query.weight), ("key", &first.self_attn.key.weight), ("out", &first.self_attn.out.weight)] {
-                let w = worst(to_vec(p.grad(&ga).expect("grad")), to_vec(p.grad(&gb).expect("grad")));
-                assert!(w < 1e-5, "decoder {what} gradient (pre_norm {pre_norm}): {w}");
+                assert_near(&to_vec(p.grad(&ga).expect("grad")), &to_vec(p.grad(&gb).expect("grad")), &format!("decoder {what} gradient (pre_norm {pre_norm})"));
             }
             let bias = |g| first.self_attn.value.bias.as_ref().expect("bias").grad(g).expect("grad");
-            let w = worst(to_vec(bias(&ga)), to_vec(bias(&gb)));
-            assert!(w < 1e-5, "value bias gradient: {w}");
-            let w = worst(to_vec(memory.grad(&ga).expect("dm")), to_vec(memory.grad(&gb).expect("dm")));
-            assert!(w < 1e-5, "memory gradient: {w}");
+            assert_near(&to_vec(bias(&ga)), &to_vec(bias(&gb)), "value bias gradient");
+            assert_near(&to_vec(memory.grad(&ga).expect("dm")), &to_vec(memory.grad(&gb).expect("dm")), "memory gradient");
 
             let encoder = Encoder::new(&c, 2, &device);
             let x = random([b, l, d], &device).require_grad();
@@ -877,14 +871,11 @@ mod tests {
             let full = encoder.forward(x.clone(), xpos.clone(), Some(pad.clone())).narrow(1, 0, 1);
             let short = encoder.forward_rows(x.clone(), xpos, Some(pad), 1);
             assert_eq!(short.dims(), [b, 1, d]);
-            let w = worst(to_vec(full.clone()), to_vec(short.clone()));
-            assert!(w < 1e-5, "encoder values (pre_norm {pre_norm}): {w}");
+            assert_near(&to_vec(full.clone()), &to_vec(short.clone()), &format!("encoder values (pre_norm {pre_norm})"));
             let (ga, gb) = ((full * up.clone()).sum().backward(), (short * up).sum().backward());
-            let w = worst(to_vec(x.grad(&ga).expect("dx")), to_vec(x.grad(&gb).expect("dx")));
-            assert!(w < 1e-5, "encoder input gradient: {w}");
+            assert_near(&to_vec(x.grad(&ga).expect("dx")), &to_vec(x.grad(&gb).expect("dx")), "encoder input gradient");
             let w = &encoder.layers[1].ff.linear1.weight;
-            let w = worst(to_vec(w.grad(&ga).expect("grad")), to_vec(w.grad(&gb).expect("grad")));
-            assert!(w < 1e-5, "last layer's weights: {w}");
+            assert_near(&to_vec(w.grad(&ga).expect("grad")), &to_vec(w.grad(&gb).expect("grad")), "last layer's weights");
         }
     }
 
