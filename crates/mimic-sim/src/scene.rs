@@ -256,8 +256,10 @@ impl Scene {
 /// renderer has its own EGL context, but two camera evaluations with two workers ended in a
 /// segmentation fault inside Mesa's software driver (`swrast_dri.so`, the same address both
 /// times, mid-run) while the two threads rendered at once. The lock costs parallel evaluation
-/// time: 4 insertion episodes on two workers took 37-42 s with it and 26-27 s without (96x128,
-/// fast quality), still less than one worker alone.
+/// time where rendering dominates: 4 insertion episodes (96x128, fast quality, a chunk of 25
+/// actions per query) on two workers took 37-44 s with it, 26-27 s without and 41-45 s on one
+/// worker; with a policy query every step (temporal ensembling) 50 episodes took 463 s with it
+/// and 479 s without.
 static GL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn gl_lock() -> std::sync::MutexGuard<'static, ()> {
