@@ -154,7 +154,8 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     let mut twin = mimic_sim::aloha::EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
     let mut writer = DatasetWriter::create(&args.out, FPS, Some("aloha"), features)
         .with_context(|| format!("cannot create the dataset {}", args.out.display()))?;
-    let bar = progress_bar(args.episodes as u64, &format!("recording {}", task.name()));
+    let what = format!("recording {}", task.name());
+    let bar = progress_bar(args.episodes as u64, &what);
     let start = std::time::Instant::now();
     let (mut successes, mut kept) = (0usize, 0usize);
     for i in 0..args.episodes {
@@ -200,7 +201,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         }
         bar.set_message(format!("{successes}/{} successful", i + 1));
         bar.inc(1);
-        log_progress(&format!("recording {}", task.name()), i + 1, args.episodes, start);
+        log_progress(&what, i + 1, args.episodes, start);
     }
     bar.finish_and_clear();
     let rate = successes as f64 / args.episodes as f64;
@@ -372,7 +373,8 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         cfg.height = args.height;
         cfg.record_video = args.video_episodes;
     }
-    let bar = progress_bar(args.episodes as u64, &format!("evaluating {}", task.name()));
+    let (what, start) = (format!("evaluating {}", task.name()), std::time::Instant::now());
+    let bar = progress_bar(args.episodes as u64, &what);
     let checkpoint = args.checkpoint.clone();
     let set = args.set.clone();
     let make = || -> Result<Box<dyn Policy>, String> {
@@ -384,7 +386,6 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
             }),
         }
     };
-    let (what, start) = (format!("evaluating {}", task.name()), std::time::Instant::now());
     let report = evaluate(&cfg, make, |done, total| {
         bar.set_position(done as u64);
         log_progress(&what, done, total, start);
