@@ -1,7 +1,9 @@
 //! Our own 2-D convolution for the image backbones: im2col + one matrix product per group of
 //! images on the forward pass, and a backward pass that computes the weight gradient as
 //! `dY @ cols^T` and the input gradient as `col2im(W^T @ dY)`, a frozen batch norm's scale applied
-//! to the product's output ([`conv2d_scaled`]).
+//! to the product's output ([`conv2d_scaled`]). Stride-1 convolutions over wide rows (a ResNet's
+//! first two stages) skip the column matrix: they run as one product per kernel tap over the
+//! zero-padded image read in place (see `shifted`).
 //!
 //! burn-flex's generic convolution converts every input to NHWC on one thread, multiplies in tiles
 //! of 512 output pixels and, through burn's default backward, computes the weight gradient as a
@@ -169,6 +171,14 @@ impl Geometry {
         assert_eq!(ws[1], c_in, "conv2d: the weight's input channels must match x's");
         assert!(stride >= 1 && h + 2 * pad >= kh && wd + 2 * pad >= kw, "conv2d: the kernel is larger than the padded input");
         Self { batch, c_in, h, w: wd, c_out, kh, kw, stride, pad, ho: (h + 2 * pad - kh) / stride + 1, wo: (wd + 2 * pad - kw) / stride + 1 }
+    }
+
+    /// Whether this convolution runs as [`shifted`] products instead of im2col: stride 1, and
+    /// output rows wide enough that the padding columns the shifted products also compute (and
+    /// drop) are at most a tenth of the work. In a ResNet at 120x160: the 3x3 convolutions of
+    /// the first two stages.
+    fn shifted(&self) -> bool {
+        self.stride == 1 && self.kh * self.kw > 1 && 10 * (self.w + 2 * self.pad) <= 11 * self.wo
     }
 
     /// Rows of the column matrix: `C_in * kh * kw`.
@@ -339,7 +349,13 @@ impl SharedOut {
 /// products of these sizes (an `816x256 @ 256x1024` ran as fast on one thread as on two).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
-    assert!(dst.len() >= m * n);
+    matmul_strided(dst, n, accumulate, m, n, k, lhs, rhs, threads);
+}
+
+/// [`matmul`] into a destination whose rows lie `dst_rs >= n` values apart.
+#[allow(clippy::too_many_arguments)]
+fn matmul_strided(dst: &mut [f32], dst_rs: usize, accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
+    assert!(dst_rs >= n && (m == 0 || dst.len() >= (m - 1) * dst_rs + n));
     let last = |cs: isize, rs: isize, rows: usize, cols: usize| (rows.max(1) - 1) as isize * rs + (cols.max(1) - 1) as isize * cs;
     assert!(m == 0 || n == 0 || k == 0 || (last(lhs.1, lhs.2, m, k) < lhs.0.len() as isize && last(rhs.1, rhs.2, k, n) < rhs.0.len() as isize));
     let parts = if threads { rayon::current_num_threads() } else { 1 };
@@ -352,11 +368,11 @@ pub(crate) fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: u
             let c0 = i * cols;
             let nc = cols.min(n - c0);
             // SAFETY: the asserts above keep every element the strides address inside the
-            // operands, and `dst` holds `m * n` values; each task writes only the columns
+            // operands, and `dst` holds the `m` rows `dst_rs` apart; each task writes only the columns
             // `c0..c0 + nc` of `dst`, so no two tasks write the same element, and nothing reads
             // `dst` until all of them have finished.
             unsafe {
-                gemm::gemm(m, nc, k, out.at(c0), 1, n as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr().offset(c0 as isize * rhs.1), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None);
+                gemm::gemm(m, nc, k, out.at(c0), 1, dst_rs as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr().offset(c0 as isize * rhs.1), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None);
             }
         });
         return;
@@ -364,10 +380,10 @@ pub(crate) fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: u
     if parts > 1 && m >= 32 * parts {
         // Rows split across the workers, each product on one thread.
         let rows = m.div_ceil(parts).next_multiple_of(16);
-        dst[..m * n].par_chunks_mut(rows * n).enumerate().for_each(|(i, d)| {
+        dst[..(m - 1) * dst_rs + n].par_chunks_mut(rows * dst_rs).enumerate().for_each(|(i, d)| {
             let r0 = i * rows;
             let lhs_part = &lhs.0[(r0 as isize * lhs.2) as usize..];
-            matmul(d, accumulate, d.len() / n, n, k, (lhs_part, lhs.1, lhs.2), rhs, false);
+            matmul_strided(d, dst_rs, accumulate, rows.min(m - r0), n, k, (lhs_part, lhs.1, lhs.2), rhs, false);
         });
         return;
     }
@@ -375,7 +391,7 @@ pub(crate) fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: u
     // SAFETY: the asserts above keep every element the strides address inside the three slices,
     // and `dst` is borrowed mutably, so it aliases neither operand.
     unsafe {
-        gemm::gemm(m, n, k, dst.as_mut_ptr(), 1, n as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr(), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, parallelism);
+        gemm::gemm(m, n, k, dst.as_mut_ptr(), 1, dst_rs as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr(), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, parallelism);
     }
 }
 
@@ -399,6 +415,9 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexT
     let g = Geometry::new(x, weight, stride, pad);
     let (xd, wd, sd, bd) = (data(x), data(weight), data(scale), data(bias));
     assert!(bd.len() == g.c_out && sd.len() == g.c_out, "conv2d: scale and bias must have one value per output channel");
+    if g.shifted() {
+        return shifted::forward(&g, &xd, &wd, &sd, &bd);
+    }
     let (k, img, per_out) = (g.k(), g.image(), g.c_out * g.n());
     let (per, threaded) = grouping(&g);
     let mut out = vec![0.0f32; g.batch * per_out];
@@ -421,6 +440,167 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexT
     tensor(out, &[g.batch, g.c_out, g.ho, g.wo])
 }
 
+/// A stride-1 convolution without a column matrix. Each image is zero-padded once into rows of
+/// `W_p = W + 2 pad` values (`x_p [C_in, H_p W_p + kw - 1]`). Kernel tap `(i, j)` then reads the
+/// same matrix shifted by `i W_p + j` values, so the output in padded rows, `y_p [C_out, H_out
+/// W_p]`, is the sum over taps of `W_ij [C_out, C_in] @ x_p[:, shift..]`: `kh kw` products that
+/// read the padded image in place. The last `W_p - W_out` values of every output row mix two
+/// image rows and are dropped. The backward pass runs the same products transposed: `dW_ij =
+/// dy_p @ x_p[:, shift..]^T` and `dx_p[:, shift..] += W_ij^T @ dy_p`, with the dropped columns of
+/// `dy_p` set to zero. Against im2col this writes and reads no column matrix (`kh kw` times the
+/// input) and no column gradient, and gemm runs these shapes faster.
+mod shifted {
+    use super::*;
+
+    /// Sizes of the padded layout.
+    struct Padded {
+        /// Padded row length `W + 2 pad`.
+        wp: usize,
+        /// Values per padded channel, with room for the last tap's shift.
+        plane: usize,
+        /// Output values per channel in padded rows: `H_out W_p`.
+        len: usize,
+        taps: usize,
+    }
+
+    impl Padded {
+        fn new(g: &Geometry) -> Self {
+            let wp = g.w + 2 * g.pad;
+            Self { wp, plane: (g.h + 2 * g.pad) * wp + g.kw - 1, len: g.ho * wp, taps: g.kh * g.kw }
+        }
+
+        /// Where tap `t` starts reading in a padded plane.
+        fn shift(&self, g: &Geometry, t: usize) -> usize {
+            t / g.kw * self.wp + t % g.kw
+        }
+
+        /// Image `x [C_in, H, W]` zero-padded into `xp [C_in, plane]`.
+        fn pad(&self, g: &Geometry, x: &[f32], xp: &mut [f32]) {
+            for (c, dst) in xp.chunks_mut(self.plane).enumerate() {
+                dst.fill(0.0);
+                for (y, row) in x[c * g.h * g.w..][..g.h * g.w].chunks(g.w).enumerate() {
+                    dst[(y + g.pad) * self.wp + g.pad..][..g.w].copy_from_slice(row);
+                }
+            }
+        }
+    }
+
+    /// Images per task and whether the products are threaded: one image per product, the
+    /// images in parallel when there are at least as many as worker threads.
+    fn threaded(g: &Geometry) -> bool {
+        g.batch < rayon::current_num_threads()
+    }
+
+    pub(super) fn forward(g: &Geometry, x: &[f32], w: &[f32], scale: &[f32], bias: &[f32]) -> FlexTensor {
+        let pd = Padded::new(g);
+        let (k, img, per_out, threaded) = (g.k(), g.image(), g.c_out * g.n(), threaded(g));
+        let mut out = vec![0.0f32; g.batch * per_out];
+        let run = |(b, chunk): (usize, &mut [f32])| {
+            with_scratch(g.c_in * pd.plane, |xp| {
+                pd.pad(g, &x[b * img..][..img], xp);
+                with_scratch(g.c_out * pd.len, |yp| {
+                    // Output channels `c0..` of the image: every tap's product, then the output
+                    // rows without their dropped columns.
+                    let part = |c0: usize, yp: &mut [f32], out: &mut [f32]| {
+                        let rows = out.len() / g.n().max(1);
+                        for t in 0..pd.taps {
+                            let shifted = &xp[pd.shift(g, t)..];
+                            matmul(yp, t > 0, rows, pd.len, g.c_in, (&w[c0 * k + t..], pd.taps as isize, k as isize), (shifted, 1, pd.plane as isize), false);
+                        }
+                        for (c, (dst, src)) in out.chunks_mut(g.n().max(1)).zip(yp.chunks(pd.len)).enumerate() {
+                            let (s, b0) = (scale[c0 + c], bias[c0 + c]);
+                            for (row, src) in dst.chunks_mut(g.wo).zip(src.chunks(pd.wp)) {
+                                row.iter_mut().zip(src).for_each(|(o, v)| *o = v * s + b0);
+                            }
+                        }
+                    };
+                    if threaded {
+                        // One image: its output channels split across the workers, one fork for
+                        // all the taps.
+                        let rows = g.c_out.div_ceil(rayon::current_num_threads()).next_multiple_of(8);
+                        yp.par_chunks_mut(rows * pd.len).zip(chunk.par_chunks_mut(rows * g.n())).enumerate().for_each(|(i, (yp, out))| part(i * rows, yp, out));
+                    } else {
+                        part(0, yp, chunk);
+                    }
+                });
+            });
+        };
+        if threaded {
+            out.chunks_mut(per_out.max(1)).enumerate().for_each(run);
+        } else {
+            out.par_chunks_mut(per_out.max(1)).enumerate().for_each(run);
+        }
+        tensor(out, &[g.batch, g.c_out, g.ho, g.wo])
+    }
+
+    /// The input gradient `[B, C_in, H, W]` (when `want_dx`) and the weight gradient `[C_out,
+    /// C_in, kh, kw]` (when `want_dw`).
+    pub(super) fn backward(g: &Geometry, x: &[f32], w: &[f32], scale: &[f32], dy: &[f32], want_dx: bool, want_dw: bool) -> (Option<Vec<f32>>, Option<Vec<f32>>) {
+        let pd = Padded::new(g);
+        let (k, img, per_out, threaded) = (g.k(), g.image(), g.c_out * g.n(), threaded(g));
+        let per_tap = g.c_out * g.c_in;
+        let mut dx = vec![0.0f32; if want_dx { g.batch * img } else { 0 }];
+        let dx_parts: Vec<Option<&mut [f32]>> = if want_dx { dx.chunks_mut(img.max(1)).map(Some).collect() } else { (0..g.batch).map(|_| None).collect() };
+        let run = |(b, dx_part): (usize, Option<&mut [f32]>)| -> Vec<f32> {
+            with_scratch(g.c_out * pd.len, |dyp| {
+                // dY of the image, scaled, in padded rows, the dropped columns zero.
+                chunks(dyp, pd.len, threaded, |c, dst| {
+                    let s = scale[c];
+                    for (row, src) in dst.chunks_mut(pd.wp).zip(dy[b * per_out + c * g.n()..][..g.n()].chunks(g.wo)) {
+                        row[..g.wo].iter_mut().zip(src).for_each(|(o, v)| *o = v * s);
+                        row[g.wo..].fill(0.0);
+                    }
+                });
+                // [taps, C_out, C_in]
+                let mut dw_taps = vec![0.0f32; if want_dw { pd.taps * per_tap } else { 0 }];
+                if want_dw {
+                    with_scratch(g.c_in * pd.plane, |xp| {
+                        pd.pad(g, &x[b * img..][..img], xp);
+                        for (t, dst) in dw_taps.chunks_mut(per_tap).enumerate() {
+                            let shifted = &xp[pd.shift(g, t)..];
+                            // dW_t [C_out, C_in] = dy_p [C_out, len] @ x_p[:, shift..]^T [len, C_in]
+                            matmul(dst, false, g.c_out, g.c_in, pd.len, (dyp, 1, pd.len as isize), (shifted, pd.plane as isize, 1), threaded);
+                        }
+                    });
+                }
+                if let Some(part) = dx_part {
+                    with_scratch(g.c_in * pd.plane, |dxp| {
+                        dxp.fill(0.0);
+                        for t in 0..pd.taps {
+                            // dx_p[:, shift..] [C_in, len] += W_t^T [C_in, C_out] @ dy_p [C_out, len]
+                            let dst = &mut dxp[pd.shift(g, t)..];
+                            matmul_strided(dst, pd.plane, true, g.c_in, pd.len, g.c_out, (&w[t..], k as isize, pd.taps as isize), (dyp, 1, pd.len as isize), threaded);
+                        }
+                        chunks(part, g.h * g.w, threaded, |c, dst| {
+                            for (y, row) in dst.chunks_mut(g.w).enumerate() {
+                                row.copy_from_slice(&dxp[c * pd.plane + (y + g.pad) * pd.wp + g.pad..][..g.w]);
+                            }
+                        });
+                    });
+                }
+                dw_taps
+            })
+        };
+        let partial: Vec<Vec<f32>> = if threaded { dx_parts.into_iter().enumerate().map(run).collect() } else { dx_parts.into_par_iter().enumerate().map(run).collect() };
+        let dw = want_dw.then(|| {
+            let mut parts = partial.into_iter();
+            let mut total = parts.next().unwrap_or_default();
+            for part in parts {
+                total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
+            }
+            // [taps, C_out, C_in] -> [C_out, C_in, taps]
+            let mut dw = vec![0.0f32; total.len()];
+            for (t, tap) in total.chunks(per_tap).enumerate() {
+                for (i, v) in tap.iter().enumerate() {
+                    dw[i * pd.taps + t] = *v;
+                }
+            }
+            dw
+        });
+        (want_dx.then_some(dx), dw)
+    }
+}
+
 struct Grads {
     dx: Option<FlexTensor>,
     dw: Option<FlexTensor>,
@@ -437,6 +617,10 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
         for (d, row) in db.iter_mut().zip(image.chunks(n.max(1))) {
             *d += row.iter().sum::<f32>();
         }
+    }
+    if g.shifted() {
+        let (dx, dw) = shifted::backward(&g, &xd, &wd, &sd, &dyd, want_dx, want_dw);
+        return Grads { dx: dx.map(|v| tensor(v, &[g.batch, g.c_in, g.h, g.w])), dw: dw.map(|v| tensor(v, &[g.c_out, g.c_in, g.kh, g.kw])), db: tensor(db, &[g.c_out]) };
     }
     let (per, threaded) = grouping(&g);
     let groups = g.batch.div_ceil(per);
@@ -497,10 +681,18 @@ mod tests {
     /// ResNet has: the 7x7/2 stem, 3x3/1 and 3x3/2 convolutions and the 1x1/2 and 1x1/1 ones,
     /// odd sizes included, one group of images per product, one image per product with the
     /// groups in parallel (1600 pixels per image) and a single image large enough for the
-    /// column passes to run in parallel (the last case).
+    /// column passes to run in parallel (the seventh case). The stride-1 cases with wide rows
+    /// (the sixth, seventh and the last two: a 5x5 kernel with padding 2, a 3x3 without padding)
+    /// run as shifted products, the images in parallel or one image's products threaded.
     #[test]
     fn matches_burn_conv2d_forward_and_gradients() {
-        let cases = [(2, 3, 13, 17, 8, 7, 2, 3), (3, 5, 9, 11, 6, 3, 1, 1), (1, 4, 10, 7, 5, 3, 2, 1), (3, 6, 9, 8, 4, 1, 2, 0), (2, 6, 5, 6, 7, 1, 1, 0), (3, 2, 40, 40, 3, 3, 1, 1), (1, 16, 64, 64, 8, 3, 1, 1)];
+        let cases = [(2, 3, 13, 17, 8, 7, 2, 3), (3, 5, 9, 11, 6, 3, 1, 1), (1, 4, 10, 7, 5, 3, 2, 1), (3, 6, 9, 8, 4, 1, 2, 0), (2, 6, 5, 6, 7, 1, 1, 0), (3, 2, 40, 40, 3, 3, 1, 1), (1, 16, 64, 64, 8, 3, 1, 1), (2, 3, 7, 40, 4, 5, 1, 2), (1, 4, 6, 33, 5, 3, 1, 0)];
+        let shifted = |&(b, ci, h, w, co, k, s, p): &(usize, usize, usize, usize, usize, usize, usize, usize)| {
+            let x = tensor(vec![0.0; b * ci * h * w], &[b, ci, h, w]);
+            let wt = tensor(vec![0.0; co * ci * k * k], &[co, ci, k, k]);
+            Geometry::new(&x, &wt, s, p).shifted()
+        };
+        assert_eq!(cases.iter().map(shifted).collect::<Vec<_>>(), [false, false, false, false, false, true, true, true, true]);
         for (case, &(b, ci, h, w, co, k, s, p)) in cases.iter().enumerate() {
             for device in [Device::flex(), Device::flex().autodiff()] {
                 device.seed(case as u64);
@@ -534,14 +726,14 @@ mod tests {
     /// same curve depends on it.
     #[test]
     fn repeated_runs_are_bit_identical() {
-        for (b, h) in [(1, 24), (4, 40)] {
+        for (b, h, stride) in [(1, 24, 2), (4, 40, 2), (1, 40, 1), (4, 40, 1)] {
             let device = Device::flex().autodiff();
             device.seed(7);
             let x = Tensor::<4>::random([b, 8, h, h], Distribution::Normal(0.0, 1.0), &device).require_grad();
             let wt = Tensor::<4>::random([16, 8, 3, 3], Distribution::Normal(0.0, 1.0), &device).require_grad();
             let bias = Tensor::<1>::zeros([16], &device).require_grad();
             let run = || {
-                let y = conv2d(x.clone(), wt.clone(), bias.clone(), 2, 1);
+                let y = conv2d(x.clone(), wt.clone(), bias.clone(), stride, 1);
                 let g = (y.clone() * y.clone()).sum().backward();
                 let v = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().expect("f32");
                 (v(y), v(x.grad(&g).expect("dx")), v(wt.grad(&g).expect("dw")))
