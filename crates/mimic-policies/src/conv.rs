@@ -224,9 +224,13 @@ impl Geometry {
                     let start = lo + j - p;
                     out[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
                 } else if hi > lo {
-                    // Every `s`-th input from the first valid output's; no per-element index check.
-                    let taken = src[lo * s + j - p..].iter().step_by(s);
-                    out[lo..hi].iter_mut().zip(taken).for_each(|(o, v)| *o = *v);
+                    // Every `s`-th input from the first valid output's, as the first of each
+                    // `s` values (a form the compiler turns into vector shuffles) and the last
+                    // one alone, since the row may end before its group does.
+                    let (start, len) = (lo * s + j - p, hi - lo);
+                    let groups = src[start..start + (len - 1) * s].chunks_exact(s).map(|g| g[0]);
+                    out[lo..hi - 1].iter_mut().zip(groups).for_each(|(o, v)| *o = v);
+                    out[hi - 1] = src[start + (len - 1) * s];
                 }
             }
         }
@@ -264,7 +268,10 @@ impl Geometry {
                         let start = lo + j - p;
                         dst[start..start + (hi - lo)].iter_mut().zip(&src[lo..hi]).for_each(|(d, v)| *d += v);
                     } else if hi > lo {
-                        dst[lo * s + j - p..].iter_mut().step_by(s).zip(&src[lo..hi]).for_each(|(d, v)| *d += v);
+                        // As in `fill_row`: the first of each `s` values, the last one alone.
+                        let (start, len) = (lo * s + j - p, hi - lo);
+                        dst[start..start + (len - 1) * s].chunks_exact_mut(s).zip(&src[lo..hi - 1]).for_each(|(d, v)| d[0] += v);
+                        dst[start + (len - 1) * s] += src[hi - 1];
                     }
                 }
             }
