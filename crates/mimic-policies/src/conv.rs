@@ -292,15 +292,29 @@ fn chunks(data: &mut [f32], len: usize, parallel: bool, f: impl Fn(usize, &mut [
     }
 }
 
-/// `[a, b, inner]` -> `[b, a, inner]` written over `out`, with `f(i, j, value)` applied to the
-/// element at `[i, j, _]`, in parallel over the output's outer index when `parallel`.
+/// `[a, b, inner]` -> `[b, a, inner]` written over `out`, each element at `[i, j, _]` mapped to
+/// `v * scale + shift` with `(scale, shift) = affine(i, j)`, in parallel over the output's outer
+/// index when `parallel`.
 #[allow(clippy::too_many_arguments)]
-fn swap01(src: &[f32], out: &mut [f32], a: usize, b: usize, inner: usize, parallel: bool, f: impl Fn(usize, usize, f32) -> f32 + Sync) {
+fn swap01(src: &[f32], out: &mut [f32], a: usize, b: usize, inner: usize, parallel: bool, affine: impl Fn(usize, usize) -> (f32, f32) + Sync) {
     chunks(&mut out[..a * b * inner], a * inner, parallel, |j, dst| {
         for (i, d) in dst.chunks_mut(inner.max(1)).enumerate() {
-            d.iter_mut().zip(&src[(i * b + j) * inner..][..inner]).for_each(|(d, v)| *d = f(i, j, *v));
+            let (scale, shift) = affine(i, j);
+            d.iter_mut().zip(&src[(i * b + j) * inner..][..inner]).for_each(|(d, v)| *d = v * scale + shift);
         }
     });
+}
+
+/// The sum of `values`, over 16 lanes (a form the compiler vectorizes; a plain `sum` adds one
+/// value at a time).
+fn sum(values: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 16];
+    let blocks = values.chunks_exact(16);
+    let rest: f32 = blocks.remainder().iter().sum();
+    for block in blocks {
+        lanes.iter_mut().zip(block).for_each(|(l, v)| *l += v);
+    }
+    lanes.iter().sum::<f32>() + rest
 }
 
 thread_local! {
@@ -435,7 +449,7 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexT
             sub.im2col(&xd[i * per * img..][..sub.batch * img], cols, threaded);
             with_scratch(g.c_out * width, |y_t| {
                 matmul(y_t, false, g.c_out, width, k, (&wd, 1, k as isize), (cols, 1, width as isize), threaded);
-                swap01(y_t, chunk, g.c_out, sub.batch, g.n(), threaded, |c, _, v| v * sd[c] + bd[c]);
+                swap01(y_t, chunk, g.c_out, sub.batch, g.n(), threaded, |c, _| (sd[c], bd[c]));
             });
         });
     };
@@ -622,7 +636,7 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
     let mut db = vec![0.0f32; g.c_out];
     for image in dyd.chunks(per_out.max(1)) {
         for (d, row) in db.iter_mut().zip(image.chunks(n.max(1))) {
-            *d += row.iter().sum::<f32>();
+            *d += sum(row);
         }
     }
     if g.shifted() {
@@ -639,7 +653,7 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
         let width = sub.batch * n;
         with_scratch(g.c_out * width, |dy_t| {
             // dY of the group, scaled, as [C_out, group pixels]: the gradient of the product's output.
-            swap01(&dyd[first * per_out..][..sub.batch * per_out], dy_t, sub.batch, g.c_out, n, threaded, |_, c, v| v * sd[c]);
+            swap01(&dyd[first * per_out..][..sub.batch * per_out], dy_t, sub.batch, g.c_out, n, threaded, |_, c| (sd[c], 0.0));
             let mut dw = vec![0.0f32; if want_dw { g.c_out * k } else { 0 }];
             if want_dw {
                 with_scratch(k * width, |cols| {
