@@ -154,9 +154,12 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
         step(&mut model);
     }
     let t = Instant::now();
-    for _ in 0..steps {
-        step(&mut model);
-    }
+    // On a pool worker, as the trainer and the policy run them.
+    mimic_policies::on_pool(|| {
+        for _ in 0..steps {
+            step(&mut model);
+        }
+    });
     let train_ms = 1e3 * t.elapsed().as_secs_f64() / steps.max(1) as f64;
     let plain = mimic_policies::inference_device();
     let valid = burn::module::Module::valid(&model.model);
@@ -167,9 +170,11 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
     };
     let _ = valid.forward(&input).into_data();
     let t = Instant::now();
-    for _ in 0..calls {
-        let _ = valid.forward(&input).into_data();
-    }
+    mimic_policies::on_pool(|| {
+        for _ in 0..calls {
+            let _ = valid.forward(&input).into_data();
+        }
+    });
     let infer_ms = 1e3 * t.elapsed().as_secs_f64() / calls.max(1) as f64;
     println!("{}", json!({"params": params, "train_ms_per_step": train_ms, "inference_ms": infer_ms, "size": [h, w], "dim": dim, "ff": ff, "chunk": chunk, "batch": batch}));
     Ok(ExitCode::SUCCESS)

@@ -34,6 +34,15 @@ pub mod weights;
 
 pub use weights::PolicyLoadError;
 
+/// Runs `f` on a worker thread of the rayon pool (in place when already on one), so that the
+/// parallel passes inside it fork and join between the workers. Called from another thread,
+/// each pass is handed to the pool and waited for on its own: a thread wake-up per pass in both
+/// directions, which on this project's 2-core VM made ACT's single-observation inference at
+/// 32x32 about a fifth slower. Only for pure computation: `f` must not wait on other threads.
+pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
+}
+
 /// The device inference runs on: burn's `flex` CPU backend.
 pub fn inference_device() -> Device {
     Device::flex()

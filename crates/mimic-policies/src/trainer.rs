@@ -43,7 +43,7 @@ pub struct LossTerms {
 }
 
 /// A model the loop can train.
-pub trait TrainableModel: Module + Clone + Send + std::fmt::Debug + 'static {
+pub trait TrainableModel: Module + Clone + Send + Sync + std::fmt::Debug + 'static {
     /// The loss on a batch; `rng` is the step's seeded source for any sampling.
     fn loss(&self, batch: &TensorBatch, rng: &mut SplitMix64) -> LossTerms;
 }
@@ -285,7 +285,7 @@ fn held_out_loss<M: TrainableModel>(model: &M, ds: &LeRobotDataset, rows: &[usiz
         let batch = make_batch(ds, chunk, cfg, &mut cache)?;
         let tb = to_tensors(&batch, norm, f, &device)?;
         let mut rng = SplitMix64::new(0x5EED_0000 + i as u64);
-        let l = valid.loss(&tb, &mut rng).total.into_scalar::<f32>();
+        let l = crate::on_pool(|| valid.loss(&tb, &mut rng).total.into_scalar::<f32>());
         sum += f64::from(l) * chunk.len() as f64;
         n += chunk.len();
     }
@@ -391,23 +391,29 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let seed = step_seed(exp.run.seed, step);
         device.seed(seed);
         let mut rng = SplitMix64::new(seed);
-        let terms = model.loss(&tb, &mut rng);
-        let value = terms.total.clone().into_scalar::<f32>();
+        let (terms, value) = crate::on_pool(|| {
+            let terms = model.loss(&tb, &mut rng);
+            let value = terms.total.clone().into_scalar::<f32>();
+            (terms, value)
+        });
         if !value.is_finite() {
             bar.abandon();
             let kept = if last_ckpt.as_os_str().is_empty() { String::from(": none was written yet") } else { format!(": {}", last_ckpt.display()) };
             let _ = append_metrics(&metrics_path, &json!({"step": step + 1, "diverged": true, "loss": value.to_string()}));
             return Err(PoliciesError::Diverged { step: step + 1, value, kept });
         }
-        let grads = GradientsParams::from_grads(terms.total.backward(), &model);
-        let (grad_norm, factor) = global_norm_factor(&model, &grads, t.grad_clip_norm);
-        grad_scale.set(factor);
         let lr = learning_rate(&t.schedule, o.lr, step, t.steps);
         let mut sched = ModuleLrScheduler::new(FixedLr(lr));
         for (g, glr) in &groups {
             sched = sched.with_group(g.clone(), FixedLr(learning_rate(&t.schedule, *glr, step, t.steps)));
         }
-        model = optim.step(sched.step(), model, grads);
+        let grad_norm;
+        (model, grad_norm) = crate::on_pool(|| {
+            let grads = GradientsParams::from_grads(terms.total.backward(), &model);
+            let (grad_norm, factor) = global_norm_factor(&model, &grads, t.grad_clip_norm);
+            grad_scale.set(factor);
+            (optim.step(sched.step(), model, grads), grad_norm)
+        });
         state.step += 1;
         state.last_loss = value;
         bar.set_position(state.step);

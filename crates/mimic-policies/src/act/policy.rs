@@ -193,8 +193,8 @@ impl ActPolicy {
     /// row-major.
     pub fn predict_chunk(&self, obs: &Observation) -> Result<Vec<f32>, PolicyError> {
         let input = self.input(obs)?;
-        let actions = self.model.forward(&input);
-        let mut v = actions.into_data().try_into_vec::<f32>().map_err(|e| err(format!("model output: {e:?}")))?;
+        let data = crate::on_pool(|| self.model.forward(&input).into_data());
+        let mut v = data.try_into_vec::<f32>().map_err(|e| err(format!("model output: {e:?}")))?;
         if let Some(s) = self.stats.get("action") {
             let a = self.config.action_dim;
             if s.mean.len() != a || s.std.len() != a {
