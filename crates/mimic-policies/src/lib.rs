@@ -7,7 +7,7 @@
 //! import/export, the closed-loop policy); [`weights`] has the weight-file helpers.
 //!
 //! The hot operations are our own burn backend extensions on flex, each with a hand-written
-//! backward pass: the convolution ([`conv`]), softmax, layer norm, dropout and linear layers
+//! backward pass: the convolution ([`conv`]), max pooling ([`pool`]), softmax, layer norm, dropout and linear layers
 //! ([`fused`]), and AdamW as one in-place pass per parameter ([`optim`]).
 #![warn(missing_docs)]
 
@@ -21,6 +21,7 @@ pub mod ibc;
 pub mod nn;
 pub mod optim;
 pub mod plot;
+pub mod pool;
 #[cfg(test)]
 mod test_util;
 pub mod trainer;

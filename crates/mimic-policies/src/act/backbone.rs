@@ -173,7 +173,7 @@ impl ResNet {
     /// ResNet18).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let x = relu(conv_bn(&self.conv1, &self.bn1, x));
-        let mut x = self.maxpool.forward(x);
+        let mut x = crate::pool::max_pool2d_module(&self.maxpool, x);
         for stage in &self.stages {
             for block in &stage.blocks {
                 x = block.forward(x);

@@ -1,0 +1,231 @@
+//! 2-D max pooling for the image backbones (the ResNet stem's 3x3/2), as a burn backend extension
+//! with a hand-written backward for `Autodiff<Flex>`.
+//!
+//! burn-flex pools through its 3-D pooling with indices, also when no gradient is wanted; in
+//! ACT's single-observation inference that took about 4% of the time. This op keeps no indices:
+//! the backward pass finds each window's maximum again in the saved input and adds the output's
+//! gradient to it. Windows are scanned row by row and the first strictly larger value wins, with
+//! NaN winning over any number, as PyTorch's CPU kernel does, so ties send the gradient where
+//! LeRobot sends it. Padding never wins: it is outside the scan. Only f32.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, Flex, backend_extension};
+use burn::nn::PaddingConfig2d;
+use burn::nn::pool::MaxPool2d;
+use burn::tensor::Tensor;
+use rayon::prelude::*;
+
+use crate::conv::{data, tensor};
+
+/// Max pooling as a backend operation (flex, with or without autodiff).
+#[backend_extension(Flex, Autodiff)]
+pub trait PoolOps: Backend {
+    /// `x [B, C, H, W]` -> `[B, C, H_out, W_out]`: the maximum of each `kernel x kernel` window,
+    /// windows `stride` apart, the input padded by `padding` on every side (padding never wins).
+    fn mimic_max_pool2d(x: FloatTensor<Self>, kernel: usize, stride: usize, padding: usize) -> FloatTensor<Self>;
+}
+
+/// Square max pooling; `H_out = (H + 2 padding - kernel) / stride + 1` (floor), likewise `W_out`.
+pub fn max_pool2d(x: Tensor<4>, kernel: usize, stride: usize, padding: usize) -> Tensor<4> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as PoolOps>::mimic_max_pool2d(x.into_dispatch(), kernel, stride, padding))
+}
+
+/// Runs a burn `MaxPool2d` module through [`max_pool2d`] when it is square with the same stride
+/// and padding on both axes, no dilation and floor rounding (the ResNet stem's); through burn's
+/// own pooling otherwise.
+pub fn max_pool2d_module(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
+    let pad = match pool.padding {
+        PaddingConfig2d::Explicit(t, l, b, r) if t == l && t == b && t == r => Some(t),
+        PaddingConfig2d::Valid => Some(0),
+        _ => None,
+    };
+    let [k, k2] = pool.kernel_size;
+    match pad {
+        Some(p) if k == k2 && pool.stride[0] == pool.stride[1] && pool.dilation == [1, 1] && !pool.ceil_mode && p <= k / 2 => max_pool2d(x, k, pool.stride[0], p),
+        _ => pool.forward(x),
+    }
+}
+
+impl PoolOps for Flex {
+    fn mimic_max_pool2d(x: FlexTensor, kernel: usize, stride: usize, padding: usize) -> FlexTensor {
+        forward(&x, kernel, stride, padding)
+    }
+}
+
+impl<C: CheckpointStrategy> PoolOps for Autodiff<Flex, C> {
+    fn mimic_max_pool2d(x: FloatTensor<Self>, kernel: usize, stride: usize, padding: usize) -> FloatTensor<Self> {
+        let (x, gx) = x.into_parts();
+        let out = forward(&x, kernel, stride, padding);
+        match PoolBackward.prepare::<C>([gx]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((x, kernel, stride, padding), out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct PoolBackward;
+
+impl Backward<Flex, 1> for PoolBackward {
+    type State = (FlexTensor, usize, usize, usize);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        if let Some(node) = node_x {
+            let (x, kernel, stride, padding) = ops.state;
+            grads.register::<Flex>(node.id, backward(&x, &dy, kernel, stride, padding));
+        }
+    }
+}
+
+/// The geometry of one pooling.
+#[derive(Debug, Clone, Copy)]
+struct Window {
+    planes: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    s: usize,
+    p: usize,
+    ho: usize,
+    wo: usize,
+}
+
+impl Window {
+    fn new(x: &FlexTensor, k: usize, s: usize, p: usize) -> Self {
+        let shape = x.layout().shape();
+        assert!(shape.num_dims() == 4, "max_pool2d: x must be 4-D");
+        let (h, w) = (shape[2], shape[3]);
+        assert!(k >= 1 && s >= 1 && h + 2 * p >= k && w + 2 * p >= k && p < k, "max_pool2d: the window must fit the padded input and padding be smaller than the window");
+        Self { planes: shape[0] * shape[1], h, w, k, s, p, ho: (h + 2 * p - k) / s + 1, wo: (w + 2 * p - k) / s + 1 }
+    }
+
+    /// The input range `lo..hi` of window `o` along an axis of `len` values.
+    fn range(&self, o: usize, len: usize) -> (usize, usize) {
+        let start = (o * self.s) as isize - self.p as isize;
+        (start.max(0) as usize, ((start + self.k as isize) as usize).min(len))
+    }
+
+    /// Index into `plane` of the maximum of output `(oy, ox)`'s window: scanned row by row, the
+    /// first strictly larger value (or NaN) wins.
+    fn argmax(&self, plane: &[f32], oy: usize, ox: usize) -> usize {
+        let ((y0, y1), (x0, x1)) = (self.range(oy, self.h), self.range(ox, self.w));
+        let (mut best, mut at) = (f32::NEG_INFINITY, y0 * self.w + x0);
+        for y in y0..y1 {
+            for (i, &v) in plane[y * self.w + x0..y * self.w + x1].iter().enumerate() {
+                if v > best || v.is_nan() {
+                    best = v;
+                    at = y * self.w + x0 + i;
+                }
+            }
+        }
+        at
+    }
+}
+
+/// Below this many output values a pass runs on one thread.
+const PARALLEL_MIN: usize = 1 << 15;
+
+fn forward(x: &FlexTensor, k: usize, s: usize, p: usize) -> FlexTensor {
+    let g = Window::new(x, k, s, p);
+    let xd = data(x);
+    let shape = x.layout().shape();
+    let per = g.ho * g.wo;
+    let mut out = vec![0.0f32; g.planes * per];
+    let pool = |(i, o): (usize, &mut [f32])| {
+        let plane = &xd[i * g.h * g.w..][..g.h * g.w];
+        for (oy, row) in o.chunks_mut(g.wo.max(1)).enumerate() {
+            for (ox, v) in row.iter_mut().enumerate() {
+                *v = plane[g.argmax(plane, oy, ox)];
+            }
+        }
+    };
+    if out.len() >= PARALLEL_MIN {
+        out.par_chunks_mut(per.max(1)).enumerate().for_each(pool);
+    } else {
+        out.chunks_mut(per.max(1)).enumerate().for_each(pool);
+    }
+    tensor(out, &[shape[0], shape[1], g.ho, g.wo])
+}
+
+/// The input gradient: each output's gradient added to its window's maximum.
+fn backward(x: &FlexTensor, dy: &FlexTensor, k: usize, s: usize, p: usize) -> FlexTensor {
+    let g = Window::new(x, k, s, p);
+    let (xd, dyd) = (data(x), data(dy));
+    let shape = x.layout().shape();
+    let hw = g.h * g.w;
+    let mut dx = vec![0.0f32; g.planes * hw];
+    let scatter = |(i, d): (usize, &mut [f32])| {
+        let plane = &xd[i * hw..][..hw];
+        let grads = &dyd[i * g.ho * g.wo..][..g.ho * g.wo];
+        for oy in 0..g.ho {
+            for ox in 0..g.wo {
+                d[g.argmax(plane, oy, ox)] += grads[oy * g.wo + ox];
+            }
+        }
+    };
+    if dyd.len() >= PARALLEL_MIN {
+        dx.par_chunks_mut(hw.max(1)).enumerate().for_each(scatter);
+    } else {
+        dx.chunks_mut(hw.max(1)).enumerate().for_each(scatter);
+    }
+    tensor(dx, &[shape[0], shape[1], g.h, g.w])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::pool::MaxPool2dConfig;
+    use burn::tensor::{Device, Distribution, TensorData};
+
+    /// Forward and input gradient against burn's pooling (random values: no ties), for the
+    /// ResNet stem's 3x3/2 with padding 1 on even and odd sizes, a 2x2/2 without padding and a
+    /// batch large enough to pool in parallel.
+    #[test]
+    fn matches_burn_max_pool2d_forward_and_gradient() {
+        for (case, &(b, c, h, w, k, s, p)) in [(2, 3, 12, 16, 3, 2, 1), (1, 2, 9, 7, 3, 2, 1), (2, 2, 8, 6, 2, 2, 0), (1, 4, 5, 5, 3, 1, 1), (4, 16, 30, 40, 3, 2, 1)].iter().enumerate() {
+            let device = Device::flex().autodiff();
+            device.seed(case as u64);
+            let x = Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let ours = max_pool2d(x.clone(), k, s, p);
+            let theirs = MaxPool2dConfig::new([k, k]).with_strides([s, s]).with_padding(PaddingConfig2d::Explicit(p, p, p, p)).init().forward(x.clone());
+            assert_eq!(ours.dims(), theirs.dims(), "case {case}: shape");
+            let upstream = Tensor::<4>::random(ours.dims(), Distribution::Normal(0.0, 1.0), &device);
+            let ga = (ours.clone() * upstream.clone()).sum().backward();
+            let gb = (theirs.clone() * upstream).sum().backward();
+            let v = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().expect("f32");
+            assert_eq!(v(ours), v(theirs), "case {case}: forward");
+            assert_eq!(v(x.grad(&ga).expect("dx")), v(x.grad(&gb).expect("dx")), "case {case}: dx");
+        }
+    }
+
+    /// Ties and NaN follow PyTorch's rule: the first of equal maxima in row order takes the
+    /// gradient, a NaN wins its window, and an all-negative window at the border ignores the
+    /// padding.
+    #[test]
+    fn ties_and_nan_follow_pytorch() {
+        let device = Device::flex().autodiff();
+        // One 3x4 plane [1 1 -3 -2; 5 5 -1 -4; 5 5 7 NaN], two 2x2/2 windows over its first two
+        // rows (the third is in no window).
+        let x = Tensor::<4>::from_data(TensorData::new(vec![1.0, 1.0, -3.0, -2.0, 5.0, 5.0, -1.0, -4.0, 5.0, 5.0, 7.0, f32::NAN], [1, 1, 3, 4]), &device).require_grad();
+        let y = max_pool2d(x.clone(), 2, 2, 0);
+        let out: Vec<f32> = y.clone().into_data().try_to_vec().expect("f32");
+        assert_eq!(out, [5.0, -1.0]);
+        let dx: Vec<f32> = x.grad(&y.sum().backward()).expect("dx").into_data().try_to_vec().expect("f32");
+        assert_eq!(dx, [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        // 3x3/2 with padding 1 over all-negative values: the padding never wins.
+        let x = Tensor::<4>::from_data(TensorData::new(vec![-4.0, -3.0, -2.0, -1.0], [1, 1, 2, 2]), &device.clone()).require_grad();
+        let out: Vec<f32> = max_pool2d(x, 3, 2, 1).into_data().try_to_vec().expect("f32");
+        assert_eq!(out, [-1.0]);
+        // A NaN wins its window.
+        let x = Tensor::<4>::from_data(TensorData::new(vec![1.0, f32::NAN, 3.0, 2.0], [1, 1, 2, 2]), &device);
+        let out: Vec<f32> = max_pool2d(x, 2, 2, 0).into_data().try_to_vec().expect("f32");
+        assert!(out[0].is_nan());
+    }
+}
