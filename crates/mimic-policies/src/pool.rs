@@ -113,20 +113,53 @@ impl Window {
     }
 
     /// Index into `plane` of the maximum of output `(oy, ox)`'s window: scanned row by row, the
-    /// first strictly larger value (or NaN) wins.
+    /// first strictly larger value (or NaN) wins. Written as selects, not branches: on real
+    /// images which value wins is unpredictable.
     fn argmax(&self, plane: &[f32], oy: usize, ox: usize) -> usize {
         let ((y0, y1), (x0, x1)) = (self.range(oy, self.h), self.range(ox, self.w));
         let (mut best, mut at) = (f32::NEG_INFINITY, y0 * self.w + x0);
         for y in y0..y1 {
-            for (i, &v) in plane[y * self.w + x0..y * self.w + x1].iter().enumerate() {
-                if v > best || v.is_nan() {
-                    best = v;
-                    at = y * self.w + x0 + i;
-                }
+            let row = &plane[y * self.w..][..x1];
+            for (x, &v) in row.iter().enumerate().skip(x0) {
+                let wins = v > best || v.is_nan();
+                best = if wins { v } else { best };
+                at = if wins { y * self.w + x } else { at };
             }
         }
         at
     }
+
+    /// The pooled plane: the maximum over each window's columns for every input row, then over
+    /// the window's rows, each pass a run over whole rows (vectorized). NaN wins, as in
+    /// [`Window::argmax`], and the values equal those at its indices.
+    fn pool(&self, plane: &[f32], rows: &mut [f32], out: &mut [f32]) {
+        let (s, p) = (self.s, self.p);
+        rows.fill(f32::NEG_INFINITY);
+        for (y, r) in rows.chunks_mut(self.wo).enumerate() {
+            let src = &plane[y * self.w..][..self.w];
+            for j in 0..self.k {
+                // Outputs whose window's column `j` lies inside the row.
+                let lo = p.saturating_sub(j).div_ceil(s).min(self.wo);
+                let hi = if self.w + p > j { ((self.w + p - j - 1) / s + 1).min(self.wo) } else { 0 }.max(lo);
+                let start = (lo * s + j).wrapping_sub(p);
+                for (o, x) in r[lo..hi].iter_mut().zip((0..hi - lo).map(|t| src[start + t * s])) {
+                    *o = max(*o, x);
+                }
+            }
+        }
+        out.fill(f32::NEG_INFINITY);
+        for (oy, o) in out.chunks_mut(self.wo).enumerate() {
+            let (y0, y1) = self.range(oy, self.h);
+            for r in rows.chunks(self.wo).take(y1).skip(y0) {
+                o.iter_mut().zip(r).for_each(|(o, &x)| *o = max(*o, x));
+            }
+        }
+    }
+}
+
+/// The larger of `a` and `b`, NaN if either is.
+fn max(a: f32, b: f32) -> f32 {
+    if b > a || b.is_nan() { b } else { a }
 }
 
 /// Below this many output values a pass runs on one thread.
@@ -139,12 +172,8 @@ fn forward(x: &FlexTensor, k: usize, s: usize, p: usize) -> FlexTensor {
     let per = g.ho * g.wo;
     let mut out = vec![0.0f32; g.planes * per];
     let pool = |(i, o): (usize, &mut [f32])| {
-        let plane = &xd[i * g.h * g.w..][..g.h * g.w];
-        for (oy, row) in o.chunks_mut(g.wo.max(1)).enumerate() {
-            for (ox, v) in row.iter_mut().enumerate() {
-                *v = plane[g.argmax(plane, oy, ox)];
-            }
-        }
+        let mut rows = vec![0.0f32; g.h * g.wo];
+        g.pool(&xd[i * g.h * g.w..][..g.h * g.w], &mut rows, o);
     };
     if out.len() >= PARALLEL_MIN {
         out.par_chunks_mut(per.max(1)).enumerate().for_each(pool);
