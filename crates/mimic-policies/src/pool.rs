@@ -141,10 +141,15 @@ impl Window {
                 // Outputs whose window's column `j` lies inside the row.
                 let lo = p.saturating_sub(j).div_ceil(s).min(self.wo);
                 let hi = if self.w + p > j { ((self.w + p - j - 1) / s + 1).min(self.wo) } else { 0 }.max(lo);
-                let start = (lo * s + j).wrapping_sub(p);
-                for (o, x) in r[lo..hi].iter_mut().zip((0..hi - lo).map(|t| src[start + t * s])) {
-                    *o = max(*o, x);
+                if hi == lo {
+                    continue;
                 }
+                // Every `s`-th value from the first output's: the first of each group of `s`
+                // (vectorized), the last alone, since the row may end before its group does.
+                let (start, len) = (lo * s + j - p, hi - lo);
+                let groups = src[start..start + (len - 1) * s].chunks_exact(s).map(|g| g[0]);
+                r[lo..hi - 1].iter_mut().zip(groups).for_each(|(o, x)| *o = max(*o, x));
+                r[hi - 1] = max(r[hi - 1], src[start + (len - 1) * s]);
             }
         }
         out.fill(f32::NEG_INFINITY);
