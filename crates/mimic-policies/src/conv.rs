@@ -198,9 +198,7 @@ impl Geometry {
     /// The output columns `lo..hi` whose input column `ox * stride + j - pad` lies inside the
     /// image.
     fn valid_cols(&self, j: usize) -> (usize, usize) {
-        let lo = self.pad.saturating_sub(j).div_ceil(self.stride).min(self.wo);
-        let hi = if self.w + self.pad > j { ((self.w + self.pad - j - 1) / self.stride + 1).min(self.wo) } else { 0 };
-        (lo, hi.max(lo))
+        valid_outputs(self.w, self.wo, self.stride, self.pad, j)
     }
 
     /// Row `r = (c kh + i) kw + j` of the batch's column matrix `[C_in kh kw, B H_out W_out]`:
@@ -279,6 +277,15 @@ impl Geometry {
     }
 }
 
+/// The outputs `lo..hi` (of `out_len`, `stride` apart over an axis of `len` inputs padded by
+/// `pad`) whose window offset `j` reads input `o * stride + j - pad` inside the axis. Shared by
+/// the convolution's column passes and [`crate::pool`].
+pub(crate) fn valid_outputs(len: usize, out_len: usize, stride: usize, pad: usize, j: usize) -> (usize, usize) {
+    let lo = pad.saturating_sub(j).div_ceil(stride).min(out_len);
+    let hi = if len + pad > j { ((len + pad - j - 1) / stride + 1).min(out_len) } else { 0 };
+    (lo, hi.max(lo))
+}
+
 /// Below this many values a pass is not worth waking the other worker threads for.
 const PARALLEL_MIN: usize = 1 << 18;
 
@@ -295,7 +302,6 @@ fn chunks(data: &mut [f32], len: usize, parallel: bool, f: impl Fn(usize, &mut [
 /// `[a, b, inner]` -> `[b, a, inner]` written over `out`, each element at `[i, j, _]` mapped to
 /// `v * scale + shift` with `(scale, shift) = affine(i, j)`, in parallel over the output's outer
 /// index when `parallel`.
-#[allow(clippy::too_many_arguments)]
 fn swap01(src: &[f32], out: &mut [f32], a: usize, b: usize, inner: usize, parallel: bool, affine: impl Fn(usize, usize) -> (f32, f32) + Sync) {
     chunks(&mut out[..a * b * inner], a * inner, parallel, |j, dst| {
         for (i, d) in dst.chunks_mut(inner.max(1)).enumerate() {
@@ -561,8 +567,7 @@ mod shifted {
         let (k, img, per_out, threaded) = (g.k(), g.image(), g.c_out * g.n(), threaded(g));
         let per_tap = g.c_out * g.c_in;
         let mut dx = vec![0.0f32; if want_dx { g.batch * img } else { 0 }];
-        let dx_parts: Vec<Option<&mut [f32]>> = if want_dx { dx.chunks_mut(img.max(1)).map(Some).collect() } else { (0..g.batch).map(|_| None).collect() };
-        let run = |(b, dx_part): (usize, Option<&mut [f32]>)| -> Vec<f32> {
+        let run = |b: usize, dx_part: Option<&mut [f32]>| -> Vec<f32> {
             with_scratch(g.c_out * pd.len, |dyp| {
                 // dY of the image, scaled, in padded rows, the dropped columns zero.
                 chunks(dyp, pd.len, threaded, |c, dst| {
@@ -602,13 +607,8 @@ mod shifted {
                 dw_taps
             })
         };
-        let partial: Vec<Vec<f32>> = if threaded { dx_parts.into_iter().enumerate().map(run).collect() } else { dx_parts.into_par_iter().enumerate().map(run).collect() };
+        let total = per_part(&mut dx, want_dx, img, g.batch, threaded, run);
         let dw = want_dw.then(|| {
-            let mut parts = partial.into_iter();
-            let mut total = parts.next().unwrap_or_default();
-            for part in parts {
-                total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
-            }
             // [taps, C_out, C_in] -> [C_out, C_in, taps]
             let mut dw = vec![0.0f32; total.len()];
             for (t, tap) in total.chunks(per_tap).enumerate() {
@@ -620,6 +620,21 @@ mod shifted {
         });
         (want_dx.then_some(dx), dw)
     }
+}
+
+/// The backward passes' driver: `run(i, dx_part)` for each of `count` parts (groups of images),
+/// with part `i`'s `part_len`-long chunk of `dx` when `want_dx`, the parts in parallel unless
+/// `threaded` (their products are threaded then), and the weight-gradient parts they return
+/// summed in order, so the sum is the same whatever the thread count.
+fn per_part(dx: &mut [f32], want_dx: bool, part_len: usize, count: usize, threaded: bool, run: impl Fn(usize, Option<&mut [f32]>) -> Vec<f32> + Sync + Send) -> Vec<f32> {
+    let dx_parts: Vec<Option<&mut [f32]>> = if want_dx { dx.chunks_mut(part_len.max(1)).map(Some).collect() } else { (0..count).map(|_| None).collect() };
+    let partial: Vec<Vec<f32>> = if threaded { dx_parts.into_iter().enumerate().map(|(i, d)| run(i, d)).collect() } else { dx_parts.into_par_iter().enumerate().map(|(i, d)| run(i, d)).collect() };
+    let mut parts = partial.into_iter();
+    let mut total = parts.next().unwrap_or_default();
+    for part in parts {
+        total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
+    }
+    total
 }
 
 struct Grads {
@@ -646,8 +661,7 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
     let (per, threaded) = grouping(&g);
     let groups = g.batch.div_ceil(per);
     let mut dx = vec![0.0f32; if want_dx { g.batch * img } else { 0 }];
-    let dx_parts: Vec<Option<&mut [f32]>> = if want_dx { dx.chunks_mut((per * img).max(1)).map(Some).collect() } else { (0..groups).map(|_| None).collect() };
-    let run = |(i, dx_part): (usize, Option<&mut [f32]>)| -> Vec<f32> {
+    let run = |i: usize, dx_part: Option<&mut [f32]>| -> Vec<f32> {
         let first = i * per;
         let sub = Geometry { batch: per.min(g.batch - first), ..g };
         let width = sub.batch * n;
@@ -672,15 +686,8 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
             dw
         })
     };
-    let partial: Vec<Vec<f32>> = if threaded { dx_parts.into_iter().enumerate().map(run).collect() } else { dx_parts.into_par_iter().enumerate().map(run).collect() };
-    let dw = want_dw.then(|| {
-        let mut parts = partial.into_iter();
-        let mut total = parts.next().unwrap_or_default();
-        for part in parts {
-            total.iter_mut().zip(&part).for_each(|(t, v)| *t += v);
-        }
-        tensor(total, &[g.c_out, g.c_in, g.kh, g.kw])
-    });
+    let total = per_part(&mut dx, want_dx, per * img, groups, threaded, run);
+    let dw = want_dw.then(|| tensor(total, &[g.c_out, g.c_in, g.kh, g.kw]));
     Grads { dx: want_dx.then(|| tensor(dx, &[g.batch, g.c_in, g.h, g.w])), dw, db: tensor(db, &[g.c_out]) }
 }
 

@@ -139,8 +139,7 @@ impl Window {
             let src = &plane[y * self.w..][..self.w];
             for j in 0..self.k {
                 // Outputs whose window's column `j` lies inside the row.
-                let lo = p.saturating_sub(j).div_ceil(s).min(self.wo);
-                let hi = if self.w + p > j { ((self.w + p - j - 1) / s + 1).min(self.wo) } else { 0 }.max(lo);
+                let (lo, hi) = crate::conv::valid_outputs(self.w, self.wo, s, p, j);
                 if hi == lo {
                     continue;
                 }
