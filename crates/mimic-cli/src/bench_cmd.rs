@@ -143,22 +143,23 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
         len: batch,
     };
     let mut rng = SplitMix64::new(3);
-    let mut step = |model: &mut mimic_policies::act::train::ActTrainer| {
+    let mut step = |model: mimic_policies::act::train::ActTrainer| -> mimic_policies::act::train::ActTrainer {
         let terms = model.loss(&batch_t, &mut rng);
         let _ = terms.total.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(terms.total.backward(), &*model);
-        grad_scale.set(global_norm_factor(&*model, &grads, Some(10.0)).1);
-        *model = optim.step(1e-5, model.clone(), grads);
+        let grads = GradientsParams::from_grads(terms.total.backward(), &model);
+        grad_scale.set(global_norm_factor(&model, &grads, Some(10.0)).1);
+        optim.step(1e-5, model, grads)
     };
     for _ in 0..2 {
-        step(&mut model);
+        model = step(model);
     }
     let t = Instant::now();
     // On a pool worker, as the trainer and the policy run them.
-    mimic_policies::on_pool(|| {
+    model = mimic_policies::on_pool(|| {
         for _ in 0..steps {
-            step(&mut model);
+            model = step(model);
         }
+        model
     });
     let train_ms = 1e3 * t.elapsed().as_secs_f64() / steps.max(1) as f64;
     let plain = mimic_policies::inference_device();

@@ -6,8 +6,8 @@
 //!   them: forward and backward on ACT's attention weights (`[8, 8, 102, 102]` in the CVAE
 //!   encoder) took 15.5 ms, this takes 4.
 //! - [`dropout_mask`], multiplication by a dropout mask computed from a seed as it is applied,
-//!   in independent pieces across the worker threads; the backward recomputes it, so no mask is
-//!   stored or built as a tensor.
+//!   each element's draw a hash of its position and the seed (vectorized, split across the
+//!   worker threads); the backward recomputes it, so no mask is stored or built as a tensor.
 //! - [`layer_norm`], layer normalization over the last dimension, one pass per row forward and
 //!   one backward (burn composes it from eight operations).
 //! - [`linear`], `x @ w + b` over the rows of `x` with every product's rows split across the
@@ -284,29 +284,45 @@ impl Backward<Flex, 1> for DropoutBackward {
     }
 }
 
-/// Elements per piece of the mask, each piece drawn from its own stream.
-const MASK_PIECE: usize = 1 << 12;
+/// Elements per parallel piece of the mask.
+const MASK_PIECE: usize = 1 << 14;
 
-/// `x` times the mask of `(p, seed)`: piece `i` (elements `i * MASK_PIECE..`) draws from a
-/// SplitMix64 stream seeded with a hash of `seed` and `i`, two 32-bit draws per 64-bit output,
-/// and a draw below `(1 - p) * 2^32` keeps its element.
+/// The dropout mask's draw for element `i` under `key`: two rounds of a 32-bit
+/// multiply-xorshift hash (an avalanche mixer) with the key's halves mixed in between, so every
+/// element's draw is a function of its position and the seed alone, computed lane by lane.
+#[inline(always)]
+fn mask_draw(i: u32, key: (u32, u32)) -> u32 {
+    let mix = |mut h: u32| {
+        h ^= h >> 16;
+        h = h.wrapping_mul(0x7FEB_352D);
+        h ^= h >> 15;
+        h = h.wrapping_mul(0x846C_A68B);
+        h ^ (h >> 16)
+    };
+    mix(mix(i.wrapping_mul(0x9E37_79B9) ^ key.0) ^ key.1)
+}
+
+/// `x` times the mask of `(p, seed)`: element `i` is kept (and scaled by `1 / (1 - p)`) when the
+/// top 24 bits of [`mask_draw`]`(i)` fall below `(1 - p) 2^24`, so the mask depends on the seed
+/// and the position only, whatever the thread count. Mask values repeat every `2^32` elements.
 fn apply_mask(x: &FlexTensor, p: f64, seed: u64) -> FlexTensor {
     let (dims, _) = shape_of(x);
     let xd = data(x);
     let keep = 1.0 - p;
-    let threshold = (keep * 4_294_967_296.0) as u64;
+    let threshold = (keep * 16_777_216.0).round() as u32;
     let scale = (1.0 / keep) as f32;
+    // The key: the seed through SplitMix64, so nearby seeds give unrelated keys.
+    let k = mimic_core::rng::SplitMix64::new(seed).next_u64();
+    let key = (k as u32, (k >> 32) as u32);
     let mut y = vec![0.0f32; xd.len()];
-    y.par_chunks_mut(MASK_PIECE).zip(xd.par_chunks(MASK_PIECE)).enumerate().for_each(|(i, (yp, xp))| {
-        let mut rng = mimic_core::rng::SplitMix64::new(mimic_core::rng::SplitMix64::new(seed ^ (i as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93)).next_u64());
-        let pick = |r: u64| if r < threshold { scale } else { 0.0 };
-        for (yc, xc) in yp.chunks_mut(2).zip(xp.chunks(2)) {
-            let r = rng.next_u64();
-            yc[0] = xc[0] * pick(r & 0xFFFF_FFFF);
-            if yc.len() > 1 {
-                yc[1] = xc[1] * pick(r >> 32);
+    y.par_chunks_mut(MASK_PIECE).zip(xd.par_chunks(MASK_PIECE)).enumerate().for_each(|(piece, (yp, xp))| {
+        crate::simd::vectorized(#[inline(always)] || {
+            let base = (piece * MASK_PIECE) as u32;
+            for (i, (y, &x)) in yp.iter_mut().zip(xp).enumerate() {
+                let kept = (mask_draw(base.wrapping_add(i as u32), key) >> 8) < threshold;
+                *y = x * if kept { scale } else { 0.0 };
             }
-        }
+        })
     });
     tensor(y, &dims)
 }
@@ -435,11 +451,19 @@ mod tests {
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
         let on_one = one.install(|| values(dropout_mask(x, 0.3, 11)));
         assert!(on_pool == on_one, "the mask changed with the thread count");
-        // Each piece keeps about 70%, so no piece's stream repeats another's zeros.
+        // Each piece keeps about 70%.
         for piece in on_pool.chunks(MASK_PIECE) {
             let kept = piece.iter().filter(|&&v| v != 0.0).count() as f64 / piece.len() as f64;
             assert!((kept - 0.7).abs() < 0.05, "a piece kept {kept}");
         }
+        // Neighbours and seeds are independent: an element and the next one, and an element under
+        // two seeds, are both kept with probability 0.7^2 = 0.49 (37000 pairs: sd 0.0026).
+        let other = values(dropout_mask(Tensor::<2>::ones([37, 1000], &device), 0.3, 12));
+        let both = |a: &[f32], b: &[f32]| a.iter().zip(b).filter(|&(&x, &y)| x != 0.0 && y != 0.0).count() as f64 / a.len().min(b.len()) as f64;
+        let next = both(&on_pool, &on_pool[1..]);
+        assert!((next - 0.49).abs() < 0.015, "an element and the next kept together {next}");
+        let seeds = both(&on_pool, &other);
+        assert!((seeds - 0.49).abs() < 0.015, "seeds 11 and 12 kept together {seeds}");
     }
 
     /// Our linear layer's output and its three gradients match burn's `Linear`, for a row count

@@ -92,6 +92,25 @@ pub fn sum_squares<const D: usize>(x: Tensor<D>) -> f64 {
     f64::from(s.into_scalar::<f32>())
 }
 
+/// One AdamW step over a piece of a parameter, in place. Indexed over equal lengths so the loop
+/// compiles to vector instructions.
+#[inline(always)]
+fn adamw_update(w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], hyper: [f32; 10]) {
+    let [b1, b2, f1, f2, eps, keep, lr, c1, c2, scale] = hyper;
+    let n = w.len();
+    let (m, v, g) = (&mut m[..n], &mut v[..n], &g[..n]);
+    for i in 0..n {
+        // `g * 1` is `g`: unscaled gradients are read as they are.
+        let gi = g[i] * scale;
+        let mi = m[i] * b1 + gi * f1;
+        let vi = v[i] * b2 + gi * gi * f2;
+        m[i] = mi;
+        v[i] = vi;
+        let delta = (mi / c1) / ((vi / c2).sqrt() + eps);
+        w[i] = w[i] * keep - delta * lr;
+    }
+}
+
 /// A tensor to update in place: itself when contiguous from the start (its storage is copied on
 /// write when shared), else a contiguous copy. Read-only inputs go through [`crate::conv::data`].
 fn owned_contiguous(t: FlexTensor) -> FlexTensor {
@@ -110,21 +129,7 @@ impl AdamWOps for Flex {
         let gd = crate::conv::data(&g);
         let n = w.layout().num_elements();
         assert!(gd.len() == n && m.layout().num_elements() == n && v.layout().num_elements() == n, "AdamW: parameter, gradient and moments differ in size");
-        // Indexed over equal lengths so the loop compiles to vector instructions.
-        let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| {
-            let n = w.len();
-            let (m, v, g) = (&mut m[..n], &mut v[..n], &g[..n]);
-            for i in 0..n {
-                // `g * 1` is `g`: unscaled gradients are read as they are.
-                let gi = g[i] * scale;
-                let mi = m[i] * b1 + gi * f1;
-                let vi = v[i] * b2 + gi * gi * f2;
-                m[i] = mi;
-                v[i] = vi;
-                let delta = (mi / c1) / ((vi / c2).sqrt() + eps);
-                w[i] = w[i] * keep - delta * lr;
-            }
-        };
+        let update = |w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]| crate::simd::vectorized(#[inline(always)] || adamw_update(w, m, v, g, [b1, b2, f1, f2, eps, keep, lr, c1, c2, scale]));
         {
             let (ws, ms, vs) = (&mut w.storage_mut::<f32>()[..n], &mut m.storage_mut::<f32>()[..n], &mut v.storage_mut::<f32>()[..n]);
             if n < 2 * PIECE {
@@ -138,7 +143,19 @@ impl AdamWOps for Flex {
 
     fn mimic_sum_squares(x: FlexTensor) -> FlexTensor {
         let xs = crate::conv::data(&x);
-        let part = |c: &[f32]| c.iter().map(|&v| f64::from(v * v)).sum::<f64>();
+        // Eight running sums, so the additions (each waiting on the last) overlap and vectorize.
+        let part = |c: &[f32]| {
+            crate::simd::vectorized(#[inline(always)] || {
+                let mut acc = [0.0f64; 8];
+                let mut lanes = c.chunks_exact(8);
+                for ch in &mut lanes {
+                    for (a, &v) in acc.iter_mut().zip(ch) {
+                        *a += f64::from(v * v);
+                    }
+                }
+                acc.iter().sum::<f64>() + lanes.remainder().iter().map(|&v| f64::from(v * v)).sum::<f64>()
+            })
+        };
         let total: f64 = if xs.len() < 2 * PIECE { part(&xs) } else { xs.par_chunks(PIECE).map(part).collect::<Vec<f64>>().iter().sum() };
         crate::conv::tensor(vec![total as f32], &[1])
     }

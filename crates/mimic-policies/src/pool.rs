@@ -112,26 +112,41 @@ impl Window {
         (start.max(0) as usize, ((start + self.k as isize) as usize).min(len))
     }
 
-    /// Index into `plane` of the maximum of output `(oy, ox)`'s window: scanned row by row, the
-    /// first strictly larger value (or NaN) wins. Written as selects, not branches: on real
-    /// images which value wins is unpredictable.
-    fn argmax(&self, plane: &[f32], oy: usize, ox: usize) -> usize {
-        let ((y0, y1), (x0, x1)) = (self.range(oy, self.h), self.range(ox, self.w));
-        let (mut best, mut at) = (f32::NEG_INFINITY, y0 * self.w + x0);
+    /// The index into `plane` of the maximum of each window in output row `oy`, into `at`
+    /// (`wo` values): the window scanned row by row, the first strictly larger value (or NaN)
+    /// wins, padding never. The taps run in that order, each over the whole output row at once
+    /// (vectorized; `best` is scratch), so every window sees its values in scan order.
+    #[inline(always)]
+    fn argmax_row(&self, plane: &[f32], oy: usize, best: &mut [f32], at: &mut [u32]) {
+        let (s, p) = (self.s, self.p);
+        let (y0, y1) = self.range(oy, self.h);
+        best.fill(f32::NEG_INFINITY);
+        for (ox, a) in at.iter_mut().enumerate() {
+            *a = (y0 * self.w + self.range(ox, self.w).0) as u32;
+        }
         for y in y0..y1 {
-            let row = &plane[y * self.w..][..x1];
-            for (x, &v) in row.iter().enumerate().skip(x0) {
-                let wins = v > best || v.is_nan();
-                best = if wins { v } else { best };
-                at = if wins { y * self.w + x } else { at };
+            let src = &plane[y * self.w..][..self.w];
+            for j in 0..self.k {
+                let (lo, hi) = crate::conv::valid_outputs(self.w, self.wo, s, p, j);
+                if hi == lo {
+                    continue;
+                }
+                let (start, len) = (lo * s + j - p, hi - lo);
+                let base = (y * self.w + start) as u32;
+                // Every `s`-th value from the first output's, as in [`Window::pool`].
+                let (b, a) = (&mut best[lo..hi], &mut at[lo..hi]);
+                let groups = src[start..start + (len - 1) * s].chunks_exact(s).map(|g| g[0]);
+                for (i, ((b, a), v)) in b.iter_mut().zip(a.iter_mut()).zip(groups).enumerate() {
+                    challenge(b, a, v, base + (i * s) as u32);
+                }
+                challenge(&mut b[len - 1], &mut a[len - 1], src[start + (len - 1) * s], base + ((len - 1) * s) as u32);
             }
         }
-        at
     }
 
     /// The pooled plane: the maximum over each window's columns for every input row, then over
     /// the window's rows, each pass a run over whole rows (vectorized). NaN wins, as in
-    /// [`Window::argmax`], and the values equal those at its indices.
+    /// [`Window::argmax_row`], and the values equal those at its indices.
     fn pool(&self, plane: &[f32], rows: &mut [f32], out: &mut [f32]) {
         let (s, p) = (self.s, self.p);
         rows.fill(f32::NEG_INFINITY);
@@ -159,6 +174,14 @@ impl Window {
             }
         }
     }
+}
+
+/// `v` (at `idx`) replaces the running maximum `best` (at `at`) when strictly larger or NaN.
+#[inline(always)]
+fn challenge(best: &mut f32, at: &mut u32, v: f32, idx: u32) {
+    let wins = v > *best || v.is_nan();
+    *best = if wins { v } else { *best };
+    *at = if wins { idx } else { *at };
 }
 
 /// The larger of `a` and `b`, NaN if either is.
@@ -193,15 +216,20 @@ fn backward(x: &FlexTensor, dy: &FlexTensor, k: usize, s: usize, p: usize) -> Fl
     let (xd, dyd) = (data(x), data(dy));
     let shape = x.layout().shape();
     let hw = g.h * g.w;
+    assert!(u32::try_from(hw).is_ok(), "max_pool2d: a plane of {hw} values is too large");
     let mut dx = vec![0.0f32; g.planes * hw];
     let scatter = |(i, d): (usize, &mut [f32])| {
         let plane = &xd[i * hw..][..hw];
         let grads = &dyd[i * g.ho * g.wo..][..g.ho * g.wo];
-        for oy in 0..g.ho {
-            for ox in 0..g.wo {
-                d[g.argmax(plane, oy, ox)] += grads[oy * g.wo + ox];
+        let (mut best, mut at) = (vec![0.0f32; g.wo], vec![0u32; g.wo]);
+        crate::simd::vectorized(#[inline(always)] || {
+            for (oy, row) in grads.chunks(g.wo.max(1)).enumerate() {
+                g.argmax_row(plane, oy, &mut best, &mut at);
+                for (&a, &v) in at.iter().zip(row) {
+                    d[a as usize] += v;
+                }
             }
-        }
+        });
     };
     if dyd.len() >= PARALLEL_MIN {
         dx.par_chunks_mut(hw.max(1)).enumerate().for_each(scatter);
