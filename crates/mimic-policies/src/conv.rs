@@ -248,7 +248,10 @@ impl Geometry {
         let (n, s, p, hw) = (self.n(), self.stride, self.pad, self.h * self.w);
         let width = self.batch * n;
         let taps = self.kh * self.kw;
-        chunks(&mut dx[..self.batch * self.c_in * hw], hw, parallel, |plane_index, plane| {
+        // Each plane gathers `taps` rows of the column gradient: the work is that, not its size.
+        let parallel = parallel && taps * self.batch * self.c_in * hw >= PARALLEL_MIN;
+        let dx = &mut dx[..self.batch * self.c_in * hw];
+        let planes = |(plane_index, plane): (usize, &mut [f32])| {
             let (b, c) = (plane_index / self.c_in, plane_index % self.c_in);
             plane.fill(0.0);
             for t in 0..taps {
@@ -273,7 +276,12 @@ impl Geometry {
                     }
                 }
             }
-        });
+        };
+        if parallel {
+            dx.par_chunks_mut(hw.max(1)).enumerate().for_each(planes);
+        } else {
+            dx.chunks_mut(hw.max(1)).enumerate().for_each(planes);
+        }
     }
 }
 
@@ -648,11 +656,12 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
     let g = Geometry::new(x, weight, stride, pad);
     let (xd, wd, sd, dyd) = (data(x), data(weight), data(scale), data(dy));
     let (k, img, per_out, n) = (g.k(), g.image(), g.c_out * g.n(), g.n());
+    // The bias gradient: each (image, channel) plane's sum (in parallel), added up per channel
+    // in image order.
+    let plane_sums: Vec<f32> = if dyd.len() >= PARALLEL_MIN { dyd.par_chunks(n.max(1)).map(sum).collect() } else { dyd.chunks(n.max(1)).map(sum).collect() };
     let mut db = vec![0.0f32; g.c_out];
-    for image in dyd.chunks(per_out.max(1)) {
-        for (d, row) in db.iter_mut().zip(image.chunks(n.max(1))) {
-            *d += sum(row);
-        }
+    for image in plane_sums.chunks(g.c_out.max(1)) {
+        db.iter_mut().zip(image).for_each(|(d, v)| *d += v);
     }
     if g.shifted() {
         let (dx, dw) = shifted::backward(&g, &xd, &wd, &sd, &dyd, want_dx, want_dw);

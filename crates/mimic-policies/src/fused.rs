@@ -40,6 +40,8 @@ pub trait FusedOps: Backend {
     fn mimic_layer_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, eps: f64) -> FloatTensor<Self>;
     /// `x [rows, in] @ weight [in, out] + bias [out]`.
     fn mimic_linear(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `max(x, 0)`, NaN kept.
+    fn mimic_relu(x: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
 /// A burn `LayerNorm` (built with epsilon `eps`) applied to `x [.., d]` through
@@ -76,6 +78,12 @@ pub fn dropout_mask<const D: usize>(x: Tensor<D>, p: f64, seed: u64) -> Tensor<D
     Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_dropout(x.into_dispatch(), p, seed))
 }
 
+/// `max(x, 0)` element-wise, NaN kept (as burn's and PyTorch's ReLU); the gradient passes where
+/// the output is positive or NaN. In place when `x`'s storage is not shared.
+pub fn relu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_relu(x.into_dispatch()))
+}
+
 /// Softmax over the last dimension of `x`: `exp(x - max) / sum(exp(x - max))` per row (a row of
 /// `-inf` gives NaN, as burn's does).
 pub fn softmax_last<const D: usize>(x: Tensor<D>) -> Tensor<D> {
@@ -97,6 +105,10 @@ impl FusedOps for Flex {
 
     fn mimic_layer_norm(x: FlexTensor, gamma: FlexTensor, beta: FlexTensor, eps: f64) -> FlexTensor {
         layer_norm_forward(&x, &gamma, &beta, eps).0
+    }
+
+    fn mimic_relu(x: FlexTensor) -> FlexTensor {
+        relu_forward(x)
     }
 }
 
@@ -126,6 +138,15 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let (y, xhat, rstd) = layer_norm_forward(&x, &gamma, &beta, eps);
         match LayerNormBackward.prepare::<C>([gx, gg, gb]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => prep.finish((xhat, rstd, gamma), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn mimic_relu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let (x, guard) = x.into_parts();
+        let y = relu_forward(x);
+        match ReluBackward.prepare::<C>([guard]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish(y.clone(), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
@@ -178,13 +199,16 @@ impl Backward<Flex, 3> for LayerNormBackward {
             grads.register::<Flex>(node.id, tensor(dx, &dims));
         }
         if node_g.is_some() || node_b.is_some() {
-            let (mut dg, mut db) = (vec![0.0f32; d], vec![0.0f32; d]);
-            for (xr, yr) in xh.chunks(d).zip(dyd.chunks(d)) {
-                for (((g, b), &x), &y) in dg.iter_mut().zip(db.iter_mut()).zip(xr).zip(yr) {
-                    *g += y * x;
-                    *b += y;
+            let both = column_sums(d, xh.len() / d, |r0, r1, acc| {
+                let (dg, db) = acc.split_at_mut(d);
+                for (xr, yr) in xh[r0 * d..r1 * d].chunks(d).zip(dyd[r0 * d..r1 * d].chunks(d)) {
+                    for (((g, b), &x), &y) in dg.iter_mut().zip(db.iter_mut()).zip(xr).zip(yr) {
+                        *g += y * x;
+                        *b += y;
+                    }
                 }
-            }
+            }, 2);
+            let (dg, db) = (both[..d].to_vec(), both[d..].to_vec());
             if let Some(node) = node_g {
                 grads.register::<Flex>(node.id, tensor(dg, &[d]));
             }
@@ -193,6 +217,27 @@ impl Backward<Flex, 3> for LayerNormBackward {
             }
         }
     }
+}
+
+/// Rows per block of [`column_sums`].
+const SUM_ROWS: usize = 64;
+
+/// Sums over the rows of a `[rows, d]` pass: `add(r0, r1, acc)` adds rows `r0..r1` into `acc`
+/// (`sets * d` zeros to start), for blocks of [`SUM_ROWS`] rows in parallel; the blocks' sums
+/// are then added in block order, so the result is the same on any thread count.
+fn column_sums(d: usize, rows: usize, add: impl Fn(usize, usize, &mut [f32]) + Sync + Send, sets: usize) -> Vec<f32> {
+    let blocks = rows.div_ceil(SUM_ROWS);
+    let block = |b: usize| {
+        let mut acc = vec![0.0f32; sets * d];
+        add(b * SUM_ROWS, ((b + 1) * SUM_ROWS).min(rows), &mut acc);
+        acc
+    };
+    let parts: Vec<Vec<f32>> = if rows * d >= 1 << 16 { (0..blocks).into_par_iter().map(block).collect() } else { (0..blocks).map(block).collect() };
+    let mut total = vec![0.0f32; sets * d];
+    for part in parts {
+        total.iter_mut().zip(part).for_each(|(t, v)| *t += v);
+    }
+    total
 }
 
 /// The layer norm's output, its normalized input and each row's `1 / sqrt(var + eps)`.
@@ -245,10 +290,11 @@ impl Backward<Flex, 3> for LinearBackward {
             grads.register::<Flex>(node.id, tensor(dw, &[d_in, d_out]));
         }
         if let Some(node) = node_b {
-            let mut db = vec![0.0f32; d_out];
-            for row in dyd.chunks(d_out.max(1)) {
-                db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
-            }
+            let db = column_sums(d_out, rows, |r0, r1, db| {
+                for row in dyd[r0 * d_out..r1 * d_out].chunks(d_out.max(1)) {
+                    db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
+                }
+            }, 1);
             grads.register::<Flex>(node.id, tensor(db, &[d_out]));
         }
     }
@@ -261,8 +307,11 @@ fn linear_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> Fle
     assert!(xd.len() % d_in.max(1) == 0 && bd.len() == d_out, "linear: x, weight and bias do not fit together");
     let rows = xd.len() / d_in.max(1);
     let mut y = vec![0.0f32; rows * d_out];
-    for row in y.chunks_mut(d_out.max(1)) {
-        row.copy_from_slice(&bd);
+    let fill = |rows: &mut [f32]| rows.chunks_mut(d_out.max(1)).for_each(|row| row.copy_from_slice(&bd));
+    if y.len() >= 1 << 16 {
+        y.par_chunks_mut(SUM_ROWS * d_out.max(1)).for_each(fill);
+    } else {
+        fill(&mut y);
     }
     crate::conv::matmul(&mut y, true, rows, d_out, d_in, (&xd, 1, d_in as isize), (&wd, 1, d_out as isize), true);
     tensor(y, &[rows, d_out])
@@ -325,6 +374,59 @@ fn apply_mask(x: &FlexTensor, p: f64, seed: u64) -> FlexTensor {
         })
     });
     tensor(y, &dims)
+}
+
+#[derive(Debug)]
+struct ReluBackward;
+
+impl Backward<Flex, 1> for ReluBackward {
+    type State = FlexTensor;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        if let Some(node) = node {
+            let y = data(&ops.state);
+            let dx = map_in_place(
+                dy,
+                #[inline(always)]
+                |d, at| d.iter_mut().zip(&y[at..]).for_each(|(d, &y)| *d = if y.is_nan() || y > 0.0 { *d } else { 0.0 }),
+            );
+            grads.register::<Flex>(node.id, dx);
+        }
+    }
+}
+
+/// Values per parallel piece of an element-wise pass.
+const MAP_PIECE: usize = 1 << 14;
+
+/// `f(piece, offset)` over pieces of `x`'s values (the piece starting at value `offset`),
+/// changing them in place: in `x`'s own storage when it is contiguous and not shared, else in a
+/// contiguous copy. Pieces run in parallel on large tensors, each vectorized.
+fn map_in_place(x: FlexTensor, f: impl Fn(&mut [f32], usize) + Sync + Send) -> FlexTensor {
+    let n = x.layout().num_elements();
+    let mut x = if x.is_unique() && matches!(x.layout().contiguous_offsets(), Some((0, end)) if end == n) {
+        x
+    } else {
+        tensor(data(&x).into_owned(), &shape_of(&x).0)
+    };
+    let values = &mut x.storage_mut::<f32>()[..n];
+    let run = |(i, piece): (usize, &mut [f32])| crate::simd::vectorized(#[inline(always)] || f(piece, i * MAP_PIECE));
+    if n >= 4 * MAP_PIECE {
+        values.par_chunks_mut(MAP_PIECE).enumerate().for_each(run);
+    } else {
+        values.chunks_mut(MAP_PIECE).enumerate().for_each(run);
+    }
+    x
+}
+
+/// ReLU, NaN kept: `x` if it is NaN or positive, else 0.
+fn relu_forward(x: FlexTensor) -> FlexTensor {
+    map_in_place(
+        x,
+        #[inline(always)]
+        |v, _| v.iter_mut().for_each(|v| *v = if v.is_nan() || *v > 0.0 { *v } else { 0.0 }),
+    )
 }
 
 #[derive(Debug)]
@@ -439,6 +541,35 @@ mod tests {
             assert!(values(ours).iter().all(|v| v.is_finite()), "a masked entry gives 0, not NaN");
             assert_close(&values(x.grad(&ga).expect("dx")), &values(x.grad(&gb).expect("dx")), "gradients");
         }
+    }
+
+    /// Our ReLU equals burn's, forward and gradient, on a tensor large enough to run in parallel
+    /// pieces and on a small one; NaN passes (value and gradient); an input used again after the
+    /// ReLU (its storage shared) is left as it was.
+    #[test]
+    fn relu_matches_burns_and_leaves_shared_inputs_alone() {
+        let device = Device::flex().autodiff();
+        device.seed(4);
+        for shape in [[3, 7], [300, 1000]] {
+            let x = Tensor::<2>::random(shape, Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let up = Tensor::<2>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+            let before = values(x.clone());
+            let ours = relu(x.clone() * 1.0);
+            let theirs = burn::tensor::activation::relu(x.clone() * 1.0);
+            let ga = (ours.clone() * up.clone()).sum().backward();
+            let gb = (theirs.clone() * up).sum().backward();
+            assert!(values(ours) == values(theirs), "{shape:?}: values");
+            assert!(values(x.grad(&ga).expect("dx")) == values(x.grad(&gb).expect("dx")), "{shape:?}: gradients");
+            // `x` itself (shared: the test still holds it) through the ReLU, then read again.
+            let _ = relu(x.clone());
+            assert!(values(x) == before, "{shape:?}: the input changed");
+        }
+        let x = Tensor::<1>::from_data(TensorData::from([f32::NAN, -1.0, 0.0, 2.0]), &device).require_grad();
+        let y = relu(x.clone());
+        let g = values(x.grad(&(y.clone() * 3.0).sum().backward()).expect("dx"));
+        let y = values(y);
+        assert!(y[0].is_nan() && y[1..] == [0.0, 0.0, 2.0], "values {y:?}");
+        assert!(g == [3.0, 0.0, 0.0, 3.0], "gradient {g:?}");
     }
 
     /// The mask depends on the seed and the element's position only: one worker thread and the

@@ -15,7 +15,8 @@
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Dropout, DropoutConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::{gelu, relu};
+use burn::tensor::activation::gelu;
+use crate::fused::relu;
 use burn::tensor::{Bool, Device, Distribution, Tensor, TensorData};
 
 use super::backbone::{ResNet, frozen};

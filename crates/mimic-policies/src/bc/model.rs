@@ -47,7 +47,7 @@ impl CnnTrunk {
     pub fn forward(&self, mut x: Tensor<4>) -> Tensor<2> {
         x = x.sub_scalar(0.5);
         for conv in &self.convs {
-            x = activation::relu(crate::conv::conv2d_module(conv, x, None));
+            x = crate::fused::relu(crate::conv::conv2d_module(conv, x, None));
         }
         let [b, c, h, w] = x.dims();
         x.reshape([b, c, h * w]).mean_dim(2).reshape([b, c])
