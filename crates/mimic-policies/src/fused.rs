@@ -96,7 +96,7 @@ impl FusedOps for Flex {
     }
 
     fn mimic_dropout(x: FlexTensor, p: f64, seed: u64) -> FlexTensor {
-        apply_mask(&x, p, seed)
+        apply_mask(x, p, seed)
     }
 
     fn mimic_linear(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
@@ -124,7 +124,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
 
     fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64) -> FloatTensor<Self> {
         let (x, guard) = x.into_parts();
-        let y = apply_mask(&x, p, seed);
+        let y = apply_mask(x, p, seed);
         match DropoutBackward.prepare::<C>([guard]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => prep.finish((p, seed), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
@@ -328,13 +328,10 @@ impl Backward<Flex, 1> for DropoutBackward {
         let dy = grads.consume::<Flex>(&ops.node);
         if let Some(node) = node {
             let (p, seed) = ops.state;
-            grads.register::<Flex>(node.id, apply_mask(&dy, p, seed));
+            grads.register::<Flex>(node.id, apply_mask(dy, p, seed));
         }
     }
 }
-
-/// Elements per parallel piece of the mask.
-const MASK_PIECE: usize = 1 << 14;
 
 /// The dropout mask's draw for element `i` under `key`: two rounds of a 32-bit
 /// multiply-xorshift hash (an avalanche mixer) with the key's halves mixed in between, so every
@@ -354,26 +351,24 @@ fn mask_draw(i: u32, key: (u32, u32)) -> u32 {
 /// `x` times the mask of `(p, seed)`: element `i` is kept (and scaled by `1 / (1 - p)`) when the
 /// top 24 bits of [`mask_draw`]`(i)` fall below `(1 - p) 2^24`, so the mask depends on the seed
 /// and the position only, whatever the thread count. Mask values repeat every `2^32` elements.
-fn apply_mask(x: &FlexTensor, p: f64, seed: u64) -> FlexTensor {
-    let (dims, _) = shape_of(x);
-    let xd = data(x);
+fn apply_mask(x: FlexTensor, p: f64, seed: u64) -> FlexTensor {
     let keep = 1.0 - p;
     let threshold = (keep * 16_777_216.0).round() as u32;
     let scale = (1.0 / keep) as f32;
     // The key: the seed through SplitMix64, so nearby seeds give unrelated keys.
     let k = mimic_core::rng::SplitMix64::new(seed).next_u64();
     let key = (k as u32, (k >> 32) as u32);
-    let mut y = vec![0.0f32; xd.len()];
-    y.par_chunks_mut(MASK_PIECE).zip(xd.par_chunks(MASK_PIECE)).enumerate().for_each(|(piece, (yp, xp))| {
-        crate::simd::vectorized(#[inline(always)] || {
-            let base = (piece * MASK_PIECE) as u32;
-            for (i, (y, &x)) in yp.iter_mut().zip(xp).enumerate() {
+    map_in_place(
+        x,
+        #[inline(always)]
+        |values, at| {
+            let base = at as u32;
+            for (i, v) in values.iter_mut().enumerate() {
                 let kept = (mask_draw(base.wrapping_add(i as u32), key) >> 8) < threshold;
-                *y = x * if kept { scale } else { 0.0 };
+                *v *= if kept { scale } else { 0.0 };
             }
-        })
-    });
-    tensor(y, &dims)
+        },
+    )
 }
 
 #[derive(Debug)]
@@ -583,7 +578,7 @@ mod tests {
         let on_one = one.install(|| values(dropout_mask(x, 0.3, 11)));
         assert!(on_pool == on_one, "the mask changed with the thread count");
         // Each piece keeps about 70%.
-        for piece in on_pool.chunks(MASK_PIECE) {
+        for piece in on_pool.chunks(MAP_PIECE) {
             let kept = piece.iter().filter(|&&v| v != 0.0).count() as f64 / piece.len() as f64;
             assert!((kept - 0.7).abs() < 0.05, "a piece kept {kept}");
         }

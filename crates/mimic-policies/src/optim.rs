@@ -71,8 +71,9 @@ impl FusedAdamW {
     }
 }
 
-/// Values per parallel piece: below this a parameter is updated on the calling thread.
-const PIECE: usize = 1 << 16;
+/// Values per parallel piece: a parameter of fewer than two pieces is updated on the calling
+/// thread.
+const PIECE: usize = 1 << 14;
 
 /// The update as a backend operation on plain flex tensors (the optimizer sees the parameters
 /// without autodiff): the moments, and the parameter when no other tensor shares it, are

@@ -22,6 +22,7 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamGroup, Param
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::{Device, Tensor};
+use rayon::prelude::*;
 use mimic_core::config::{Experiment, Optimizer, Schedule};
 use mimic_core::normalize::Normalizer;
 use mimic_core::rng::SplitMix64;
@@ -123,15 +124,15 @@ impl LrScheduler for FixedLr {
     fn load_record(&mut self, _record: LrSchedulerRecord) {}
 }
 
-struct SquaredNorm<'a> {
+struct Gradients<'a> {
     grads: &'a GradientsParams,
-    total: f64,
+    found: Vec<Tensor<1>>,
 }
 
-impl ModuleVisitor for SquaredNorm<'_> {
+impl ModuleVisitor for Gradients<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.get::<D>(param.id) {
-            self.total += crate::optim::sum_squares(g);
+            self.found.push(g.flatten(0, D - 1));
         }
     }
 }
@@ -139,9 +140,11 @@ impl ModuleVisitor for SquaredNorm<'_> {
 /// The global L2 norm of `grads` and the factor that clips it to at most `max_norm` (1 when it
 /// is within, or when there is no limit).
 pub fn global_norm_factor<M: Module>(model: &M, grads: &GradientsParams, max_norm: Option<f64>) -> (f32, f32) {
-    let mut v = SquaredNorm { grads, total: 0.0 };
+    let mut v = Gradients { grads, found: Vec::new() };
     model.visit(&mut v);
-    let norm = v.total.sqrt() as f32;
+    // The parameters' sums in parallel (most are too small to split), added in module order.
+    let sums: Vec<f64> = v.found.into_par_iter().map(crate::optim::sum_squares).collect();
+    let norm = sums.iter().sum::<f64>().sqrt() as f32;
     let factor = match max_norm {
         Some(max) if norm.is_finite() && norm > max as f32 => max as f32 / (norm + 1e-6),
         _ => 1.0,
