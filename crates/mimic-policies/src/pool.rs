@@ -112,13 +112,22 @@ impl Window {
         (start.max(0) as usize, ((start + self.k as isize) as usize).min(len))
     }
 
+    /// For each window column `j` that some outputs `lo..lo + len` read inside the row: `(lo,
+    /// len, start)`, output `lo + i` reading the row's value `start + i s`.
+    fn column_taps(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
+        (0..self.k).filter_map(move |j| {
+            let (lo, hi) = crate::conv::valid_outputs(self.w, self.wo, self.s, self.p, j);
+            (hi > lo).then(|| (lo, hi - lo, lo * self.s + j - self.p))
+        })
+    }
+
     /// The index into `plane` of the maximum of each window in output row `oy`, into `at`
     /// (`wo` values): the window scanned row by row, the first strictly larger value (or NaN)
     /// wins, padding never. The taps run in that order, each over the whole output row at once
     /// (vectorized; `best` is scratch), so every window sees its values in scan order.
     #[inline(always)]
     fn argmax_row(&self, plane: &[f32], oy: usize, best: &mut [f32], at: &mut [u32]) {
-        let (s, p) = (self.s, self.p);
+        let s = self.s;
         let (y0, y1) = self.range(oy, self.h);
         best.fill(f32::NEG_INFINITY);
         for (ox, a) in at.iter_mut().enumerate() {
@@ -126,13 +135,8 @@ impl Window {
         }
         for y in y0..y1 {
             let src = &plane[y * self.w..][..self.w];
-            for j in 0..self.k {
-                let (lo, hi) = crate::conv::valid_outputs(self.w, self.wo, s, p, j);
-                if hi == lo {
-                    continue;
-                }
-                let (start, len) = (lo * s + j - p, hi - lo);
-                let base = (y * self.w + start) as u32;
+            for (lo, len, start) in self.column_taps() {
+                let (hi, base) = (lo + len, (y * self.w + start) as u32);
                 // Every `s`-th value from the first output's, as in [`Window::pool`].
                 let (b, a) = (&mut best[lo..hi], &mut at[lo..hi]);
                 let groups = src[start..start + (len - 1) * s].chunks_exact(s).map(|g| g[0]);
@@ -148,19 +152,14 @@ impl Window {
     /// the window's rows, each pass a run over whole rows (vectorized). NaN wins, as in
     /// [`Window::argmax_row`], and the values equal those at its indices.
     fn pool(&self, plane: &[f32], rows: &mut [f32], out: &mut [f32]) {
-        let (s, p) = (self.s, self.p);
+        let s = self.s;
         rows.fill(f32::NEG_INFINITY);
         for (y, r) in rows.chunks_mut(self.wo).enumerate() {
             let src = &plane[y * self.w..][..self.w];
-            for j in 0..self.k {
-                // Outputs whose window's column `j` lies inside the row.
-                let (lo, hi) = crate::conv::valid_outputs(self.w, self.wo, s, p, j);
-                if hi == lo {
-                    continue;
-                }
+            for (lo, len, start) in self.column_taps() {
                 // Every `s`-th value from the first output's: the first of each group of `s`
                 // (vectorized), the last alone, since the row may end before its group does.
-                let (start, len) = (lo * s + j - p, hi - lo);
+                let hi = lo + len;
                 let groups = src[start..start + (len - 1) * s].chunks_exact(s).map(|g| g[0]);
                 r[lo..hi - 1].iter_mut().zip(groups).for_each(|(o, x)| *o = max(*o, x));
                 r[hi - 1] = max(r[hi - 1], src[start + (len - 1) * s]);
