@@ -358,6 +358,18 @@ pub(crate) fn data(t: &FlexTensor) -> Cow<'_, [f32]> {
     }
 }
 
+/// `n` zeros, written by the worker threads when `n` is large. `vec![0.0; n]` asks the allocator
+/// for zeroed memory, and for a block it reuses the allocator clears it on the calling thread:
+/// a serial pass over the output of every large operation.
+pub(crate) fn zeros(n: usize) -> Vec<f32> {
+    if n < PARALLEL_MIN {
+        return vec![0.0; n];
+    }
+    let mut v = Vec::with_capacity(n);
+    (0..n).into_par_iter().map(|_| 0.0f32).collect_into_vec(&mut v);
+    v
+}
+
 /// A contiguous f32 tensor of `shape` holding `values`.
 pub(crate) fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
@@ -455,7 +467,7 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexT
     }
     let (k, img, per_out) = (g.k(), g.image(), g.c_out * g.n());
     let (per, threaded) = grouping(&g);
-    let mut out = vec![0.0f32; g.batch * per_out];
+    let mut out = zeros(g.batch * per_out);
     let run = |(i, chunk): (usize, &mut [f32])| {
         let sub = Geometry { batch: chunk.len() / per_out.max(1), ..g };
         let width = sub.batch * g.n();
@@ -529,7 +541,7 @@ mod shifted {
     pub(super) fn forward(g: &Geometry, x: &[f32], w: &[f32], scale: &[f32], bias: &[f32]) -> FlexTensor {
         let pd = Padded::new(g);
         let (k, img, per_out, threaded) = (g.k(), g.image(), g.c_out * g.n(), threaded(g));
-        let mut out = vec![0.0f32; g.batch * per_out];
+        let mut out = zeros(g.batch * per_out);
         let run = |(b, chunk): (usize, &mut [f32])| {
             with_scratch(g.c_in * pd.plane, |xp| {
                 pd.pad(g, &x[b * img..][..img], xp);
@@ -574,7 +586,7 @@ mod shifted {
         let pd = Padded::new(g);
         let (k, img, per_out, threaded) = (g.k(), g.image(), g.c_out * g.n(), threaded(g));
         let per_tap = g.c_out * g.c_in;
-        let mut dx = vec![0.0f32; if want_dx { g.batch * img } else { 0 }];
+        let mut dx = zeros(if want_dx { g.batch * img } else { 0 });
         let run = |b: usize, dx_part: Option<&mut [f32]>| -> Vec<f32> {
             with_scratch(g.c_out * pd.len, |dyp| {
                 // dY of the image, scaled, in padded rows, the dropped columns zero.
@@ -669,7 +681,7 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
     }
     let (per, threaded) = grouping(&g);
     let groups = g.batch.div_ceil(per);
-    let mut dx = vec![0.0f32; if want_dx { g.batch * img } else { 0 }];
+    let mut dx = zeros(if want_dx { g.batch * img } else { 0 });
     let run = |i: usize, dx_part: Option<&mut [f32]>| -> Vec<f32> {
         let first = i * per;
         let sub = Geometry { batch: per.min(g.batch - first), ..g };

@@ -26,7 +26,7 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
-use crate::conv::{data, tensor};
+use crate::conv::{data, tensor, zeros};
 
 /// The fused operations as backend operations (flex, with or without autodiff).
 #[backend_extension(Flex, Autodiff)]
@@ -179,7 +179,7 @@ impl Backward<Flex, 3> for LayerNormBackward {
         let (dims, _) = shape_of(&xhat);
         if let Some(node) = node_x {
             // dx = rstd * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)), dxhat = dy * gamma
-            let mut dx = vec![0.0f32; xh.len()];
+            let mut dx = zeros(xh.len());
             let per = rows_per_piece(d) * d;
             dx.par_chunks_mut(per).zip(xh.par_chunks(per).zip(dyd.par_chunks(per))).enumerate().for_each(|(p, (dp, (xp, gp)))| {
                 for (r, ((dr, xr), yr)) in dp.chunks_mut(d).zip(xp.chunks(d)).zip(gp.chunks(d)).enumerate() {
@@ -247,7 +247,7 @@ fn layer_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, eps
     let d = cols.max(1);
     assert!(gd.len() == d && bd.len() == d && xd.len() % d == 0, "layer norm: gamma and beta must match the last dimension");
     let rows = xd.len() / d;
-    let (mut y, mut xhat, mut rstd) = (vec![0.0f32; xd.len()], vec![0.0f32; xd.len()], vec![0.0f32; rows]);
+    let (mut y, mut xhat, mut rstd) = (zeros(xd.len()), zeros(xd.len()), vec![0.0f32; rows]);
     let per_rows = rows_per_piece(d);
     y.par_chunks_mut(per_rows * d).zip(xhat.par_chunks_mut(per_rows * d)).zip(rstd.par_chunks_mut(per_rows).zip(xd.par_chunks(per_rows * d))).for_each(|((yp, hp), (rp, xp))| {
         for (((yr, hr), r), xr) in yp.chunks_mut(d).zip(hp.chunks_mut(d)).zip(rp.iter_mut()).zip(xp.chunks(d)) {
@@ -279,13 +279,13 @@ impl Backward<Flex, 3> for LinearBackward {
         let rows = xd.len() / d_in.max(1);
         if let Some(node) = node_x {
             // dx [rows, in] = dy [rows, out] @ w^T [out, in]
-            let mut dx = vec![0.0f32; rows * d_in];
+            let mut dx = zeros(rows * d_in);
             crate::conv::matmul(&mut dx, false, rows, d_in, d_out, (&dyd, 1, d_out as isize), (&wd, d_out as isize, 1), true);
             grads.register::<Flex>(node.id, tensor(dx, &[rows, d_in]));
         }
         if let Some(node) = node_w {
             // dw [in, out] = x^T [in, rows] @ dy [rows, out]
-            let mut dw = vec![0.0f32; d_in * d_out];
+            let mut dw = zeros(d_in * d_out);
             crate::conv::matmul(&mut dw, false, d_in, d_out, rows, (&xd, d_in as isize, 1), (&dyd, 1, d_out as isize), true);
             grads.register::<Flex>(node.id, tensor(dw, &[d_in, d_out]));
         }
@@ -306,7 +306,7 @@ fn linear_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> Fle
     let (xd, wd, bd) = (data(x), data(weight), data(bias));
     assert!(xd.len() % d_in.max(1) == 0 && bd.len() == d_out, "linear: x, weight and bias do not fit together");
     let rows = xd.len() / d_in.max(1);
-    let mut y = vec![0.0f32; rows * d_out];
+    let mut y = zeros(rows * d_out);
     let fill = |rows: &mut [f32]| rows.chunks_mut(d_out.max(1)).for_each(|row| row.copy_from_slice(&bd));
     if y.len() >= 1 << 16 {
         y.par_chunks_mut(SUM_ROWS * d_out.max(1)).for_each(fill);
@@ -453,7 +453,7 @@ fn shape_of(t: &FlexTensor) -> (Vec<usize>, usize) {
 fn softmax_forward(x: &FlexTensor) -> FlexTensor {
     let (dims, cols) = shape_of(x);
     let xd = data(x);
-    let mut y = vec![0.0f32; xd.len()];
+    let mut y = zeros(xd.len());
     let per = rows_per_piece(cols) * cols.max(1);
     y.par_chunks_mut(per).zip(xd.par_chunks(per)).for_each(|(yp, xp)| {
         for (yr, xr) in yp.chunks_mut(cols.max(1)).zip(xp.chunks(cols.max(1))) {
@@ -473,7 +473,7 @@ fn softmax_backward(y: &FlexTensor, dy: &FlexTensor) -> FlexTensor {
     let (dims, cols) = shape_of(y);
     let (yd, dyd) = (data(y), data(dy));
     assert_eq!(yd.len(), dyd.len(), "softmax backward: gradient and output differ in size");
-    let mut dx = vec![0.0f32; yd.len()];
+    let mut dx = zeros(yd.len());
     let per = rows_per_piece(cols) * cols.max(1);
     dx.par_chunks_mut(per).zip(yd.par_chunks(per).zip(dyd.par_chunks(per))).for_each(|(dp, (yp, gp))| {
         for ((dr, yr), gr) in dp.chunks_mut(cols.max(1)).zip(yp.chunks(cols.max(1))).zip(gp.chunks(cols.max(1))) {

@@ -196,7 +196,7 @@ fn forward(x: &FlexTensor, k: usize, s: usize, p: usize) -> FlexTensor {
     let xd = data(x);
     let shape = x.layout().shape();
     let per = g.ho * g.wo;
-    let mut out = vec![0.0f32; g.planes * per];
+    let mut out = crate::conv::zeros(g.planes * per);
     let pool = |(i, o): (usize, &mut [f32])| {
         let mut rows = vec![0.0f32; g.h * g.wo];
         g.pool(&xd[i * g.h * g.w..][..g.h * g.w], &mut rows, o);
@@ -216,7 +216,7 @@ fn backward(x: &FlexTensor, dy: &FlexTensor, k: usize, s: usize, p: usize) -> Fl
     let shape = x.layout().shape();
     let hw = g.h * g.w;
     assert!(u32::try_from(hw).is_ok(), "max_pool2d: a plane of {hw} values is too large");
-    let mut dx = vec![0.0f32; g.planes * hw];
+    let mut dx = crate::conv::zeros(g.planes * hw);
     let scatter = |(i, d): (usize, &mut [f32])| {
         let plane = &xd[i * hw..][..hw];
         let grads = &dyd[i * g.ho * g.wo..][..g.ho * g.wo];
