@@ -534,7 +534,10 @@ mod tests {
             let gb = (theirs.clone() * up).sum().backward();
             assert_close(&values(ours.clone()), &values(theirs), "values");
             assert!(values(ours).iter().all(|v| v.is_finite()), "a masked entry gives 0, not NaN");
-            assert_close(&values(x.grad(&ga).expect("dx")), &values(x.grad(&gb).expect("dx")), "gradients");
+            // Relative to the largest gradient: the two sum `y * dy` over a row in different
+            // orders, and the inputs differ from run to run (tests running beside this one draw
+            // from the same device generator), so an absolute 1e-6 failed on one draw in CI.
+            assert_near(&values(x.grad(&ga).expect("dx")), &values(x.grad(&gb).expect("dx")), "gradients");
         }
     }
 
