@@ -199,7 +199,7 @@ impl Backward<Flex, 3> for LayerNormBackward {
             grads.register::<Flex>(node.id, tensor(dx, &dims));
         }
         if node_g.is_some() || node_b.is_some() {
-            let both = column_sums(d, xh.len() / d, |r0, r1, acc| {
+            let mut dg = column_sums(d, 2, xh.len() / d, |r0, r1, acc| {
                 let (dg, db) = acc.split_at_mut(d);
                 for (xr, yr) in xh[r0 * d..r1 * d].chunks(d).zip(dyd[r0 * d..r1 * d].chunks(d)) {
                     for (((g, b), &x), &y) in dg.iter_mut().zip(db.iter_mut()).zip(xr).zip(yr) {
@@ -207,8 +207,8 @@ impl Backward<Flex, 3> for LayerNormBackward {
                         *b += y;
                     }
                 }
-            }, 2);
-            let (dg, db) = (both[..d].to_vec(), both[d..].to_vec());
+            });
+            let db = dg.split_off(d);
             if let Some(node) = node_g {
                 grads.register::<Flex>(node.id, tensor(dg, &[d]));
             }
@@ -222,10 +222,11 @@ impl Backward<Flex, 3> for LayerNormBackward {
 /// Rows per block of [`column_sums`].
 const SUM_ROWS: usize = 64;
 
-/// Sums over the rows of a `[rows, d]` pass: `add(r0, r1, acc)` adds rows `r0..r1` into `acc`
-/// (`sets * d` zeros to start), for blocks of [`SUM_ROWS`] rows in parallel; the blocks' sums
-/// are then added in block order, so the result is the same on any thread count.
-fn column_sums(d: usize, rows: usize, add: impl Fn(usize, usize, &mut [f32]) + Sync + Send, sets: usize) -> Vec<f32> {
+/// `sets` sums of `d` values each over the rows of a `[rows, d]` pass: `add(r0, r1, acc)` adds
+/// rows `r0..r1` into `acc` (`sets * d` zeros to start), for blocks of [`SUM_ROWS`] rows in
+/// parallel; the blocks' sums are then added in block order, so the result is the same on any
+/// thread count.
+fn column_sums(d: usize, sets: usize, rows: usize, add: impl Fn(usize, usize, &mut [f32]) + Sync + Send) -> Vec<f32> {
     let blocks = rows.div_ceil(SUM_ROWS);
     let block = |b: usize| {
         let mut acc = vec![0.0f32; sets * d];
@@ -290,11 +291,11 @@ impl Backward<Flex, 3> for LinearBackward {
             grads.register::<Flex>(node.id, tensor(dw, &[d_in, d_out]));
         }
         if let Some(node) = node_b {
-            let db = column_sums(d_out, rows, |r0, r1, db| {
+            let db = column_sums(d_out, 1, rows, |r0, r1, db| {
                 for row in dyd[r0 * d_out..r1 * d_out].chunks(d_out.max(1)) {
                     db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
                 }
-            }, 1);
+            });
             grads.register::<Flex>(node.id, tensor(db, &[d_out]));
         }
     }

@@ -22,12 +22,12 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamGroup, Param
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::{Device, Tensor};
-use rayon::prelude::*;
 use mimic_core::config::{Experiment, Optimizer, Schedule};
 use mimic_core::normalize::Normalizer;
 use mimic_core::rng::SplitMix64;
 use mimic_data::loader::{Loader, LoaderConfig, epoch_order, make_batch};
 use mimic_data::{LeRobotDataset, VideoCache};
+use rayon::prelude::*;
 use serde_json::{Value, json};
 
 use crate::data::{Features, TensorBatch, to_tensors};
@@ -124,12 +124,13 @@ impl LrScheduler for FixedLr {
     fn load_record(&mut self, _record: LrSchedulerRecord) {}
 }
 
-struct Gradients<'a> {
+/// Collects the gradient of every parameter that has one, flattened, in module order.
+struct ParamGradients<'a> {
     grads: &'a GradientsParams,
     found: Vec<Tensor<1>>,
 }
 
-impl ModuleVisitor for Gradients<'_> {
+impl ModuleVisitor for ParamGradients<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.get::<D>(param.id) {
             self.found.push(g.flatten(0, D - 1));
@@ -140,7 +141,7 @@ impl ModuleVisitor for Gradients<'_> {
 /// The global L2 norm of `grads` and the factor that clips it to at most `max_norm` (1 when it
 /// is within, or when there is no limit).
 pub fn global_norm_factor<M: Module>(model: &M, grads: &GradientsParams, max_norm: Option<f64>) -> (f32, f32) {
-    let mut v = Gradients { grads, found: Vec::new() };
+    let mut v = ParamGradients { grads, found: Vec::new() };
     model.visit(&mut v);
     // The parameters' sums in parallel (most are too small to split), added in module order.
     let sums: Vec<f64> = v.found.into_par_iter().map(crate::optim::sum_squares).collect();

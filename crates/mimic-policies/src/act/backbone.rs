@@ -6,10 +6,10 @@ use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::PaddingConfig2d;
-use crate::fused::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::config::ResNetConfig;
+use crate::fused::relu;
 
 /// Batch norm with fixed statistics and affine parameters (torchvision's `FrozenBatchNorm2d`):
 /// `y = (x - running_mean) / sqrt(running_var + eps) * weight + bias`, none of them trained.

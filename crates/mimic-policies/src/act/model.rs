@@ -16,11 +16,11 @@ use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Dropout, DropoutConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::gelu;
-use crate::fused::relu;
 use burn::tensor::{Bool, Device, Distribution, Tensor, TensorData};
 
 use super::backbone::{ResNet, frozen};
 use super::config::{ActConfig, Activation};
+use crate::fused::relu;
 
 /// Multi-head attention with separate query, key and value projections (PyTorch's
 /// `nn.MultiheadAttention` stores them fused as `in_proj_weight`, q then k then v).
