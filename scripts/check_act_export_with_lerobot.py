@@ -5,7 +5,7 @@ import sys, json, torch
 from safetensors.torch import load_file
 from lerobot.policies.act.modeling_act import ACTPolicy
 import os
-fx = os.environ.get("ACT_FIXTURE", os.path.join(os.path.dirname(__file__), "../../shared/fixtures/act/act_tiny_a"))
+fx = os.environ.get("ACT_FIXTURE", os.path.join(os.path.dirname(__file__), "../tests/fixtures/act/act_tiny_a"))
 p = ACTPolicy.from_pretrained(sys.argv[1]); p.eval()
 inp = load_file(f"{fx}/inputs.safetensors"); out = load_file(f"{fx}/outputs.safetensors")
 batch = {"observation.state": inp["observation.state"], "observation.images.top": inp["observation.images.top"]}

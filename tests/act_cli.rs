@@ -1,6 +1,6 @@
 //! End-to-end: `mimic import lerobot-act` on the LeRobot fixture, then `mimic predict` on its
-//! inputs reproduces what LeRobot computed (`shared/fixtures/act/act_tiny_a`, written by
-//! `shared/tools/make_act_fixture.py`).
+//! inputs reproduces what LeRobot computed (`tests/fixtures/act/act_tiny_a`, written by
+//! `tests/fixtures/tools/make_act_fixture.py`).
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
@@ -12,10 +12,7 @@ fn mimic(args: &[&str]) -> Output {
 }
 
 fn fixture_dir() -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/act/act_tiny_a"),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/act/act_tiny_a"),
-    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/act/act_tiny_a")
 }
 
 fn max_err(a: &TensorFile, ka: &str, b: &TensorFile, kb: &str) -> f32 {

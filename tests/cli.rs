@@ -171,10 +171,7 @@ fn doctor_reports_missing_assets_with_a_fix_and_fails() {
 }
 
 fn fixture(name: &str) -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
-        None => repo_root().join("../shared/fixtures/lerobot").join(name),
-    }
+    repo_root().join("tests/fixtures/lerobot").join(name)
 }
 
 #[test]

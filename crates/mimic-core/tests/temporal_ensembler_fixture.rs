@@ -1,6 +1,6 @@
 //! Golden test: online temporal ensembling against LeRobot 0.4.4's `ACTTemporalEnsembler`.
 //!
-//! `shared/fixtures/act/act_tiny_a` was written by `shared/tools/make_act_fixture.py` with the real
+//! `tests/fixtures/act/act_tiny_a` was written by `tests/fixtures/tools/make_act_fixture.py` with the real
 //! LeRobot code: `te_stream` [25, B=2, 10, 14] holds 25 chunks fed in order to an ensembler with
 //! coefficient 0.01, `te_actions` [25, 2, 14] the action it returned after each.
 
@@ -9,10 +9,7 @@ use safetensors::SafeTensors;
 use std::path::PathBuf;
 
 fn fixture_dir() -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/act/act_tiny_a"),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/act/act_tiny_a"),
-    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/act/act_tiny_a")
 }
 
 fn read_f32(st: &SafeTensors<'_>, name: &str) -> (Vec<f32>, Vec<usize>) {

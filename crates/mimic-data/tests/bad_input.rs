@@ -17,7 +17,7 @@ fn copy_dir(src: &Path, dst: &Path) {
             copy_dir(&e.path(), &to);
         } else {
             std::fs::copy(e.path(), &to).expect("copy");
-            // The shared fixtures are read-only; the copies must be writable.
+            // Fixtures may be read-only (a read-only checkout); the copies must be writable.
             let mut p = std::fs::metadata(&to).expect("meta").permissions();
             #[allow(clippy::permissions_set_readonly_false)]
             p.set_readonly(false);

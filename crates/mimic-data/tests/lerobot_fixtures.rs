@@ -1,7 +1,7 @@
 //! Golden tests against datasets written by the real LeRobot (0.3.3 wrote `tiny_v21_a` as
 //! codebase v2.1, 0.4.4 wrote `tiny_v30_a` as v3.0, from the same seed) and what LeRobot 0.4.4's
 //! own reader returned for them (`tiny_v30_a.expected.json`). Made by
-//! `shared/tools/make_lerobot_fixtures.py`.
+//! `tests/fixtures/tools/make_lerobot_fixtures.py`.
 
 use std::path::PathBuf;
 

@@ -1,6 +1,6 @@
 //! Golden test: the ACT port against LeRobot 0.4.4 itself.
 //!
-//! `shared/fixtures/act/act_tiny_a` was written by `shared/tools/make_act_fixture.py` with the
+//! `tests/fixtures/act/act_tiny_a` was written by `tests/fixtures/tools/make_act_fixture.py` with the
 //! real LeRobot code: a small ACT (dim 64, 4 heads, 2 encoder / 1 decoder / 2 VAE layers, latent
 //! 8, chunk 10, ResNet18 on 3x48x64, dropout 0, frozen batch norms with random statistics) saved
 //! with `save_pretrained`, inputs, and what LeRobot computed for them: the inference chunk
@@ -15,10 +15,7 @@ use mimic_policies::inference_device;
 use mimic_policies::weights::TensorFile;
 
 fn fixture_dir() -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/act/act_tiny_a"),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/act/act_tiny_a"),
-    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/act/act_tiny_a")
 }
 
 fn t<const D: usize>(file: &TensorFile, key: &str) -> Tensor<D> {

@@ -2,10 +2,7 @@
 
 use std::path::PathBuf;
 
-/// `shared/fixtures/lerobot/<name>` beside the checkout, or under `MIMIC_SHARED_DIR`.
+/// `tests/fixtures/lerobot/<name>` of the repository (see `tests/fixtures/README.md`).
 pub fn fixture(name: &str) -> PathBuf {
-    match std::env::var_os("MIMIC_SHARED_DIR") {
-        Some(d) => PathBuf::from(d).join("fixtures/lerobot").join(name),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/lerobot").join(name),
-    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/lerobot").join(name)
 }
