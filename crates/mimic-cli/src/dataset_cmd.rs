@@ -36,6 +36,20 @@ pub enum DatasetCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Check a dataset against its metadata: parquet rows, episode indices and timestamps,
+    /// statistics' shapes, task indices, and that every episode's frames are in its video files
+    /// (container metadata and packets; --decode decodes every frame). Exits non-zero naming
+    /// each problem.
+    Verify {
+        /// Dataset root.
+        dir: PathBuf,
+        /// Also decode every frame of every video file (slow on large datasets).
+        #[arg(long)]
+        decode: bool,
+        /// Print the report as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Convert a dataset (v2.0 / v2.1) to codebase v3.0, re-encoding its videos.
     Convert {
         /// Source dataset root.
@@ -49,8 +63,33 @@ pub fn run(cmd: &DatasetCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         DatasetCommand::Info { dir, json } => info(dir, *json),
         DatasetCommand::Sample { dir, index, chunk, pixels, .. } => sample(dir, *index, *chunk, pixels),
+        DatasetCommand::Verify { dir, decode, json } => verify(dir, *decode, *json),
         DatasetCommand::Convert { src, dst } => convert(src, dst),
     }
+}
+
+fn verify(dir: &PathBuf, decode: bool, as_json: bool) -> anyhow::Result<ExitCode> {
+    let start = std::time::Instant::now();
+    let report = mimic_data::verify::verify(dir, decode);
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{}: {} ({} episodes, {} frames, {} video files{}) in {:.1} s",
+            dir.display(),
+            report.codebase_version.as_deref().unwrap_or("unreadable"),
+            report.episodes,
+            report.frames,
+            report.video_files,
+            report.decoded_frames.map(|n| format!(", {n} frames decoded")).unwrap_or_default(),
+            start.elapsed().as_secs_f64()
+        );
+        for p in &report.problems {
+            println!("problem: {p}");
+        }
+        println!("{}", if report.ok() { "ok".to_string() } else { format!("{} problem(s)", report.problems.len()) });
+    }
+    Ok(if report.ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
 fn open(dir: &PathBuf) -> anyhow::Result<LeRobotDataset> {

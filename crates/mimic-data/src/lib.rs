@@ -14,6 +14,7 @@ pub mod meta;
 pub mod split;
 pub mod stats;
 pub mod synth;
+pub mod verify;
 pub mod video;
 pub mod writer;
 

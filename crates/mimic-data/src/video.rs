@@ -134,6 +134,76 @@ impl VideoReader {
         &self.codec
     }
 
+    /// The stream's duration in seconds as the container declares it (the format's duration
+    /// when the stream has none); `None` when neither is recorded.
+    pub fn declared_duration(&self) -> Option<f64> {
+        let stream = self.input.stream(self.stream)?;
+        let d = stream.duration();
+        if d > 0 {
+            return Some(d as f64 * self.time_base);
+        }
+        let d = self.input.duration();
+        (d > 0).then(|| d as f64 / f64::from(ff::ffi::AV_TIME_BASE))
+    }
+
+    /// The latest presentation time (seconds) of a packet of the video stream read after
+    /// seeking to the keyframe at or before `from` (0 reads the whole file), without decoding:
+    /// how far the file's video data actually reaches. A file cut short ends its packets at the
+    /// cut even when its index, written first, promises more. `None` when no packet follows.
+    pub fn packets_reach(&mut self, from: f64) -> Result<Option<f64>> {
+        let path = self.path.clone();
+        let target = (from.max(0.0) * 1e6).floor() as i64;
+        self.input
+            .seek(target, ..target)
+            .map_err(|e| DataError::Video { path: path.clone(), message: format!("cannot seek to {from:.4} s: {e}") })?;
+        let mut latest: Option<f64> = None;
+        for (s, packet) in self.input.packets() {
+            if s.index() != self.stream || packet.size() == 0 {
+                continue;
+            }
+            if let Some(pts) = packet.pts().or(packet.dts()) {
+                let t = pts as f64 * self.time_base;
+                latest = Some(latest.map_or(t, |l: f64| l.max(t)));
+            }
+        }
+        Ok(latest)
+    }
+
+    /// Decodes every frame of the file from the start, keeping only their presentation times
+    /// (seconds, in decoding order): a full check that the data decodes.
+    pub fn decode_all_times(&mut self) -> Result<Vec<f64>> {
+        let path = self.path.clone();
+        let err = |message: String| DataError::Video { path: path.clone(), message };
+        self.input.seek(0, ..0).map_err(|e| err(format!("cannot seek to the start: {e}")))?;
+        self.decoder.flush();
+        let mut times = Vec::new();
+        let mut frame = ff::frame::Video::empty();
+        let mut packets = self.input.packets();
+        loop {
+            let more = match packets.next() {
+                Some((s, packet)) => {
+                    if s.index() != self.stream {
+                        continue;
+                    }
+                    self.decoder.send_packet(&packet).map_err(|e| err(format!("corrupt video data at packet {}: {e}", times.len())))?;
+                    true
+                }
+                None => {
+                    let _ = self.decoder.send_eof();
+                    false
+                }
+            };
+            while self.decoder.receive_frame(&mut frame).is_ok() {
+                let pts = frame.timestamp().or(frame.pts()).unwrap_or(0);
+                times.push(pts as f64 * self.time_base);
+            }
+            if !more {
+                break;
+            }
+        }
+        Ok(times)
+    }
+
     /// Frames at the given times (seconds in this file), each within `tolerance` seconds.
     pub fn frames_at(&mut self, times: &[f64], tolerance: f64) -> Result<Vec<RgbImage>> {
         self.frames_at_size(times, tolerance, None)

@@ -209,3 +209,28 @@ fn h264_and_hevc_videos_decode() {
         assert_eq!(r.frames_at(&[0.3], 1e-4).expect("decode").len(), 1);
     }
 }
+
+/// `verify` collects every problem with its file instead of stopping at the first, and passes
+/// the untouched fixtures.
+#[test]
+fn verify_reports_each_problem_with_its_file() {
+    for name in ["tiny_v30_a", "tiny_v21_a"] {
+        let r = mimic_data::verify::verify(&fixture(name), true);
+        assert!(r.ok(), "{name}: {:?}", r.problems);
+        assert_eq!((r.episodes, r.frames, r.decoded_frames), (4, 142, Some(142)), "{name}");
+    }
+    // Two damaged v2.1 videos (one cut before its index, one swapped for a shorter episode's):
+    // two problems, each naming its file, the second its episode.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let root = tmp.path().join("ds");
+    copy_dir(&fixture("tiny_v21_a"), &root);
+    let v = root.join("videos/chunk-000/observation.images.top");
+    truncate(&v.join("episode_000001.mp4"), 0.3);
+    std::fs::copy(v.join("episode_000000.mp4"), v.join("episode_000003.mp4")).expect("cp");
+    let r = mimic_data::verify::verify(&root, false);
+    let files: Vec<String> = r.problems.iter().map(|p| p.path.file_name().expect("name").to_string_lossy().into_owned()).collect();
+    assert!(files.contains(&"episode_000001.mp4".to_string()) && files.contains(&"episode_000003.mp4".to_string()), "{:?}", r.problems);
+    let ep3 = r.problems.iter().find(|p| p.path.ends_with("episode_000003.mp4")).expect("episode 3's problem");
+    assert!(ep3.message.contains("episode 3"), "{ep3}");
+    assert_eq!(r.problems.len(), 2, "{:?}", r.problems);
+}
