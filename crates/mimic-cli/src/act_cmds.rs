@@ -61,7 +61,8 @@ pub fn export(cmd: &ExportCommand) -> anyhow::Result<ExitCode> {
         bail!("{}: exists and is not empty", out.display());
     }
     let (config, model) = load_any_act(checkpoint)?;
-    mimic_policies::act::save_lerobot(out, &config, &model)?;
+    // Written whole into a partial sibling, then renamed: a killed export leaves no half folder.
+    mimic_core::fsutil::write_dir(out, |tmp| mimic_policies::act::save_lerobot(tmp, &config, &model)).map_err(|e| anyhow::anyhow!("{e}"))?;
     println!("{}", json!({"out": out, "params": burn::module::Module::num_params(&model)}));
     Ok(ExitCode::SUCCESS)
 }
@@ -89,7 +90,8 @@ pub fn import(cmd: &ImportCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         ImportCommand::LerobotAct { dir, out } => {
             let policy = load_lerobot(dir, &inference_device())?;
-            save_checkpoint(out, &policy.config, &policy.model, policy.stats.as_ref())?;
+            mimic_core::fsutil::write_dir(out, |tmp| save_checkpoint(tmp, &policy.config, &policy.model, policy.stats.as_ref()))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             let summary = json!({
                 "checkpoint": out,
                 "params": burn::module::Module::num_params(&policy.model),

@@ -40,7 +40,7 @@ enum Command {
     /// Inspect LeRobot datasets (v2.0, v2.1, v3.0).
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
-    /// Train a policy from a config into a run folder (bc, ibc, promp, dmp); --resume continues.
+    /// Train a policy from a config into a run folder (bc, ibc, act, promp, dmp); --resume RUN continues one.
     Train(train_cmd::TrainArgs),
     /// Record scripted demonstrations in simulation into a LeRobot v3.0 dataset.
     Record(sim_cmd::RecordArgs),
@@ -89,6 +89,23 @@ fn init_logging(verbose: u8) {
         .init();
 }
 
+/// An error and its causes on one line, each separated by ": ", leaving out a cause whose text
+/// the message before it already carries (many errors quote their source in their own text).
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let part = cause.to_string();
+        if text.contains(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
+}
+
 fn main() -> ExitCode {
     // Output piped into `head` and closed early: stop quietly as a SIGPIPE'd program does (exit
     // 141), instead of a panic report about the failed print.
@@ -130,7 +147,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
     }

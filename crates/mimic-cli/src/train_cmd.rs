@@ -1,6 +1,12 @@
-//! `mimic train CONFIG [--resume DIR]`: fit a policy from a dataset into a run folder. The
-//! neural policies (bc, ibc) go through the shared training loop; ProMP and DMP are fitted in
-//! closed form.
+//! `mimic train CONFIG` / `mimic train --resume RUN [CONFIG]`: fit a policy from a dataset into
+//! a run folder. The neural policies (bc, ibc, act) go through the shared training loop; ProMP
+//! and DMP are fitted in closed form.
+//!
+//! A resumed run continues from the `config.toml` saved in its folder. A CONFIG or `--set` given
+//! beside `--resume` may change only `train.steps` and the logging/evaluation/checkpoint cadence
+//! ([`mimic_core::config::RESUMABLE_KEYS`]); any other difference is refused, naming the keys,
+//! so the run's `config.toml` always says what the run did. A run folder is locked while a
+//! process trains in it.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -18,10 +24,13 @@ use crate::config_cmd::Overrides;
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// The experiment config (TOML).
-    config: PathBuf,
+    /// The experiment config (TOML). With --resume it may be left out: the run's own config.toml
+    /// is used; given, it must match that one except for train.steps and the logging/checkpoint
+    /// cadence.
+    #[arg(required_unless_present = "resume")]
+    config: Option<PathBuf>,
     /// Continue an interrupted run: its run folder (or one of its checkpoint folders).
-    #[arg(long)]
+    #[arg(long, value_name = "RUN")]
     resume: Option<PathBuf>,
     /// Loader threads.
     #[arg(long, default_value_t = 1)]
@@ -30,9 +39,11 @@ pub struct TrainArgs {
     overrides: Overrides,
 }
 
-/// The run folder a `--resume` path belongs to.
+/// The run folder a `--resume` path belongs to: the path itself, or the run of a checkpoint
+/// folder (`RUN/checkpoints/step_N`, `RUN/best`).
 fn run_dir_of(path: &Path) -> PathBuf {
-    if path.join("checkpoints").is_dir() {
+    let is_checkpoint = path.join(mimic_policies::trainer::WEIGHTS).is_file() && !path.join("checkpoints").is_dir();
+    if !is_checkpoint {
         return path.to_path_buf();
     }
     let parent = path.parent().unwrap_or(Path::new("."));
@@ -43,7 +54,7 @@ fn run_dir_of(path: &Path) -> PathBuf {
     }
 }
 
-fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> {
+fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde_json::Value>, lock: Option<mimic_policies::trainer::RunLock>) -> anyhow::Result<ExitCode> {
     use mimic_policies::data::{features, fit_normalizer};
     use mimic_policies::trainer::{TrainOptions, fit, start_run_dir};
     let (use_env, chunk) = match &exp.policy {
@@ -55,11 +66,23 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
     let ds = std::sync::Arc::new(
         LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?,
     );
+    // The cheap part of `mimic dataset verify` before step 1: a cut video stops the run now,
+    // not when training reaches the cut.
+    let check = mimic_data::verify::verify(&exp.dataset.path, false);
+    if !check.ok() {
+        let list: Vec<String> = check.problems.iter().map(ToString::to_string).collect();
+        bail!("the dataset {} failed its check ({}); `mimic dataset verify` reports the same", exp.dataset.path.display(), list.join("; "));
+    }
     let split = Split::new(&ds, &exp.dataset.split)?;
     let (train_rows, held_rows) = (Split::rows(&ds, &split.train), Split::rows(&ds, &split.held_out));
     let run_dir = match &args.resume {
         Some(r) => run_dir_of(r),
         None => exp.run_dir(),
+    };
+    // Held until training ends; a second `mimic train` on this folder is refused meanwhile.
+    let _lock = match lock {
+        Some(l) => l,
+        None => mimic_policies::trainer::lock_run_dir(&run_dir)?,
     };
     let (norm, feats) = if args.resume.is_some() {
         mimic_policies::checkpoint::read_common(&run_dir)?
@@ -114,6 +137,7 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         workers: args.workers,
         stop_after: None,
+        resume_changes,
     };
     eprintln!(
         "training {} on {} rows of {} episodes ({} held-out episodes), {} steps of {} -> {}",
@@ -144,8 +168,8 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
         }
         _ => unreachable!("checked above"),
     };
-    std::fs::write(run_dir.join("train_summary.json"), serde_json::to_string_pretty(&outcome)? + "\n")
-        .with_context(|| format!("cannot write {}", run_dir.join("train_summary.json").display()))?;
+    let summary = serde_json::to_string_pretty(&outcome)? + "\n";
+    mimic_policies::weights::write_atomic(&run_dir.join("train_summary.json"), summary.as_bytes())?;
     eprintln!(
         "{} at step {} in {:.1} s ({:.1} steps/s): last loss {:.5}, best held-out loss {}; checkpoint {}",
         if outcome.interrupted { "stopped" } else { "done" },
@@ -157,6 +181,35 @@ fn train_neural(args: &TrainArgs, exp: &Experiment) -> anyhow::Result<ExitCode> 
         outcome.last_checkpoint.display()
     );
     Ok(if outcome.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+/// Continues a run: takes its lock, checks the new length against the step reached, writes the
+/// changed config into the run folder (atomically) and trains on.
+fn train_resumed(args: &TrainArgs, resume: &Path, exp: &Experiment, changed: serde_json::Value) -> anyhow::Result<ExitCode> {
+    use mimic_policies::trainer::{checkpoint_step, latest_checkpoint, lock_run_dir, resolve_checkpoint};
+    let run_dir = run_dir_of(resume);
+    let lock = lock_run_dir(&run_dir)?;
+    let ckpt = if resume == run_dir { latest_checkpoint(&run_dir) } else { Some(resolve_checkpoint(resume, false)?) };
+    let reached = match &ckpt {
+        Some(c) => checkpoint_step(c)?,
+        None => 0,
+    };
+    if reached > exp.train.steps {
+        bail!(
+            "{}: the run is at step {reached}, past train.steps = {}; resume with train.steps of at least {reached}",
+            run_dir.display(),
+            exp.train.steps
+        );
+    }
+    let n_changed = changed.as_object().map_or(0, serde_json::Map::len);
+    if n_changed > 0 {
+        mimic_policies::weights::write_atomic(&run_dir.join("config.toml"), exp.to_toml().as_bytes())?;
+        eprintln!("resuming {} at step {reached} with {changed} (recorded in metrics.jsonl and config.toml)", run_dir.display());
+        if changed.get("train.steps").is_some() && matches!(exp.train.schedule, mimic_core::config::Schedule::WarmupCosine { .. }) {
+            eprintln!("note: the cosine schedule now spans the new train.steps; the steps before {reached} followed the old one");
+        }
+    }
+    train_neural(args, exp, Some(changed), Some(lock))
 }
 
 type Episode = (Vec<Vec<f32>>, Vec<f32>);
@@ -199,7 +252,6 @@ fn action_rmse(eps: &[Episode], plan: impl Fn(&Episode) -> Result<Vec<Vec<f32>>,
     Ok(Some((s / n.max(1) as f64).sqrt()))
 }
 
-/// Creates the run folder's contents in a temporary sibling and renames it into place.
 fn check_free(run_dir: &Path) -> anyhow::Result<()> {
     if mimic_core::occupied(run_dir) {
         bail!("{}: the run folder exists and is not empty; choose another name (--set run.name=...)", run_dir.display());
@@ -207,38 +259,67 @@ fn check_free(run_dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Creates the run folder's contents in a temporary sibling and renames it into place.
 fn write_run(run_dir: &Path, write: impl FnOnce(&Path) -> anyhow::Result<()>) -> anyhow::Result<()> {
     check_free(run_dir)?;
-    let parent = run_dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-    let name = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    if let Err(e) = write(&tmp) {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
+    mimic_core::fsutil::write_dir(run_dir, write).map_err(|e| match e {
+        mimic_core::fsutil::WriteDirError::Write(e) => e,
+        other => anyhow::anyhow!("{other}"),
+    })
+}
+
+/// `--resume RUN [CONFIG] [--set ...]`: the run's saved config, changed only where a resumed run
+/// may change it; the changed keys as `{key: [before, after]}`.
+fn resume_config(args: &TrainArgs, resume: &Path) -> anyhow::Result<(Experiment, serde_json::Value)> {
+    use mimic_core::config::{RESUMABLE_KEYS, differences, load};
+    let run_dir = run_dir_of(resume);
+    let saved_path = run_dir.join("config.toml");
+    if !saved_path.is_file() {
+        bail!("{}: not a run folder of `mimic train` (it has no config.toml)", run_dir.display());
     }
-    if run_dir.exists() {
-        std::fs::remove_dir(run_dir).with_context(|| format!("cannot replace {}", run_dir.display()))?;
+    let saved = load(&saved_path, &[]).with_context(|| format!("{}: the run's saved config cannot be used", run_dir.display()))?;
+    let requested = match &args.config {
+        Some(c) => load(c, &args.overrides.set)?,
+        None => load(&saved_path, &args.overrides.set)?,
+    };
+    if !matches!(saved.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
+        bail!("--resume applies to the neural policies (bc, ibc, act); `{}` fits in one go", saved.policy.type_name());
     }
-    std::fs::rename(&tmp, run_dir).with_context(|| format!("cannot move the run to {}", run_dir.display()))
+    let diffs = differences(&saved, &requested);
+    let refused: Vec<String> = diffs.iter().filter(|d| !RESUMABLE_KEYS.contains(&d.key.as_str())).map(ToString::to_string).collect();
+    if !refused.is_empty() {
+        bail!(
+            "{}: --resume: the given config differs from the run's own ({}) in {}; a resumed run may change only {} (start a new run for other settings: --set run.name=...)",
+            run_dir.display(),
+            saved_path.display(),
+            refused.join(", "),
+            RESUMABLE_KEYS.join(", ")
+        );
+    }
+    let mut changed = serde_json::Map::new();
+    for d in &diffs {
+        let as_json = |v: &Option<toml::Value>| v.as_ref().and_then(|v| serde_json::to_value(v).ok()).unwrap_or(serde_json::Value::Null);
+        changed.insert(d.key.clone(), json!([as_json(&d.before), as_json(&d.after)]));
+    }
+    Ok((requested, serde_json::Value::Object(changed)))
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
-    let exp: Experiment = mimic_core::config::load(&args.config, &args.overrides.set)?;
-    if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
-        return train_neural(args, &exp);
+    if let Some(resume) = &args.resume {
+        let (exp, changed) = resume_config(args, resume)?;
+        return train_resumed(args, resume, &exp, changed);
     }
-    if args.resume.is_some() {
-        bail!("--resume applies to the neural policies (bc, ibc); `{}` fits in one go", exp.policy.type_name());
+    let Some(config) = &args.config else { bail!("give an experiment config, or --resume RUN") };
+    let exp: Experiment = mimic_core::config::load(config, &args.overrides.set)?;
+    if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
+        return train_neural(args, &exp, None, None);
     }
     let (n_basis, ridge, object_context, dmp) = match &exp.policy {
         PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None),
         PolicyConfig::Dmp(c) => (c.n_weights, 0.0, true, Some(c.adapt_goal)),
         other => bail!(
             "{}: training `{}` policies needs the training loop, which mimic does not have yet (today: type = \"promp\" or \"dmp\")",
-            args.config.display(),
+            config.display(),
             other.type_name()
         ),
     };

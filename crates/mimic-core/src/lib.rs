@@ -7,6 +7,7 @@
 
 pub mod chunking;
 pub mod config;
+pub mod fsutil;
 pub mod normalize;
 pub mod policy;
 pub mod rng;

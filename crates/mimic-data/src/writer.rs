@@ -100,6 +100,8 @@ impl DatasetWriter {
         std::fs::create_dir_all(parent).map_err(|e| DataError::io(parent, e))?;
         let name = root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "dataset".into());
         let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        // Partial folders of recordings killed earlier go; the destination never held them.
+        mimic_core::fsutil::remove_stale_partials(root);
         if tmp.exists() {
             std::fs::remove_dir_all(&tmp).map_err(|e| DataError::io(&tmp, e))?;
         }
@@ -241,6 +243,7 @@ impl DatasetWriter {
         self.write_tasks()?;
         write_json(&self.tmp.join("meta/stats.json"), &stats)?;
         write_json(&self.tmp.join("meta/info.json"), &self.info_json(&codecs))?;
+        mimic_core::fsutil::fault("dataset.rename").map_err(|e| DataError::io(&self.root, e))?;
         std::fs::rename(&self.tmp, &self.root).or_else(|_| {
             // An empty destination folder may exist: replace it.
             std::fs::remove_dir(&self.root).map_err(|e| DataError::io(&self.root, e))?;
@@ -540,6 +543,7 @@ fn write_parquet(path: &Path, schema: Schema, cols: Vec<ArrayRef>) -> Result<()>
     let pq = |e: parquet::errors::ParquetError| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() };
     let batch = RecordBatch::try_new(Arc::new(schema), cols)
         .map_err(|e| DataError::inconsistent(path, format!("cannot build the table: {e}")))?;
+    mimic_core::fsutil::fault("dataset.write").map_err(|e| DataError::io(path, e))?;
     let file = std::fs::File::create(path).map_err(|e| DataError::io(path, e))?;
     let props = WriterProperties::builder().set_compression(Compression::SNAPPY).build();
     let mut w = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq)?;
@@ -550,5 +554,5 @@ fn write_parquet(path: &Path, schema: Schema, cols: Vec<ArrayRef>) -> Result<()>
 
 fn write_json(path: &Path, v: &Value) -> Result<()> {
     let text = serde_json::to_string_pretty(v).map_err(|e| DataError::json(path, e.to_string()))?;
-    std::fs::write(path, text + "\n").map_err(|e| DataError::io(path, e))
+    mimic_core::fsutil::fault("dataset.write").and_then(|()| std::fs::write(path, text + "\n")).map_err(|e| DataError::io(path, e))
 }

@@ -88,5 +88,5 @@ pub fn loss_plot(metrics: &Path, out: &Path) {
         Series { name: "held-out loss".into(), points: held, dashed: true },
     ];
     let log = series.iter().flat_map(|s| &s.points).all(|p| p.1 > 0.0);
-    let _ = std::fs::write(out, svg("training loss", &[("step".into(), series)], log));
+    let _ = mimic_core::fsutil::write_file(out, svg("training loss", &[("step".into(), series)], log).as_bytes());
 }

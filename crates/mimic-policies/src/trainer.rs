@@ -65,6 +65,9 @@ pub struct TrainOptions {
     /// Behave as if interrupted once this step is done (scripted interruptions for tests and
     /// time-boxed runs).
     pub stop_after: Option<u64>,
+    /// On resume: the config keys changed against the run's saved config (`{key: [before,
+    /// after]}`), recorded in `metrics.jsonl` and the outcome.
+    pub resume_changes: Option<Value>,
 }
 
 /// How a run ended.
@@ -84,6 +87,10 @@ pub struct TrainOutcome {
     pub steps_per_second: f64,
     /// The last checkpoint written.
     pub last_checkpoint: PathBuf,
+    /// Set when this invocation resumed the run: the step it started from and the config keys
+    /// it changed (`{"from_step": S, "changed": {key: [before, after]}}`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resumed: Option<Value>,
 }
 
 /// Files of a checkpoint folder.
@@ -177,6 +184,54 @@ struct TrainState {
     last_loss: f32,
 }
 
+/// The name of the lock file inside a run folder.
+pub const LOCK_FILE: &str = ".lock";
+
+/// An advisory lock on a run folder, held for as long as the value lives. The operating system
+/// releases it when the process ends, however it ends, so a killed run leaves nothing stuck.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+/// Takes the lock of `run_dir` (creating the folder and its lock file), or fails naming the
+/// folder when another process holds it.
+pub fn lock_run_dir(run_dir: &Path) -> Result<RunLock> {
+    std::fs::create_dir_all(run_dir).map_err(|e| PoliciesError::file(run_dir, e))?;
+    let path = run_dir.join(LOCK_FILE);
+    let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&path).map_err(|e| PoliciesError::file(&path, e))?;
+    match file.try_lock() {
+        Ok(()) => Ok(RunLock { _file: file }),
+        Err(std::fs::TryLockError::WouldBlock) => Err(PoliciesError::file(
+            run_dir,
+            "the run folder is in use by another `mimic train` (its lock file .lock is held); wait for it to finish or stop it first",
+        )),
+        Err(std::fs::TryLockError::Error(e)) => Err(PoliciesError::file(&path, format!("cannot lock the run folder: {e}"))),
+    }
+}
+
+/// Whether `run_dir` holds anything besides its lock file.
+fn run_dir_occupied(run_dir: &Path) -> bool {
+    std::fs::read_dir(run_dir).map(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name() != LOCK_FILE)).unwrap_or(false)
+}
+
+/// The latest checkpoint of a run folder, if it has one (`None` when no step was saved yet).
+pub fn latest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
+    let mut steps: Vec<PathBuf> = std::fs::read_dir(run_dir.join("checkpoints"))
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join(WEIGHTS).is_file()).collect())
+        .unwrap_or_default();
+    steps.sort();
+    steps.pop()
+}
+
+/// The step a checkpoint folder was saved at (from its `train_state.json`).
+pub fn checkpoint_step(ckpt: &Path) -> Result<u64> {
+    let path = ckpt.join(TRAIN_STATE);
+    let text = std::fs::read_to_string(&path).map_err(|e| PoliciesError::file(&path, e))?;
+    let state: TrainState = serde_json::from_str(&text).map_err(|e| PoliciesError::file(&path, format!("not a valid training state: {e}")))?;
+    Ok(state.step)
+}
+
 /// The checkpoint folder a path names: itself when it holds weights, else a run folder's latest
 /// checkpoint (by step), else its `best`.
 pub fn resolve_checkpoint(path: &Path, prefer_best: bool) -> Result<PathBuf> {
@@ -187,11 +242,7 @@ pub fn resolve_checkpoint(path: &Path, prefer_best: bool) -> Result<PathBuf> {
     if prefer_best && best.join(WEIGHTS).is_file() {
         return Ok(best);
     }
-    let mut steps: Vec<PathBuf> = std::fs::read_dir(path.join("checkpoints"))
-        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join(WEIGHTS).is_file()).collect())
-        .unwrap_or_default();
-    steps.sort();
-    if let Some(last) = steps.pop() {
+    if let Some(last) = latest_checkpoint(path) {
         return Ok(last);
     }
     if best.join(WEIGHTS).is_file() {
@@ -221,6 +272,20 @@ pub fn load_weights<M: Module>(mut model: M, path: &Path) -> Result<M> {
     Ok(model)
 }
 
+/// Loads AdamW's saved state as an error naming the file when it is missing, empty or damaged;
+/// a panic inside burn's reader on a damaged file is caught and reported the same way.
+pub fn load_optimizer(optim: ModuleOptimizer, path: &Path) -> Result<ModuleOptimizer> {
+    let len = std::fs::metadata(path).map_err(|e| PoliciesError::file(path, e))?.len();
+    if len == 0 {
+        return Err(PoliciesError::file(path, "empty optimizer state"));
+    }
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| optim.load(path))) {
+        Ok(Ok(o)) => Ok(o),
+        Ok(Err(e)) => Err(PoliciesError::file(path, format!("cannot read the optimizer state: {e:?}"))),
+        Err(_) => Err(PoliciesError::file(path, "cannot read the optimizer state: the file is damaged")),
+    }
+}
+
 /// Writes a complete checkpoint folder at `dir` (replacing one that is there).
 fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, state: &TrainState, common: &Path) -> Result<()> {
     let parent = dir.parent().unwrap_or(Path::new("."));
@@ -231,9 +296,11 @@ fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, s
     std::fs::create_dir_all(&tmp).map_err(|e| PoliciesError::file(&tmp, e))?;
     let result = (|| {
         save_weights(model, &tmp.join(WEIGHTS))?;
+        // Tests stop or fail a checkpoint half-written here (see mimic_core::fsutil).
+        mimic_core::fsutil::fault("checkpoint.write").map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), e))?;
         optim.save(tmp.join(OPTIMIZER)).map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), format!("{e:?}")))?;
         let text = serde_json::to_string_pretty(state).map_err(|e| PoliciesError::file(&tmp, e))?;
-        std::fs::write(tmp.join(TRAIN_STATE), text).map_err(|e| PoliciesError::file(tmp.join(TRAIN_STATE), e))?;
+        write_atomic(&tmp.join(TRAIN_STATE), text.as_bytes())?;
         for f in ["config.toml", "stats.json", POLICY_META, "metrics.jsonl"] {
             let src = common.join(f);
             if src.is_file() {
@@ -258,7 +325,7 @@ fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, s
 
 /// Writes `config.toml`, `stats.json` and `policy.json` into a fresh run folder.
 pub fn start_run_dir(run_dir: &Path, exp: &Experiment, norm: &Normalizer, meta: &Value) -> Result<()> {
-    if mimic_core::occupied(run_dir) {
+    if run_dir_occupied(run_dir) {
         return Err(PoliciesError::file(run_dir, "the run folder exists and is not empty; choose another name (--set run.name=...) or continue it with --resume"));
     }
     std::fs::create_dir_all(run_dir).map_err(|e| PoliciesError::file(run_dir, e))?;
@@ -328,18 +395,43 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     let mut optim = make_optim();
     model = number_params(model);
     let mut state = TrainState { step: 0, best_held_out_loss: None, last_loss: f32::NAN };
+    let mut resumed = None;
     if let Some(resume) = &opts.resume {
-        let ckpt = resolve_checkpoint(resume, false)?;
-        model = load_weights(model, &ckpt.join(WEIGHTS))?;
-        optim = make_optim().load(ckpt.join(OPTIMIZER)).map_err(|e| PoliciesError::file(ckpt.join(OPTIMIZER), format!("{e:?}")))?;
-        let text = std::fs::read_to_string(ckpt.join(TRAIN_STATE)).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), e))?;
-        state = serde_json::from_str(&text).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), e))?;
-        let snapshot = ckpt.join("metrics.jsonl");
-        if snapshot.is_file() && snapshot != metrics_path {
-            std::fs::copy(&snapshot, &metrics_path).map_err(|e| PoliciesError::file(&metrics_path, e))?;
+        // A run folder killed before its first checkpoint starts again at step 0 from its saved
+        // config and statistics; a checkpoint folder named explicitly must hold one.
+        let no_checkpoint_yet = resume == run_dir && latest_checkpoint(run_dir).is_none() && !run_dir.join("best").join(WEIGHTS).is_file();
+        if no_checkpoint_yet {
+            tracing::warn!("{}: no checkpoint was written yet; starting again at step 0", run_dir.display());
+        } else {
+            let ckpt = resolve_checkpoint(resume, false)?;
+            model = load_weights(model, &ckpt.join(WEIGHTS))?;
+            optim = load_optimizer(make_optim(), &ckpt.join(OPTIMIZER))?;
+            let text = std::fs::read_to_string(ckpt.join(TRAIN_STATE)).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), e))?;
+            state = serde_json::from_str(&text).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), format!("not a valid training state: {e}")))?;
+            let snapshot = ckpt.join("metrics.jsonl");
+            if snapshot.is_file() && snapshot != metrics_path {
+                let text = std::fs::read(&snapshot).map_err(|e| PoliciesError::file(&snapshot, e))?;
+                write_atomic(&metrics_path, &text)?;
+            }
+            tracing::info!("resuming {} at step {}", ckpt.display(), state.step);
+        }
+        if state.step > t.steps {
+            return Err(PoliciesError::Config(format!(
+                "{}: the run is at step {}, past train.steps = {}; resume with train.steps of at least {}",
+                run_dir.display(),
+                state.step,
+                t.steps,
+                state.step
+            )));
         }
         truncate_metrics(&metrics_path, state.step)?;
-        tracing::info!("resuming {} at step {}", ckpt.display(), state.step);
+        let changed = opts.resume_changes.clone().unwrap_or_else(|| json!({}));
+        // A resume that changes the config (a longer run, another cadence) is a row of the
+        // run's history; a plain resume continues the same curve and adds nothing.
+        if changed.as_object().is_some_and(|c| !c.is_empty()) {
+            append_metrics(&metrics_path, &json!({"step": state.step, "resumed": true, "changed": changed}))?;
+        }
+        resumed = Some(json!({"from_step": state.step, "changed": changed}));
     }
 
     let bs = t.batch_size.min(train_rows.len()).max(1);
@@ -472,6 +564,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             seconds,
             steps_per_second: steps as f64 / seconds.max(1e-9),
             last_checkpoint: last_ckpt,
+            resumed,
         },
     ))
 }

@@ -200,9 +200,5 @@ pub fn write_safetensors(path: &Path, tensors: &TensorMap, metadata: Option<Hash
 
 /// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), PolicyLoadError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| PolicyLoadError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| PolicyLoadError::io(path, e))
+    mimic_core::fsutil::write_file(path, bytes).map_err(|e| PolicyLoadError::io(path, e))
 }

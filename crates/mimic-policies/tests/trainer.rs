@@ -85,7 +85,7 @@ min_lr = 1e-4
 }
 
 fn options(run_dir: &Path, resume: Option<&Path>, stop_after: Option<u64>) -> TrainOptions {
-    TrainOptions { run_dir: run_dir.to_path_buf(), resume: resume.map(Path::to_path_buf), interrupt: Arc::new(AtomicBool::new(false)), progress: false, workers: 1, stop_after }
+    TrainOptions { run_dir: run_dir.to_path_buf(), resume: resume.map(Path::to_path_buf), interrupt: Arc::new(AtomicBool::new(false)), progress: false, workers: 1, stop_after, resume_changes: None }
 }
 
 struct Setup {

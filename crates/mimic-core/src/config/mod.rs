@@ -102,6 +102,60 @@ pub fn parse(text: &str, origin: &str, overrides: &[String]) -> Result<Experimen
     })
 }
 
+/// Keys a resumed run may change: the run's length and the cadence of logging, held-out
+/// evaluation and checkpoints, none of which changes what a step computes.
+pub const RESUMABLE_KEYS: &[&str] = &["train.steps", "train.log_every", "train.eval_every", "train.checkpoint_every", "train.keep_last"];
+
+/// One key whose resolved value differs between two configs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigDifference {
+    /// Dotted key path, e.g. `train.optimizer.lr`.
+    pub key: String,
+    /// The value in the first config (`None`: absent there).
+    pub before: Option<toml::Value>,
+    /// The value in the second.
+    pub after: Option<toml::Value>,
+}
+
+impl std::fmt::Display for ConfigDifference {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let show = |v: &Option<toml::Value>| v.as_ref().map_or_else(|| "(absent)".to_string(), |v| v.to_string());
+        write!(f, "{} ({} -> {})", self.key, show(&self.before), show(&self.after))
+    }
+}
+
+/// The keys whose resolved values differ between `a` and `b`, in key order. Tables are compared
+/// key by key; arrays (e.g. `train.lr_groups`) as whole values.
+pub fn differences(a: &Experiment, b: &Experiment) -> Vec<ConfigDifference> {
+    fn leaves(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, toml::Value>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    leaves(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.clone());
+            }
+        }
+    }
+    let flat = |e: &Experiment| {
+        let mut out = std::collections::BTreeMap::new();
+        // A resolved config is plain data: it always serializes.
+        if let Ok(v) = toml::Value::try_from(e.resolved()) {
+            leaves("", &v, &mut out);
+        }
+        out
+    };
+    let (fa, fb) = (flat(a), flat(b));
+    let keys: std::collections::BTreeSet<&String> = fa.keys().chain(fb.keys()).collect();
+    keys.into_iter()
+        .filter(|k| fa.get(*k) != fb.get(*k))
+        .map(|k| ConfigDifference { key: k.clone(), before: fa.get(k).cloned(), after: fb.get(k).cloned() })
+        .collect()
+}
+
 /// serde reads a `type`-tagged table through a buffer and loses the path inside it. When an
 /// error points at such a table, deserialize the chosen variant alone to find the exact key.
 fn diagnose_tagged(table: &toml::Table, path: &str) -> Option<(String, String)> {

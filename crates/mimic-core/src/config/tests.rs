@@ -320,3 +320,18 @@ fn promp_policy_variant() {
     let (_, key, _) = invalid_parts(err(&text, &["policy.hidden=[3]"]));
     assert_eq!(key, "policy.hidden", "bc keys are unknown to promp");
 }
+
+#[test]
+fn differences_name_each_changed_key() {
+    let a = ok(MINIMAL, &[]);
+    assert!(differences(&a, &ok(MINIMAL, &[])).is_empty(), "a config equals itself");
+    let b = ok(MINIMAL, &["train.optimizer.lr=0.5", "train.steps=77"]);
+    let d = differences(&a, &b);
+    let keys: Vec<&str> = d.iter().map(|d| d.key.as_str()).collect();
+    assert_eq!(keys, ["train.optimizer.lr", "train.steps"]);
+    assert_eq!(d[1].after, Some(toml::Value::Integer(77)));
+    assert!(d[0].to_string().starts_with("train.optimizer.lr ("), "{}", d[0]);
+    // A default written out explicitly is no difference.
+    let explicit = format!("{MINIMAL}\n[train]\nsteps = {}\n", a.train.steps);
+    assert!(differences(&a, &ok(&explicit, &[])).is_empty());
+}
