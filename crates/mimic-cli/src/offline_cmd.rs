@@ -141,7 +141,7 @@ pub fn run(args: &EvalOfflineArgs) -> anyhow::Result<ExitCode> {
         "mse_by_horizon": by_h,
     });
     let plot = args.plot.clone().unwrap_or_else(|| args.checkpoint.join("offline_eval.svg"));
-    std::fs::write(&plot, svg(&format!("{}: held-out episodes", policy.name()), &panels, false)).with_context(|| format!("cannot write {}", plot.display()))?;
+    mimic_core::fsutil::write_file(&plot, svg(&format!("{}: held-out episodes", policy.name()), &panels, false).as_bytes()).with_context(|| format!("cannot write {}", plot.display()))?;
     if args.json {
         println!("{report}");
     } else {

@@ -198,7 +198,7 @@ pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
     let rollout_ms = 1e3 * flat.iter().map(|r| r.rollout_s).sum::<f64>() / n;
     if let Some(p) = plot {
         let picks: Vec<usize> = [0usize, 7, 14, 21, 29].into_iter().filter(|&i| i < shapes.len()).collect();
-        std::fs::write(p, svg(&shapes, &results, &picks)).with_context(|| format!("cannot write {}", p.display()))?;
+        mimic_core::fsutil::write_file(p, svg(&shapes, &results, &picks).as_bytes()).with_context(|| format!("cannot write {}", p.display()))?;
         eprintln!("wrote {}", p.display());
     }
     let per_shape: Vec<_> = shapes
