@@ -104,21 +104,30 @@ pub fn parse_mat(bytes: &[u8]) -> Result<Vec<(String, MatValue)>, String> {
             MI_COMPRESSED => {
                 let mut inflated = Vec::new();
                 flate2::read::ZlibDecoder::new(data)
+                    .take(MAX_INFLATED + 1)
                     .read_to_end(&mut inflated)
                     .map_err(|e| format!("offset {start}: corrupt compressed element: {e}"))?;
+                if inflated.len() as u64 > MAX_INFLATED {
+                    return Err(format!("offset {start}: a compressed element inflates past {} MiB", MAX_INFLATED >> 20));
+                }
                 let (ty, inner, _) = element(&inflated, 0)?;
                 if ty != MI_MATRIX {
                     return Err(format!("offset {start}: compressed element holds type {ty}, not a matrix"));
                 }
-                matrix(inner).map_err(|e| format!("offset {start}: {e}"))?
+                matrix(inner, 0).map_err(|e| format!("offset {start}: {e}"))?
             }
-            MI_MATRIX => matrix(data).map_err(|e| format!("offset {start}: {e}"))?,
+            MI_MATRIX => matrix(data, 0).map_err(|e| format!("offset {start}: {e}"))?,
             other => return Err(format!("offset {start}: unexpected top-level element type {other}")),
         };
         out.push(body);
     }
     Ok(out)
 }
+
+/// The most a compressed element may inflate to (LASA's files hold well under 1 MiB).
+const MAX_INFLATED: u64 = 256 << 20;
+/// The deepest nesting of cells and structs read.
+const MAX_DEPTH: usize = 32;
 
 const MI_INT8: u32 = 1;
 const MI_UINT8: u32 = 2;
@@ -180,8 +189,11 @@ fn numbers(ty: u32, d: &[u8]) -> Result<Vec<f64>, String> {
     })
 }
 
-/// Parses a miMATRIX payload into (name, value).
-fn matrix(d: &[u8]) -> Result<(String, MatValue), String> {
+/// Parses a miMATRIX payload into (name, value); `depth` counts the cells and structs around it.
+fn matrix(d: &[u8], depth: usize) -> Result<(String, MatValue), String> {
+    if depth > MAX_DEPTH {
+        return Err(format!("cells or structs nested deeper than {MAX_DEPTH}"));
+    }
     if d.is_empty() {
         return Ok((String::new(), MatValue::Numeric { dims: vec![0, 0], data: Vec::new() }));
     }
@@ -195,18 +207,21 @@ fn matrix(d: &[u8]) -> Result<(String, MatValue), String> {
         return Err("matrix without dimensions".into());
     }
     let dims: Vec<usize> = numbers(MI_INT32, dims_raw)?.into_iter().map(|x| x.max(0.0) as usize).collect();
-    let count: usize = dims.iter().product();
+    let count = dims.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).ok_or_else(|| format!("dimensions {dims:?} hold more elements than can be addressed"))?;
+    // Every cell or struct element takes at least one 8-byte tag of the payload: no more room
+    // than that is set aside before the elements are read.
+    let room = count.min(d.len() / 8);
     let (_, name_raw, mut p) = element(d, p)?;
     let name = String::from_utf8_lossy(name_raw).into_owned();
     let value = match class {
         1 => {
-            let mut cells = Vec::with_capacity(count);
+            let mut cells = Vec::with_capacity(room);
             for _ in 0..count {
                 let (ty, inner, next) = element(d, p)?;
                 if ty != MI_MATRIX {
                     return Err(format!("cell of element type {ty}"));
                 }
-                cells.push(matrix(inner)?.1);
+                cells.push(matrix(inner, depth + 1)?.1);
                 p = next;
             }
             MatValue::Cell { dims, cells }
@@ -224,7 +239,10 @@ fn matrix(d: &[u8]) -> Result<(String, MatValue), String> {
                 .map(|c| String::from_utf8_lossy(c).trim_end_matches('\0').to_string())
                 .filter(|s| !s.is_empty())
                 .collect();
-            let mut elements = Vec::with_capacity(count);
+            if fields.is_empty() && count > d.len() {
+                return Err(format!("struct `{name}` of {count} elements without fields"));
+            }
+            let mut elements = Vec::with_capacity(room);
             for _ in 0..count {
                 let mut values = Vec::with_capacity(fields.len());
                 for _ in &fields {
@@ -232,7 +250,7 @@ fn matrix(d: &[u8]) -> Result<(String, MatValue), String> {
                     if ty != MI_MATRIX {
                         return Err(format!("struct field of element type {ty}"));
                     }
-                    values.push(matrix(inner)?.1);
+                    values.push(matrix(inner, depth + 1)?.1);
                     p = next;
                 }
                 elements.push(values);
