@@ -5,7 +5,7 @@
 #
 # usage: scripts/fuzz.sh [SECONDS] [TARGET...]   (default 600 s for each of the six targets)
 #
-# Targets run two at a time (one per core here) without a sanitizer: the project has no unsafe
+# Targets run two at a time (one per core here), in libFuzzer's fork mode, without a sanitizer: the project has no unsafe
 # code of its own, and panics, hangs (-timeout) and memory blow-ups (-rss_limit_mb) are what is
 # looked for. Crashing inputs land in fuzz/artifacts/TARGET/; the report (executions, crashes per
 # target) is printed and written to fuzz/report.json. cargo fuzz needs nightly rustc flags: the
@@ -20,7 +20,6 @@ targets=("$@")
 ((${#targets[@]})) || targets=("${all[@]}")
 
 bash scripts/bootstrap.sh
-export RUSTC_BOOTSTRAP=1
 if ! cargo fuzz --version >/dev/null 2>&1; then
   echo "fuzz.sh: installing cargo-fuzz from crates.io" >&2
   cargo install cargo-fuzz --locked --version 0.13.2
@@ -49,7 +48,9 @@ for f in configs/*.toml; do seed config_toml "$(basename "$f")" < "$f"; done
 # small safetensors files for the reader.
 ckdir="$(mktemp -d)"
 trap 'rm -rf "$ckdir"' EXIT
-cargo build --locked -q -p mimic-cli
+# The same selection as scripts/test.sh, so the build there is reused (a `-p` build unifies
+# features differently and recompiles burn).
+cargo build --workspace --all-targets --locked -q
 mimic="${CARGO_TARGET_DIR:-target}/debug/mimic"
 "$mimic" record --task particle --dims 2 --episodes 4 --out "$ckdir/particle" >/dev/null 2>&1
 printf '[run]\nname = "seed"\noutput_dir = "%s"\n[dataset]\npath = "%s"\nheld_out_episodes = [3]\n[policy]\ntype = "bc"\nhidden = [16]\n[train]\nsteps = 1\nbatch_size = 4\n' \
@@ -65,14 +66,19 @@ run="$ckdir/runs/seed/checkpoints/step_00000001"
 for f in third_party/lasa/*.mat; do seed lasa_mat "$(basename "$f")" < "$f"; done
 
 cd fuzz
-# The instrumented build lives in fuzz/target, apart from the project's own.
+# The instrumented build lives in fuzz/target, apart from the project's own. RUSTC_BOOTSTRAP is
+# set only here: cargo fingerprints it, and the project's build above must stay the one test.sh
+# made.
 unset CARGO_TARGET_DIR
+export RUSTC_BOOTSTRAP=1
 for t in "${targets[@]}"; do cargo fuzz build -s none "$t"; done
 run_one() {  # target
   local t="$1" log="artifacts/$1.log"
   mkdir -p "artifacts/$t"
+  # Fork mode goes on after a finding, so every target gets its full time.
   cargo fuzz run -s none "$t" "corpus/$t" -- -max_total_time="$secs" -timeout=20 -rss_limit_mb=3072 \
-    -max_len=262144 -artifact_prefix="artifacts/$t/" -print_final_stats=1 > "$log" 2>&1 || true
+    -max_len=262144 -artifact_prefix="artifacts/$t/" -fork=1 -ignore_crashes=1 -ignore_ooms=1 \
+    -ignore_timeouts=1 > "$log" 2>&1 || true
 }
 pids=()
 for t in "${targets[@]}"; do
@@ -87,11 +93,9 @@ secs, targets = int(sys.argv[1]), sys.argv[2:]
 rows = []
 for t in targets:
     log = open(f"artifacts/{t}.log", errors="replace").read()
-    m = re.findall(r"stat::number_of_executed_units:\s*(\d+)", log)
+    # Fork mode's status lines: "#EXECS: cov: ... corp: ... exec/s: ... time: ...".
+    m = re.findall(r"^#(\d+): cov:", log, re.M) or re.findall(r"stat::number_of_executed_units:\s*(\d+)", log)
     execs = int(m[-1]) if m else None
-    if execs is None:
-        d = re.findall(r"Done (\d+) runs", log)
-        execs = int(d[-1]) if d else None
     cov = re.findall(r"cov: (\d+)", log)
     crashes = sorted(f for f in os.listdir(f"artifacts/{t}") if f.split("-")[0] in ("crash", "oom", "timeout", "leak", "slow-unit"))
     rows.append({"target": t, "seconds": secs, "executions": execs, "coverage": int(cov[-1]) if cov else None,

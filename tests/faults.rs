@@ -10,6 +10,10 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+#[path = "../crates/mimic-data/tests/common/mod.rs"]
+mod common;
+use common::{copy_dir, fixture};
+
 fn command(args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_mimic"));
     c.args(args).env_remove("MIMIC_THIRD_PARTY").env_remove("MIMIC_LOG").env_remove("MIMIC_FAULT");
@@ -32,10 +36,6 @@ fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
 
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name)
-}
-
 /// A failure with an `error: ...` line and no panic; returns stderr.
 fn clean_failure(out: &Output) -> String {
     let stderr = text(&out.stderr);
@@ -49,23 +49,6 @@ fn clean_failure(out: &Output) -> String {
 fn assert_killed(out: &Output) {
     use std::os::unix::process::ExitStatusExt;
     assert!(out.status.signal().is_some(), "expected death by a signal, got {:?}: {}", out.status, text(&out.stderr));
-}
-
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).expect("mkdir");
-    for e in std::fs::read_dir(src).expect("read_dir") {
-        let e = e.expect("entry");
-        let to = dst.join(e.file_name());
-        if e.file_type().expect("type").is_dir() {
-            copy_dir(&e.path(), &to);
-        } else {
-            std::fs::copy(e.path(), &to).expect("copy");
-            let mut p = std::fs::metadata(&to).expect("meta").permissions();
-            #[allow(clippy::permissions_set_readonly_false)]
-            p.set_readonly(false);
-            std::fs::set_permissions(&to, p).expect("chmod");
-        }
-    }
 }
 
 /// Names in `dir` (sorted).
@@ -249,7 +232,7 @@ fn record_and_convert_leave_their_destination_complete_or_absent() {
 
     // Converting, killed before the rename and then at a write: no destination either time.
     let dst = tmp.path().join("v30");
-    let src = fixture("lerobot/tiny_v21_a");
+    let src = fixture("tiny_v21_a");
     for fault in ["dataset.rename:kill", "dataset.write:kill@3"] {
         assert_killed(&mimic_with_fault(fault, &["dataset", "convert", s(&src), s(&dst)]));
         assert!(!dst.exists(), "{fault}: no half-converted dataset");
@@ -265,7 +248,7 @@ fn record_and_convert_leave_their_destination_complete_or_absent() {
 fn export_is_whole_or_absent_and_damaged_checkpoints_are_clear_errors() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let ckpt = tmp.path().join("act");
-    let out = mimic(&["import", "lerobot-act", s(&fixture("act/act_tiny_a/policy")), "--out", s(&ckpt)]);
+    let out = mimic(&["import", "lerobot-act", s(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/act/act_tiny_a/policy")), "--out", s(&ckpt)]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let exported = tmp.path().join("exported");
     for fault in ["write_file:kill", "write_dir.rename:kill"] {
@@ -336,7 +319,7 @@ fn export_is_whole_or_absent_and_damaged_checkpoints_are_clear_errors() {
 fn dataset_verify_names_a_cut_video_and_train_stops_before_step_one() {
     let tmp = tempfile::tempdir().expect("tempdir");
     for name in ["tiny_v30_a", "tiny_v21_a"] {
-        let v = mimic(&["dataset", "verify", s(&fixture(&format!("lerobot/{name}"))), "--decode", "--json"]);
+        let v = mimic(&["dataset", "verify", s(&fixture(name)), "--decode", "--json"]);
         assert!(v.status.success(), "{name}: {}", text(&v.stdout));
         let r: serde_json::Value = serde_json::from_str(text(&v.stdout).trim()).expect("json");
         assert_eq!((r["episodes"].as_u64(), r["frames"].as_u64(), r["decoded_frames"].as_u64()), (Some(4), Some(142), Some(142)), "{name}: {r}");
@@ -345,7 +328,7 @@ fn dataset_verify_names_a_cut_video_and_train_stops_before_step_one() {
     // The v3.0 fixture's mp4 has its index first: cut at 80%, it still opens and its early frames
     // decode, but the last episode's frames are gone.
     let root = tmp.path().join("cut");
-    copy_dir(&fixture("lerobot/tiny_v30_a"), &root);
+    copy_dir(&fixture("tiny_v30_a"), &root);
     let mp4 = root.join("videos/observation.images.top/chunk-000/file-000.mp4");
     let bytes = std::fs::read(&mp4).expect("read");
     std::fs::write(&mp4, &bytes[..bytes.len() * 8 / 10]).expect("cut");
@@ -378,7 +361,7 @@ fn dataset_verify_names_a_cut_video_and_train_stops_before_step_one() {
 
     // A stats shape that disagrees with its feature.
     let root = tmp.path().join("stats");
-    copy_dir(&fixture("lerobot/tiny_v30_a"), &root);
+    copy_dir(&fixture("tiny_v30_a"), &root);
     let p = root.join("meta/stats.json");
     let mut stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).expect("read")).expect("json");
     for k in ["mean", "std", "min", "max"] {

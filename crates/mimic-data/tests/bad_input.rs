@@ -6,25 +6,7 @@ use std::path::Path;
 use mimic_data::LeRobotDataset;
 
 mod common;
-use common::fixture;
-
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).expect("mkdir");
-    for e in std::fs::read_dir(src).expect("read_dir") {
-        let e = e.expect("entry");
-        let to = dst.join(e.file_name());
-        if e.file_type().expect("type").is_dir() {
-            copy_dir(&e.path(), &to);
-        } else {
-            std::fs::copy(e.path(), &to).expect("copy");
-            // Fixtures may be read-only (a read-only checkout); the copies must be writable.
-            let mut p = std::fs::metadata(&to).expect("meta").permissions();
-            #[allow(clippy::permissions_set_readonly_false)]
-            p.set_readonly(false);
-            std::fs::set_permissions(&to, p).expect("chmod");
-        }
-    }
-}
+use common::{copy_dir, fixture};
 
 /// A writable copy of fixture `name`, changed by `damage`; returns the error opening and
 /// sampling every row (with images) gives.
