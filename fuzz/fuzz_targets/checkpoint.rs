@@ -53,13 +53,9 @@ fuzz_target!(|data: &[u8]| {
             let p = dir.join("optimizer.bin");
             std::fs::write(&p, bytes).expect("write");
             let optim = mimic_policies::optim::FusedAdamW::new(0.9, 0.999, 1e-8, 0.01).init();
-            // burn's reader panics on some damaged records; `load_optimizer` catches that and
-            // returns an error. The fuzzer's own panic hook would abort at the panic itself, so
-            // it is set aside for this call: what is checked is that the caller sees an error.
-            let hook = std::panic::take_hook();
-            std::panic::set_hook(Box::new(|_| {}));
+            // burn's reader panics on some damaged records; `load_optimizer` turns that into an
+            // error (mimic_core::panic_guard, whose hook keeps the fuzzer's from aborting there).
             let _ = mimic_policies::trainer::load_optimizer(optim, &p);
-            std::panic::set_hook(hook);
         }
         _ => {
             if let Ok(f) = mimic_policies::weights::TensorFile::from_bytes(&dir.join("w.safetensors"), bytes) {

@@ -9,6 +9,7 @@ pub mod chunking;
 pub mod config;
 pub mod fsutil;
 pub mod normalize;
+pub mod panic_guard;
 pub mod policy;
 pub mod rng;
 pub mod third_party;

@@ -24,9 +24,20 @@ pub struct ColumnSet {
     rows: usize,
 }
 
+/// A panic of the parquet reader on a damaged file, as the error it should have been.
+fn guarded<T>(path: &Path, read: impl FnOnce() -> Result<T>) -> Result<T> {
+    mimic_core::panic_guard::catch(read).unwrap_or_else(|message| {
+        Err(DataError::Parquet { path: path.to_path_buf(), message: format!("damaged file (the parquet reader failed: {message})") })
+    })
+}
+
 /// Opens `path` and reads the listed top-level columns (all of them when `columns` is `None`).
 /// A listed column the file lacks is an error naming it.
 pub fn read_columns(path: &Path, columns: Option<&[&str]>) -> Result<ColumnSet> {
+    guarded(path, || read_columns_unguarded(path, columns))
+}
+
+fn read_columns_unguarded(path: &Path, columns: Option<&[&str]>) -> Result<ColumnSet> {
     let file = File::open(path).map_err(|e| {
         if e.kind() == std::io::ErrorKind::NotFound {
             DataError::Missing {
@@ -227,6 +238,10 @@ impl ColumnSet {
 /// The `bytes` of an image cell (a struct `{bytes, path}` as LeRobot stores PNGs) at `row` of
 /// `path`, reading only that row.
 pub fn read_image_cell(path: &Path, column: &str, row: usize) -> Result<Vec<u8>> {
+    guarded(path, || read_image_cell_unguarded(path, column, row))
+}
+
+fn read_image_cell_unguarded(path: &Path, column: &str, row: usize) -> Result<Vec<u8>> {
     let file = File::open(path).map_err(|e| DataError::io(path, e))?;
     let pq = |e: parquet::errors::ParquetError| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() };
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq)?;

@@ -332,7 +332,7 @@ impl LeRobotDataset {
 }
 
 fn template_error(root: &Path, key: &str, t: &str) -> DataError {
-    DataError::json(root.join("meta/info.json"), format!("`{key}` template `{t}` has unknown fields"))
+    DataError::json(root.join("meta/info.json"), format!("`{key}` template `{t}` has unknown fields or a field wider than 64"))
 }
 
 fn read_v2_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>)> {

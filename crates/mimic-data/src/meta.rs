@@ -301,6 +301,10 @@ pub fn fill_template(template: &str, ints: &[(&str, usize)], strs: &[(&str, &str
                 .and_then(|f| f.strip_suffix('d'))
                 .and_then(|w| w.parse().ok())
                 .unwrap_or(0);
+            if width > 64 {
+                // No path has such a field; a width this large only makes a huge string.
+                return None;
+            }
             out.push_str(&format!("{v:0width$}"));
         } else if let Some((_, v)) = strs.iter().find(|(n, _)| *n == name) {
             out.push_str(v);
@@ -386,5 +390,7 @@ mod tests {
         );
         assert_eq!(fill_template("{unknown}.x", &[], &[]), None);
         assert_eq!(fill_template("{a}", &[("a", 5)], &[]), Some("5".into()));
+        // A width past any real template (found by the fuzzer: it overflowed the formatter).
+        assert_eq!(fill_template("{a:099999999999d}", &[("a", 5)], &[]), None);
     }
 }

@@ -273,16 +273,17 @@ pub fn load_weights<M: Module>(mut model: M, path: &Path) -> Result<M> {
 }
 
 /// Loads AdamW's saved state as an error naming the file when it is missing, empty or damaged;
-/// a panic inside burn's reader on a damaged file is caught and reported the same way.
+/// burn's reader panics on some damaged records (found by the `checkpoint` fuzz target), which
+/// is caught and reported the same way.
 pub fn load_optimizer(optim: ModuleOptimizer, path: &Path) -> Result<ModuleOptimizer> {
     let len = std::fs::metadata(path).map_err(|e| PoliciesError::file(path, e))?.len();
     if len == 0 {
         return Err(PoliciesError::file(path, "empty optimizer state"));
     }
-    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| optim.load(path))) {
+    match mimic_core::panic_guard::catch(|| optim.load(path)) {
         Ok(Ok(o)) => Ok(o),
         Ok(Err(e)) => Err(PoliciesError::file(path, format!("cannot read the optimizer state: {e:?}"))),
-        Err(_) => Err(PoliciesError::file(path, "cannot read the optimizer state: the file is damaged")),
+        Err(panic) => Err(PoliciesError::file(path, format!("cannot read the optimizer state: the file is damaged ({panic})"))),
     }
 }
 
