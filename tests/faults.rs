@@ -143,7 +143,17 @@ fn a_run_folder_in_use_is_refused_and_a_sigkilled_run_resumes() {
     let data = particle_demos(tmp.path());
     let cfg = bc_config(tmp.path(), &data, "k", 1_000_000, 25);
     let run = tmp.path().join("runs/k");
-    let mut child = command(&["train", &cfg]).stderr(std::process::Stdio::null()).spawn().expect("spawn");
+    /// Kills the training process however the test ends, so a failed assertion leaves no
+    /// million-step run behind.
+    struct KillOnDrop(std::process::Child);
+    impl Drop for KillOnDrop {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut guard = KillOnDrop(command(&["train", &cfg]).stderr(std::process::Stdio::null()).spawn().expect("spawn"));
+    let child = &mut guard.0;
     // Wait for two checkpoints, so that the kill lands in the middle of training.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
     while names(&run.join("checkpoints")).iter().filter(|n| n.starts_with("step_")).count() < 2 {
@@ -158,6 +168,7 @@ fn a_run_folder_in_use_is_refused_and_a_sigkilled_run_resumes() {
     assert!(stderr.contains("in use"), "{stderr}");
     child.kill().expect("SIGKILL");
     child.wait().expect("reaped");
+    drop(guard);
 
     // Every checkpoint folder left is complete; partial ones are hidden and never picked.
     for n in names(&run.join("checkpoints")).iter().filter(|n| n.starts_with("step_")) {
