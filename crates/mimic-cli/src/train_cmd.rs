@@ -54,7 +54,7 @@ fn run_dir_of(path: &Path) -> PathBuf {
     }
 }
 
-fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde_json::Value>, lock: Option<mimic_policies::trainer::RunLock>) -> anyhow::Result<ExitCode> {
+fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde_json::Value>) -> anyhow::Result<ExitCode> {
     use mimic_policies::data::{features, fit_normalizer};
     use mimic_policies::trainer::{TrainOptions, fit, start_run_dir};
     let (use_env, chunk) = match &exp.policy {
@@ -68,7 +68,7 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
     );
     // The cheap part of `mimic dataset verify` before step 1: a cut video stops the run now,
     // not when training reaches the cut.
-    let check = mimic_data::verify::verify(&exp.dataset.path, false);
+    let check = mimic_data::verify::verify_dataset(&ds, false);
     if !check.ok() {
         let list: Vec<String> = check.problems.iter().map(ToString::to_string).collect();
         bail!("the dataset {} failed its check ({}); `mimic dataset verify` reports the same", exp.dataset.path.display(), list.join("; "));
@@ -80,10 +80,7 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
         None => exp.run_dir(),
     };
     // Held until training ends; a second `mimic train` on this folder is refused meanwhile.
-    let _lock = match lock {
-        Some(l) => l,
-        None => mimic_policies::trainer::lock_run_dir(&run_dir)?,
-    };
+    let _lock = mimic_policies::trainer::lock_run_dir(&run_dir)?;
     let (norm, feats) = if args.resume.is_some() {
         mimic_policies::checkpoint::read_common(&run_dir)?
     } else {
@@ -183,35 +180,6 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
     Ok(if outcome.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
 
-/// Continues a run: takes its lock, checks the new length against the step reached, writes the
-/// changed config into the run folder (atomically) and trains on.
-fn train_resumed(args: &TrainArgs, resume: &Path, exp: &Experiment, changed: serde_json::Value) -> anyhow::Result<ExitCode> {
-    use mimic_policies::trainer::{checkpoint_step, latest_checkpoint, lock_run_dir, resolve_checkpoint};
-    let run_dir = run_dir_of(resume);
-    let lock = lock_run_dir(&run_dir)?;
-    let ckpt = if resume == run_dir { latest_checkpoint(&run_dir) } else { Some(resolve_checkpoint(resume, false)?) };
-    let reached = match &ckpt {
-        Some(c) => checkpoint_step(c)?,
-        None => 0,
-    };
-    if reached > exp.train.steps {
-        bail!(
-            "{}: the run is at step {reached}, past train.steps = {}; resume with train.steps of at least {reached}",
-            run_dir.display(),
-            exp.train.steps
-        );
-    }
-    let n_changed = changed.as_object().map_or(0, serde_json::Map::len);
-    if n_changed > 0 {
-        mimic_policies::weights::write_atomic(&run_dir.join("config.toml"), exp.to_toml().as_bytes())?;
-        eprintln!("resuming {} at step {reached} with {changed} (recorded in metrics.jsonl and config.toml)", run_dir.display());
-        if changed.get("train.steps").is_some() && matches!(exp.train.schedule, mimic_core::config::Schedule::WarmupCosine { .. }) {
-            eprintln!("note: the cosine schedule now spans the new train.steps; the steps before {reached} followed the old one");
-        }
-    }
-    train_neural(args, exp, Some(changed), Some(lock))
-}
-
 type Episode = (Vec<Vec<f32>>, Vec<f32>);
 
 fn episodes(ds: &LeRobotDataset, which: &[usize], need_env: bool) -> anyhow::Result<Vec<Episode>> {
@@ -260,8 +228,8 @@ fn check_free(run_dir: &Path) -> anyhow::Result<()> {
 }
 
 /// Creates the run folder's contents in a temporary sibling and renames it into place.
+/// (`run` checked the folder is free before fitting; `write_dir` checks again at the rename.)
 fn write_run(run_dir: &Path, write: impl FnOnce(&Path) -> anyhow::Result<()>) -> anyhow::Result<()> {
-    check_free(run_dir)?;
     mimic_core::fsutil::write_dir(run_dir, write).map_err(|e| match e {
         mimic_core::fsutil::WriteDirError::Write(e) => e,
         other => anyhow::anyhow!("{other}"),
@@ -307,12 +275,12 @@ fn resume_config(args: &TrainArgs, resume: &Path) -> anyhow::Result<(Experiment,
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     if let Some(resume) = &args.resume {
         let (exp, changed) = resume_config(args, resume)?;
-        return train_resumed(args, resume, &exp, changed);
+        return train_neural(args, &exp, Some(changed));
     }
     let Some(config) = &args.config else { bail!("give an experiment config, or --resume RUN") };
     let exp: Experiment = mimic_core::config::load(config, &args.overrides.set)?;
     if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
-        return train_neural(args, &exp, None, None);
+        return train_neural(args, &exp, None);
     }
     let (n_basis, ridge, object_context, dmp) = match &exp.policy {
         PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None),

@@ -66,7 +66,9 @@ pub struct TrainOptions {
     /// time-boxed runs).
     pub stop_after: Option<u64>,
     /// On resume: the config keys changed against the run's saved config (`{key: [before,
-    /// after]}`), recorded in `metrics.jsonl` and the outcome.
+    /// after]}`). Once the checkpoint is loaded and the new length checked against its step,
+    /// the experiment is written into the run's `config.toml` and the change recorded in
+    /// `metrics.jsonl` and the outcome.
     pub resume_changes: Option<Value>,
 }
 
@@ -216,20 +218,12 @@ fn run_dir_occupied(run_dir: &Path) -> bool {
 }
 
 /// The latest checkpoint of a run folder, if it has one (`None` when no step was saved yet).
-pub fn latest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
+fn latest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
     let mut steps: Vec<PathBuf> = std::fs::read_dir(run_dir.join("checkpoints"))
         .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join(WEIGHTS).is_file()).collect())
         .unwrap_or_default();
     steps.sort();
     steps.pop()
-}
-
-/// The step a checkpoint folder was saved at (from its `train_state.json`).
-pub fn checkpoint_step(ckpt: &Path) -> Result<u64> {
-    let path = ckpt.join(TRAIN_STATE);
-    let text = std::fs::read_to_string(&path).map_err(|e| PoliciesError::file(&path, e))?;
-    let state: TrainState = serde_json::from_str(&text).map_err(|e| PoliciesError::file(&path, format!("not a valid training state: {e}")))?;
-    Ok(state.step)
 }
 
 /// The checkpoint folder a path names: itself when it holds weights, else a run folder's latest
@@ -428,9 +422,15 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         truncate_metrics(&metrics_path, state.step)?;
         let changed = opts.resume_changes.clone().unwrap_or_else(|| json!({}));
         // A resume that changes the config (a longer run, another cadence) is a row of the
-        // run's history; a plain resume continues the same curve and adds nothing.
+        // run's history and the run's config from now on; a plain resume continues the same
+        // curve and adds nothing.
         if changed.as_object().is_some_and(|c| !c.is_empty()) {
+            write_atomic(&run_dir.join("config.toml"), exp.to_toml().as_bytes())?;
             append_metrics(&metrics_path, &json!({"step": state.step, "resumed": true, "changed": changed}))?;
+            tracing::info!("resuming {} at step {} with {changed} (written into config.toml and metrics.jsonl)", run_dir.display(), state.step);
+            if changed.get("train.steps").is_some() && matches!(t.schedule, Schedule::WarmupCosine { .. }) {
+                tracing::warn!("the cosine schedule now spans the new train.steps; the steps before {} followed the old one", state.step);
+            }
         }
         resumed = Some(json!({"from_step": state.step, "changed": changed}));
     }
