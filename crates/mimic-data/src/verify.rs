@@ -61,30 +61,37 @@ impl VerifyReport {
 }
 
 /// Checks the dataset at `root` (see the module docs); `decode` adds a full decode of every
-/// video frame.
+/// video frame. A dataset that does not open is one problem: the error opening it.
 pub fn verify(root: &Path, decode: bool) -> VerifyReport {
+    match LeRobotDataset::open(root) {
+        Ok(ds) => verify_dataset(&ds, decode),
+        Err(e) => VerifyReport {
+            root: root.to_path_buf(),
+            codebase_version: None,
+            episodes: 0,
+            frames: 0,
+            video_files: 0,
+            decoded_frames: None,
+            problems: vec![problem_of(root, &e)],
+        },
+    }
+}
+
+/// The checks of [`verify`] past opening, on a dataset already open (training checks the one
+/// it reads instead of reading it twice).
+pub fn verify_dataset(ds: &LeRobotDataset, decode: bool) -> VerifyReport {
     let mut report = VerifyReport {
-        root: root.to_path_buf(),
-        codebase_version: None,
-        episodes: 0,
-        frames: 0,
+        root: ds.root().to_path_buf(),
+        codebase_version: Some(ds.info().version.as_str().to_string()),
+        episodes: ds.episodes().len(),
+        frames: ds.len(),
         video_files: 0,
         decoded_frames: None,
         problems: Vec::new(),
     };
-    let ds = match LeRobotDataset::open(root) {
-        Ok(ds) => ds,
-        Err(e) => {
-            report.problems.push(problem_of(root, &e));
-            return report;
-        }
-    };
-    report.codebase_version = Some(ds.info().version.as_str().to_string());
-    report.episodes = ds.episodes().len();
-    report.frames = ds.len();
-    check_rows(&ds, &mut report.problems);
-    check_stats(&ds, &mut report.problems);
-    check_videos(&ds, decode, &mut report);
+    check_rows(ds, &mut report.problems);
+    check_stats(ds, &mut report.problems);
+    check_videos(ds, decode, &mut report);
     report
 }
 

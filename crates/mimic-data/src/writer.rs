@@ -98,8 +98,7 @@ impl DatasetWriter {
         }
         let parent = root.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
         std::fs::create_dir_all(parent).map_err(|e| DataError::io(parent, e))?;
-        let name = root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "dataset".into());
-        let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        let tmp = mimic_core::fsutil::partial_path(root);
         // Partial folders of recordings killed earlier go; the destination never held them.
         mimic_core::fsutil::remove_stale_partials(root);
         if tmp.exists() {
