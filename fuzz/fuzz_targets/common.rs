@@ -17,6 +17,13 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
+/// The one file of this process the target writes its input into (named `name`, in a scratch
+/// folder made on first use), for readers that take a path.
+pub fn input_file(name: &str) -> &'static Path {
+    static P: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    P.get_or_init(|| scratch("input").join(name))
+}
+
 /// Copies `src` into `dst` recursively, leaving out folders named in `skip`.
 pub fn copy_dir(src: &Path, dst: &Path, skip: &[&str]) {
     std::fs::create_dir_all(dst).expect("mkdir");

@@ -2,21 +2,13 @@
 //! `dataset verify`, frames at times, and a full decode must fail cleanly, never panic or hang.
 #![no_main]
 
-use std::path::PathBuf;
-use std::sync::OnceLock;
-
 use libfuzzer_sys::fuzz_target;
 
 #[path = "common.rs"]
 mod common;
 
-fn path() -> &'static PathBuf {
-    static P: OnceLock<PathBuf> = OnceLock::new();
-    P.get_or_init(|| common::scratch("mp4").join("input.mp4"))
-}
-
 fuzz_target!(|data: &[u8]| {
-    let p = path();
+    let p = common::input_file("input.mp4");
     std::fs::write(p, data).expect("write");
     let Ok(mut r) = mimic_data::video::VideoReader::open(p) else { return };
     let _ = r.codec();
