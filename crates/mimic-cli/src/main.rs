@@ -5,6 +5,7 @@ mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
 mod doctor;
+mod mpi_job;
 mod offline_cmd;
 mod primitives_cmd;
 mod serve_cmd;
@@ -21,9 +22,10 @@ struct Cli {
     /// More log output on stderr (-v info, -vv debug, -vvv trace).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
-    /// Worker threads for tensor work, decoding and parallel episodes (default: one per core; also
-    /// RAYON_NUM_THREADS). Small MLP policies train faster on 1: their matrix products are too
-    /// small to split across cores, and waking the second thread costs more than it gains.
+    /// Worker threads for tensor work, decoding and parallel episodes (default: one per core; in
+    /// an MPI job, the host's cores shared by its ranks there; also RAYON_NUM_THREADS). Small MLP
+    /// policies train faster on 1: their matrix products are too small to split across cores,
+    /// and waking the second thread costs more than it gains.
     #[arg(long, global = true, value_name = "N")]
     threads: Option<usize>,
     #[command(subcommand)]
@@ -119,14 +121,22 @@ fn main() -> ExitCode {
     }));
     let cli = Cli::parse();
     init_logging(cli.verbose);
-    if let Some(n) = cli.threads {
-        if n == 0 {
-            eprintln!("Error: --threads must be at least 1");
-            return ExitCode::from(2);
-        }
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
-            eprintln!("Error: cannot set up {n} worker threads: {e}");
+    // Under mpirun/srun: join the job first (every rank must, before anything can fail alone).
+    let _job = match mpi_job::init() {
+        Ok(job) => job,
+        Err(e) => {
+            eprintln!("error: cannot join the MPI job: {}", error_chain(&e));
             return ExitCode::FAILURE;
+        }
+    };
+    if cli.threads == Some(0) {
+        eprintln!("{}Error: --threads must be at least 1", mpi_job::rank_prefix());
+        return mpi_job::fail(2);
+    }
+    if let Some(n) = cli.threads.or_else(|| if std::env::var_os("RAYON_NUM_THREADS").is_some() { None } else { mpi_job::default_threads() }) {
+        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+            eprintln!("{}Error: cannot set up {n} worker threads: {e}", mpi_job::rank_prefix());
+            return mpi_job::fail(1);
         }
     }
     let result = match cli.command {
@@ -147,8 +157,8 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
-            ExitCode::FAILURE
+            eprintln!("{}error: {}", mpi_job::rank_prefix(), error_chain(&e));
+            mpi_job::fail(1)
         }
     }
 }

@@ -373,8 +373,15 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         cfg.height = args.height;
         cfg.record_video = args.video_episodes;
     }
+    // An MPI job: each rank runs its share of the episodes (own simulator, renderer, policy);
+    // rank 0 gathers them and reports as one process would.
+    let world = mimic_core::dist::world();
+    if world.size() > 1 {
+        cfg.only = Some(mimic_core::dist::shard(cfg.episodes, world.rank(), world.size()));
+    }
     let (what, start) = (format!("evaluating {}", task.name()), std::time::Instant::now());
-    let bar = progress_bar(args.episodes as u64, &what);
+    let mine = cfg.only.clone().map_or(args.episodes, |r| r.len());
+    let bar = if world.rank() == 0 { progress_bar(mine as u64, &what) } else { indicatif::ProgressBar::hidden() };
     let checkpoint = args.checkpoint.clone();
     let set = args.set.clone();
     let make = || -> Result<Box<dyn Policy>, String> {
@@ -386,12 +393,33 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
             }),
         }
     };
+    let root = world.rank() == 0;
     let report = evaluate(&cfg, make, |done, total| {
         bar.set_position(done as u64);
-        log_progress(&what, done, total, start);
+        if root {
+            log_progress(&what, done, total, start);
+        }
     })
     .context("the evaluation could not start")?;
     bar.finish_and_clear();
+    let report = if world.size() > 1 {
+        let parts = world.gather(&encode_shard(&report)?);
+        if !root {
+            return Ok(ExitCode::SUCCESS);
+        }
+        let (mut episodes, mut video) = (Vec::new(), Vec::new());
+        for (rank, bytes) in parts.iter().enumerate() {
+            let (e, v) = decode_shard(bytes).with_context(|| format!("rank {rank} sent an unreadable evaluation result"))?;
+            episodes.extend(e);
+            video.extend(v);
+        }
+        let mut merged = mimic_sim::eval::EvalReport::from_episodes(report.task.clone(), report.policy.clone(), episodes, Vec::new(), start.elapsed().as_secs_f64());
+        merged.video = video;
+        eprintln!("{} episodes on {} ranks ({})", merged.episodes, world.size(), world.library());
+        merged
+    } else {
+        report
+    };
     if report.errors == report.episodes {
         let first = report.per_episode.iter().find_map(|e| e.error.clone()).unwrap_or_default();
         bail!("every episode failed; the first: {first}");
@@ -424,6 +452,54 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A rank's episodes for rank 0: a length-prefixed JSON list of its results, then its kept
+/// video episodes (count, then per episode its frame count and each frame's width, height and
+/// RGB bytes).
+fn encode_shard(report: &mimic_sim::eval::EvalReport) -> anyhow::Result<Vec<u8>> {
+    let json = serde_json::to_vec(&report.per_episode)?;
+    let mut out = Vec::with_capacity(json.len() + 16);
+    out.extend((json.len() as u64).to_le_bytes());
+    out.extend(json);
+    out.extend((report.video.len() as u64).to_le_bytes());
+    for frames in &report.video {
+        out.extend((frames.len() as u64).to_le_bytes());
+        for f in frames {
+            out.extend(f.width.to_le_bytes());
+            out.extend(f.height.to_le_bytes());
+            out.extend(&f.pixels);
+        }
+    }
+    Ok(out)
+}
+
+type Shard = (Vec<mimic_sim::eval::EpisodeResult>, Vec<Vec<mimic_core::policy::CameraImage>>);
+
+fn decode_shard(bytes: &[u8]) -> anyhow::Result<Shard> {
+    let mut at = 0usize;
+    let mut take = |n: usize| -> anyhow::Result<&[u8]> {
+        let piece = bytes.get(at..at.checked_add(n).unwrap_or(usize::MAX)).context("cut short")?;
+        at += n;
+        Ok(piece)
+    };
+    let u64_of = |b: &[u8]| u64::from_le_bytes(b.try_into().unwrap_or([0; 8]));
+    let n = u64_of(take(8)?) as usize;
+    let episodes = serde_json::from_slice(take(n)?)?;
+    let videos = u64_of(take(8)?) as usize;
+    let mut video = Vec::new();
+    for _ in 0..videos {
+        let frames = u64_of(take(8)?) as usize;
+        let mut ep = Vec::new();
+        for _ in 0..frames {
+            let width = u32::from_le_bytes(take(4)?.try_into()?);
+            let height = u32::from_le_bytes(take(4)?.try_into()?);
+            let pixels = take(width as usize * height as usize * 3)?.to_vec();
+            ep.push(mimic_core::policy::CameraImage { width, height, pixels });
+        }
+        video.push(ep);
+    }
+    Ok((episodes, video))
 }
 
 fn write_video(path: &PathBuf, episodes: &[Vec<mimic_core::policy::CameraImage>], width: u32, height: u32) -> anyhow::Result<()> {

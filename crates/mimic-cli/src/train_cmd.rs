@@ -79,8 +79,11 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
         Some(r) => run_dir_of(r),
         None => exp.run_dir(),
     };
+    // In an MPI job every rank trains and rank 0 alone writes the run folder (every rank reads
+    // the same dataset, config and checkpoint paths: a shared file system or the same copies).
+    let root = mimic_core::dist::is_root();
     // Held until training ends; a second `mimic train` on this folder is refused meanwhile.
-    let _lock = mimic_policies::trainer::lock_run_dir(&run_dir)?;
+    let _lock = if root { Some(mimic_policies::trainer::lock_run_dir(&run_dir)?) } else { None };
     let (norm, feats) = if args.resume.is_some() {
         mimic_policies::checkpoint::read_common(&run_dir)?
     } else {
@@ -114,7 +117,9 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
             "train_episodes": split.train,
             "held_out_episodes": split.held_out,
         });
-        start_run_dir(&run_dir, exp, &norm, &meta)?;
+        if root {
+            start_run_dir(&run_dir, exp, &norm, &meta)?;
+        }
         (norm, feats)
     };
     let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -136,16 +141,20 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
         stop_after: None,
         resume_changes,
     };
-    eprintln!(
-        "training {} on {} rows of {} episodes ({} held-out episodes), {} steps of {} -> {}",
-        exp.policy.type_name(),
-        train_rows.len(),
-        split.train.len(),
-        split.held_out.len(),
-        exp.train.steps,
-        exp.train.batch_size,
-        run_dir.display()
-    );
+    let world = mimic_core::dist::world();
+    if root {
+        let ranks = if world.size() > 1 { format!(" on {} ranks ({})", world.size(), world.library()) } else { String::new() };
+        eprintln!(
+            "training {} on {} rows of {} episodes ({} held-out episodes), {} steps of {}{ranks} -> {}",
+            exp.policy.type_name(),
+            train_rows.len(),
+            split.train.len(),
+            split.held_out.len(),
+            exp.train.steps,
+            exp.train.batch_size,
+            run_dir.display()
+        );
+    }
     let device = mimic_policies::training_device();
     device.seed(exp.run.seed);
     let outcome = match &exp.policy {
@@ -165,6 +174,9 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
         }
         _ => unreachable!("checked above"),
     };
+    if !root {
+        return Ok(if outcome.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS });
+    }
     let summary = serde_json::to_string_pretty(&outcome)? + "\n";
     mimic_policies::weights::write_atomic(&run_dir.join("train_summary.json"), summary.as_bytes())?;
     eprintln!(
@@ -291,6 +303,13 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             other.type_name()
         ),
     };
+    if !mimic_core::dist::is_root() {
+        // A primitive fits in seconds in one process: rank 0 does it, the other ranks stop.
+        return Ok(ExitCode::SUCCESS);
+    }
+    if mimic_core::dist::world().size() > 1 {
+        eprintln!("note: {} fits run in one process; rank 0 fits it, the other ranks have nothing to do", exp.policy.type_name());
+    }
     check_free(&exp.run_dir())?;
     let ds = LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?;
     let split = Split::new(&ds, &exp.dataset.split)?;

@@ -7,6 +7,7 @@
 
 pub mod chunking;
 pub mod config;
+pub mod dist;
 pub mod fsutil;
 pub mod normalize;
 pub mod panic_guard;

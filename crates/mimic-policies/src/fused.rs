@@ -34,8 +34,8 @@ pub trait FusedOps: Backend {
     /// Softmax over the last dimension; the shape is kept.
     fn mimic_softmax(x: FloatTensor<Self>) -> FloatTensor<Self>;
     /// `x` times the dropout mask of drop probability `p` drawn from `seed` (kept values scaled by
-    /// `1 / (1 - p)`).
-    fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64) -> FloatTensor<Self>;
+    /// `1 / (1 - p)`), element `i` of `x` drawing as element `offset + i` of a larger tensor.
+    fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64, offset: u64) -> FloatTensor<Self>;
     /// Layer norm over the last dimension: `(x - mean) / sqrt(var + eps) * gamma + beta`.
     fn mimic_layer_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, eps: f64) -> FloatTensor<Self>;
     /// `x [rows, in] @ weight [in, out] + bias [out]`.
@@ -75,7 +75,14 @@ pub fn linear<const D: usize>(layer: &burn::nn::Linear, x: Tensor<D>) -> Tensor<
 /// scaled by `1 / (1 - p)`, else zero. The mask is a pure function of `seed` and the element's
 /// position (the same seed, the same mask, whatever the thread count); the gradient is the mask.
 pub fn dropout_mask<const D: usize>(x: Tensor<D>, p: f64, seed: u64) -> Tensor<D> {
-    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_dropout(x.into_dispatch(), p, seed))
+    dropout_mask_at(x, p, seed, 0)
+}
+
+/// [`dropout_mask`] for `x` as the part of a larger tensor that starts at flat element `offset`:
+/// its mask is that part of the larger tensor's mask (a rank's rows of a batch split across
+/// processes draw what one process would draw for them).
+pub fn dropout_mask_at<const D: usize>(x: Tensor<D>, p: f64, seed: u64, offset: u64) -> Tensor<D> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_dropout(x.into_dispatch(), p, seed, offset))
 }
 
 /// `max(x, 0)` element-wise, NaN kept (as burn's and PyTorch's ReLU); the gradient passes where
@@ -95,8 +102,8 @@ impl FusedOps for Flex {
         softmax_forward(&x)
     }
 
-    fn mimic_dropout(x: FlexTensor, p: f64, seed: u64) -> FlexTensor {
-        apply_mask(x, p, seed)
+    fn mimic_dropout(x: FlexTensor, p: f64, seed: u64, offset: u64) -> FlexTensor {
+        apply_mask(x, p, seed, offset)
     }
 
     fn mimic_linear(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
@@ -122,11 +129,11 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         }
     }
 
-    fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64) -> FloatTensor<Self> {
+    fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64, offset: u64) -> FloatTensor<Self> {
         let (x, guard) = x.into_parts();
-        let y = apply_mask(x, p, seed);
+        let y = apply_mask(x, p, seed, offset);
         match DropoutBackward.prepare::<C>([guard]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => prep.finish((p, seed), y),
+            OpsKind::Tracked(prep) => prep.finish((p, seed, offset), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
@@ -322,14 +329,14 @@ fn linear_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> Fle
 struct DropoutBackward;
 
 impl Backward<Flex, 1> for DropoutBackward {
-    type State = (f64, u64);
+    type State = (f64, u64, u64);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
         let [node] = ops.parents;
         let dy = grads.consume::<Flex>(&ops.node);
         if let Some(node) = node {
-            let (p, seed) = ops.state;
-            grads.register::<Flex>(node.id, apply_mask(dy, p, seed));
+            let (p, seed, offset) = ops.state;
+            grads.register::<Flex>(node.id, apply_mask(dy, p, seed, offset));
         }
     }
 }
@@ -352,7 +359,7 @@ fn mask_draw(i: u32, key: (u32, u32)) -> u32 {
 /// `x` times the mask of `(p, seed)`: element `i` is kept (and scaled by `1 / (1 - p)`) when the
 /// top 24 bits of [`mask_draw`]`(i)` fall below `(1 - p) 2^24`, so the mask depends on the seed
 /// and the position only, whatever the thread count. Mask values repeat every `2^32` elements.
-fn apply_mask(x: FlexTensor, p: f64, seed: u64) -> FlexTensor {
+fn apply_mask(x: FlexTensor, p: f64, seed: u64, offset: u64) -> FlexTensor {
     let keep = 1.0 - p;
     let threshold = (keep * 16_777_216.0).round() as u32;
     let scale = (1.0 / keep) as f32;
@@ -363,7 +370,8 @@ fn apply_mask(x: FlexTensor, p: f64, seed: u64) -> FlexTensor {
         x,
         #[inline(always)]
         |values, at| {
-            let base = at as u32;
+            // The draw's index is 32-bit: it wraps for tensors of more than 2^32 values.
+            let base = (offset.wrapping_add(at as u64)) as u32;
             for (i, v) in values.iter_mut().enumerate() {
                 let kept = (mask_draw(base.wrapping_add(i as u32), key) >> 8) < threshold;
                 *v *= if kept { scale } else { 0.0 };

@@ -22,6 +22,7 @@ pub mod nn;
 pub mod optim;
 pub mod plot;
 pub mod pool;
+pub mod shard;
 pub mod simd;
 #[cfg(test)]
 mod test_util;

@@ -17,7 +17,10 @@ pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
     }
     let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &x.device()).into_data().try_into_vec::<f32>().unwrap_or_default();
     let bits = |i: usize| u64::from(seed.get(i).map_or(0, |v| v.to_bits()));
-    crate::fused::dropout_mask(x, d.prob, bits(0) << 32 | bits(1))
+    // Under a data-parallel batch shard, the mask of our rows is the whole batch's mask there
+    // (every dropout input here is batch-first).
+    let offset = crate::shard::dropout_offset(&x.dims());
+    crate::fused::dropout_mask_at(x, d.prob, bits(0) << 32 | bits(1), offset)
 }
 
 /// A standard normal draw (Box-Muller) from our seeded generator.

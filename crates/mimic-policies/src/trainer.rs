@@ -147,6 +147,99 @@ impl ModuleVisitor for ParamGradients<'_> {
     }
 }
 
+/// Every gradient of `model` (in module order) in one buffer: the values of each parameter's
+/// gradient times `weight`, then `extra`. With the parameters' ids, shapes and devices to
+/// unpack it.
+struct Packed {
+    values: Vec<f32>,
+    pieces: Vec<(ParamId, Vec<usize>, Device)>,
+}
+
+struct PackGradients<'a> {
+    grads: &'a GradientsParams,
+    weight: f32,
+    out: Packed,
+}
+
+impl ModuleVisitor for PackGradients<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let (dims, device) = (g.dims().to_vec(), g.device());
+            let values = g.into_data().try_to_vec::<f32>().unwrap_or_default();
+            let w = self.weight;
+            self.out.values.extend(values.iter().map(|v| v * w));
+            self.out.pieces.push((param.id, dims, device));
+        }
+    }
+}
+
+struct UnpackGradients<'a> {
+    values: &'a [f32],
+    pieces: std::vec::IntoIter<(ParamId, Vec<usize>, Device)>,
+    out: GradientsParams,
+}
+
+impl ModuleVisitor for UnpackGradients<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if self.pieces.as_slice().first().is_some_and(|p| p.0 == param.id) {
+            let Some((id, dims, device)) = self.pieces.next() else { return };
+            let n: usize = dims.iter().product();
+            let (mine, rest) = self.values.split_at(n.min(self.values.len()));
+            self.values = rest;
+            let shape: [usize; D] = std::array::from_fn(|i| dims[i]);
+            self.out.register::<D>(id, Tensor::<D>::from_data(burn::tensor::TensorData::new(mine.to_vec(), shape), &device));
+        }
+    }
+}
+
+/// Sums the gradients over the job's ranks, each rank's weighted by `weight` (its share of the
+/// global batch, so the sum is the whole batch's mean gradient), in one all-reduce of one buffer
+/// (pieces of at most 2^26 values), `extra` values summed in the same call. Every rank ends with
+/// the same gradients.
+fn all_reduce_gradients<M: Module>(model: &M, grads: GradientsParams, weight: f32, extra: &mut [f32], world: &dyn mimic_core::dist::Collective) -> GradientsParams {
+    let mut pack = PackGradients { grads: &grads, weight, out: Packed { values: Vec::new(), pieces: Vec::new() } };
+    model.visit(&mut pack);
+    let Packed { mut values, pieces } = pack.out;
+    let n = values.len();
+    values.extend_from_slice(extra);
+    world.all_reduce_sum(&mut values);
+    extra.copy_from_slice(&values[n..]);
+    let mut unpack = UnpackGradients { values: &values[..n], pieces: pieces.into_iter(), out: GradientsParams::new() };
+    model.visit(&mut unpack);
+    unpack.out
+}
+
+/// Initializes every parameter now, in module order. burn initializes a parameter when it is
+/// first read, so a model left lazy draws its initial values from the device's generator in the
+/// order the first forward pass reads them, between that pass's other draws (dropout seeds):
+/// a first step on part of a batch, or any change to the forward pass, would then start from
+/// other weights.
+fn materialize<M: Module>(model: &M) {
+    struct Touch;
+    impl ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    model.visit(&mut Touch);
+}
+
+/// A hash of every parameter's values (module order), to check that the ranks of a job start
+/// from the same model.
+fn model_fingerprint<M: Module>(model: &M) -> u64 {
+    struct Hash(u64);
+    impl ModuleVisitor for Hash {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            for v in param.val().into_data().try_to_vec::<f32>().unwrap_or_default() {
+                self.0 = (self.0 ^ u64::from(v.to_bits())).wrapping_mul(0x0000_0100_0000_01B3);
+            }
+        }
+    }
+    let mut h = Hash(0xCBF2_9CE4_8422_2325);
+    model.visit(&mut h);
+    h.0
+}
+
 /// The global L2 norm of `grads` and the factor that clips it to at most `max_norm` (1 when it
 /// is within, or when there is no limit).
 pub fn global_norm_factor<M: Module>(model: &M, grads: &GradientsParams, max_norm: Option<f64>) -> (f32, f32) {
@@ -381,6 +474,11 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     let t = &exp.train;
     let device: Device = crate::training_device();
     let run_dir = &opts.run_dir;
+    // A data-parallel job: every rank trains the same model on its share of each step's batch;
+    // rank 0 alone writes the run folder and evaluates.
+    let world = mimic_core::dist::world();
+    let (rank, ranks) = (world.rank(), world.size());
+    let root = rank == 0;
     let metrics_path = run_dir.join("metrics.jsonl");
     let Optimizer::AdamW(o) = &t.optimizer;
     // Clipping sets the optimizer's gradient scale instead of rewriting the gradients.
@@ -404,7 +502,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             let text = std::fs::read_to_string(ckpt.join(TRAIN_STATE)).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), e))?;
             state = serde_json::from_str(&text).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), format!("not a valid training state: {e}")))?;
             let snapshot = ckpt.join("metrics.jsonl");
-            if snapshot.is_file() && snapshot != metrics_path {
+            if root && snapshot.is_file() && snapshot != metrics_path {
                 let text = std::fs::read(&snapshot).map_err(|e| PoliciesError::file(&snapshot, e))?;
                 write_atomic(&metrics_path, &text)?;
             }
@@ -419,12 +517,14 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
                 state.step
             )));
         }
-        truncate_metrics(&metrics_path, state.step)?;
+        if root {
+            truncate_metrics(&metrics_path, state.step)?;
+        }
         let changed = opts.resume_changes.clone().unwrap_or_else(|| json!({}));
         // A resume that changes the config (a longer run, another cadence) is a row of the
         // run's history and the run's config from now on; a plain resume continues the same
         // curve and adds nothing.
-        if changed.as_object().is_some_and(|c| !c.is_empty()) {
+        if root && changed.as_object().is_some_and(|c| !c.is_empty()) {
             write_atomic(&run_dir.join("config.toml"), exp.to_toml().as_bytes())?;
             append_metrics(&metrics_path, &json!({"step": state.step, "resumed": true, "changed": changed}))?;
             tracing::info!("resuming {} at step {} with {changed} (written into config.toml and metrics.jsonl)", run_dir.display(), state.step);
@@ -435,7 +535,29 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         resumed = Some(json!({"from_step": state.step, "changed": changed}));
     }
 
+    materialize(&model);
     let bs = t.batch_size.min(train_rows.len()).max(1);
+    if ranks > bs {
+        return Err(PoliciesError::Config(format!("train.batch_size is {bs} rows per step, fewer than the job's {ranks} ranks: each rank needs at least one row; raise train.batch_size or launch fewer ranks")));
+    }
+    // This rank's rows of every global batch (the same rule on every rank, crate::shard).
+    let part = mimic_core::dist::shard(bs, rank, ranks);
+    let local = part.len();
+    let shard = (ranks > 1).then_some(crate::shard::BatchShard { offset: part.start, local, global: bs });
+    let weight = local as f32 / bs as f32;
+    if ranks > 1 {
+        // Every rank must start from the same weights and step (same config, data, checkpoint).
+        let mine = [model_fingerprint(&model).to_le_bytes(), state.step.to_le_bytes()].concat();
+        let all = world.gather(&mine);
+        if let Some(r) = all.iter().position(|b| *b != mine) {
+            return Err(PoliciesError::Config(format!(
+                "rank {r} of the job starts from other weights or another step than rank 0: every rank must read the same config, dataset and checkpoint"
+            )));
+        }
+        if root {
+            tracing::info!("data-parallel training on {ranks} ranks: {bs} rows per step, rank 0 computes {local}");
+        }
+    }
     let cfg = LoaderConfig {
         batch_size: bs,
         chunk: f.chunk,
@@ -453,7 +575,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     let per_epoch = (train_rows.len() / bs).max(1) as u64;
     let groups: Vec<(ParamGroup, f64)> = t.lr_groups.iter().map(|(p, lr)| (ParamGroup::from_predicate(p.clone()), *lr)).collect();
 
-    let bar = if opts.progress {
+    let bar = if opts.progress && root {
         let pb = indicatif::ProgressBar::new(t.steps);
         pb.set_style(
             indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
@@ -476,9 +598,10 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let (epoch, idx) = (step / per_epoch, step % per_epoch);
         if loader.as_ref().is_none_or(|(e, _)| *e != epoch) {
             let order = epoch_order(train_rows, &cfg, epoch);
-            let rows = &order[(idx as usize * bs).min(order.len())..(per_epoch as usize * bs).min(order.len())];
-            let plain = LoaderConfig { shuffle: false, drop_last: true, ..cfg.clone() };
-            loader = Some((epoch, Loader::epoch(ds.clone(), rows, epoch, &plain)));
+            // The rest of the epoch's batches, each cut to this rank's rows.
+            let rows: Vec<usize> = (idx as usize..per_epoch as usize).flat_map(|k| order[(k * bs + part.start).min(order.len())..(k * bs + part.end).min(order.len())].iter().copied()).collect();
+            let plain = LoaderConfig { shuffle: false, drop_last: true, batch_size: local, ..cfg.clone() };
+            loader = Some((epoch, Loader::epoch(ds.clone(), &rows, epoch, &plain)));
         }
         let batch = match loader.as_mut().and_then(|(_, l)| l.next()) {
             Some(b) => b?,
@@ -488,15 +611,33 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let seed = step_seed(exp.run.seed, step);
         device.seed(seed);
         let mut rng = SplitMix64::new(seed);
-        let (terms, value) = crate::on_pool(|| {
-            let terms = model.loss(&tb, &mut rng);
-            let value = terms.total.clone().into_scalar::<f32>();
-            (terms, value)
+        let (total, mut parts, mut value) = crate::on_pool(|| {
+            crate::shard::with_shard(shard, || {
+                let terms = model.loss(&tb, &mut rng);
+                let value = terms.total.clone().into_scalar::<f32>();
+                let parts: Vec<(&'static str, f32)> = terms.parts.into_iter().map(|(name, t)| (name, t.into_scalar::<f32>())).collect();
+                (terms.total, parts, value)
+            })
         });
+        let mut grads = crate::on_pool(|| GradientsParams::from_grads(total.backward(), &model));
+        let mut stop = opts.interrupt.load(Ordering::SeqCst);
+        if ranks > 1 {
+            // The whole batch's mean gradient and loss on every rank; any rank's interrupt
+            // stops all of them after this step.
+            let mut extra: Vec<f32> = std::iter::once(value * weight).chain(parts.iter().map(|p| p.1 * weight)).chain([f32::from(u8::from(stop))]).collect();
+            grads = all_reduce_gradients(&model, grads, weight, &mut extra, world);
+            value = extra[0];
+            for (p, v) in parts.iter_mut().zip(&extra[1..]) {
+                p.1 = *v;
+            }
+            stop = extra.last().is_some_and(|f| *f > 0.0);
+        }
         if !value.is_finite() {
             bar.abandon();
             let kept = if last_ckpt.as_os_str().is_empty() { String::from(": none was written yet") } else { format!(": {}", last_ckpt.display()) };
-            let _ = append_metrics(&metrics_path, &json!({"step": step + 1, "diverged": true, "loss": value.to_string()}));
+            if root {
+                let _ = append_metrics(&metrics_path, &json!({"step": step + 1, "diverged": true, "loss": value.to_string()}));
+            }
             return Err(PoliciesError::Diverged { step: step + 1, value, kept });
         }
         let lr = learning_rate(&t.schedule, o.lr, step, t.steps);
@@ -506,7 +647,6 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         }
         let grad_norm;
         (model, grad_norm) = crate::on_pool(|| {
-            let grads = GradientsParams::from_grads(terms.total.backward(), &model);
             let (grad_norm, factor) = global_norm_factor(&model, &grads, t.grad_clip_norm);
             grad_scale.set(factor);
             (optim.step(sched.step(), model, grads), grad_norm)
@@ -516,13 +656,13 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         bar.set_position(state.step);
 
         let done = state.step == t.steps;
-        if state.step % t.log_every == 0 || done {
+        if root && (state.step % t.log_every == 0 || done) {
             let dt = window.0.elapsed().as_secs_f64().max(1e-9);
             let sps = (state.step - window.1) as f64 / dt;
             window = (Instant::now(), state.step);
             let mut row = json!({"step": state.step, "loss": value, "lr": lr, "grad_norm": grad_norm, "steps_per_s": sps, "samples_per_s": sps * bs as f64, "elapsed_s": start.elapsed().as_secs_f64()});
-            for (name, part) in terms.parts {
-                row[name] = json!(part.into_scalar::<f32>());
+            for (name, part) in &parts {
+                row[*name] = json!(part);
             }
             append_metrics(&metrics_path, &row)?;
             bar.set_message(format!("loss {value:.4}  lr {lr:.2e}  {sps:.1} steps/s"));
@@ -530,8 +670,8 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
                 tracing::info!("step {}/{}: loss {value:.5}, lr {lr:.3e}, {sps:.1} steps/s", state.step, t.steps);
             }
         }
-        let interrupt = opts.interrupt.load(Ordering::SeqCst) || opts.stop_after.is_some_and(|s| state.step >= s);
-        if t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some()) {
+        let interrupt = stop || opts.stop_after.is_some_and(|s| state.step >= s);
+        if root && (t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some())) {
             if let Some(h) = held_out_loss(&model, &ds, held_rows, &cfg, norm, f)? {
                 append_metrics(&metrics_path, &json!({"step": state.step, "held_out_loss": h}))?;
                 if state.best_held_out_loss.is_none_or(|b| h < b) {
@@ -540,7 +680,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
                 }
             }
         }
-        if state.step % t.checkpoint_every == 0 || done || interrupt {
+        if root && (state.step % t.checkpoint_every == 0 || done || interrupt) {
             last_ckpt = run_dir.join("checkpoints").join(format!("step_{:08}", state.step));
             write_checkpoint(&last_ckpt, &model, &optim, &state, run_dir)?;
             prune(&run_dir.join("checkpoints"), t.keep_last);

@@ -6,7 +6,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use mimic_core::policy::{CameraImage, Policy};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, Step};
 use crate::particle::{PARTICLE_STEPS, ParticleEnv, ParticleTask};
@@ -132,6 +132,9 @@ pub struct EvalConfig {
     pub record_video: usize,
     /// The policy looks at the cameras: render every episode (otherwise only video episodes).
     pub policy_uses_images: bool,
+    /// Run only these episode numbers of `0..episodes` (a rank's share of a sharded
+    /// evaluation; `None`: all). Episode `i` keeps its seed whoever runs it.
+    pub only: Option<std::ops::Range<usize>>,
 }
 
 impl EvalConfig {
@@ -150,12 +153,13 @@ impl EvalConfig {
             render_quality: RenderQuality::Reference,
             record_video: 0,
             policy_uses_images: false,
+            only: None,
         }
     }
 }
 
 /// One episode's outcome.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeResult {
     /// Episode number.
     pub episode: usize,
@@ -270,14 +274,16 @@ where
     F: Fn() -> Result<Box<dyn Policy>, String> + Sync,
 {
     let start = std::time::Instant::now();
-    let next = AtomicUsize::new(0);
+    let range = cfg.only.clone().unwrap_or(0..cfg.episodes);
+    let range = range.start.min(cfg.episodes)..range.end.min(cfg.episodes);
+    let next = AtomicUsize::new(range.start);
     let results: Mutex<Vec<(EpisodeResult, Vec<CameraImage>)>> = Mutex::new(Vec::new());
     let done = AtomicUsize::new(0);
     let progress = Mutex::new(&mut progress);
     let setup_error: Mutex<Option<crate::SimError>> = Mutex::new(None);
     let mut policy_name = String::new();
     let name_slot = Mutex::new(&mut policy_name);
-    let workers = cfg.workers.max(1).min(cfg.episodes.max(1));
+    let workers = cfg.workers.max(1).min(range.len().max(1));
     std::thread::scope(|s| {
         for _ in 0..workers {
             s.spawn(|| {
@@ -300,7 +306,7 @@ where
                 **name_slot.lock().expect("lock") = policy.name();
                 loop {
                     let i = next.fetch_add(1, Ordering::SeqCst);
-                    if i >= cfg.episodes {
+                    if i >= range.end {
                         break;
                     }
                     let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
@@ -310,7 +316,7 @@ where
                     // Counted under the lock, so the callback sees 1, 2, 3... in order.
                     let mut report = progress.lock().expect("lock");
                     let d = done.fetch_add(1, Ordering::SeqCst) + 1;
-                    (report)(d, cfg.episodes);
+                    (report)(d, range.len());
                 }
             });
         }
@@ -320,12 +326,27 @@ where
     }
     let mut results = results.into_inner().expect("lock");
     results.sort_by_key(|r| r.0.episode);
+    let (episodes, video) = results.into_iter().unzip();
+    Ok(EvalReport::from_episodes(cfg.task.name(), policy_name, episodes, video, start.elapsed().as_secs_f64()))
+}
+
+impl EvalReport {
+    /// The report of `per_episode` (sorted by episode; `video` the frames kept per episode, in
+    /// the same order, empty where none were kept).
+    pub fn from_episodes(task: String, policy: String, per_episode: Vec<EpisodeResult>, video: Vec<Vec<CameraImage>>, seconds: f64) -> Self {
+        let mut results: Vec<(EpisodeResult, Vec<CameraImage>)> = per_episode.into_iter().zip(video.into_iter().chain(std::iter::repeat_with(Vec::new))).collect();
+        results.sort_by_key(|r| r.0.episode);
+        report_of(task, policy, results, seconds)
+    }
+}
+
+fn report_of(task: String, policy_name: String, mut results: Vec<(EpisodeResult, Vec<CameraImage>)>, seconds: f64) -> EvalReport {
     let n = results.len();
     let k = results.iter().filter(|r| r.0.success).count();
     let reached = [1u8, 2, 3, 4].map(|s| results.iter().filter(|r| r.0.max_reward >= s).count() as f64 / n.max(1) as f64);
     let video = results.iter_mut().filter(|r| !r.1.is_empty()).map(|r| std::mem::take(&mut r.1)).collect();
-    Ok(EvalReport {
-        task: cfg.task.name(),
+    EvalReport {
+        task,
         policy: policy_name,
         episodes: n,
         success_rate: k as f64 / n.max(1) as f64,
@@ -333,10 +354,10 @@ where
         mean_max_reward: results.iter().map(|r| f64::from(r.0.max_reward)).sum::<f64>() / n.max(1) as f64,
         reached_stage: reached,
         errors: results.iter().filter(|r| r.0.error.is_some()).count(),
-        seconds: start.elapsed().as_secs_f64(),
+        seconds,
         per_episode: results.into_iter().map(|r| r.0).collect(),
         video,
-    })
+    }
 }
 
 #[cfg(test)]

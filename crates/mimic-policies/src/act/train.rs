@@ -83,7 +83,8 @@ impl TrainableModel for ActTrainer {
         let device = batch.obs.device();
         let b = batch.len;
         let latent = self.model.latent_dim;
-        let eps: Vec<f32> = (0..b * latent).map(|_| crate::nn::standard_normal(rng)).collect();
+        // Drawn per batch row (crate::shard), so a data-parallel rank draws its rows' noise.
+        let eps: Vec<f32> = crate::shard::draw_rows(rng, b, |r| (0..latent).map(|_| crate::nn::standard_normal(r)).collect::<Vec<f32>>()).concat();
         let input = ActInput { state: Some(batch.state.clone()), images: batch.images.iter().cloned().map(imagenet).collect(), env_state: batch.env_state.clone() };
         let pad: Tensor<2, Bool> = batch.is_pad.clone().greater_elem(0.5);
         let out = self.model.forward_train(&input, batch.actions.clone(), pad.clone(), Tensor::from_data(TensorData::new(eps, [b, latent]), &device));

@@ -94,11 +94,18 @@ fn spectral_linear(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
 /// bounds (shared by training and inference).
 #[allow(clippy::too_many_arguments)]
 pub fn langevin_update(cand: &mut [f32], grad: &[f32], lr: f32, noise: f32, delta_clip: f32, low: &[f32], high: &[f32], rng: &mut SplitMix64) {
+    let normals: Vec<f32> = (0..cand.len()).map(|_| crate::nn::standard_normal(rng)).collect();
+    langevin_update_with(cand, grad, lr, noise, delta_clip, low, high, &normals);
+}
+
+/// [`langevin_update`] with its standard normal draws given (one per value of `cand`).
+#[allow(clippy::too_many_arguments)]
+pub fn langevin_update_with(cand: &mut [f32], grad: &[f32], lr: f32, noise: f32, delta_clip: f32, low: &[f32], high: &[f32], normals: &[f32]) {
     let a = low.len();
     for (k, c) in cand.iter_mut().enumerate() {
         let j = k % a;
         let range = high[j] - low[j];
-        let delta = lr * (0.5 * grad[k] + noise * crate::nn::standard_normal(rng));
+        let delta = lr * (0.5 * grad[k] + noise * normals[k]);
         let lim = delta_clip * range;
         *c = (*c - delta.clamp(-lim, lim)).clamp(low[j], high[j]);
     }
@@ -184,19 +191,21 @@ impl TrainableModel for EnergyModel {
         let device = batch.obs.device();
         let positives = batch.actions.clone().reshape([b, 1, a]);
         let local = self.local_count.min(n);
-        let mut neg = self.uniform(b, n - local, rng);
+        // Every draw is made per batch row (crate::shard): a rank of a data-parallel job draws
+        // for its rows what one process draws for them.
+        let mut neg: Vec<f32> = crate::shard::draw_rows(rng, b, |r| self.uniform(1, n - local, r)).concat();
         if local > 0 {
             // Local counter-examples: the demonstrated action plus Gaussian noise, in bounds.
             let demo = crate::data::values(batch.actions.clone().reshape([b, a]));
+            let normals = crate::shard::draw_rows(rng, b, |r| (0..local * a).map(|_| crate::nn::standard_normal(r)).collect::<Vec<f32>>());
             let mut all = Vec::with_capacity(b * n * a);
-            for i in 0..b {
+            for (i, row_normals) in normals.iter().enumerate() {
                 all.extend_from_slice(&neg[i * (n - local) * a..(i + 1) * (n - local) * a]);
-                for _ in 0..local {
-                    for j in 0..a {
-                        let range = self.high[j] - self.low[j];
-                        let x = demo[i * a + j] + self.local_noise as f32 * range * crate::nn::standard_normal(rng);
-                        all.push(x.clamp(self.low[j], self.high[j]));
-                    }
+                for (k, z) in row_normals.iter().enumerate() {
+                    let j = k % a;
+                    let range = self.high[j] - self.low[j];
+                    let x = demo[i * a + j] + self.local_noise as f32 * range * z;
+                    all.push(x.clamp(self.low[j], self.high[j]));
                 }
             }
             neg = all;
@@ -211,7 +220,8 @@ impl TrainableModel for EnergyModel {
             for i in 0..self.langevin_steps {
                 let g = self.action_gradient(&obs_fixed, &neg, [b, n, a]);
                 let lr = langevin_lr(i, self.langevin_steps, start, end);
-                langevin_update(&mut neg, &g, lr, noise as f32, clip as f32, &self.low, &self.high, rng);
+                let normals = crate::shard::draw_rows(rng, b, |r| (0..n * a).map(|_| crate::nn::standard_normal(r)).collect::<Vec<f32>>()).concat();
+                langevin_update_with(&mut neg, &g, lr, noise as f32, clip as f32, &self.low, &self.high, &normals);
             }
         }
         let penalty = (training && self.gradient_penalty > 0.0).then(|| {
