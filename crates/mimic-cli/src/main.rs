@@ -139,6 +139,12 @@ fn main() -> ExitCode {
             return mpi_job::fail(1);
         }
     }
+    // Training, closed-loop evaluation and recording share their work across the ranks of an
+    // MPI job; any other command runs on rank 0 alone (the others would only repeat it).
+    let shared = matches!(cli.command, Command::Train(_) | Command::Record(_) | Command::Eval(EvalCommand::Sim(_)));
+    if !shared && !mimic_core::dist::is_root() {
+        return ExitCode::SUCCESS;
+    }
     let result = match cli.command {
         Command::Doctor(args) => doctor::run(&args),
         Command::Config(cmd) => config_cmd::run(&cmd),

@@ -94,6 +94,12 @@ mod imp {
             }
             bytes
         }
+        fn send_to_root(&self, bytes: &[u8]) {
+            world().process_at_rank(0).send(bytes);
+        }
+        fn receive_from(&self, rank: usize) -> Vec<u8> {
+            world().process_at_rank(rank as i32).receive_vec::<u8>().0
+        }
         fn barrier(&self) {
             world().barrier();
         }

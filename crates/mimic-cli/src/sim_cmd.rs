@@ -112,6 +112,102 @@ pub struct RecordArgs {
     keep_failed: bool,
 }
 
+/// How a recorded episode ended.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct EpisodeOutcome {
+    max_reward: u8,
+    failed: Option<String>,
+}
+
+/// Runs the scripted expert for episode `i` from `seed`, handing each frame to `sink`.
+fn record_episode(
+    env: &mut AlohaEnv,
+    twin: &mut mimic_sim::aloha::EndEffectorTwin,
+    task: AlohaTask,
+    i: usize,
+    seed: u64,
+    sink: &mut dyn FnMut(FrameData) -> anyhow::Result<()>,
+) -> anyhow::Result<EpisodeOutcome> {
+    let objects = task.sample_objects(seed);
+    let actions = scripted_actions_with(twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?;
+    let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
+    let mut outcome = EpisodeOutcome { max_reward: 0, failed: None };
+    for (t, action) in actions.iter().enumerate() {
+        let mut vectors = BTreeMap::new();
+        vectors.insert("observation.state".to_string(), obs.state.clone());
+        vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
+        vectors.insert("action".to_string(), action.clone());
+        vectors.insert("next.done".to_string(), vec![if t + 1 == EPISODE_STEPS { 1.0 } else { 0.0 }]);
+        let images = obs
+            .images
+            .iter()
+            .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
+            .collect();
+        sink(FrameData { vectors, images, task: task.instruction().into() })?;
+        match env.step(action) {
+            Ok(step) => {
+                outcome.max_reward = outcome.max_reward.max(step.reward);
+                obs = step.obs;
+            }
+            Err(e) => {
+                outcome.failed = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    Ok(outcome)
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct FrameHeader {
+    vectors: BTreeMap<String, Vec<f32>>,
+    task: String,
+    /// (key, width, height) of each image, whose bytes follow the header in this order.
+    images: Vec<(String, u32, u32)>,
+}
+
+/// An episode for rank 0: a length-prefixed JSON header (outcome, per frame its vectors, task
+/// and image sizes), then every image's RGB bytes in order. f32 values print in JSON as the
+/// shortest text that reads back to the same value, so they arrive exactly.
+fn encode_episode(outcome: &EpisodeOutcome, frames: &[FrameData]) -> anyhow::Result<Vec<u8>> {
+    let headers: Vec<FrameHeader> = frames
+        .iter()
+        .map(|f| FrameHeader {
+            vectors: f.vectors.clone(),
+            task: f.task.clone(),
+            images: f.images.iter().map(|(k, im)| (k.clone(), im.width, im.height)).collect(),
+        })
+        .collect();
+    let json = serde_json::to_vec(&(outcome, headers))?;
+    let mut out = Vec::new();
+    out.extend((json.len() as u64).to_le_bytes());
+    out.extend(json);
+    for f in frames {
+        for im in f.images.values() {
+            out.extend(&im.pixels);
+        }
+    }
+    Ok(out)
+}
+
+fn decode_episode(bytes: &[u8]) -> anyhow::Result<(EpisodeOutcome, Vec<FrameData>)> {
+    let n = u64::from_le_bytes(bytes.get(..8).context("cut short")?.try_into()?) as usize;
+    let (outcome, headers): (EpisodeOutcome, Vec<FrameHeader>) = serde_json::from_slice(bytes.get(8..8 + n).context("cut short")?)?;
+    let mut at = 8 + n;
+    let mut frames = Vec::with_capacity(headers.len());
+    for h in headers {
+        let mut images = BTreeMap::new();
+        for (key, width, height) in h.images {
+            let len = width as usize * height as usize * 3;
+            let pixels = bytes.get(at..at + len).context("cut short")?.to_vec();
+            at += len;
+            images.insert(key, RgbImage { width, height, pixels });
+        }
+        frames.push(FrameData { vectors: h.vectors, images, task: h.task });
+    }
+    Ok((outcome, frames))
+}
+
 pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     let task = args.task.parse()?;
     let quality = args.task.quality()?;
@@ -152,45 +248,47 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     let mut env = AlohaEnv::with_quality(task, &cam_refs, args.width, args.height, quality)
         .context("cannot start the simulation")?;
     let mut twin = mimic_sim::aloha::EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
-    let mut writer = DatasetWriter::create(&args.out, FPS, Some("aloha"), features)
-        .with_context(|| format!("cannot create the dataset {}", args.out.display()))?;
+    // An MPI job: rank r simulates and renders episodes r, r + N, r + 2N, ... and sends each to
+    // rank 0, which writes every episode in order into the one dataset (the same bytes as one
+    // process recording the same seeds).
+    let world = mimic_core::dist::world();
+    let (rank, ranks) = (world.rank(), world.size());
+    let mut writer = if rank == 0 {
+        Some(DatasetWriter::create(&args.out, FPS, Some("aloha"), features).with_context(|| format!("cannot create the dataset {}", args.out.display()))?)
+    } else {
+        None
+    };
     let what = format!("recording {}", task.name());
-    let bar = progress_bar(args.episodes as u64, &what);
+    let bar = if rank == 0 { progress_bar(args.episodes as u64, &what) } else { indicatif::ProgressBar::hidden() };
     let start = std::time::Instant::now();
     let (mut successes, mut kept) = (0usize, 0usize);
     for i in 0..args.episodes {
         let seed = args.seed + i as u64;
-        let objects = task.sample_objects(seed);
-        let actions = scripted_actions_with(&mut twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?;
-        let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
-        let mut max_reward = 0;
-        let mut failed = None;
-        for (t, action) in actions.iter().enumerate() {
-            let mut vectors = BTreeMap::new();
-            vectors.insert("observation.state".to_string(), obs.state.clone());
-            vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
-            vectors.insert("action".to_string(), action.clone());
-            vectors.insert("next.done".to_string(), vec![if t + 1 == EPISODE_STEPS { 1.0 } else { 0.0 }]);
-            let images = obs
-                .images
-                .iter()
-                .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
-                .collect();
-            writer.add_frame(FrameData { vectors, images, task: task.instruction().into() })?;
-            match env.step(action) {
-                Ok(step) => {
-                    max_reward = max_reward.max(step.reward);
-                    obs = step.obs;
-                }
-                Err(e) => {
-                    failed = Some(e.to_string());
-                    break;
-                }
+        let owner = i % ranks;
+        let outcome = match (&mut writer, owner == rank) {
+            (Some(w), true) => record_episode(&mut env, &mut twin, task, i, seed, &mut |f| Ok(w.add_frame(f)?))?,
+            (None, true) => {
+                let mut frames = Vec::new();
+                let outcome = record_episode(&mut env, &mut twin, task, i, seed, &mut |f| {
+                    frames.push(f);
+                    Ok(())
+                })?;
+                world.send_to_root(&encode_episode(&outcome, &frames)?);
+                continue;
             }
-        }
-        let success = failed.is_none() && max_reward == 4;
+            (Some(w), false) => {
+                let (outcome, frames) = decode_episode(&world.receive_from(owner)).with_context(|| format!("episode {i}: rank {owner} sent an unreadable episode"))?;
+                for f in frames {
+                    w.add_frame(f)?;
+                }
+                outcome
+            }
+            (None, false) => continue,
+        };
+        let Some(writer) = writer.as_mut() else { continue };
+        let success = outcome.failed.is_none() && outcome.max_reward == 4;
         successes += usize::from(success);
-        if let Some(why) = &failed {
+        if let Some(why) = &outcome.failed {
             bar.println(format!("episode {i} (seed {seed}): {why}; dropped"));
             writer.discard_episode();
         } else if success || args.keep_failed {
@@ -203,6 +301,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         bar.inc(1);
         log_progress(&what, i + 1, args.episodes, start);
     }
+    let Some(writer) = writer else { return Ok(ExitCode::SUCCESS) };
     bar.finish_and_clear();
     let rate = successes as f64 / args.episodes as f64;
     eprintln!(
@@ -222,6 +321,10 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
 
 /// Records the particle expert: state = position and velocity, environment state = both goals.
 fn record_particle(args: &RecordArgs, task: ParticleTask) -> anyhow::Result<ExitCode> {
+    if !mimic_core::dist::is_root() {
+        // Milliseconds of work: rank 0 records it alone.
+        return Ok(ExitCode::SUCCESS);
+    }
     let n = task.dims;
     let f = |key: &str, dim: usize| Feature { key: key.into(), dtype: Dtype::Float32, shape: vec![dim], names: Value::Null, info: None };
     let features = vec![

@@ -30,6 +30,11 @@ pub trait Collective: Send + Sync + std::fmt::Debug {
     fn gather(&self, bytes: &[u8]) -> Vec<Vec<u8>>;
     /// Rank 0's `bytes` on every rank (the others' arguments are ignored).
     fn broadcast(&self, bytes: Vec<u8>) -> Vec<u8>;
+    /// Sends `bytes` to rank 0, which takes them with [`Collective::receive_from`] (point to
+    /// point: only the two ranks take part; waits until rank 0 takes large messages).
+    fn send_to_root(&self, bytes: &[u8]);
+    /// On rank 0: the next message [`Collective::send_to_root`] sent from `rank`.
+    fn receive_from(&self, rank: usize) -> Vec<u8>;
     /// Waits until every rank has come here.
     fn barrier(&self);
     /// Ends every process of the job with `code` (for an error on one rank, which the others
@@ -59,6 +64,12 @@ impl Collective for Solo {
     }
     fn broadcast(&self, bytes: Vec<u8>) -> Vec<u8> {
         bytes
+    }
+    fn send_to_root(&self, _bytes: &[u8]) {}
+    fn receive_from(&self, rank: usize) -> Vec<u8> {
+        // One process has no other rank to hear from: a caller bug, not a runtime condition.
+        debug_assert!(rank == 0, "receive_from({rank}) in a one-process job");
+        Vec::new()
     }
     fn barrier(&self) {}
     fn abort(&self, code: i32) -> ! {

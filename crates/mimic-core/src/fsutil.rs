@@ -9,7 +9,8 @@
 //! so that tests can check what a fault leaves behind: `kill` ends the process at once (abort:
 //! no destructor or buffered write runs, as under SIGKILL), `enospc` fails the write with the
 //! operating system's "No space left on device". `ACTION@N` acts on the N-th time the point is
-//! reached (1-based; default 1). Unset, [`fault`] does nothing.
+//! reached (1-based; default 1). In an MPI job, `MIMIC_FAULT_RANK=R` limits the faults to rank
+//! `R` (a test killing one rank of several). Unset, [`fault`] does nothing.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,6 +24,11 @@ static HITS: Mutex<BTreeMap<String, u64>> = Mutex::new(BTreeMap::new());
 /// A fault point named `point` (see the module docs). Returns the injected error, if any.
 pub fn fault(point: &str) -> std::io::Result<()> {
     let Ok(spec) = std::env::var(FAULT_VAR) else { return Ok(()) };
+    if let Ok(rank) = std::env::var("MIMIC_FAULT_RANK") {
+        if rank.trim().parse::<usize>().ok() != Some(crate::dist::world().rank()) {
+            return Ok(());
+        }
+    }
     for item in spec.split(',') {
         let Some((p, action)) = item.split_once(':') else { continue };
         if p.trim() != point {

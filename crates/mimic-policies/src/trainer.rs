@@ -653,6 +653,8 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         });
         state.step += 1;
         state.last_loss = value;
+        // Tests kill a training process (or one rank of a job) here, between two steps.
+        mimic_core::fsutil::fault("train.step").map_err(|e| PoliciesError::Config(format!("step {}: {e}", state.step)))?;
         bar.set_position(state.step);
 
         let done = state.step == t.steps;
