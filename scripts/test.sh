@@ -13,3 +13,10 @@ echo "test.sh: build took $(( $(date +%s) - start )) s" >&2
 start=$(date +%s)
 cargo test --workspace --locked
 echo "test.sh: tests took $(( $(date +%s) - start )) s" >&2
+# One MPI job across two network namespaces (TCP between them) against one process: needs root
+# to make the namespaces.
+if [ "$(id -u)" = 0 ]; then
+  MIMIC_BIN="${CARGO_TARGET_DIR:-target}/debug/mimic" bash scripts/two_hosts.sh
+else
+  echo "test.sh: scripts/two_hosts.sh not run (it needs root for its network namespaces)" >&2
+fi

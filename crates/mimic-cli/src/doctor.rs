@@ -173,6 +173,23 @@ fn check_lasa() -> Check {
     }
 }
 
+fn check_mpi() -> Check {
+    let Some(library) = crate::mpi_job::library_version() else {
+        return Check::pass("mpi", "built without MPI (cargo feature `mpi` off): one process only".into());
+    };
+    let w = mimic_core::dist::world();
+    let job = if w.size() > 1 {
+        format!("a job of {} ranks ({} on this host), this is rank {}", w.size(), w.local_size(), w.rank())
+    } else {
+        "one process (not started by mpirun/srun)".into()
+    };
+    let launcher = std::env::var_os("PATH").and_then(|paths| std::env::split_paths(&paths).map(|d| d.join("mpirun")).find(|p| p.is_file()));
+    match launcher {
+        Some(p) => Check::pass("mpi", format!("{library}; {job}; launcher {}", p.display())),
+        None => Check::fail("mpi", format!("{library}; {job}; no `mpirun` on PATH"), "apt-get install openmpi-bin (or run scripts/bootstrap.sh)"),
+    }
+}
+
 pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
     let mut checks = vec![check_mujoco(), check_assets()];
     let (scene, render) = check_scene_and_render();
@@ -180,6 +197,7 @@ pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
     checks.push(render);
     checks.push(check_ffmpeg());
     checks.push(check_lasa());
+    checks.push(check_mpi());
     let ok = checks.iter().all(|c| c.ok);
     if args.json {
         println!("{}", serde_json::json!({ "ok": ok, "checks": checks }));

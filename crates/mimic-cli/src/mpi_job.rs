@@ -3,8 +3,6 @@
 //! [`mimic_core::dist::world`]. Started any other way, the process stays one rank of one and
 //! never initializes MPI.
 
-use mimic_core::dist::Collective;
-
 /// Keeps MPI initialized while it lives (finalized on drop).
 pub struct Job {
     #[cfg(feature = "mpi")]
@@ -32,6 +30,7 @@ pub fn init() -> anyhow::Result<Job> {
 #[cfg(feature = "mpi")]
 mod imp {
     use super::*;
+    use mimic_core::dist::Collective;
     use mpi::Threading;
     use mpi::collective::SystemOperation;
     use mpi::point_to_point::{Destination, Source};
@@ -121,7 +120,7 @@ mod imp {
             tracing::warn!("the launcher announced {expected} ranks but MPI reports a job of 1: was this binary built against another MPI than the launcher's?");
         }
         let local_size = w.split_shared(rank as i32).size() as usize;
-        let library = mpi::environment::library_version().unwrap_or_default().lines().next().unwrap_or("MPI").trim_matches(|c: char| c == '\0' || c.is_whitespace()).to_string();
+        let library = library_version().unwrap_or_default();
         mimic_core::dist::install(Box::new(MpiWorld { rank, size, local_size: local_size.max(1), library }));
         Ok(Job { _universe: Some(universe) })
     }
@@ -137,6 +136,18 @@ mod imp {
         }
         Ok(Job {})
     }
+}
+
+/// The MPI library this binary runs on (`None`: built without the `mpi` feature).
+pub fn library_version() -> Option<String> {
+    #[cfg(feature = "mpi")]
+    {
+        // MPI_Get_library_version may be called before MPI is initialized.
+        let text = mpi::environment::library_version().unwrap_or_default();
+        Some(text.lines().next().unwrap_or("MPI").trim_matches(|c: char| c == '\0' || c.is_whitespace()).to_string())
+    }
+    #[cfg(not(feature = "mpi"))]
+    None
 }
 
 /// The rank prefix of a message from a rank of a multi-rank job (empty alone).

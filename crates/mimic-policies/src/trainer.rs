@@ -591,6 +591,8 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     let first_step = state.step;
     let mut last_ckpt = PathBuf::new();
     let mut window = (Instant::now(), state.step);
+    // Seconds spent packing, all-reducing and unpacking gradients in the current log window.
+    let mut reduce_s = 0f64;
     let mut interrupted = false;
     let mut loader: Option<(u64, Loader)> = None;
     while state.step < t.steps {
@@ -625,7 +627,9 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             // The whole batch's mean gradient and loss on every rank; any rank's interrupt
             // stops all of them after this step.
             let mut extra: Vec<f32> = std::iter::once(value * weight).chain(parts.iter().map(|p| p.1 * weight)).chain([f32::from(u8::from(stop))]).collect();
+            let t0 = Instant::now();
             grads = all_reduce_gradients(&model, grads, weight, &mut extra, world);
+            reduce_s += t0.elapsed().as_secs_f64();
             value = extra[0];
             for (p, v) in parts.iter_mut().zip(&extra[1..]) {
                 p.1 = *v;
@@ -660,12 +664,21 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let done = state.step == t.steps;
         if root && (state.step % t.log_every == 0 || done) {
             let dt = window.0.elapsed().as_secs_f64().max(1e-9);
+            let window_steps = (state.step - window.1).max(1) as f64;
             let sps = (state.step - window.1) as f64 / dt;
             window = (Instant::now(), state.step);
             let mut row = json!({"step": state.step, "loss": value, "lr": lr, "grad_norm": grad_norm, "steps_per_s": sps, "samples_per_s": sps * bs as f64, "elapsed_s": start.elapsed().as_secs_f64()});
             for (name, part) in &parts {
                 row[*name] = json!(part);
             }
+            if ranks > 1 {
+                // Time per step in the gradient exchange (packing, all-reduce, unpacking), and
+                // its share of the step, over this log window.
+                row["ranks"] = json!(ranks);
+                row["allreduce_ms"] = json!(1e3 * reduce_s / window_steps);
+                row["allreduce_share"] = json!(reduce_s / dt);
+            }
+            reduce_s = 0.0;
             append_metrics(&metrics_path, &row)?;
             bar.set_message(format!("loss {value:.4}  lr {lr:.2e}  {sps:.1} steps/s"));
             if !opts.progress {
