@@ -121,6 +121,23 @@ fn two_ranks_train_bc_on_the_one_process_curve_and_evaluate_the_same_episodes() 
     let names = |r: &str| std::fs::read_dir(runs.join(r).join("checkpoints")).expect("checkpoints").count();
     assert_eq!(names("two"), names("one"));
 
+    // IBC: uniform and local counter-examples, Langevin-refined ones, the gradient penalty and
+    // dropout, all drawn per row.
+    let ibc = tmp.path().join("ibc.toml");
+    std::fs::write(
+        &ibc,
+        format!(
+            "[run]\nname = \"ibc\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nheld_out_episodes = [10, 11]\n[policy]\ntype = \"ibc\"\nwidth = 32\nblocks = 1\ncounter_examples = 16\nlocal_fraction = 0.25\ntrain_langevin_steps = 2\ngradient_penalty = 1.0\ndropout = 0.1\n[train]\nsteps = 100\nbatch_size = 8\nlog_every = 1\ncheckpoint_every = 100\n",
+            runs.display(),
+            data.display()
+        ),
+    )
+    .expect("write config");
+    ok(&mimic(&["train", s(&ibc), "--set", "run.name=ibc_one"]), "IBC, 1 process");
+    ok(&mpirun(2, &[], &["train", s(&ibc), "--set", "run.name=ibc_two"]), "IBC, 2 ranks");
+    let gap = curve_gap(&losses(&runs.join("ibc_one")), &losses(&runs.join("ibc_two")));
+    assert!(gap < 1e-5, "IBC on 2 ranks follows the 1-process curve: largest relative gap {gap:e}");
+
     // Closed loop: the episodes split across ranks, the same per-episode results.
     let run = runs.join("one");
     let eval = |out: Output| -> serde_json::Value { serde_json::from_str(ok(&out, "eval sim").trim()).expect("JSON report") };

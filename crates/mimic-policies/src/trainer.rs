@@ -165,9 +165,12 @@ impl ModuleVisitor for PackGradients<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.get::<D>(param.id) {
             let (dims, device) = (g.dims().to_vec(), g.device());
-            let values = g.into_data().try_to_vec::<f32>().unwrap_or_default();
+            let data = g.into_data();
             let w = self.weight;
-            self.out.values.extend(values.iter().map(|v| v * w));
+            match data.as_slice::<f32>() {
+                Ok(values) => self.out.values.extend(values.iter().map(|v| v * w)),
+                Err(_) => self.out.values.extend(data.iter::<f32>().map(|v| v * w)),
+            }
             self.out.pieces.push((param.id, dims, device));
         }
     }
@@ -627,7 +630,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             // The whole batch's mean gradient and loss on every rank; any rank's interrupt
             // stops all of them after this step.
             let mut extra: Vec<f32> = std::iter::once(value * weight).chain(parts.iter().map(|p| p.1 * weight)).chain([f32::from(u8::from(stop))]).collect();
-            let t0 = Instant::now();
+                    let t0 = Instant::now();
             grads = all_reduce_gradients(&model, grads, weight, &mut extra, world);
             reduce_s += t0.elapsed().as_secs_f64();
             value = extra[0];
