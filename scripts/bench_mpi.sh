@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Ranks against threads on this machine: BC and ACT training steps/s and camera evaluation
-# episodes/s for 1 process x 2 threads against `mpirun -n 2` (2 ranks x 1 thread), the time per
-# step in the gradient all-reduce, and a projection on paper to 16 and 64 ranks.
+# episodes/s for 1 process x 2 threads against `mpirun -n 2` (2 ranks x 1 thread), both against
+# 1 process x 1 thread (the scaling efficiency: speed-up over one core / 2), the time per step in
+# the gradient all-reduce, and a projection on paper to 16 and 64 ranks.
 #   scripts/bench_mpi.sh [ACT_STEPS BC_STEPS EPISODES]   (default 300 300 4)
 # ACT has configs/act_transfer_cube.toml's shape (96x128 top camera, small ResNet, width 128,
 # chunk 50, batch 8) on a few freshly recorded demos; BC has scripts/bench_bc.sh's shape (21
@@ -53,11 +54,12 @@ results="$work/results.txt"
 for r in $(seq "$rounds"); do
   for what in act bc; do
     declare -n cfg="$what"
+    "$bin" --threads 1 train "${cfg[@]}" --set run.name="${what}_1x1_$r" >/dev/null 2>&1
     "$bin" --threads 2 train "${cfg[@]}" --set run.name="${what}_1x2_$r" >/dev/null 2>&1
     "${mpi[@]}" "$bin" train "${cfg[@]}" --set run.name="${what}_2x1_$r" >/dev/null 2>&1
-    one="$(rate "$work/runs/${what}_1x2_$r")" two="$(rate "$work/runs/${what}_2x1_$r")"
-    printf '%s 1x2 %s\n%s 2x1 %s\n' "$what" "$one" "$what" "$two" >> "$results"
-    echo "round $r $what: 1 rank x 2 threads $one; 2 ranks x 1 thread $two"
+    single="$(rate "$work/runs/${what}_1x1_$r")" one="$(rate "$work/runs/${what}_1x2_$r")" two="$(rate "$work/runs/${what}_2x1_$r")"
+    printf '%s 1x1 %s\n%s 1x2 %s\n%s 2x1 %s\n' "$what" "$single" "$what" "$one" "$what" "$two" >> "$results"
+    echo "round $r $what: 1 rank x 1 thread $single; 1 rank x 2 threads $one; 2 ranks x 1 thread $two"
   done
 done
 
@@ -65,15 +67,17 @@ done
 ckpt="$work/runs/act_1x2_1"
 ev=(eval sim --task transfer_cube --episodes "$episodes" --max-steps 100 --render-quality fast --checkpoint "$ckpt" --json)
 eps() { python3 -c 'import json,sys; r=json.loads(sys.stdin.read()); print(r["episodes"]/r["seconds"])'; }
+e_1x1="$("$bin" --threads 1 "${ev[@]}" --workers 1 2>/dev/null | eps)"
 e_1x2_w1="$("$bin" --threads 2 "${ev[@]}" --workers 1 2>/dev/null | eps)"
 e_1x2_w2="$("$bin" --threads 2 "${ev[@]}" --workers 2 2>/dev/null | eps)"
 e_2x1="$("${mpi[@]}" "$bin" "${ev[@]}" --workers 1 2>/dev/null | eps)"
 params_bytes="$(stat -c %s "$ckpt/checkpoints/"*/model.safetensors | head -n 1)"
 bc_bytes="$(stat -c %s "$work/runs/bc_1x2_1/checkpoints/"*/model.safetensors | head -n 1)"
 
-python3 - "$rounds" "$e_1x2_w1" "$e_1x2_w2" "$e_2x1" "$params_bytes" "$bc_bytes" "$results" <<'PY'
+python3 - "$rounds" "$e_1x2_w1" "$e_1x2_w2" "$e_2x1" "$params_bytes" "$bc_bytes" "$results" "$e_1x1" <<'PY'
 import json, statistics, sys
 rounds = int(sys.argv[1]); e11, e12, e21 = map(float, sys.argv[2:5]); act_bytes, bc_bytes = int(sys.argv[5]), int(sys.argv[6])
+e1 = float(sys.argv[8])
 res = {}
 for line in open(sys.argv[7]):
     what, setup, row = line.split(" ", 2)
@@ -81,13 +85,14 @@ for line in open(sys.argv[7]):
 med = lambda what, setup, key: statistics.median(x[key] for x in res[(what, setup)])
 print(f"\nmedians of {rounds} alternating rounds on this machine ({__import__('os').cpu_count()} cores):")
 for what, name, nbytes in [("act", "ACT (act_transfer_cube shape, batch 8)", act_bytes), ("bc", "BC (256x256, batch 256)", bc_bytes)]:
-    a, b = med(what, "1x2", "steps_per_s"), med(what, "2x1", "steps_per_s")
+    s1, a, b = med(what, "1x1", "steps_per_s"), med(what, "1x2", "steps_per_s"), med(what, "2x1", "steps_per_s")
     ar = med(what, "2x1", "allreduce_ms")
     step_ms = 1e3 / b
-    print(f"{name}: 1 rank x 2 threads {a:.1f} steps/s, 2 ranks x 1 thread {b:.1f} steps/s ({b / a:.2f}x); "
-          f"all-reduce {ar:.2f} ms of a {step_ms:.1f} ms step ({100 * ar / step_ms:.1f}%), {nbytes / 1e6:.1f} MB of weights")
-print(f"camera ACT evaluation: 1 rank x 2 threads {e11:.3f} episodes/s (1 worker), {e12:.3f} (2 workers); "
-      f"2 ranks x 1 thread {e21:.3f} episodes/s ({e21 / max(e11, e12):.2f}x the better 1-rank figure)")
+    print(f"{name}: 1 rank x 1 thread {s1:.1f} steps/s; 1 rank x 2 threads {a:.1f} (efficiency {50 * a / s1:.0f}%); "
+          f"2 ranks x 1 thread {b:.1f} (efficiency {50 * b / s1:.0f}%, {b / a:.2f}x the threads); "
+          f"all-reduce (with any wait for the other rank) {ar:.2f} ms of a {step_ms:.1f} ms step ({100 * ar / step_ms:.1f}%), {nbytes / 1e6:.1f} MB of weights")
+print(f"camera ACT evaluation: 1 rank x 1 thread {e1:.3f} episodes/s; 1 rank x 2 threads {e11:.3f} (1 worker), {e12:.3f} (2 workers); "
+      f"2 ranks x 1 thread {e21:.3f} episodes/s (efficiency {50 * e21 / e1:.0f}%, {e21 / max(e11, e12):.2f}x the better 1-rank figure)")
 
 # On paper: weak scaling with each rank keeping the measured per-rank batch (4 rows of ACT), a
 # ring all-reduce of the f32 gradients (2 (N-1)/N of the bytes each way per rank, 2 (N-1)

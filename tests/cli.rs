@@ -146,12 +146,14 @@ fn doctor_passes_after_bootstrap() {
     let report: serde_json::Value = serde_json::from_str(stdout.trim()).expect("doctor --json prints JSON");
     let checks = report["checks"].as_array().expect("checks");
     let names: Vec<&str> = checks.iter().map(|c| c["name"].as_str().expect("name")).collect();
-    assert_eq!(names, ["mujoco", "aloha-assets", "scene", "render", "ffmpeg", "lasa"]);
+    assert_eq!(names, ["mujoco", "aloha-assets", "scene", "render", "ffmpeg", "lasa", "mpi"]);
     for c in checks {
         assert_eq!(c["ok"], true, "doctor check failed (run scripts/bootstrap.sh first): {c}");
     }
     assert!(out.status.success(), "doctor exits 0 when every check passes");
     assert!(checks[0]["detail"].as_str().expect("detail").contains("3.17.0"));
+    let mpi = checks[6]["detail"].as_str().expect("detail");
+    assert!(mpi.contains("Open MPI") && mpi.contains("one process (not started by mpirun/srun)"), "{mpi}");
 }
 
 #[test]

@@ -218,7 +218,9 @@ fn errors_in_a_job_name_the_rank_and_end_every_rank() {
     let out = mpirun(2, &[], &["train", &cfg]);
     let stderr = text(&out.stderr);
     assert!(!out.status.success());
-    assert!(stderr.contains("rank 0 of 2: error: cannot open the dataset") && stderr.contains("no-such-dataset"), "{stderr}");
+    // Each rank fails on its own; the first to abort ends the other, which may not get to say it.
+    let named = stderr.lines().any(|l| (l.starts_with("rank 0 of 2: error: ") || l.starts_with("rank 1 of 2: error: ")) && l.contains("cannot open the dataset") && l.contains("no-such-dataset"));
+    assert!(named, "an error line names its rank: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     // A global batch smaller than the job: refused before step 1, naming both numbers.
     let cfg = bc_config(tmp.path(), &data, 5, 5);

@@ -163,7 +163,9 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("{}error: {}", mpi_job::rank_prefix(), error_chain(&e));
+            // One write, so that the lines of a job's ranks, forwarded by mpirun, do not interleave.
+            let line = format!("{}error: {}\n", mpi_job::rank_prefix(), error_chain(&e));
+            let _ = std::io::Write::write_all(&mut std::io::stderr().lock(), line.as_bytes());
             mpi_job::fail(1)
         }
     }

@@ -482,7 +482,8 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     if world.size() > 1 {
         cfg.only = Some(mimic_core::dist::shard(cfg.episodes, world.rank(), world.size()));
     }
-    let (what, start) = (format!("evaluating {}", task.name()), std::time::Instant::now());
+    let what = if world.size() > 1 { format!("evaluating {} (rank 0's share of {} ranks)", task.name(), world.size()) } else { format!("evaluating {}", task.name()) };
+    let start = std::time::Instant::now();
     let mine = cfg.only.clone().map_or(args.episodes, |r| r.len());
     let bar = if world.rank() == 0 { progress_bar(mine as u64, &what) } else { indicatif::ProgressBar::hidden() };
     let checkpoint = args.checkpoint.clone();
