@@ -166,9 +166,28 @@ pub fn fail(code: u8) -> std::process::ExitCode {
     std::process::ExitCode::from(code)
 }
 
-/// Threads for this rank when `--threads` is not given: the host's cores shared by the job's
-/// ranks on it.
+/// Threads for this rank when `--threads` is not given: the cores the launcher bound it to when
+/// it bound it to fewer than the host has (OpenMPI binds each of 2 ranks to a core by default),
+/// else the host's cores shared by the job's ranks on it.
 pub fn default_threads() -> Option<usize> {
     let w = mimic_core::dist::world();
-    (w.local_size() > 1).then(|| (std::thread::available_parallelism().map_or(1, |n| n.get()) / w.local_size()).max(1))
+    if w.local_size() <= 1 {
+        return None;
+    }
+    let allowed = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let host = online_cpus().unwrap_or(allowed);
+    Some(if allowed < host { allowed } else { (host / w.local_size()).max(1) })
+}
+
+/// The host's online CPUs (`/sys/devices/system/cpu/online`, e.g. `0-15` or `0,2-3`).
+fn online_cpus() -> Option<usize> {
+    let text = std::fs::read_to_string("/sys/devices/system/cpu/online").ok()?;
+    let mut n = 0usize;
+    for part in text.trim().split(',') {
+        n += match part.split_once('-') {
+            Some((a, b)) => b.trim().parse::<usize>().ok()?.checked_sub(a.trim().parse::<usize>().ok()?)? + 1,
+            None => usize::from(part.trim().parse::<usize>().is_ok()),
+        };
+    }
+    (n > 0).then_some(n)
 }
