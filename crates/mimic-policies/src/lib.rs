@@ -12,18 +12,15 @@
 #![warn(missing_docs)]
 
 pub mod bc;
+// The hot operations live in mimic-kernels; these paths stay for the models' code.
+pub use mimic_kernels::{conv, fused, optim, pool, simd};
 pub mod checkpoint;
-pub mod conv;
 pub mod data;
 pub mod error;
-pub mod fused;
 pub mod ibc;
 pub mod nn;
-pub mod optim;
 pub mod plot;
-pub mod pool;
 pub mod shard;
-pub mod simd;
 #[cfg(test)]
 mod test_util;
 pub mod trainer;

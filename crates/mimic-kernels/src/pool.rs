@@ -32,7 +32,15 @@ pub trait PoolOps: Backend {
 
 /// Square max pooling; `H_out = (H + 2 padding - kernel) / stride + 1` (floor), likewise `W_out`.
 pub fn max_pool2d(x: Tensor<4>, kernel: usize, stride: usize, padding: usize) -> Tensor<4> {
+    if !crate::fast_on(&x.device()) {
+        return max_pool2d_burn(x, kernel, stride, padding);
+    }
     Tensor::from_dispatch(<burn::backend::Dispatch as PoolOps>::mimic_max_pool2d(x.into_dispatch(), kernel, stride, padding))
+}
+
+/// [`max_pool2d`] in burn's own ops (any device).
+pub fn max_pool2d_burn(x: Tensor<4>, kernel: usize, stride: usize, padding: usize) -> Tensor<4> {
+    burn::nn::pool::MaxPool2dConfig::new([kernel, kernel]).with_strides([stride, stride]).with_padding(PaddingConfig2d::Explicit(padding, padding, padding, padding)).init().forward(x)
 }
 
 /// Runs a burn `MaxPool2d` module through [`max_pool2d`] when it is square with the same stride

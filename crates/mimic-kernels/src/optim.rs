@@ -89,8 +89,27 @@ pub trait AdamWOps: Backend {
 
 /// `sum(x^2)` over all of a gradient's values in one pass (for clipping by the global norm).
 pub fn sum_squares<const D: usize>(x: Tensor<D>) -> f64 {
+    if !crate::fast_on(&x.device()) {
+        return sum_squares_burn(x);
+    }
     let s = Tensor::<1>::from_dispatch(<burn::backend::Dispatch as AdamWOps>::mimic_sum_squares(x.into_dispatch()));
     f64::from(s.into_scalar::<f32>())
+}
+
+/// [`sum_squares`] in burn's own ops (any device; summed in f32 there).
+pub fn sum_squares_burn<const D: usize>(x: Tensor<D>) -> f64 {
+    f64::from(x.square().sum().into_scalar::<f32>())
+}
+
+/// One AdamW step in burn's own ops (any device), the same arithmetic as the fast pass:
+/// `hyper` as [`AdamWOps::mimic_adamw`] takes it. Returns the parameter and the two moments.
+pub fn adamw_burn<const D: usize>(w: Tensor<D>, g: Tensor<D>, m: Tensor<D>, v: Tensor<D>, hyper: &[f32]) -> (Tensor<D>, Tensor<D>, Tensor<D>) {
+    let &[b1, b2, eps, keep, lr, c1, c2, scale] = hyper else { panic!("adamw_burn: 8 hyper-parameters, got {}", hyper.len()) };
+    let g = g.mul_scalar(scale);
+    let m = m.mul_scalar(b1) + g.clone().mul_scalar(1.0 - b1);
+    let v = v.mul_scalar(b2) + g.square().mul_scalar(1.0 - b2);
+    let delta = m.clone().div_scalar(c1) / (v.clone().div_scalar(c2).sqrt().add_scalar(eps));
+    (w.mul_scalar(keep) - delta.mul_scalar(lr), m, v)
 }
 
 /// One AdamW step over a piece of a parameter, in place. Indexed over equal lengths so the loop
@@ -178,6 +197,11 @@ impl Optimizer for FusedAdamW {
         // Without decay the factor is 1 and `w * 1` is `w`: the same values as skipping it.
         let keep = if decay_rate == 0.0 { 1.0 } else { (1.0 - decay_rate) as f32 };
         let hyper = vec![b1, b2, self.epsilon, keep, lr as f32, 1f32 - b1.powi(t), 1f32 - b2.powi(t), self.grad_scale.get()];
+        if !crate::fast_on(&tensor.device()) {
+            let (w, m, v) = adamw_burn(tensor, grad, m, v, &hyper);
+            let momentum = AdaptiveMomentumState { time, moment_1: m, moment_2: v, max_moment_2: None };
+            return (w, Some(AdamWState { momentum }));
+        }
         let (w, m, v) = <burn::backend::Dispatch as AdamWOps>::mimic_adamw(tensor.into_dispatch(), grad.into_dispatch(), m.into_dispatch(), v.into_dispatch(), hyper);
         let momentum = AdaptiveMomentumState { time, moment_1: Tensor::from_dispatch(m), moment_2: Tensor::from_dispatch(v), max_moment_2: None };
         (Tensor::from_dispatch(w), Some(AdamWState { momentum }))
@@ -206,7 +230,7 @@ mod tests {
     /// A gradient scale of `c` steps exactly as gradients multiplied by `c` beforehand.
     #[test]
     fn grad_scale_equals_scaling_the_gradients() {
-        let device = crate::training_device();
+        let device = Device::flex().autodiff();
         device.seed(6);
         let start = LinearConfig::new(300, 500).init(&device);
         let x = Tensor::<2>::random([16, 300], Distribution::Normal(0.0, 1.0), &device);
@@ -235,7 +259,7 @@ mod tests {
     /// threshold; and ours resumes from burn's saved state.
     #[test]
     fn matches_burns_adamw_and_loads_its_state() {
-        let device = crate::training_device();
+        let device = Device::flex().autodiff();
         device.seed(3);
         for (d_in, d_out) in [(7, 5), (400, 400)] {
             let start = LinearConfig::new(d_in, d_out).init(&device);

@@ -57,7 +57,18 @@ pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize, p
 /// is added: a convolution and the frozen batch norm after it in one pass, without scaling the
 /// weight (which, at inference, would read and write every weight on every call).
 pub fn conv2d_scaled(x: Tensor<4>, weight: Tensor<4>, scale: Tensor<1>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
+    if !crate::fast_on(&x.device()) {
+        return conv2d_scaled_burn(x, weight, scale, bias, stride, padding);
+    }
     Tensor::from_dispatch(<burn::backend::Dispatch as ConvOps>::mimic_conv2d(x.into_dispatch(), weight.into_dispatch(), scale.detach().into_dispatch(), bias.into_dispatch(), stride, padding))
+}
+
+/// [`conv2d_scaled`] in burn's own ops (any device): burn's convolution, then the constant
+/// per-channel scale and the bias.
+pub fn conv2d_scaled_burn(x: Tensor<4>, weight: Tensor<4>, scale: Tensor<1>, bias: Tensor<1>, stride: usize, padding: usize) -> Tensor<4> {
+    let [c_out, ..] = weight.dims();
+    let y = burn::tensor::module::conv2d(x, weight, None, burn::tensor::ops::ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1));
+    y * scale.detach().reshape([1, c_out, 1, 1]) + bias.reshape([1, c_out, 1, 1])
 }
 
 /// Runs a burn `Conv2d` module through [`conv2d`], optionally followed by a per-channel affine map

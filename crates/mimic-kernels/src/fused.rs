@@ -52,7 +52,22 @@ pub fn layer_norm<const D: usize>(ln: &burn::nn::LayerNorm, x: Tensor<D>, eps: f
         Some(b) => b.val(),
         None => gamma.zeros_like(),
     };
+    if !crate::fast_on(&x.device()) {
+        return layer_norm_burn(x, gamma, beta, eps);
+    }
     Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_layer_norm(x.into_dispatch(), gamma.into_dispatch(), beta.into_dispatch(), eps))
+}
+
+/// [`layer_norm`] in burn's own ops (any device): the biased variance over the last dimension,
+/// as PyTorch's and burn's layer norms compute it.
+pub fn layer_norm_burn<const D: usize>(x: Tensor<D>, gamma: Tensor<1>, beta: Tensor<1>, eps: f64) -> Tensor<D> {
+    let d = x.dims()[D - 1];
+    let mut shape = [1usize; D];
+    shape[D - 1] = d;
+    let mean = x.clone().mean_dim(D - 1);
+    let centred = x - mean;
+    let var = centred.clone().square().mean_dim(D - 1);
+    centred / var.add_scalar(eps).sqrt() * gamma.reshape(shape) + beta.reshape(shape)
 }
 
 /// A burn `Linear` applied to `x [.., in]` -> `[.., out]` through [`FusedOps::mimic_linear`].
@@ -65,10 +80,22 @@ pub fn linear<const D: usize>(layer: &burn::nn::Linear, x: Tensor<D>) -> Tensor<
         Some(b) => b.val(),
         None => Tensor::zeros([d_out], &w.device()),
     };
-    let y = Tensor::<2>::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_linear(x.reshape([rows, d_in]).into_dispatch(), w.into_dispatch(), bias.into_dispatch()));
+    let x = x.reshape([rows, d_in]);
+    let y = if crate::fast_on(&x.device()) { linear_2d(x, w, bias) } else { linear_burn(x, w, bias) };
     let mut out = dims;
     out[D - 1] = d_out;
     y.reshape(out)
+}
+
+/// `x [rows, in] @ weight [in, out] + bias [out]` through [`FusedOps::mimic_linear`].
+fn linear_2d(x: Tensor<2>, w: Tensor<2>, bias: Tensor<1>) -> Tensor<2> {
+    Tensor::<2>::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_linear(x.into_dispatch(), w.into_dispatch(), bias.into_dispatch()))
+}
+
+/// `x [rows, in] @ weight [in, out] + bias [out]` in burn's own ops (any device).
+pub fn linear_burn(x: Tensor<2>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<2> {
+    let d_out = bias.dims()[0];
+    x.matmul(weight) + bias.reshape([1, d_out])
 }
 
 /// `x` times a dropout mask for probability `p`: each element kept with probability `1 - p` and
@@ -82,18 +109,36 @@ pub fn dropout_mask<const D: usize>(x: Tensor<D>, p: f64, seed: u64) -> Tensor<D
 /// its mask is that part of the larger tensor's mask (a rank's rows of a batch split across
 /// processes draw what one process would draw for them).
 pub fn dropout_mask_at<const D: usize>(x: Tensor<D>, p: f64, seed: u64, offset: u64) -> Tensor<D> {
+    if !crate::fast_on(&x.device()) {
+        return dropout_mask_burn(x, p, seed, offset);
+    }
     Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_dropout(x.into_dispatch(), p, seed, offset))
+}
+
+/// [`dropout_mask_at`] in burn's own ops (any device): the same mask, computed on the host and
+/// multiplied in (its gradient is the mask, as the fast path's).
+pub fn dropout_mask_burn<const D: usize>(x: Tensor<D>, p: f64, seed: u64, offset: u64) -> Tensor<D> {
+    let dims = x.dims();
+    let n = dims.iter().product::<usize>();
+    let mask = Tensor::<D>::from_data(burn::tensor::TensorData::new(mask_values(n, p, seed, offset), dims), &x.device());
+    x * mask
 }
 
 /// `max(x, 0)` element-wise, NaN kept (as burn's and PyTorch's ReLU); the gradient passes where
 /// the output is positive or NaN. In place when `x`'s storage is not shared.
 pub fn relu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if !crate::fast_on(&x.device()) {
+        return burn::tensor::activation::relu(x);
+    }
     Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_relu(x.into_dispatch()))
 }
 
 /// Softmax over the last dimension of `x`: `exp(x - max) / sum(exp(x - max))` per row (a row of
 /// `-inf` gives NaN, as burn's does).
 pub fn softmax_last<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if !crate::fast_on(&x.device()) {
+        return burn::tensor::activation::softmax(x, D - 1);
+    }
     Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::mimic_softmax(x.into_dispatch()))
 }
 
@@ -359,13 +404,26 @@ fn mask_draw(i: u32, key: (u32, u32)) -> u32 {
 /// `x` times the mask of `(p, seed)`: element `i` is kept (and scaled by `1 / (1 - p)`) when the
 /// top 24 bits of [`mask_draw`]`(i)` fall below `(1 - p) 2^24`, so the mask depends on the seed
 /// and the position only, whatever the thread count. Mask values repeat every `2^32` elements.
-fn apply_mask(x: FlexTensor, p: f64, seed: u64, offset: u64) -> FlexTensor {
+/// The mask's constants for drop probability `p` and `seed`: the keep threshold on a 24-bit
+/// draw, the scale of kept values and the hash key.
+fn mask_constants(p: f64, seed: u64) -> (u32, f32, (u32, u32)) {
     let keep = 1.0 - p;
     let threshold = (keep * 16_777_216.0).round() as u32;
     let scale = (1.0 / keep) as f32;
     // The key: the seed through SplitMix64, so nearby seeds give unrelated keys.
     let k = mimic_core::rng::SplitMix64::new(seed).next_u64();
-    let key = (k as u32, (k >> 32) as u32);
+    (threshold, scale, (k as u32, (k >> 32) as u32))
+}
+
+/// The mask of elements `offset..offset + n` as values (`scale` or 0), as [`apply_mask`]
+/// multiplies them in.
+fn mask_values(n: usize, p: f64, seed: u64, offset: u64) -> Vec<f32> {
+    let (threshold, scale, key) = mask_constants(p, seed);
+    (0..n).map(|i| if (mask_draw(offset.wrapping_add(i as u64) as u32, key) >> 8) < threshold { scale } else { 0.0 }).collect()
+}
+
+fn apply_mask(x: FlexTensor, p: f64, seed: u64, offset: u64) -> FlexTensor {
+    let (threshold, scale, key) = mask_constants(p, seed);
     map_in_place(
         x,
         #[inline(always)]
