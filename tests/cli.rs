@@ -10,6 +10,7 @@ fn mimic(args: &[&str]) -> Output {
         .args(args)
         .env_remove("MIMIC_THIRD_PARTY")
         .env_remove("MIMIC_LOG")
+        .env_remove("MIMIC_KERNELS")
         .output()
         .expect("the mimic binary runs")
 }
@@ -146,7 +147,7 @@ fn doctor_passes_after_bootstrap() {
     let report: serde_json::Value = serde_json::from_str(stdout.trim()).expect("doctor --json prints JSON");
     let checks = report["checks"].as_array().expect("checks");
     let names: Vec<&str> = checks.iter().map(|c| c["name"].as_str().expect("name")).collect();
-    assert_eq!(names, ["mujoco", "aloha-assets", "scene", "render", "ffmpeg", "lasa", "mpi"]);
+    assert_eq!(names, ["mujoco", "aloha-assets", "scene", "render", "ffmpeg", "lasa", "mpi", "kernels"]);
     for c in checks {
         assert_eq!(c["ok"], true, "doctor check failed (run scripts/bootstrap.sh first): {c}");
     }
@@ -154,6 +155,7 @@ fn doctor_passes_after_bootstrap() {
     assert!(checks[0]["detail"].as_str().expect("detail").contains("3.17.0"));
     let mpi = checks[6]["detail"].as_str().expect("detail");
     assert!(mpi.contains("Open MPI") && mpi.contains("one process (not started by mpirun/srun)"), "{mpi}");
+    assert_eq!(report["kernels"], "fast", "mimic's own kernels by default");
 }
 
 #[test]

@@ -190,6 +190,14 @@ fn check_mpi() -> Check {
     }
 }
 
+fn check_kernels() -> Check {
+    let detail = match mimic_kernels::selected() {
+        mimic_kernels::Kernels::Fast => "fast: mimic's own kernels on the flex CPU backend, burn's ops on any other device (MIMIC_KERNELS=burn forces burn's ops)",
+        mimic_kernels::Kernels::Burn => "burn: burn's own ops on every device (MIMIC_KERNELS=burn; unset it for mimic's kernels on flex)",
+    };
+    Check::pass("kernels", detail.into())
+}
+
 pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
     let mut checks = vec![check_mujoco(), check_assets()];
     let (scene, render) = check_scene_and_render();
@@ -198,9 +206,10 @@ pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
     checks.push(check_ffmpeg());
     checks.push(check_lasa());
     checks.push(check_mpi());
+    checks.push(check_kernels());
     let ok = checks.iter().all(|c| c.ok);
     if args.json {
-        println!("{}", serde_json::json!({ "ok": ok, "checks": checks }));
+        println!("{}", serde_json::json!({ "ok": ok, "kernels": mimic_kernels::selected().name(), "checks": checks }));
     } else {
         for c in &checks {
             let mark = if c.ok { "ok  " } else { "FAIL" };

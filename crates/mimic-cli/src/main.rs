@@ -129,6 +129,10 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    if let Err(e) = mimic_kernels::from_env() {
+        eprintln!("{}error: {e}", mpi_job::rank_prefix());
+        return mpi_job::fail(2);
+    }
     if cli.threads == Some(0) {
         eprintln!("{}Error: --threads must be at least 1", mpi_job::rank_prefix());
         return mpi_job::fail(2);
