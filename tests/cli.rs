@@ -147,7 +147,7 @@ fn doctor_passes_after_bootstrap() {
     let report: serde_json::Value = serde_json::from_str(stdout.trim()).expect("doctor --json prints JSON");
     let checks = report["checks"].as_array().expect("checks");
     let names: Vec<&str> = checks.iter().map(|c| c["name"].as_str().expect("name")).collect();
-    assert_eq!(names, ["mujoco", "aloha-assets", "scene", "render", "ffmpeg", "lasa", "mpi", "kernels"]);
+    assert_eq!(names, ["mujoco", "aloha-assets", "scene", "render", "ffmpeg", "lasa", "mpi", "kernels", "devices"]);
     for c in checks {
         assert_eq!(c["ok"], true, "doctor check failed (run scripts/bootstrap.sh first): {c}");
     }
@@ -156,6 +156,10 @@ fn doctor_passes_after_bootstrap() {
     let mpi = checks[6]["detail"].as_str().expect("detail");
     assert!(mpi.contains("Open MPI") && mpi.contains("one process (not started by mpirun/srun)"), "{mpi}");
     assert_eq!(report["kernels"], "fast", "mimic's own kernels by default");
+    // The default build opens the CPU and says why it cannot open the GPU backends.
+    let devices = report["devices"].as_array().expect("devices");
+    assert_eq!(devices[0], serde_json::json!({"device": "cpu", "ok": true}));
+    assert!(devices[1..].iter().all(|d| d["ok"] == false && d["why"].as_str().is_some_and(|w| w.contains("built without"))), "{devices:?}");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! The whole binary through burn's own ops (`MIMIC_KERNELS=burn`) against mimic's kernels on
 //! flex: a BC training run (MLP with dropout, and a CNN image trunk) and a camera ACT run follow
-//! the same loss curve within 1e-4; `doctor --json` reports the kernels; any other value of the
-//! variable is an error naming it.
+//! the same loss curve within 1e-4; `doctor --json` reports the kernels and the devices; any
+//! other value of the variable is an error naming it, and so is a device this build lacks.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -86,4 +86,22 @@ fn doctor_reports_the_kernels_and_a_bad_value_is_an_error_naming_the_variable() 
     let stderr = text(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.starts_with("error: MIMIC_KERNELS=\"turbo\": expected `fast` (the default) or `burn`"), "{stderr}");
+}
+
+#[test]
+fn a_device_this_build_lacks_is_a_clear_error() {
+    let out = mimic(None, &["eval", "sim", "--task", "particle", "--episodes", "1", "--policy", "scripted", "--device", "cuda:1"]);
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("device `cuda:1`: this mimic was built without the `cuda` backend (rebuild with `cargo build -p mimic-cli --features cuda`)"), "{stderr}");
+    let out = mimic(None, &["bench", "act", "--device", "tpu"]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("unknown device `tpu`, expected `cpu`, `cuda`, `cuda:N`, `wgpu` or `vulkan`"), "{}", text(&out.stderr));
+    // `run.device` is checked before the dataset is opened.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cfg = tmp.path().join("c.toml");
+    std::fs::write(&cfg, "[run]\nname = \"x\"\ndevice = \"wgpu\"\n[dataset]\npath = \"nowhere\"\n[policy]\ntype = \"bc\"\n").expect("write");
+    let out = mimic(None, &["train", cfg.to_str().expect("utf-8")]);
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("device `wgpu`: this mimic was built without the `wgpu` backend"), "{stderr}");
 }

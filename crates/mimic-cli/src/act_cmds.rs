@@ -69,6 +69,10 @@ pub fn export(cmd: &ExportCommand) -> anyhow::Result<ExitCode> {
 
 #[derive(Debug, Args)]
 pub struct PredictArgs {
+    /// Compute device: cpu, cuda, cuda:N, wgpu or vulkan (the GPU ones in builds with their
+    /// cargo feature).
+    #[arg(long, default_value = "cpu", value_parser = crate::devices::parse_arg)]
+    device: mimic_core::config::Device,
     /// A mimic ACT checkpoint folder.
     #[arg(long)]
     checkpoint: PathBuf,
@@ -119,6 +123,7 @@ fn entry<const D: usize>(t: Tensor<D>) -> anyhow::Result<(Vec<usize>, Vec<f32>)>
 }
 
 pub fn predict(args: &PredictArgs) -> anyhow::Result<ExitCode> {
+    crate::devices::select(args.device)?;
     let device = inference_device();
     let (config, model, _) = load_checkpoint(&args.checkpoint, &device)?;
     let file = TensorFile::open(&args.inputs)?;

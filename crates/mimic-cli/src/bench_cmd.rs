@@ -38,6 +38,10 @@ pub enum BenchCommand {
         /// Timed inference calls.
         #[arg(long, default_value_t = 10)]
         calls: usize,
+        /// Compute device: cpu, cuda, cuda:N, wgpu or vulkan (the GPU ones in builds with their
+        /// cargo feature).
+        #[arg(long, default_value = "cpu", value_parser = crate::devices::parse_arg)]
+        device: mimic_core::config::Device,
     },
     /// BC MLP training speed (AdamW, global-norm clipping, MSE, synthetic batches) and the
     /// per-call latency of the policy's act() on one observation.
@@ -264,7 +268,10 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
     let (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json) = match cmd {
         BenchCommand::Sim { task, steps, frames, sizes, json } => return bench_sim(task, *steps, *frames, sizes, *json),
         BenchCommand::Bc { obs, act, hidden, batch, steps, calls, json } => return bench_bc(*obs, *act, hidden, *batch, *steps, *calls, *json),
-        BenchCommand::Act { size, dim, ff, chunk, batch, steps, calls } => return bench_act(size, *dim, *ff, *chunk, *batch, *steps, *calls),
+        BenchCommand::Act { size, dim, ff, chunk, batch, steps, calls, device } => {
+            crate::devices::select(*device)?;
+            return bench_act(size, *dim, *ff, *chunk, *batch, *steps, *calls);
+        }
         BenchCommand::Data { dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json } => {
             (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json)
         }

@@ -198,6 +198,16 @@ fn check_kernels() -> Check {
     Check::pass("kernels", detail.into())
 }
 
+/// The devices this build can open (`cpu` must; the GPU ones are reported, never required).
+fn check_devices(survey: &[(String, Result<(), String>)]) -> Check {
+    let parts: Vec<String> = survey.iter().map(|(d, r)| match r {
+        Ok(()) => format!("{d}: ok"),
+        Err(why) => format!("{d}: no ({why})"),
+    }).collect();
+    let cpu_ok = survey.iter().any(|(d, r)| d == "cpu" && r.is_ok());
+    if cpu_ok { Check::pass("devices", parts.join("; ")) } else { Check::fail("devices", parts.join("; "), "report this: the flex CPU backend is always built") }
+}
+
 pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
     let mut checks = vec![check_mujoco(), check_assets()];
     let (scene, render) = check_scene_and_render();
@@ -207,9 +217,18 @@ pub fn run(args: &DoctorArgs) -> anyhow::Result<ExitCode> {
     checks.push(check_lasa());
     checks.push(check_mpi());
     checks.push(check_kernels());
+    let survey = crate::devices::survey();
+    checks.push(check_devices(&survey));
     let ok = checks.iter().all(|c| c.ok);
     if args.json {
-        println!("{}", serde_json::json!({ "ok": ok, "kernels": mimic_kernels::selected().name(), "checks": checks }));
+        let devices: Vec<serde_json::Value> = survey
+            .iter()
+            .map(|(d, r)| match r {
+                Ok(()) => serde_json::json!({ "device": d, "ok": true }),
+                Err(why) => serde_json::json!({ "device": d, "ok": false, "why": why }),
+            })
+            .collect();
+        println!("{}", serde_json::json!({ "ok": ok, "kernels": mimic_kernels::selected().name(), "devices": devices, "checks": checks }));
     } else {
         for c in &checks {
             let mark = if c.ok { "ok  " } else { "FAIL" };

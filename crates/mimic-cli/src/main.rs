@@ -4,6 +4,7 @@ mod act_cmds;
 mod bench_cmd;
 mod config_cmd;
 mod dataset_cmd;
+mod devices;
 mod doctor;
 mod mpi_job;
 mod offline_cmd;

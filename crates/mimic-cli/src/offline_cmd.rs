@@ -15,6 +15,10 @@ use mimic_policies::plot::{Series, svg};
 
 #[derive(Debug, Args)]
 pub struct EvalOfflineArgs {
+    /// Compute device: cpu, cuda, cuda:N, wgpu or vulkan (the GPU ones in builds with their
+    /// cargo feature).
+    #[arg(long, default_value = "cpu", value_parser = crate::devices::parse_arg)]
+    device: mimic_core::config::Device,
     /// A run folder or checkpoint folder.
     #[arg(long)]
     checkpoint: PathBuf,
@@ -34,6 +38,7 @@ pub struct EvalOfflineArgs {
 }
 
 pub fn run(args: &EvalOfflineArgs) -> anyhow::Result<ExitCode> {
+    crate::devices::select(args.device)?;
     let exp = mimic_core::config::load(&args.checkpoint.join("config.toml"), &[])
         .with_context(|| format!("{} is not a mimic checkpoint", args.checkpoint.display()))?;
     let meta = mimic_policies::checkpoint::read_meta(&args.checkpoint)

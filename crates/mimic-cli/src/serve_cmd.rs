@@ -22,6 +22,10 @@ use mimic_sim::expert::ScriptedPolicy;
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {
+    /// Compute device: cpu, cuda, cuda:N, wgpu or vulkan (the GPU ones in builds with their
+    /// cargo feature).
+    #[arg(long, default_value = "cpu", value_parser = crate::devices::parse_arg)]
+    device: mimic_core::config::Device,
     /// transfer_cube or insertion.
     #[arg(long)]
     task: String,
@@ -77,6 +81,7 @@ fn observation(req: &Value) -> Result<Observation, String> {
 }
 
 pub fn run(args: &ServeArgs) -> anyhow::Result<ExitCode> {
+    crate::devices::select(args.device)?;
     let task = AlohaTask::parse(&args.task).with_context(|| format!("unknown task `{}`", args.task))?;
     let mut policy: Box<dyn Policy> = match (&args.checkpoint, args.policy.as_deref()) {
         (Some(dir), _) => crate::train_cmd::load_policy(dir, &args.set)?,

@@ -382,6 +382,10 @@ fn record_particle(args: &RecordArgs, task: ParticleTask) -> anyhow::Result<Exit
 pub struct EvalSimArgs {
     #[command(flatten)]
     task: TaskArgs,
+    /// Compute device: cpu, cuda, cuda:N, wgpu or vulkan (the GPU ones in builds with their
+    /// cargo feature).
+    #[arg(long, default_value = "cpu", value_parser = crate::devices::parse_arg)]
+    device: mimic_core::config::Device,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     episodes: usize,
@@ -421,6 +425,7 @@ pub struct EvalSimArgs {
 }
 
 pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
+    crate::devices::select(args.device)?;
     let task = args.task.parse()?;
     let quality = args.task.quality()?;
     if let Some(dir) = &args.checkpoint {

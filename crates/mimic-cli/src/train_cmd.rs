@@ -63,6 +63,8 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
         PolicyConfig::Act(c) => (c.use_environment_state, c.chunk_size),
         other => bail!("`{}` is not a neural policy", other.type_name()),
     };
+    // The device first: a build or machine without it stops here, before any work.
+    crate::devices::select(exp.run.device)?;
     let ds = std::sync::Arc::new(
         LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?,
     );

@@ -43,14 +43,22 @@ pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| f())
 }
 
-/// The device inference runs on: burn's `flex` CPU backend.
-pub fn inference_device() -> Device {
-    Device::flex()
+static DEVICE: std::sync::OnceLock<Device> = std::sync::OnceLock::new();
+
+/// Makes `device` the one every model of this process runs on (the command-line tool opens it
+/// from `run.device` or `--device`). Only the first call counts: false after that.
+pub fn use_device(device: Device) -> bool {
+    DEVICE.set(device).is_ok()
 }
 
-/// The device training runs on: `flex` with reverse-mode autodiff.
+/// The device inference runs on: the one [`use_device`] chose, else burn's `flex` CPU backend.
+pub fn inference_device() -> Device {
+    DEVICE.get().cloned().unwrap_or_else(Device::flex)
+}
+
+/// The device training runs on: [`inference_device`] with reverse-mode autodiff.
 pub fn training_device() -> Device {
-    Device::flex().autodiff()
+    inference_device().autodiff()
 }
 
 #[cfg(test)]

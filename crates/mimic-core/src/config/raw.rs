@@ -36,7 +36,8 @@ pub struct RawRun {
     /// Folder under which run folders are made.
     #[serde(default = "default_output_dir")]
     pub output_dir: String,
-    /// Compute device: `cpu` (GPU backends only in builds with their cargo feature).
+    /// Compute device: `cpu`, `cuda`, `cuda:N`, `wgpu`, `vulkan` (the GPU backends only in builds
+    /// with their cargo feature).
     #[serde(default = "default_device")]
     pub device: String,
 }

@@ -37,6 +37,10 @@ fn minimal_config_gets_the_defaults() {
     assert_eq!(e.run.name, "t");
     assert_eq!(e.run.seed, 0);
     assert_eq!(e.run.device, Device::Cpu);
+    for (text, d) in [("cpu", Device::Cpu), ("cuda", Device::Cuda(0)), ("cuda:3", Device::Cuda(3)), ("wgpu", Device::Wgpu), ("vulkan", Device::Vulkan)] {
+        assert_eq!(Device::parse(text), Ok(d));
+        assert_eq!(Device::parse(&d.name()), Ok(d), "{text} round-trips");
+    }
     assert_eq!(e.run_dir(), std::path::Path::new("checkpoints/t"));
     assert_eq!(e.dataset.split, EpisodeSplit::HeldOutFraction(0.1));
     assert_eq!(e.dataset.image_size, None);
@@ -117,8 +121,8 @@ fn invalid_values_are_explained() {
         ("dataset.held_out_fraction=1.5", "dataset.held_out_fraction", "[0, 1)"),
         ("dataset.image_size=[120]", "dataset.image_size", "[height, width]"),
         ("dataset.image_size=[0, 160]", "dataset.image_size", "1..=4096"),
-        ("run.device=\"cuda\"", "run.device", "no `cuda` backend"),
-        ("run.device=tpu", "run.device", "unknown device"),
+        ("run.device=tpu", "run.device", "unknown device `tpu`, expected `cpu`, `cuda`, `cuda:N`, `wgpu` or `vulkan`"),
+        ("run.device=\"cuda:x\"", "run.device", "unknown device `cuda:x`"),
         ("run.name=a/b", "run.name", "plain folder name"),
         ("policy.loss=huber", "policy.loss", "`mse`, `l1`"),
         ("policy.activation=tanh", "policy.activation", "`relu`"),

@@ -59,11 +59,44 @@ pub struct Run {
     pub device: Device,
 }
 
-/// Where tensors live.
+/// Where tensors live (`run.device`, `--device`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Device {
-    /// burn's `flex` CPU backend.
+    /// burn's `flex` CPU backend: `cpu`.
     Cpu,
+    /// An NVIDIA GPU by index through burn's CUDA backend: `cuda` (index 0) or `cuda:N`.
+    Cuda(usize),
+    /// burn's wgpu backend on the best adapter wgpu finds: `wgpu`.
+    Wgpu,
+    /// burn's wgpu backend held to Vulkan: `vulkan`.
+    Vulkan,
+}
+
+impl Device {
+    /// Reads `cpu`, `cuda`, `cuda:N`, `wgpu` or `vulkan`. Whether this build can open the
+    /// device is the tool's question, not the config's.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda(0)),
+            "wgpu" => Ok(Self::Wgpu),
+            "vulkan" => Ok(Self::Vulkan),
+            other => match other.strip_prefix("cuda:").map(str::parse::<usize>) {
+                Some(Ok(i)) => Ok(Self::Cuda(i)),
+                _ => Err(format!("unknown device `{other}`, expected `cpu`, `cuda`, `cuda:N`, `wgpu` or `vulkan`")),
+            },
+        }
+    }
+
+    /// The name [`Device::parse`] reads.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Cpu => "cpu".into(),
+            Self::Cuda(i) => format!("cuda:{i}"),
+            Self::Wgpu => "wgpu".into(),
+            Self::Vulkan => "vulkan".into(),
+        }
+    }
 }
 
 /// `[dataset]`
@@ -516,18 +549,7 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
     if r.output_dir.is_empty() {
         return Err(invalid("run.output_dir", "must not be empty"));
     }
-    let device = match r.device.as_str() {
-        "cpu" => Device::Cpu,
-        "cuda" | "wgpu" => {
-            return Err(invalid(
-                "run.device",
-                format!("this build of mimic has no `{}` backend; use `cpu`", r.device),
-            ));
-        }
-        other => {
-            return Err(invalid("run.device", format!("unknown device `{other}`, expected `cpu`")));
-        }
-    };
+    let device = Device::parse(&r.device).map_err(|e| invalid("run.device", e))?;
     let run = Run {
         name: r.name.clone(),
         seed: r.seed,
