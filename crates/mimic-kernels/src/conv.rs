@@ -733,7 +733,7 @@ mod tests {
     /// Relative to the tensor's largest value: a weight gradient sums thousands of products, and
     /// its small entries carry the rounding of the large ones.
     fn close(a: Tensor<4>, b: Tensor<4>, what: &str) {
-        crate::test_util::assert_near(&crate::test_util::values(a), &crate::test_util::values(b), what);
+        crate::testing::assert_near(&crate::testing::values(a), &crate::testing::values(b), what);
     }
 
     /// Our forward and all three gradients against burn's own convolution followed by the

@@ -5,7 +5,7 @@ use burn::module::Module;
 use burn::nn::{LayerNormConfig, LinearConfig};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
-use crate::test_util::values;
+use crate::testing::values;
 
 /// These tests compare against the fast path: it must be the one the wrappers take.
 fn fast_path_in_use() {

@@ -556,7 +556,7 @@ fn softmax_backward(y: &FlexTensor, dy: &FlexTensor) -> FlexTensor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_util::{assert_near, values};
+    use crate::testing::{assert_near, values};
     use burn::tensor::activation::softmax;
     use burn::tensor::{Device, Distribution, TensorData};
 

@@ -23,8 +23,7 @@ pub mod pool;
 pub mod simd;
 #[cfg(test)]
 mod fallback_tests;
-#[cfg(test)]
-mod test_util;
+pub mod testing;
 
 use std::sync::OnceLock;
 

@@ -21,8 +21,6 @@ pub mod ibc;
 pub mod nn;
 pub mod plot;
 pub mod shard;
-#[cfg(test)]
-mod test_util;
 pub mod trainer;
 
 pub use error::{PoliciesError, Result};

@@ -673,7 +673,7 @@ pub fn act_loss(output: &ActTrainOutput, target: Tensor<3>, action_is_pad: Tenso
 mod tests {
     use super::*;
     use crate::act::ResNetConfig;
-    use crate::test_util::{assert_near, values as to_vec};
+    use mimic_kernels::testing::{assert_near, values as to_vec};
     use crate::{inference_device, training_device};
 
     /// A model small enough to train in a unit test.

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# burn's wgpu backend on this machine's Vulkan driver (on a CPU-only box, Mesa's software Vulkan,
+# lavapipe: Debian's mesa-vulkan-drivers): builds mimic with `--features wgpu`, trains a tiny BC
+# and a tiny camera ACT a few steps with run.device = "wgpu" and on the CPU, and checks that the
+# two loss curves agree (relative gap below TOL, default 1e-3: the GPU kernels sum in another
+# order). Prints each curve's largest gap and PASS, or what failed.
+#   scripts/check_wgpu.sh [STEPS]   (default 5)
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+steps="${1:-5}" tol="${TOL:-1e-3}"
+if ! dpkg-query -W -f='${Status}' mesa-vulkan-drivers 2>/dev/null | grep -q "install ok installed"; then
+  sudo_cmd=(); [ "$(id -u)" != 0 ] && sudo_cmd=(sudo)
+  DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends mesa-vulkan-drivers libvulkan1 >/dev/null
+fi
+cargo build --locked -q -p mimic-cli --features wgpu
+bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
+work="$(mktemp -d "${TMPDIR:-/tmp}/mimic-wgpu.XXXXXX")"
+trap 'rm -rf "$work"' EXIT
+# The Vulkan loader wants a runtime folder.
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$work}"
+
+"$bin" doctor --json | python3 -c 'import json,sys; [print("check_wgpu: device", d["device"], "ok" if d["ok"] else "no: " + d["why"]) for d in json.load(sys.stdin)["devices"]]'
+"$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality fast --out "$work/tc" >/dev/null 2>&1
+runs="$work/runs"
+write() {  # name policy-lines
+  printf '[run]\nname = "%s"\noutput_dir = "%s"\n[dataset]\npath = "%s"\nheld_out_episodes = [1]\n[policy]\n%b\n[train]\nsteps = %s\nbatch_size = 4\nlog_every = 1\ncheckpoint_every = %s\neval_every = %s\n' \
+    "$1" "$runs" "$work/tc" "$2" "$steps" "$steps" "$steps" > "$work/$1.toml"
+}
+write bc 'type = "bc"\nhidden = [32, 32]'
+write act 'type = "act"\nchunk_size = 8\nn_action_steps = 4\nbackbone = "small"\ndim_model = 32\nn_heads = 4\ndim_feedforward = 64\nn_encoder_layers = 1\nn_vae_encoder_layers = 1\nlatent_dim = 4\ndropout = 0.1'
+status=0
+for name in bc act; do
+  for device in cpu wgpu; do
+    if ! "$bin" train "$work/$name.toml" --set "run.name=${name}_$device" --set "run.device=\"$device\"" > "$work/${name}_$device.log" 2>&1; then
+      echo "check_wgpu: $name on $device failed:"; tail -n 20 "$work/${name}_$device.log"; status=1
+    fi
+  done
+  [ "$status" = 0 ] || continue
+  python3 - "$runs/${name}_cpu/metrics.jsonl" "$runs/${name}_wgpu/metrics.jsonl" "$name" "$tol" <<'PY' || status=1
+import json, sys
+a, b = ([r["loss"] for r in map(json.loads, open(p)) if "loss" in r] for p in sys.argv[1:3])
+gap = max(abs(x - y) / max(abs(x), 1e-12) for x, y in zip(a, b))
+ok = len(a) == len(b) and gap < float(sys.argv[4])
+print(f"check_wgpu: {sys.argv[3]}: {len(a)} steps, largest relative loss gap wgpu vs cpu {gap:.2e} ({'ok' if ok else 'TOO LARGE'})")
+sys.exit(0 if ok else 1)
+PY
+  # The wgpu checkpoint evaluates on the CPU (checkpoints do not depend on the device).
+  "$bin" eval offline --checkpoint "$runs/${name}_wgpu" --json > /dev/null || { echo "check_wgpu: the wgpu checkpoint of $name does not load on the CPU"; status=1; }
+done
+[ "$status" = 0 ] && echo PASS || echo FAIL
+exit "$status"
