@@ -157,21 +157,22 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
             run_dir.display()
         );
     }
-    let device = mimic_policies::training_device();
-    device.seed(exp.run.seed);
+    // Initial weights are drawn on the CPU whatever the device, so a run starts from the same
+    // model on every device.
+    let seed = exp.run.seed;
     let outcome = match &exp.policy {
         PolicyConfig::Bc(c) => {
-            let model = mimic_policies::bc::BcModel::new(c, &feats, &device);
+            let model = mimic_policies::init_on_cpu(seed, |device| mimic_policies::bc::BcModel::new(c, &feats, device));
             fit(exp, ds, &train_rows, &held_rows, &norm, &feats, model, &opts)?.1
         }
         PolicyConfig::Act(c) => {
             let config = mimic_policies::act::train::act_config(c, &feats)?;
-            let model = mimic_policies::act::train::ActTrainer { model: config.init(&device), kl_weight: c.kl_weight };
+            let model = mimic_policies::init_on_cpu(seed, |device| mimic_policies::act::train::ActTrainer { model: config.init(device), kl_weight: c.kl_weight });
             fit(exp, ds, &train_rows, &held_rows, &norm, &feats, model, &opts)?.1
         }
         PolicyConfig::Ibc(c) => {
             let (low, high) = mimic_policies::ibc::action_bounds(&norm, 1, c.bounds_margin)?;
-            let model = mimic_policies::ibc::EnergyModel::new(c, &feats, low, high, &device);
+            let model = mimic_policies::init_on_cpu(seed, |device| mimic_policies::ibc::EnergyModel::new(c, &feats, low, high, device));
             fit(exp, ds, &train_rows, &held_rows, &norm, &feats, model, &opts)?.1
         }
         _ => unreachable!("checked above"),

@@ -54,6 +54,26 @@ pub fn inference_device() -> Device {
     DEVICE.get().cloned().unwrap_or_else(Device::flex)
 }
 
+/// A model made by `make` on the CPU (flex with autodiff, its generator seeded with `seed`),
+/// every parameter initialized there in module order, then moved to the training device: the
+/// same initial weights on every device (each device's own generator draws other numbers).
+pub fn init_on_cpu<M: burn::module::Module>(seed: u64, make: impl FnOnce(&Device) -> M) -> M {
+    let cpu = Device::flex().autodiff();
+    cpu.seed(seed);
+    let model = make(&cpu);
+    trainer::materialize(&model);
+    let target = training_device();
+    // `fork`, not `to_device`: the moved parameters are leaves of their own graph on the device.
+    if mimic_kernels::is_flex(&target) { model } else { model.fork(&target) }
+}
+
+/// The generator dropout and other training draws come from: the device's own on flex, the
+/// CPU's elsewhere (seeded by the training loop on every step), so that they are the same draws
+/// on every device.
+pub fn draw_device(device: &Device) -> Device {
+    if mimic_kernels::is_flex(device) { device.clone() } else { Device::flex() }
+}
+
 /// The device training runs on: [`inference_device`] with reverse-mode autodiff.
 pub fn training_device() -> Device {
     inference_device().autodiff()

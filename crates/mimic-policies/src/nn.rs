@@ -15,7 +15,7 @@ pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
     if !d.training.is_enabled() || d.prob == 0.0 || !x.device().is_autodiff() {
         return x;
     }
-    let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &x.device()).into_data().try_into_vec::<f32>().unwrap_or_default();
+    let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &crate::draw_device(&x.device())).into_data().try_into_vec::<f32>().unwrap_or_default();
     let bits = |i: usize| u64::from(seed.get(i).map_or(0, |v| v.to_bits()));
     // Under a data-parallel batch shard, the mask of our rows is the whole batch's mask there
     // (every dropout input here is batch-first).

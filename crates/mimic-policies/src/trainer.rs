@@ -217,7 +217,7 @@ fn all_reduce_gradients<M: Module>(model: &M, grads: GradientsParams, weight: f3
 /// order the first forward pass reads them, between that pass's other draws (dropout seeds):
 /// a first step on part of a batch, or any change to the forward pass, would then start from
 /// other weights.
-fn materialize<M: Module>(model: &M) {
+pub fn materialize<M: Module>(model: &M) {
     struct Touch;
     impl ModuleVisitor for Touch {
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
@@ -615,6 +615,9 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let tb = to_tensors(&batch, norm, f, &device)?;
         let seed = step_seed(exp.run.seed, step);
         device.seed(seed);
+        if !mimic_kernels::is_flex(&device) {
+            crate::draw_device(&device).seed(seed);
+        }
         let mut rng = SplitMix64::new(seed);
         let (total, mut parts, mut value) = crate::on_pool(|| {
             crate::shard::with_shard(shard, || {
