@@ -8,7 +8,8 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 h="${1:-120}" w="${2:-160}" dim="${3:-256}" ff="${4:-1024}" chunk="${5:-100}" batch="${6:-8}" steps="${7:-3}" calls="${8:-5}" rounds="${ROUNDS:-3}"
-cargo build --locked -q -p mimic-cli --bin mimic
+# The same build as scripts/test.sh (one feature set: burn compiles once for both).
+cargo build --locked -q --workspace --all-targets
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 venv="${LEROBOT_VENV:-third_party/venv-lerobot}"
 if [ ! -x "$venv/bin/python" ]; then

@@ -9,7 +9,8 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 obs="${1:-21}" act="${2:-14}" hidden="${3:-256,256}" batch="${4:-256}" steps="${5:-1000}" calls="${6:-2000}" rounds="${ROUNDS:-3}"
-cargo build --locked -q -p mimic-cli --bin mimic
+# The same build as scripts/test.sh (one feature set: burn compiles once for both).
+cargo build --locked -q --workspace --all-targets
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 venv="${TORCH_VENV:-third_party/venv-torch}"
 if [ ! -x "$venv/bin/python" ]; then

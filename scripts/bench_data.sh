@@ -10,7 +10,8 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 samples="${1:-200}"
 size="${2:-}"
 bash scripts/bootstrap.sh
-cargo build --locked -q -p mimic-cli --bin mimic
+# The same build as scripts/test.sh (one feature set: burn compiles once for both).
+cargo build --locked -q --workspace --all-targets
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 data=datasets/bench_480x640
 venv="${LEROBOT_VENV:-third_party/venv-lerobot}"

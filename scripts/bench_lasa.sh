@@ -8,7 +8,8 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/bootstrap.sh
-cargo build --locked -q -p mimic-cli --bin mimic
+# The same build as scripts/test.sh (one feature set: burn compiles once for both).
+cargo build --locked -q --workspace --all-targets
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 venv="${DFKI_VENV:-third_party/venv-dfki}"
 if [ ! -x "$venv/bin/python" ]; then

@@ -11,7 +11,8 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 steps="${1:-2000}"
 frames="${2:-50}"
 bash scripts/bootstrap.sh
-cargo build --locked -q -p mimic-cli --bin mimic
+# The same build as scripts/test.sh (one feature set: burn compiles once for both).
+cargo build --locked -q --workspace --all-targets
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 venv="${GYM_ALOHA_VENV:-third_party/venv-gym-aloha}"
 if [ ! -x "$venv/bin/python" ]; then

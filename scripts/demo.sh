@@ -9,7 +9,8 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 bash scripts/bootstrap.sh
-cargo build --locked -p mimic-cli --bin mimic
+# The same build as scripts/test.sh (one feature set: burn compiles once for both).
+cargo build --locked --workspace --all-targets
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 export SVT_LOG=1  # keep the AV1 encoder's banner off the terminal
 out=datasets/demo_transfer_cube

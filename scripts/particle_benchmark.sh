@@ -17,7 +17,7 @@ STEPS_IBC_LANGEVIN=${STEPS_IBC_LANGEVIN:-6000}
 OUT=${OUT:-target/particle}
 # The dev profile builds dependencies at opt-level 3 (see Cargo.toml): no second, release build
 # of burn is needed.
-cargo build --locked -p mimic-cli >&2
+cargo build --locked --workspace --all-targets >&2
 M=${CARGO_TARGET_DIR:-target}/debug/mimic
 mkdir -p "$OUT"
 for n in "${DIMS[@]}"; do
