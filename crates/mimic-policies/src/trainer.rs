@@ -633,7 +633,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             // The whole batch's mean gradient and loss on every rank; any rank's interrupt
             // stops all of them after this step.
             let mut extra: Vec<f32> = std::iter::once(value * weight).chain(parts.iter().map(|p| p.1 * weight)).chain([f32::from(u8::from(stop))]).collect();
-                    let t0 = Instant::now();
+            let t0 = Instant::now();
             grads = all_reduce_gradients(&model, grads, weight, &mut extra, world);
             reduce_s += t0.elapsed().as_secs_f64();
             value = extra[0];
