@@ -517,3 +517,52 @@ fn train_act_and_image_bc_from_recorded_camera_demos_and_evaluate_them() {
         assert_eq!((rep["policy"].as_str(), rep["errors"].as_u64()), (Some(want.as_str()), Some(0)), "{rep}");
     }
 }
+
+/// `eval sim --all-checkpoints` evaluates each kept checkpoint of a run on the same episodes (the
+/// same results as evaluating that checkpoint alone), then `best/`, and writes the success curve.
+#[test]
+fn eval_sim_all_checkpoints_writes_the_success_curve_beside_the_loss() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("particle");
+    let d = data.to_str().expect("utf-8");
+    let rec = mimic(&["record", "--task", "particle", "--dims", "2", "--episodes", "12", "--out", d]);
+    assert!(rec.status.success(), "{}", text(&rec.stderr));
+    let runs = tmp.path().join("runs");
+    let cfg = write_config(
+        tmp.path(),
+        "bc.toml",
+        &format!(
+            "[run]\nname = \"bc\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{d}\"\nheld_out_episodes = [10, 11]\n[policy]\ntype = \"bc\"\nhidden = [32]\n[train]\nsteps = 300\nbatch_size = 16\nlog_every = 10\ncheckpoint_every = 100\neval_every = 100\nkeep_last = 10\n",
+            runs.display()
+        ),
+    );
+    let out = mimic(&["train", &cfg]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let run = runs.join("bc");
+    let r = run.to_str().expect("utf-8");
+    let common = ["eval", "sim", "--task", "particle", "--dims", "2", "--episodes", "4", "--seed", "7", "--json"];
+    let all = mimic(&[&common[..], &["--checkpoint", r, "--all-checkpoints"]].concat());
+    assert!(all.status.success(), "{}", text(&all.stderr));
+    let curve: serde_json::Value = serde_json::from_str(text(&all.stdout).trim()).expect("JSON");
+    let rows = curve["checkpoints"].as_array().expect("checkpoints");
+    let names: Vec<&str> = rows.iter().map(|r| r["checkpoint"].as_str().expect("name")).collect();
+    assert_eq!(names, ["step_00000100", "step_00000200", "step_00000300", "best"]);
+    assert_eq!(rows.iter().map(|r| r["step"].as_u64()).collect::<Vec<_>>()[..3], [Some(100), Some(200), Some(300)]);
+    assert_eq!(rows[3]["best"], true);
+    for row in rows {
+        let dir = if row["best"] == true { run.join("best") } else { run.join("checkpoints").join(row["checkpoint"].as_str().expect("name")) };
+        let one = mimic(&[&common[..], &["--checkpoint", dir.to_str().expect("utf-8")]].concat());
+        assert!(one.status.success(), "{}", text(&one.stderr));
+        let rep: serde_json::Value = serde_json::from_str(text(&one.stdout).trim()).expect("report");
+        for key in ["success_rate", "success_ci95", "mean_max_reward", "reached_stage", "errors"] {
+            assert_eq!(row[key], rep[key], "{}: {key} as evaluated alone", row["checkpoint"]);
+        }
+    }
+    let saved: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("success_curve.json")).expect("success_curve.json")).expect("JSON");
+    assert_eq!(saved, curve, "the printed curve is the saved one");
+    let svg = std::fs::read_to_string(run.join("success_curve.svg")).expect("svg");
+    assert!(svg.contains("success rate") && svg.contains("held-out loss") && svg.matches("<polyline").count() >= 5, "{svg}");
+    let none = mimic(&["eval", "sim", "--task", "particle", "--dims", "2", "--checkpoint", d, "--all-checkpoints"]);
+    let stderr = assert_clean_failure(&none);
+    assert!(stderr.contains("no checkpoints/step_*/ or best/ to evaluate"), "{stderr}");
+}

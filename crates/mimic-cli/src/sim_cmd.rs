@@ -2,7 +2,7 @@
 //! closed-loop evaluation in the ALOHA scenes and the N-D particle task.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
@@ -422,13 +422,30 @@ pub struct EvalSimArgs {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
+    /// Evaluate every kept checkpoint of the run given to --checkpoint (`checkpoints/step_*/`
+    /// and `best/`) on the same episodes, and write the success curve beside the held-out loss
+    /// (`RUN/success_curve.json`, `RUN/success_curve.svg`).
+    #[arg(long, requires = "checkpoint", conflicts_with = "video")]
+    all_checkpoints: bool,
 }
 
 pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     crate::devices::select(args.device)?;
+    if args.all_checkpoints {
+        return eval_all_checkpoints(args);
+    }
+    if let Some(report) = eval_one(args, args.checkpoint.as_ref())? {
+        print_report(args, &report)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Evaluates `checkpoint` (or the scripted policy) as `args` say: the report on rank 0 (`None`
+/// on the other ranks of a job), video written.
+fn eval_one(args: &EvalSimArgs, checkpoint: Option<&PathBuf>) -> anyhow::Result<Option<mimic_sim::eval::EvalReport>> {
     let task = args.task.parse()?;
     let quality = args.task.quality()?;
-    if let Some(dir) = &args.checkpoint {
+    if let Some(dir) = checkpoint {
         crate::train_cmd::load_policy(dir, &args.set)?;
     } else {
         if !args.set.is_empty() {
@@ -452,13 +469,13 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         cfg.max_steps = n.max(1);
     }
     // Image policies see the cameras they were trained on, at the training size.
-    if let Some(dir) = args.checkpoint.as_ref().filter(|d| d.join("act.json").is_file()) {
+    if let Some(dir) = checkpoint.filter(|d| d.join("act.json").is_file()) {
         let (c, _, _) = mimic_policies::act::load_checkpoint(dir, &mimic_policies::inference_device())?;
         cfg.cameras = c.cameras.iter().map(|k| k.strip_prefix("observation.images.").unwrap_or(k).to_string()).collect();
         cfg.height = c.image_shape[1] as u32;
         cfg.width = c.image_shape[2] as u32;
         cfg.policy_uses_images = !cfg.cameras.is_empty();
-    } else if let Some(dir) = &args.checkpoint {
+    } else if let Some(dir) = checkpoint {
         if let Ok(ckpt) = mimic_policies::trainer::resolve_checkpoint(dir, true) {
             if let Ok((_, f)) = mimic_policies::checkpoint::read_common(&ckpt) {
                 if let (false, Some([h, w])) = (f.cameras.is_empty(), f.image_size) {
@@ -491,7 +508,7 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     let start = std::time::Instant::now();
     let mine = cfg.only.clone().map_or(args.episodes, |r| r.len());
     let bar = if world.rank() == 0 { progress_bar(mine as u64, &what) } else { indicatif::ProgressBar::hidden() };
-    let checkpoint = args.checkpoint.clone();
+    let checkpoint = checkpoint.cloned();
     let set = args.set.clone();
     let make = || -> Result<Box<dyn Policy>, String> {
         match &checkpoint {
@@ -514,7 +531,7 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     let report = if world.size() > 1 {
         let parts = world.gather(&encode_shard(&report)?);
         if !root {
-            return Ok(ExitCode::SUCCESS);
+            return Ok(None);
         }
         let (mut episodes, mut video) = (Vec::new(), Vec::new());
         for (rank, bytes) in parts.iter().enumerate() {
@@ -537,6 +554,10 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         write_video(path, &report.video, args.width, args.height)?;
         eprintln!("wrote {} ({} episodes)", path.display(), report.video.len());
     }
+    Ok(Some(report))
+}
+
+fn print_report(args: &EvalSimArgs, report: &mimic_sim::eval::EvalReport) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -560,7 +581,103 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
             println!("  episode {:>3} seed {} max reward {} steps {}{}", e.episode, e.seed, e.max_reward, e.steps, err);
         }
     }
+    Ok(())
+}
+
+/// `eval sim --all-checkpoints`: every `checkpoints/step_*/` of the run in step order, then
+/// `best/`, each on the same episodes; the success curve beside the held-out loss.
+fn eval_all_checkpoints(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
+    let Some(run) = &args.checkpoint else { bail!("--all-checkpoints needs --checkpoint RUN") };
+    let has_weights = |p: &Path| p.join(mimic_policies::trainer::WEIGHTS).is_file();
+    let mut ckpts: Vec<PathBuf> = std::fs::read_dir(run.join("checkpoints"))
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| has_weights(p)).collect())
+        .unwrap_or_default();
+    ckpts.sort();
+    let best = run.join("best");
+    if has_weights(&best) {
+        ckpts.push(best.clone());
+    }
+    if ckpts.is_empty() {
+        bail!("{}: no checkpoints/step_*/ or best/ to evaluate (is this a run folder?)", run.display());
+    }
+    let step_of = |dir: &Path| -> anyhow::Result<u64> {
+        let path = dir.join(mimic_policies::trainer::TRAIN_STATE);
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+        v["step"].as_u64().with_context(|| format!("{}: no step", path.display()))
+    };
+    let root = mimic_core::dist::is_root();
+    let mut rows = Vec::new();
+    for (i, dir) in ckpts.iter().enumerate() {
+        let step = step_of(dir)?;
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if root {
+            eprintln!("checkpoint {}/{}: {name} (step {step})", i + 1, ckpts.len());
+        }
+        let Some(report) = eval_one(args, Some(dir))? else { continue };
+        if !args.json {
+            println!(
+                "{name:<16} step {step:>8}: success {:5.1}% (95% CI {:.1}-{:.1}%), mean max reward {:.2}",
+                100.0 * report.success_rate,
+                100.0 * report.success_ci95[0],
+                100.0 * report.success_ci95[1],
+                report.mean_max_reward
+            );
+        }
+        rows.push(json!({
+            "checkpoint": name,
+            "step": step,
+            "best": *dir == best,
+            "episodes": report.episodes,
+            "success_rate": report.success_rate,
+            "success_ci95": report.success_ci95,
+            "mean_max_reward": report.mean_max_reward,
+            "reached_stage": report.reached_stage,
+            "errors": report.errors,
+        }));
+    }
+    if !root {
+        return Ok(ExitCode::SUCCESS);
+    }
+    let task = args.task.parse()?.name();
+    let curve = json!({"run": run, "task": task, "episodes": args.episodes, "seed": args.seed, "checkpoints": rows});
+    let json_path = run.join("success_curve.json");
+    mimic_core::fsutil::write_file(&json_path, format!("{curve:#}\n").as_bytes()).with_context(|| format!("cannot write {}", json_path.display()))?;
+    let svg_path = run.join("success_curve.svg");
+    mimic_core::fsutil::write_file(&svg_path, success_svg(run, &task, &rows).as_bytes()).with_context(|| format!("cannot write {}", svg_path.display()))?;
+    if args.json {
+        println!("{curve}");
+    } else {
+        println!("wrote {} and {}", json_path.display(), svg_path.display());
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Two panels over the step: the success rate of each step checkpoint (with its Wilson
+/// interval, `best/` as its own point), and the run's training and held-out loss.
+fn success_svg(run: &Path, task: &str, rows: &[Value]) -> String {
+    use mimic_policies::plot::{Series, svg};
+    let point = |r: &Value, k: &str| Some((r["step"].as_f64()?, k.split('.').try_fold(r, |v, part| part.parse::<usize>().map_or(v.get(part), |i| v.get(i)))?.as_f64()?));
+    let steps: Vec<&Value> = rows.iter().filter(|r| r["best"] != true).collect();
+    let series = |name: &str, key: &str, dashed: bool| Series { name: name.into(), points: steps.iter().filter_map(|r| point(r, key)).collect(), dashed };
+    let mut success = vec![series("success rate", "success_rate", false), series("95% CI low", "success_ci95.0", true), series("95% CI high", "success_ci95.1", true)];
+    if let Some(b) = rows.iter().find(|r| r["best"] == true).and_then(|r| point(r, "success_rate")) {
+        success.push(Series { name: "best/".into(), points: vec![b], dashed: false });
+    }
+    let (mut train, mut held) = (Vec::new(), Vec::new());
+    if let Ok(text) = std::fs::read_to_string(run.join("metrics.jsonl")) {
+        for v in text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()) {
+            let Some(step) = v["step"].as_f64() else { continue };
+            if let Some(l) = v["loss"].as_f64() {
+                train.push((step, l));
+            }
+            if let Some(l) = v["held_out_loss"].as_f64() {
+                held.push((step, l));
+            }
+        }
+    }
+    let losses = vec![Series { name: "train loss".into(), points: train, dashed: false }, Series { name: "held-out loss".into(), points: held, dashed: true }];
+    svg(&format!("closed-loop success on {task} by checkpoint, beside the loss"), &[("step: success rate".into(), success), ("step: loss".into(), losses)], false)
 }
 
 /// A rank's episodes for rank 0: a length-prefixed JSON list of its results, then its kept
