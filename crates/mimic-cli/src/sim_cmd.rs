@@ -557,18 +557,23 @@ fn eval_one(args: &EvalSimArgs, checkpoint: Option<&PathBuf>) -> anyhow::Result<
     Ok(Some(report))
 }
 
+/// `success S% (95% CI L-H%), mean max reward R`.
+fn success_line(report: &mimic_sim::eval::EvalReport) -> String {
+    format!(
+        "success {:.1}% (95% CI {:.1}-{:.1}%), mean max reward {:.2}",
+        100.0 * report.success_rate,
+        100.0 * report.success_ci95[0],
+        100.0 * report.success_ci95[1],
+        report.mean_max_reward
+    )
+}
+
 fn print_report(args: &EvalSimArgs, report: &mimic_sim::eval::EvalReport) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!("{} on {}: {} episodes in {:.1} s", report.policy, report.task, report.episodes, report.seconds);
-        println!(
-            "  success {:.1}% (95% CI {:.1}-{:.1}%), mean max reward {:.2}",
-            100.0 * report.success_rate,
-            100.0 * report.success_ci95[0],
-            100.0 * report.success_ci95[1],
-            report.mean_max_reward
-        );
+        println!("  {}", success_line(report));
         println!(
             "  reached reward >=1 {:.0}%, >=2 {:.0}%, >=3 {:.0}%, 4 {:.0}%",
             100.0 * report.reached_stage[0],
@@ -616,13 +621,7 @@ fn eval_all_checkpoints(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
         }
         let Some(report) = eval_one(args, Some(dir))? else { continue };
         if !args.json {
-            println!(
-                "{name:<16} step {step:>8}: success {:5.1}% (95% CI {:.1}-{:.1}%), mean max reward {:.2}",
-                100.0 * report.success_rate,
-                100.0 * report.success_ci95[0],
-                100.0 * report.success_ci95[1],
-                report.mean_max_reward
-            );
+            println!("{name:<16} step {step:>8}: {}", success_line(&report));
         }
         rows.push(json!({
             "checkpoint": name,
@@ -664,19 +663,7 @@ fn success_svg(run: &Path, task: &str, rows: &[Value]) -> String {
     if let Some(b) = rows.iter().find(|r| r["best"] == true).and_then(|r| point(r, "success_rate")) {
         success.push(Series { name: "best/".into(), points: vec![b], dashed: false });
     }
-    let (mut train, mut held) = (Vec::new(), Vec::new());
-    if let Ok(text) = std::fs::read_to_string(run.join("metrics.jsonl")) {
-        for v in text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()) {
-            let Some(step) = v["step"].as_f64() else { continue };
-            if let Some(l) = v["loss"].as_f64() {
-                train.push((step, l));
-            }
-            if let Some(l) = v["held_out_loss"].as_f64() {
-                held.push((step, l));
-            }
-        }
-    }
-    let losses = vec![Series { name: "train loss".into(), points: train, dashed: false }, Series { name: "held-out loss".into(), points: held, dashed: true }];
+    let losses = mimic_policies::plot::loss_series(&run.join("metrics.jsonl"));
     svg(&format!("closed-loop success on {task} by checkpoint, beside the loss"), &[("step: success rate".into(), success), ("step: loss".into(), losses)], false)
 }
 

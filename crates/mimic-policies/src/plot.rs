@@ -68,12 +68,10 @@ fn escape(t: &str) -> String {
     t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
 
-/// Draws `loss` and `held_out_loss` of a `metrics.jsonl` into `out` (best effort: a plot is
-/// never worth failing a run for).
-pub fn loss_plot(metrics: &Path, out: &Path) {
-    let Ok(text) = std::fs::read_to_string(metrics) else { return };
-    let mut train = Vec::new();
-    let mut held = Vec::new();
+/// The `loss` and `held_out_loss` rows of a `metrics.jsonl` by step (empty when unreadable).
+pub fn loss_series(metrics: &Path) -> Vec<Series> {
+    let (mut train, mut held) = (Vec::new(), Vec::new());
+    let text = std::fs::read_to_string(metrics).unwrap_or_default();
     for v in text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()) {
         let Some(step) = v["step"].as_f64() else { continue };
         if let Some(l) = v["loss"].as_f64() {
@@ -83,10 +81,13 @@ pub fn loss_plot(metrics: &Path, out: &Path) {
             held.push((step, l));
         }
     }
-    let series = vec![
-        Series { name: "train loss".into(), points: train, dashed: false },
-        Series { name: "held-out loss".into(), points: held, dashed: true },
-    ];
+    vec![Series { name: "train loss".into(), points: train, dashed: false }, Series { name: "held-out loss".into(), points: held, dashed: true }]
+}
+
+/// Draws `loss` and `held_out_loss` of a `metrics.jsonl` into `out` (best effort: a plot is
+/// never worth failing a run for).
+pub fn loss_plot(metrics: &Path, out: &Path) {
+    let series = loss_series(metrics);
     let log = series.iter().flat_map(|s| &s.points).all(|p| p.1 > 0.0);
     let _ = mimic_core::fsutil::write_file(out, svg("training loss", &[("step".into(), series)], log).as_bytes());
 }
