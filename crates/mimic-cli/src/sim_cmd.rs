@@ -166,9 +166,49 @@ struct FrameHeader {
     images: Vec<(String, u32, u32)>,
 }
 
-/// An episode for rank 0: a length-prefixed JSON header (outcome, per frame its vectors, task
-/// and image sizes), then every image's RGB bytes in order. f32 values print in JSON as the
-/// shortest text that reads back to the same value, so they arrive exactly.
+/// A message between the ranks of a job: a length-prefixed JSON header, then the raw bytes of
+/// `blobs` in order (the header says how to cut them). f32 values print in JSON as the shortest
+/// text that reads back to the same value, so they arrive exactly.
+fn message<'a>(header: &impl serde::Serialize, blobs: impl IntoIterator<Item = &'a [u8]>) -> anyhow::Result<Vec<u8>> {
+    let json = serde_json::to_vec(header)?;
+    let mut out = Vec::with_capacity(8 + json.len());
+    out.extend((json.len() as u64).to_le_bytes());
+    out.extend(json);
+    for b in blobs {
+        out.extend(b);
+    }
+    Ok(out)
+}
+
+/// Reads a [`message`]: its header, then its blobs with [`MessageReader::take`].
+struct MessageReader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> MessageReader<'a> {
+    fn open<T: serde::de::DeserializeOwned>(bytes: &'a [u8]) -> anyhow::Result<(T, Self)> {
+        let mut r = Self { bytes, at: 0 };
+        let n = u64::from_le_bytes(r.take(8)?.try_into()?) as usize;
+        let header = serde_json::from_slice(r.take(n)?)?;
+        Ok((header, r))
+    }
+
+    /// The next `n` bytes.
+    fn take(&mut self, n: usize) -> anyhow::Result<&'a [u8]> {
+        let piece = self.bytes.get(self.at..self.at.checked_add(n).context("cut short")?).context("cut short")?;
+        self.at += n;
+        Ok(piece)
+    }
+
+    /// The next RGB image of `width` x `height`.
+    fn pixels(&mut self, width: u32, height: u32) -> anyhow::Result<Vec<u8>> {
+        Ok(self.take(width as usize * height as usize * 3)?.to_vec())
+    }
+}
+
+/// An episode for rank 0: the outcome and each frame's vectors, task and image sizes, then every
+/// image's bytes.
 fn encode_episode(outcome: &EpisodeOutcome, frames: &[FrameData]) -> anyhow::Result<Vec<u8>> {
     let headers: Vec<FrameHeader> = frames
         .iter()
@@ -178,30 +218,16 @@ fn encode_episode(outcome: &EpisodeOutcome, frames: &[FrameData]) -> anyhow::Res
             images: f.images.iter().map(|(k, im)| (k.clone(), im.width, im.height)).collect(),
         })
         .collect();
-    let json = serde_json::to_vec(&(outcome, headers))?;
-    let mut out = Vec::new();
-    out.extend((json.len() as u64).to_le_bytes());
-    out.extend(json);
-    for f in frames {
-        for im in f.images.values() {
-            out.extend(&im.pixels);
-        }
-    }
-    Ok(out)
+    message(&(outcome, headers), frames.iter().flat_map(|f| f.images.values().map(|im| im.pixels.as_slice())))
 }
 
 fn decode_episode(bytes: &[u8]) -> anyhow::Result<(EpisodeOutcome, Vec<FrameData>)> {
-    let n = u64::from_le_bytes(bytes.get(..8).context("cut short")?.try_into()?) as usize;
-    let (outcome, headers): (EpisodeOutcome, Vec<FrameHeader>) = serde_json::from_slice(bytes.get(8..8 + n).context("cut short")?)?;
-    let mut at = 8 + n;
+    let ((outcome, headers), mut r): ((EpisodeOutcome, Vec<FrameHeader>), _) = MessageReader::open(bytes)?;
     let mut frames = Vec::with_capacity(headers.len());
     for h in headers {
         let mut images = BTreeMap::new();
         for (key, width, height) in h.images {
-            let len = width as usize * height as usize * 3;
-            let pixels = bytes.get(at..at + len).context("cut short")?.to_vec();
-            at += len;
-            images.insert(key, RgbImage { width, height, pixels });
+            images.insert(key, RgbImage { width, height, pixels: r.pixels(width, height)? });
         }
         frames.push(FrameData { vectors: h.vectors, images, task: h.task });
     }
@@ -593,28 +619,18 @@ fn print_report(args: &EvalSimArgs, report: &mimic_sim::eval::EvalReport) -> any
 /// `best/`, each on the same episodes; the success curve beside the held-out loss.
 fn eval_all_checkpoints(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     let Some(run) = &args.checkpoint else { bail!("--all-checkpoints needs --checkpoint RUN") };
-    let has_weights = |p: &Path| p.join(mimic_policies::trainer::WEIGHTS).is_file();
-    let mut ckpts: Vec<PathBuf> = std::fs::read_dir(run.join("checkpoints"))
-        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| has_weights(p)).collect())
-        .unwrap_or_default();
-    ckpts.sort();
+    let mut ckpts = mimic_policies::trainer::step_checkpoints(run);
     let best = run.join("best");
-    if has_weights(&best) {
+    if best.join(mimic_policies::trainer::WEIGHTS).is_file() {
         ckpts.push(best.clone());
     }
     if ckpts.is_empty() {
         bail!("{}: no checkpoints/step_*/ or best/ to evaluate (is this a run folder?)", run.display());
     }
-    let step_of = |dir: &Path| -> anyhow::Result<u64> {
-        let path = dir.join(mimic_policies::trainer::TRAIN_STATE);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-        v["step"].as_u64().with_context(|| format!("{}: no step", path.display()))
-    };
     let root = mimic_core::dist::is_root();
     let mut rows = Vec::new();
     for (i, dir) in ckpts.iter().enumerate() {
-        let step = step_of(dir)?;
+        let step = mimic_policies::trainer::checkpoint_step(dir)?;
         let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if root {
             eprintln!("checkpoint {}/{}: {name} (step {step})", i + 1, ckpts.len());
@@ -667,51 +683,21 @@ fn success_svg(run: &Path, task: &str, rows: &[Value]) -> String {
     svg(&format!("closed-loop success on {task} by checkpoint, beside the loss"), &[("step: success rate".into(), success), ("step: loss".into(), losses)], false)
 }
 
-/// A rank's episodes for rank 0: a length-prefixed JSON list of its results, then its kept
-/// video episodes (count, then per episode its frame count and each frame's width, height and
-/// RGB bytes).
+/// A rank's evaluation for rank 0: its episode results and the sizes of its kept video frames,
+/// then the frames' bytes.
 fn encode_shard(report: &mimic_sim::eval::EvalReport) -> anyhow::Result<Vec<u8>> {
-    let json = serde_json::to_vec(&report.per_episode)?;
-    let mut out = Vec::with_capacity(json.len() + 16);
-    out.extend((json.len() as u64).to_le_bytes());
-    out.extend(json);
-    out.extend((report.video.len() as u64).to_le_bytes());
-    for frames in &report.video {
-        out.extend((frames.len() as u64).to_le_bytes());
-        for f in frames {
-            out.extend(f.width.to_le_bytes());
-            out.extend(f.height.to_le_bytes());
-            out.extend(&f.pixels);
-        }
-    }
-    Ok(out)
+    let sizes: Vec<Vec<(u32, u32)>> = report.video.iter().map(|ep| ep.iter().map(|f| (f.width, f.height)).collect()).collect();
+    message(&(&report.per_episode, sizes), report.video.iter().flatten().map(|f| f.pixels.as_slice()))
 }
 
 type Shard = (Vec<mimic_sim::eval::EpisodeResult>, Vec<Vec<mimic_core::policy::CameraImage>>);
 
 fn decode_shard(bytes: &[u8]) -> anyhow::Result<Shard> {
-    let mut at = 0usize;
-    let mut take = |n: usize| -> anyhow::Result<&[u8]> {
-        let piece = bytes.get(at..at.checked_add(n).unwrap_or(usize::MAX)).context("cut short")?;
-        at += n;
-        Ok(piece)
-    };
-    let u64_of = |b: &[u8]| u64::from_le_bytes(b.try_into().unwrap_or([0; 8]));
-    let n = u64_of(take(8)?) as usize;
-    let episodes = serde_json::from_slice(take(n)?)?;
-    let videos = u64_of(take(8)?) as usize;
-    let mut video = Vec::new();
-    for _ in 0..videos {
-        let frames = u64_of(take(8)?) as usize;
-        let mut ep = Vec::new();
-        for _ in 0..frames {
-            let width = u32::from_le_bytes(take(4)?.try_into()?);
-            let height = u32::from_le_bytes(take(4)?.try_into()?);
-            let pixels = take(width as usize * height as usize * 3)?.to_vec();
-            ep.push(mimic_core::policy::CameraImage { width, height, pixels });
-        }
-        video.push(ep);
-    }
+    let ((episodes, sizes), mut r): ((Vec<mimic_sim::eval::EpisodeResult>, Vec<Vec<(u32, u32)>>), _) = MessageReader::open(bytes)?;
+    let video = sizes
+        .into_iter()
+        .map(|ep| ep.into_iter().map(|(width, height)| Ok(mimic_core::policy::CameraImage { width, height, pixels: r.pixels(width, height)? })).collect::<anyhow::Result<Vec<_>>>())
+        .collect::<anyhow::Result<Vec<_>>>()?;
     Ok((episodes, video))
 }
 

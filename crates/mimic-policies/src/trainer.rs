@@ -313,13 +313,31 @@ fn run_dir_occupied(run_dir: &Path) -> bool {
     std::fs::read_dir(run_dir).map(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name() != LOCK_FILE)).unwrap_or(false)
 }
 
-/// The latest checkpoint of a run folder, if it has one (`None` when no step was saved yet).
-fn latest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
+/// The kept step checkpoints of a run folder (`checkpoints/step_*/` holding weights), oldest
+/// first.
+pub fn step_checkpoints(run_dir: &Path) -> Vec<PathBuf> {
     let mut steps: Vec<PathBuf> = std::fs::read_dir(run_dir.join("checkpoints"))
         .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.join(WEIGHTS).is_file()).collect())
         .unwrap_or_default();
     steps.sort();
-    steps.pop()
+    steps
+}
+
+/// The latest checkpoint of a run folder, if it has one (`None` when no step was saved yet).
+fn latest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
+    step_checkpoints(run_dir).pop()
+}
+
+/// A checkpoint folder's training state (`train_state.json`).
+fn read_train_state(ckpt: &Path) -> Result<TrainState> {
+    let path = ckpt.join(TRAIN_STATE);
+    let text = std::fs::read_to_string(&path).map_err(|e| PoliciesError::file(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| PoliciesError::file(&path, format!("not a valid training state: {e}")))
+}
+
+/// The step a checkpoint folder was saved at.
+pub fn checkpoint_step(ckpt: &Path) -> Result<u64> {
+    Ok(read_train_state(ckpt)?.step)
 }
 
 /// The checkpoint folder a path names: itself when it holds weights, else a run folder's latest
@@ -502,8 +520,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             let ckpt = resolve_checkpoint(resume, false)?;
             model = load_weights(model, &ckpt.join(WEIGHTS))?;
             optim = load_optimizer(make_optim(), &ckpt.join(OPTIMIZER))?;
-            let text = std::fs::read_to_string(ckpt.join(TRAIN_STATE)).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), e))?;
-            state = serde_json::from_str(&text).map_err(|e| PoliciesError::file(ckpt.join(TRAIN_STATE), format!("not a valid training state: {e}")))?;
+            state = read_train_state(&ckpt)?;
             let snapshot = ckpt.join("metrics.jsonl");
             if root && snapshot.is_file() && snapshot != metrics_path {
                 let text = std::fs::read(&snapshot).map_err(|e| PoliciesError::file(&snapshot, e))?;
@@ -615,9 +632,8 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let tb = to_tensors(&batch, norm, f, &device)?;
         let seed = step_seed(exp.run.seed, step);
         device.seed(seed);
-        if !mimic_kernels::is_flex(&device) {
-            crate::draw_device(&device).seed(seed);
-        }
+        // Dropout seeds come from the CPU's generator off flex (the device itself on flex).
+        crate::draw_device(&device).seed(seed);
         let mut rng = SplitMix64::new(seed);
         let (total, mut parts, mut value) = crate::on_pool(|| {
             crate::shard::with_shard(shard, || {
@@ -670,8 +686,8 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let done = state.step == t.steps;
         if root && (state.step % t.log_every == 0 || done) {
             let dt = window.0.elapsed().as_secs_f64().max(1e-9);
-            let window_steps = (state.step - window.1).max(1) as f64;
-            let sps = (state.step - window.1) as f64 / dt;
+            let window_steps = (state.step - window.1) as f64;
+            let sps = window_steps / dt;
             window = (Instant::now(), state.step);
             let mut row = json!({"step": state.step, "loss": value, "lr": lr, "grad_norm": grad_norm, "steps_per_s": sps, "samples_per_s": sps * bs as f64, "elapsed_s": start.elapsed().as_secs_f64()});
             for (name, part) in &parts {
@@ -681,7 +697,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
                 // Time per step in the gradient exchange (packing, all-reduce, unpacking), and
                 // its share of the step, over this log window.
                 row["ranks"] = json!(ranks);
-                row["allreduce_ms"] = json!(1e3 * reduce_s / window_steps);
+                row["allreduce_ms"] = json!(1e3 * reduce_s / window_steps.max(1.0));
                 row["allreduce_share"] = json!(reduce_s / dt);
             }
             reduce_s = 0.0;
