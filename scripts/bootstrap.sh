@@ -18,7 +18,7 @@ die() { printf 'bootstrap: error: %s\n' "$*" >&2; exit 1; }
 # ---------------------------------------------------------------- Debian packages
 debs=(pkg-config clang libclang-dev libavcodec-dev libavformat-dev libavutil-dev libswscale-dev
       libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
-      openmpi-bin libopenmpi-dev mesa-vulkan-drivers libvulkan1)
+      openmpi-bin libopenmpi-dev mesa-vulkan-drivers libvulkan1 iproute2)
 missing=()
 for p in "${debs[@]}"; do
   if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then

@@ -3,8 +3,8 @@
 # installation, record scripted transfer-cube demonstrations into a LeRobot v3.0 dataset, train
 # a BC policy on them (the fastest policy that succeeds on this CPU), evaluate it on held-out
 # episodes and in closed loop in simulation (seeds disjoint from the demos), with a video.
-# About a minute after the first build on a 2-core machine (52 s measured: BC trains in 17 s
-# and succeeds in about 57% of the 30 closed-loop episodes).
+# About a minute after the first build on a 2-core machine (49 s measured: BC trains in 15 s
+# and succeeds in 16 of the 30 closed-loop episodes, 53%).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
