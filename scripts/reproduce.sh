@@ -1,0 +1,147 @@
+#!/usr/bin/env bash
+# Re-runs the README's results table from nothing: records the scripted demonstrations, trains
+# every headline policy with fixed seeds, evaluates it in closed loop on episodes whose seeds are
+# disjoint from every demo, and writes the table.
+#
+#   scripts/reproduce.sh                 # every row, training seeds 0 1 2
+#   scripts/reproduce.sh --quick         # smoke check: ProMP, DMP and BC on the transfer cube, seed 0
+#   scripts/reproduce.sh act_transfer_cube bc_transfer_cube   # some rows
+#   scripts/reproduce.sh --list          # the rows, with their configs
+#
+# Seeds: training seed S (`run.seed = S`) learns from demos recorded with `mimic record --seed
+# 1000*S` (episode i of them uses seed 1000*S + i), so each training seed also sees other demos.
+# Every row is evaluated with `mimic eval sim --seed $EVAL_SEED` (default 0): evaluation episode
+# seeds are offset by 2^40 from recording seeds, so they never meet a demo. ALOHA rows run 50
+# evaluation episodes, the particle rows 100 (as the IBC paper).
+#
+# Environment: SEEDS ("0 1 2"), OUT (checkpoints/reproduce), EVAL_SEED (0), STEPS (overrides
+# train.steps of every neural row: for trying the script, not for the table), MIMIC_BIN (a built
+# `mimic` to use instead of building one; a long run then stays on one binary while you build).
+#
+# Each piece is kept as it finishes (datasets are written whole or not at all, a run is marked done
+# when `mimic train` exits 0, each evaluation is one JSON file), so a second call does only what
+# is missing, and a run that was interrupted resumes from its last checkpoint. The table is
+# rebuilt from whatever has finished: OUT/results.json and OUT/results.md.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+OUT=${OUT:-checkpoints/reproduce}
+SEEDS=${SEEDS:-0 1 2}
+EVAL_SEED=${EVAL_SEED:-0}
+STEPS=${STEPS:-}
+
+# name | dataset kind | config | eval episodes | extra `eval sim` arguments
+# Rows are listed cheapest first.
+ROWS=(
+  "promp_transfer_cube|tc_state|configs/promp_transfer_cube.toml|50|"
+  "dmp_transfer_cube|tc_state|configs/dmp_transfer_cube.toml|50|"
+  "promp_insertion|ins_state|configs/promp_insertion.toml|50|"
+  "dmp_insertion|ins_state|configs/dmp_insertion.toml|50|"
+  "bc_transfer_cube|tc_state|configs/bc_transfer_cube.toml|50|"
+  "bc_particle_8d|particle_8d|configs/bc_particle.toml|100|--dims 8"
+  "ibc_langevin_particle_8d|particle_8d|configs/ibc_langevin_particle.toml|100|--dims 8"
+  "act_transfer_cube|tc_cam96|configs/act_transfer_cube.toml|50|--render-quality fast"
+  "act_state_transfer_cube|tc_state|configs/act_state_transfer_cube.toml|50|"
+  "act_state_insertion|ins_state|configs/act_state_insertion.toml|50|"
+  "act_insertion|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
+)
+QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
+
+# dataset kind -> task and `mimic record` arguments
+record_args() {
+  case "$1" in
+    tc_state) echo "--task transfer_cube --episodes 50 --no-images" ;;
+    ins_state) echo "--task insertion --episodes 50 --no-images" ;;
+    tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast" ;;
+    ins_cam96) echo "--task insertion --episodes 50 --width 128 --height 96 --render-quality fast" ;;
+    particle_8d) echo "--task particle --dims 8 --episodes 500" ;;
+    *) echo "reproduce: unknown dataset kind $1" >&2; exit 2 ;;
+  esac
+}
+task_of() { case "$1" in tc_*) echo transfer_cube ;; ins_*) echo insertion ;; particle_*) echo particle ;; esac; }
+
+row_field() {  # row-name field-index
+  local r
+  for r in "${ROWS[@]}"; do
+    IFS='|' read -r -a f <<< "$r"
+    if [ "${f[0]}" = "$1" ]; then echo "${f[$2]:-}"; return 0; fi
+  done
+  return 1
+}
+
+selected=()
+quick=0
+for a in "$@"; do
+  case "$a" in
+    --quick) quick=1 ;;
+    --list)
+      for r in "${ROWS[@]}"; do IFS='|' read -r -a f <<< "$r"; printf '%-26s %-10s %s\n' "${f[0]}" "$(task_of "${f[1]}")" "${f[2]}"; done
+      exit 0 ;;
+    -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
+    -*) echo "reproduce: unknown option $a (see --help)" >&2; exit 2 ;;
+    *) row_field "$a" 0 >/dev/null || { echo "reproduce: unknown row $a (see --list)" >&2; exit 2; }
+       selected+=("$a") ;;
+  esac
+done
+if ((quick)); then
+  SEEDS=${SEEDS_QUICK:-0}
+  ((${#selected[@]})) || selected=("${QUICK_ROWS[@]}")
+fi
+if ((${#selected[@]} == 0)); then
+  for r in "${ROWS[@]}"; do selected+=("${r%%|*}"); done
+fi
+
+if [ -n "${MIMIC_BIN:-}" ]; then
+  M=$MIMIC_BIN
+else
+  cargo build --locked -q --workspace --all-targets >&2
+  M=${CARGO_TARGET_DIR:-target}/debug/mimic
+fi
+mkdir -p "$OUT/data" "$OUT/runs" "$OUT/evals"
+log() { printf '\nreproduce [%s]: %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
+
+for row in "${selected[@]}"; do
+  kind=$(row_field "$row" 1); config=$(row_field "$row" 2)
+  episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4)
+  task=$(task_of "$kind")
+  for s in $SEEDS; do
+    demo_seed=$((1000 * s))
+    data="$OUT/data/${kind}_d${demo_seed}"
+    if [ ! -d "$data" ]; then
+      log "$row seed $s: recording $kind demos from seed $demo_seed -> $data"
+      # shellcheck disable=SC2046
+      "$M" record $(record_args "$kind") --seed "$demo_seed" --out "$data"
+    fi
+    id="${row}_s${s}"
+    run="$OUT/runs/$id"
+    if [ ! -f "$run.done" ]; then
+      sets=(--set "dataset.path=$data" --set "run.name=$id" --set "run.output_dir=$OUT/runs" --set "run.seed=$s")
+      if [ -n "$STEPS" ] && grep -q '^type = "\(bc\|ibc\|act\)"' "$config"; then sets+=(--set "train.steps=$STEPS"); fi
+      start=$(date +%s.%N)
+      if [ -d "$run/checkpoints" ] && ls "$run/checkpoints" | grep -q '^step_'; then
+        log "$row seed $s: resuming $run"
+        "$M" train --resume "$run"
+      else
+        rm -rf "$run"
+        log "$row seed $s: training $config (seed $s) -> $run"
+        "$M" train "$config" "${sets[@]}"
+      fi
+      # Wall time of every invocation that trained this run, summed over resumes.
+      python3 -c "import sys,time; print(time.time()-float(sys.argv[1]))" "$start" >> "$run.seconds"
+      touch "$run.done"
+    fi
+    ev="$OUT/evals/$id.json"
+    if [ ! -f "$ev" ]; then
+      log "$row seed $s: evaluating $run on $episodes episodes (seed $EVAL_SEED)"
+      # shellcheck disable=SC2086
+      "$M" eval sim --task "$task" --episodes "$episodes" --seed "$EVAL_SEED" --workers 2 \
+        --checkpoint "$run" $extra --json > "$ev.tmp"
+      echo "$extra" > "$OUT/evals/$id.args"
+      mv "$ev.tmp" "$ev"
+    fi
+  done
+done
+
+all_rows=()
+for r in "${ROWS[@]}"; do all_rows+=("${r%%|*}"); done
+python3 scripts/reproduce_table.py "$OUT" "${all_rows[@]}"

@@ -1,0 +1,181 @@
+#!/usr/bin/env python3
+"""Builds the results table of scripts/reproduce.sh from what has finished under OUT.
+
+Reads OUT/runs/<row>_s<seed>/config.toml (the resolved config), train_summary.json (neural
+policies), <row>_s<seed>.seconds (wall time of every training invocation) and
+OUT/evals/<row>_s<seed>.json (the `mimic eval sim --json` report), and writes OUT/results.json
+and OUT/results.md. Usage: reproduce_table.py OUT [ROW ...] (rows in that order first).
+"""
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+
+def wilson(k, n, z=1.96):
+    if n == 0:
+        return [0.0, 1.0]
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return [max(0.0, c - h), min(1.0, c + h)]
+
+
+def cpu_model():
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def git_commit():
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip()
+        return out + ("+changes" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def describe(cfg, eval_sets):
+    p, t = cfg["policy"], cfg.get("train", {})
+    kind = p["type"]
+    if kind in ("promp", "dmp"):
+        return f"{kind}, closed-form fit"
+    if kind == "act":
+        what = "ACT, camera " + "+".join(p.get("cameras", [])) if p.get("cameras") else "ACT, state"
+        size = cfg["dataset"].get("image_size")
+        if size and p.get("cameras"):
+            what += f" {size[0]}x{size[1]}, {p.get('backbone', 'resnet18')}"
+        te = p.get("temporal_ensemble_coeff")
+        if "temporal_ensemble_coeff" in eval_sets:
+            te = eval_sets["temporal_ensemble_coeff"]
+        acting = f"ensembled m={te}" if te is not None else f"{eval_sets.get('n_action_steps', p.get('n_action_steps', p.get('chunk_size')))} of {p.get('chunk_size')} per chunk"
+        return f"{what}, {acting}, {t.get('steps')} steps of {t.get('batch_size')}"
+    if kind == "bc":
+        return f"BC MLP {p.get('hidden')}, {p.get('loss', 'mse')}, {t.get('steps')} steps of {t.get('batch_size')}"
+    if kind == "ibc":
+        return f"IBC, {p.get('inference', 'dfo')} inference, {t.get('steps')} steps of {t.get('batch_size')}"
+    return kind
+
+
+def main():
+    out = Path(sys.argv[1])
+    runs = out / "runs"
+    evals = out / "evals"
+    rows = {}
+    for ev in sorted(evals.glob("*.json")):
+        m = re.fullmatch(r"(.+)_s(\d+)\.json", ev.name)
+        if not m:
+            continue
+        row, seed = m.group(1), int(m.group(2))
+        run = runs / ev.stem
+        try:
+            report = json.loads(ev.read_text())
+            cfg = tomllib.loads((run / "config.toml").read_text())
+        except (OSError, ValueError) as e:
+            print(f"reproduce_table: skipping {ev}: {e}", file=sys.stderr)
+            continue
+        summary = {}
+        if (run / "train_summary.json").exists():
+            summary = json.loads((run / "train_summary.json").read_text())
+        seconds_file = runs / f"{ev.stem}.seconds"
+        seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else None
+        invocations = len(seconds_file.read_text().split()) if seconds_file.exists() else 0
+        n = report["episodes"]
+        k = round(report["success_rate"] * n)
+        steps = summary.get("steps")
+        # How the policy acted: the `--set policy.KEY=VALUE` arguments reproduce.sh evaluated with.
+        args_file = evals / f"{ev.stem}.args"
+        eval_args = args_file.read_text().split() if args_file.exists() else []
+        sets = {}
+        for a in eval_args:
+            if a.startswith("policy.") and "=" in a:
+                key, value = a.split("=", 1)
+                sets[key.removeprefix("policy.")] = value
+        entry = rows.setdefault(row, {"row": row, "task": report["task"], "seeds": [], "config": cfg, "sets": sets, "eval_args": eval_args})
+        entry["seeds"].append({
+            "train_seed": cfg["run"].get("seed", 0),
+            "demo_seed": int(re.search(r"_d(\d+)$", cfg["dataset"]["path"]).group(1)) if re.search(r"_d(\d+)$", cfg["dataset"]["path"]) else None,
+            "successes": k,
+            "episodes": n,
+            "success_rate": k / n,
+            "wilson95": wilson(k, n),
+            "mean_max_reward": report.get("mean_max_reward"),
+            "reached_stage": report.get("reached_stage"),
+            "eval_errors": report.get("errors"),
+            "train_seconds": seconds,
+            "train_invocations": invocations,
+            "steps": steps,
+            "steps_per_second": (steps / seconds) if steps and seconds else None,
+            "last_loss": summary.get("last_loss"),
+            "best_held_out_loss": summary.get("best_held_out_loss"),
+        })
+    order = {name: i for i, name in enumerate(sys.argv[2:])}
+    table = []
+    for row, e in sorted(rows.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])):
+        s = sorted(e["seeds"], key=lambda x: x["train_seed"])
+        rates = [x["success_rate"] for x in s]
+        k = sum(x["successes"] for x in s)
+        n = sum(x["episodes"] for x in s)
+        table.append({
+            "row": row,
+            "task": e["task"],
+            "policy": describe(e["config"], e["sets"]),
+            "eval_args": e["eval_args"],
+            "policy_type": e["config"]["policy"]["type"],
+            "seeds": s,
+            "mean_success": sum(rates) / len(rates),
+            "min_success": min(rates),
+            "max_success": max(rates),
+            "pooled_successes": k,
+            "pooled_episodes": n,
+            "pooled_wilson95": wilson(k, n),
+        })
+    meta = {
+        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "system": platform.platform()},
+        "commit": git_commit(),
+        "rows": table,
+    }
+    tmp = out / ".results.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=2) + "\n")
+    tmp.replace(out / "results.json")
+
+    pct = lambda x: f"{100 * x:.0f}%"
+    lines = [
+        f"Measured by `scripts/reproduce.sh` at commit {meta['commit']} on {meta['machine']['cpu']} ({meta['machine']['cores']} cores).",
+        "",
+        "| result | task | policy | success per training seed (demo seed) | mean (range) | pooled 95% CI | training time per seed (wall) | steps/s (wall) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in table:
+        per = ", ".join(f"{x['successes']}/{x['episodes']} (s{x['train_seed']}/d{x['demo_seed']})" for x in r["seeds"])
+        times = [x["train_seconds"] for x in r["seeds"] if x["train_seconds"] is not None]
+        if times:
+            fmt = (lambda t: f"{t:.1f} s") if max(times) < 60 else (lambda t: f"{t / 60:.1f} min")
+            tt = ", ".join(fmt(t) for t in times)
+        else:
+            tt = "-"
+        sps = [x["steps_per_second"] for x in r["seeds"] if x["steps_per_second"]]
+        sp = ", ".join(f"{v:.1f}" for v in sps) if sps else "-"
+        rng = f"{pct(r['mean_success'])} ({pct(r['min_success'])}-{pct(r['max_success'])})" if len(r["seeds"]) > 1 else pct(r["mean_success"])
+        ci = f"{pct(r['pooled_wilson95'][0])}-{pct(r['pooled_wilson95'][1])}"
+        lines.append(f"| `{r['row']}` | {r['task']} | {r['policy']} | {per} | {rng} | {ci} | {tt} | {sp} |")
+    md = "\n".join(lines) + "\n"
+    tmp = out / ".results.md.tmp"
+    tmp.write_text(md)
+    tmp.replace(out / "results.md")
+    print(md, end="")
+
+
+if __name__ == "__main__":
+    main()
