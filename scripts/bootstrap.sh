@@ -133,4 +133,28 @@ fi
 [ -f "$tp/aloha/bimanual_viperx_insertion.xml" ] || die "ALOHA insertion scene missing under $tp/aloha"
 n_mat=$(find "$tp/lasa" -name '*.mat' | wc -l)
 [ "$n_mat" -eq 30 ] || die "expected 30 LASA .mat files under $tp/lasa, found $n_mat"
-log "ready: $tp (MuJoCo 3.17.0, ALOHA scenes, $n_mat LASA shapes)"
+
+# ---------------------------------------------------------------- the Python package
+# The wheel carries MuJoCo's library and the ALOHA scenes: copied into the package folder
+# (git-ignored) so that `pip install .` packs them.
+pkg="$root/python/mimic/_third_party"
+if ! stamp_ok "$pkg" "$(cat "$tp/mujoco/.from") $(cat "$tp/aloha/.from")"; then
+  log "copying MuJoCo and the ALOHA scenes into python/mimic/_third_party"
+  rm -rf "$pkg.tmp"; mkdir -p "$pkg.tmp/mujoco/lib"
+  cp "$tp/mujoco/lib/libmujoco.so.3.17.0" "$pkg.tmp/mujoco/lib/"
+  cp -r "$tp/aloha" "$pkg.tmp/aloha"
+  echo "$(cat "$tp/mujoco/.from") $(cat "$tp/aloha/.from")" >"$pkg.tmp/.from"
+  rm -rf "$pkg"; mv "$pkg.tmp" "$pkg"
+fi
+# A virtual environment with the Python packages the package's tests use, pinned (PyPI).
+venv="$tp/venv"
+py_pins=(maturin==1.16.0 numpy==2.4.6 gymnasium==1.4.0 pytest==9.2.0)
+if [ ! -x "$venv/bin/python" ] || [ "$(cat "$venv/.pins" 2>/dev/null)" != "${py_pins[*]}" ]; then
+  log "making the Python test environment $venv (${py_pins[*]})"
+  rm -rf "$venv"
+  "$py" -m venv "$venv" || die "python3 -m venv failed (Debian: apt-get install python3-venv)"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check "${py_pins[@]}" || die "pip install ${py_pins[*]} failed"
+  echo "${py_pins[*]}" >"$venv/.pins"
+fi
+
+log "ready: $tp (MuJoCo 3.17.0, ALOHA scenes, $n_mat LASA shapes, Python venv)"

@@ -594,6 +594,25 @@ fn success_line(report: &mimic_sim::eval::EvalReport) -> String {
     )
 }
 
+/// `mimic eval sim ARGS` (without the program and subcommand names) in this process: the report
+/// as the JSON `--json` prints. For callers inside another program (the Python package).
+pub fn eval_sim_json(args: &[String]) -> anyhow::Result<String> {
+    #[derive(Debug, clap::Parser)]
+    #[command(name = "mimic eval sim")]
+    struct One {
+        #[command(flatten)]
+        args: EvalSimArgs,
+    }
+    let one = <One as clap::Parser>::try_parse_from(std::iter::once("mimic eval sim".to_string()).chain(args.iter().cloned()))
+        .map_err(|e| anyhow::anyhow!("{}", e.to_string().trim_end()))?;
+    if one.args.all_checkpoints {
+        bail!("--all-checkpoints writes files: run it as `mimic eval sim`");
+    }
+    crate::devices::select(one.args.device)?;
+    let report = eval_one(&one.args, one.args.checkpoint.as_ref())?.context("this process holds no report (not rank 0 of a job)")?;
+    Ok(serde_json::to_string(&report)?)
+}
+
 fn print_report(args: &EvalSimArgs, report: &mimic_sim::eval::EvalReport) -> anyhow::Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

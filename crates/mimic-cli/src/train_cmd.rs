@@ -125,7 +125,8 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
         (norm, feats)
     };
     let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    {
+    // Inside another program (Python), its own Ctrl-C handling stays.
+    if !crate::embedded() {
         let flag = interrupt.clone();
         let _ = ctrlc::set_handler(move || {
             if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {

@@ -246,6 +246,8 @@ pub struct AlohaEnv {
     data: SceneData,
     ids: ContactIds,
     renderers: Vec<(String, SceneRenderer)>,
+    /// Renderers of [`AlohaEnv::render_view`], made on first use: (camera, width, height).
+    views: Vec<((String, u32, u32), SceneRenderer)>,
     render: bool,
     steps: usize,
     max_steps: usize,
@@ -267,7 +269,7 @@ impl AlohaEnv {
             renderers.push((cam.to_string(), SceneRenderer::new(&scene, cam, width, height)?));
         }
         let data = scene.new_data();
-        Ok(Self { task, scene, data, ids, renderers, render: true, steps: 0, max_steps: EPISODE_STEPS })
+        Ok(Self { task, scene, data, ids, renderers, views: Vec::new(), render: true, steps: 0, max_steps: EPISODE_STEPS })
     }
 
     /// The task.
@@ -328,6 +330,22 @@ impl AlohaEnv {
         let reward = reward(self.task, &self.ids, &self.data);
         let obs = self.observe()?;
         Ok(Step { obs, reward, terminated: reward == 4, truncated: self.steps >= self.max_steps })
+    }
+
+    /// Renders `camera` at `width` x `height` now, whatever the observations carry (a viewer's
+    /// frame: gymnasium's `render()`). The renderer is made on the first call for that camera
+    /// and size and kept.
+    pub fn render_view(&mut self, camera: &str, width: u32, height: u32) -> Result<CameraImage, SimError> {
+        let key = (camera.to_string(), width, height);
+        let i = match self.views.iter().position(|(k, _)| *k == key) {
+            Some(i) => i,
+            None => {
+                self.views.push((key, SceneRenderer::new(&self.scene, camera, width, height)?));
+                self.views.len() - 1
+            }
+        };
+        let f = self.views[i].1.render(&mut self.data)?;
+        Ok(CameraImage { height: f.height, width: f.width, pixels: f.rgb })
     }
 
     /// The current reward stage.

@@ -1,0 +1,59 @@
+"""mimic.load_policy, mimic.train and mimic.eval_sim."""
+
+import gymnasium
+import numpy as np
+import pytest
+
+import mimic
+from conftest import FIXTURES, cli
+
+
+def test_train_returns_the_summary(bc_run):
+    _, summary = bc_run
+    assert summary["steps"] == 300 and not summary["interrupted"]
+    assert np.isfinite(summary["last_loss"])
+
+
+def test_eval_sim_returns_the_report(bc_run):
+    _, summary = bc_run
+    report = mimic.eval_sim(summary["run_dir"], task="transfer_cube", episodes=2, seed=1, workers=2)
+    assert report["episodes"] == 2 and len(report["per_episode"]) == 2
+    assert 0.0 <= report["success_rate"] <= 1.0
+    scripted = mimic.eval_sim(policy="scripted", task="transfer_cube", episodes=1, seed=1)
+    assert scripted["success_rate"] == 1.0
+    with pytest.raises(ValueError, match="checkpoint"):
+        mimic.eval_sim(task="transfer_cube")
+    with pytest.raises(ValueError, match="not a mimic checkpoint"):
+        mimic.eval_sim("/nonexistent/run", task="transfer_cube", episodes=1)
+
+
+def test_a_trained_bc_acts_on_gymnasium_observations(bc_run):
+    _, summary = bc_run
+    policy = mimic.load_policy(summary["run_dir"])
+    env = gymnasium.make("mimic/AlohaTransferCube-v0", obs_type="state")
+    obs, _ = env.reset(seed=2)
+    a = policy.act(obs)
+    assert a.dtype == np.float32 and a.shape == (14,) and np.isfinite(a).all()
+    # A deterministic policy: the same observation, the same action.
+    np.testing.assert_array_equal(policy.act(obs), a)
+    with pytest.raises(ValueError, match="agent_pos"):
+        policy.act({"top": np.zeros((4, 4, 3), np.uint8)})
+    env.close()
+
+
+def test_the_imported_lerobot_act(tmp_path):
+    ckpt = tmp_path / "act_tiny_a"
+    cli("import", "lerobot-act", FIXTURES / "act" / "act_tiny_a" / "policy", "--out", ckpt)
+    policy = mimic.load_policy(ckpt)
+    rng = np.random.default_rng(0)
+    obs = {"agent_pos": rng.normal(0, 0.3, 14), "pixels": {"top": rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)}}
+    chunk = policy.chunk(obs)
+    assert chunk.shape == (10, 14) and chunk.dtype == np.float32 and np.isfinite(chunk).all()
+    policy.reset()
+    first = policy.act(obs)
+    # The first action of an episode is the first row of the chunk predicted for its observation.
+    np.testing.assert_allclose(first, chunk[0], rtol=0, atol=1e-6)
+    ensembled = mimic.load_policy(ckpt, ["policy.n_action_steps=1", "policy.temporal_ensemble_coeff=0.01"])
+    np.testing.assert_allclose(ensembled.act(obs), chunk[0], atol=1e-6)
+    with pytest.raises(ValueError, match="imported ACT takes only"):
+        mimic.load_policy(ckpt, ["policy.dropout=0.5"])
