@@ -110,6 +110,22 @@ fn export_writes_a_lerobot_folder_that_imports_back_to_the_same_weights() {
     }
     let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(exported.join("config.json")).expect("config.json")).expect("JSON");
     assert_eq!(cfg["type"], "act");
+    // LeRobot 0.4.4's processors: a normalizer over every feature, a resize of the camera to the
+    // training size before it, an unnormalizer of the action after the model.
+    let read = |name: &str| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(exported.join(name)).expect(name)).expect("JSON") };
+    let (pre, post) = (read("policy_preprocessor.json"), read("policy_postprocessor.json"));
+    let names = |v: &serde_json::Value| -> Vec<String> { v["steps"].as_array().expect("steps").iter().map(|s| s["registry_name"].as_str().expect("name").to_string()).collect() };
+    assert_eq!(names(&pre), ["rename_observations_processor", "to_batch_processor", "device_processor", "image_crop_resize_processor", "normalizer_processor"]);
+    assert_eq!(names(&post), ["unnormalizer_processor", "device_processor"]);
+    assert_eq!(pre["steps"][3]["config"]["resize_size"], serde_json::json!([48, 64]));
+    let features = &pre["steps"][4]["config"]["features"];
+    assert_eq!(features["observation.images.top"]["type"], "VISUAL");
+    assert_eq!(features["action"]["shape"], serde_json::json!([14]));
+    let stats = TensorFile::open(&exported.join(pre["steps"][4]["state_file"].as_str().expect("state file"))).expect("normalizer stats");
+    let (image_mean, shape) = stats.get("observation.images.top.mean").expect("image mean");
+    // The fixture carries no image statistics: mimic normalizes its camera with ImageNet's, and so must LeRobot.
+    assert_eq!((shape, image_mean), (vec![3, 1, 1], vec![0.485, 0.456, 0.406]));
+    assert!(stats.get("observation.state.std").is_ok() && stats.get("action.mean").is_ok());
     assert!(mimic(&["import", "lerobot-act", &s(&exported), "--out", &s(&again)]).status.success());
     // Exporting over a non-empty folder is refused.
     let out = mimic(&["export", "lerobot-act", &s(&ckpt), "--out", &s(&exported)]);

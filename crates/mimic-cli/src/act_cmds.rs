@@ -29,41 +29,55 @@ pub enum ImportCommand {
 #[derive(Debug, Subcommand)]
 pub enum ExportCommand {
     /// A mimic ACT checkpoint (imported, or a trained run) into a LeRobot `save_pretrained`
-    /// folder (config.json + model.safetensors) that `ACTPolicy.from_pretrained` loads.
+    /// folder that `ACTPolicy.from_pretrained` loads (config.json + model.safetensors), with
+    /// LeRobot 0.4.4's normalization processors (`policy_preprocessor.json`,
+    /// `policy_postprocessor.json` and their statistics) as `make_pre_post_processors` and
+    /// `lerobot-eval` load them.
     LerobotAct {
         /// The checkpoint or run folder.
         checkpoint: PathBuf,
         /// The folder to write (must not exist or be empty).
         #[arg(long)]
         out: PathBuf,
+        /// Leave out the pre-processor's resize of camera images to the training size (by
+        /// default images of any size, e.g. gym-aloha's 480x640, are resized to it first).
+        #[arg(long)]
+        no_resize: bool,
     },
 }
 
-/// The ACT config and model of an imported checkpoint (`act.json`) or a trained run.
-fn load_any_act(dir: &std::path::Path) -> anyhow::Result<(mimic_policies::act::ActConfig, mimic_policies::act::Act)> {
+/// The ACT config, model and normalization statistics of an imported checkpoint (`act.json`)
+/// or a trained run.
+type AnyAct = (mimic_policies::act::ActConfig, mimic_policies::act::Act, Option<mimic_policies::act::NormStats>);
+
+fn load_any_act(dir: &std::path::Path) -> anyhow::Result<AnyAct> {
     if dir.join("act.json").is_file() {
-        let (config, model, _) = load_checkpoint(dir, &inference_device())?;
-        return Ok((config, model));
+        return Ok(load_checkpoint(dir, &inference_device())?);
     }
     let exp = mimic_core::config::load(&dir.join("config.toml"), &[]).with_context(|| format!("{} is not a mimic checkpoint", dir.display()))?;
     let mimic_core::config::PolicyConfig::Act(p) = &exp.policy else { bail!("{}: not an ACT checkpoint (policy `{}`)", dir.display(), exp.policy.type_name()) };
     let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
-    let (_, features) = mimic_policies::checkpoint::read_common(&ckpt)?;
+    let (norm, features) = mimic_policies::checkpoint::read_common(&ckpt)?;
     let config = mimic_policies::act::train::act_config(p, &features)?;
     let trainer = mimic_policies::act::train::ActTrainer { model: config.init(&inference_device()), kl_weight: p.kl_weight };
     let trainer = mimic_policies::trainer::load_weights(trainer, &ckpt.join(mimic_policies::trainer::WEIGHTS))?;
-    Ok((config, trainer.model))
+    Ok((config, trainer.model, Some(mimic_policies::act::train::norm_stats(&norm))))
 }
 
 pub fn export(cmd: &ExportCommand) -> anyhow::Result<ExitCode> {
-    let ExportCommand::LerobotAct { checkpoint, out } = cmd;
+    let ExportCommand::LerobotAct { checkpoint, out, no_resize } = cmd;
     if mimic_core::occupied(out) {
         bail!("{}: exists and is not empty", out.display());
     }
-    let (config, model) = load_any_act(checkpoint)?;
+    let (config, model, stats) = load_any_act(checkpoint)?;
     // Written whole into a partial sibling, then renamed: a killed export leaves no half folder.
-    mimic_core::fsutil::write_dir(out, |tmp| mimic_policies::act::save_lerobot(tmp, &config, &model)).map_err(|e| anyhow::anyhow!("{e}"))?;
-    println!("{}", json!({"out": out, "params": burn::module::Module::num_params(&model)}));
+    mimic_core::fsutil::write_dir(out, |tmp| {
+        mimic_policies::act::save_lerobot(tmp, &config, &model)?;
+        mimic_policies::act::lerobot::save_lerobot_processors(tmp, &config, stats.as_ref(), !no_resize)
+    })
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let resize = (!no_resize && !config.cameras.is_empty()).then(|| [config.image_shape[1], config.image_shape[2]]);
+    println!("{}", json!({"out": out, "params": burn::module::Module::num_params(&model), "processors": true, "resize_images_to": resize}));
     Ok(ExitCode::SUCCESS)
 }
 

@@ -531,6 +531,113 @@ pub fn save_lerobot(dir: &Path, config: &ActConfig, model: &Act) -> Result<(), P
     write_safetensors(&dir.join("model.safetensors"), &lerobot_tensors(model), Some(metadata))
 }
 
+/// Epsilon LeRobot's normalizer adds to the standard deviation: the one mimic's ACT adds.
+const PROCESSOR_EPS: f64 = 1e-8;
+
+/// The statistics mimic's ACT normalizes with, per LeRobot feature key: the state, environment
+/// state and action from `stats` (mean 0, std 1 where absent: what mimic does without them),
+/// and per camera its 3-channel statistics from `stats`, else ImageNet's (mimic's default).
+fn processor_stats(c: &ActConfig, stats: Option<&NormStats>) -> TensorMap {
+    let mut out = TensorMap::new();
+    let mut vector = |key: &str, dim: usize| {
+        let (mean, std) = match stats.and_then(|s| s.get(key)).filter(|f| f.mean.len() == dim && f.std.len() == dim) {
+            Some(f) => (f.mean.clone(), f.std.clone()),
+            None => (vec![0.0; dim], vec![1.0; dim]),
+        };
+        out.insert(format!("{key}.mean"), (vec![dim], mean));
+        out.insert(format!("{key}.std"), (vec![dim], std));
+    };
+    if c.state_dim > 0 {
+        vector("observation.state", c.state_dim);
+    }
+    if c.env_state_dim > 0 {
+        vector("observation.environment_state", c.env_state_dim);
+    }
+    vector("action", c.action_dim);
+    for cam in &c.cameras {
+        let (mean, std) = match stats.and_then(|s| s.get(cam)).filter(|f| f.mean.len() == 3 && f.std.len() == 3) {
+            Some(f) => (f.mean.clone(), f.std.clone()),
+            None => (super::policy::IMAGENET_MEAN.to_vec(), super::policy::IMAGENET_STD.to_vec()),
+        };
+        out.insert(format!("{cam}.mean"), (vec![3, 1, 1], mean));
+        out.insert(format!("{cam}.std"), (vec![3, 1, 1], std));
+    }
+    out
+}
+
+/// LeRobot's name for the normalizer's view of `c`'s features.
+fn processor_features(c: &ActConfig, with_action: bool) -> Map<String, Value> {
+    let mut f = Map::new();
+    if c.state_dim > 0 {
+        f.insert("observation.state".into(), json!({"type": "STATE", "shape": [c.state_dim]}));
+    }
+    if c.env_state_dim > 0 {
+        f.insert("observation.environment_state".into(), json!({"type": "ENV", "shape": [c.env_state_dim]}));
+    }
+    for cam in &c.cameras {
+        f.insert(cam.clone(), json!({"type": "VISUAL", "shape": c.image_shape}));
+    }
+    if with_action {
+        f.insert("action".into(), json!({"type": "ACTION", "shape": [c.action_dim]}));
+    }
+    f
+}
+
+/// File names of the processor pipelines [`save_lerobot_processors`] writes.
+pub const PREPROCESSOR_JSON: &str = "policy_preprocessor.json";
+/// The post-processor (unnormalizing the actions).
+pub const POSTPROCESSOR_JSON: &str = "policy_postprocessor.json";
+
+/// Writes LeRobot 0.4.4's processor pipelines for `c` into `dir`, as `make_pre_post_processors`
+/// loads them from a pretrained folder: `policy_preprocessor.json` (rename, batch, device,
+/// normalizer) and `policy_postprocessor.json` (unnormalizer, device) with their normalizer
+/// statistics as safetensors, the statistics mimic's ACT normalizes with ([`processor_stats`]).
+/// With `resize` and cameras, the pre-processor first resizes every camera image to the size
+/// the policy was trained at (LeRobot's `image_crop_resize_processor`, torchvision's resize):
+/// gym-aloha renders 480x640, a policy trained on 96x128 frames must see 96x128 frames.
+pub fn save_lerobot_processors(dir: &Path, c: &ActConfig, stats: Option<&NormStats>, resize: bool) -> Result<(), PolicyLoadError> {
+    let mut norm_map = json!({"VISUAL": "MEAN_STD", "STATE": "MEAN_STD", "ACTION": "MEAN_STD"});
+    if c.env_state_dim > 0 {
+        norm_map["ENV"] = json!("MEAN_STD");
+    }
+    let pre_state = "policy_preprocessor_step_normalizer_processor.safetensors";
+    let post_state = "policy_postprocessor_step_unnormalizer_processor.safetensors";
+    let mut pre_steps = vec![
+        json!({"registry_name": "rename_observations_processor", "config": {"rename_map": {}}}),
+        json!({"registry_name": "to_batch_processor", "config": {}}),
+        json!({"registry_name": "device_processor", "config": {"device": "cpu", "float_dtype": null}}),
+    ];
+    if resize && !c.cameras.is_empty() {
+        pre_steps.push(json!({
+            "registry_name": "image_crop_resize_processor",
+            "config": {"crop_params_dict": null, "resize_size": [c.image_shape[1], c.image_shape[2]]}
+        }));
+    }
+    pre_steps.push(json!({
+        "registry_name": "normalizer_processor",
+        "config": {"eps": PROCESSOR_EPS, "features": processor_features(c, true), "norm_map": norm_map},
+        "state_file": pre_state,
+    }));
+    let pre = json!({"name": "policy_preprocessor", "steps": pre_steps});
+    let mut action = Map::new();
+    action.insert("action".into(), json!({"type": "ACTION", "shape": [c.action_dim]}));
+    let post = json!({
+        "name": "policy_postprocessor",
+        "steps": [
+            {"registry_name": "unnormalizer_processor", "config": {"eps": PROCESSOR_EPS, "features": action, "norm_map": norm_map}, "state_file": post_state},
+            {"registry_name": "device_processor", "config": {"device": "cpu", "float_dtype": null}},
+        ],
+    });
+    let tensors = processor_stats(c, stats);
+    write_safetensors(&dir.join(pre_state), &tensors, None)?;
+    write_safetensors(&dir.join(post_state), &tensors, None)?;
+    for (name, v) in [(PREPROCESSOR_JSON, pre), (POSTPROCESSOR_JSON, post)] {
+        let text = serde_json::to_string_pretty(&v).expect("JSON values serialize");
+        crate::weights::write_atomic(&dir.join(name), text.as_bytes())?;
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
