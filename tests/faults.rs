@@ -268,7 +268,17 @@ fn export_is_whole_or_absent_and_damaged_checkpoints_are_clear_errors() {
     }
     let out = mimic(&["export", "lerobot-act", s(&ckpt), "--out", s(&exported)]);
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert_eq!(names(&exported), ["config.json", "model.safetensors"]);
+    assert_eq!(
+        names(&exported),
+        [
+            "config.json",
+            "model.safetensors",
+            "policy_postprocessor.json",
+            "policy_postprocessor_step_unnormalizer_processor.safetensors",
+            "policy_preprocessor.json",
+            "policy_preprocessor_step_normalizer_processor.safetensors"
+        ]
+    );
     assert!(!names(tmp.path()).iter().any(|n| n.contains("partial")), "{:?}", names(tmp.path()));
 
     // Damaged weights of the ACT checkpoint: export and predict fail naming the file.
