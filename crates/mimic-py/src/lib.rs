@@ -359,11 +359,11 @@ impl Drop for Dataset {
 }
 
 /// One row's values: numbers per key (flattened), pad flags per key with offsets, images per
-/// camera (offsets x HWC u8).
+/// camera (offsets x CHW floats in [0, 1], converted on the decoding thread).
 struct RowValues {
     numbers: BTreeMap<String, Vec<f32>>,
     pads: BTreeMap<String, Vec<bool>>,
-    images: BTreeMap<String, Vec<u8>>,
+    images: BTreeMap<String, Vec<f32>>,
     index: [i64; 4],
     timestamp: f32,
     task: String,
@@ -412,14 +412,23 @@ impl Reader {
             };
             let size = self.size.map(|(h, w)| (w, h));
             let imgs = ds.decode_frames_with(&cam, &rows, size, cache).map_err(|e| e.to_string())?;
-            let mut bytes = Vec::new();
+            // HWC bytes -> CHW floats in [0, 1], as LeRobot's reader returns them.
+            let mut chw = Vec::new();
             for img in imgs {
-                bytes.extend_from_slice(&img.pixels);
+                let plane = img.pixels.len() / 3;
+                let base = chw.len();
+                chw.resize(base + 3 * plane, 0.0f32);
+                let dst = &mut chw[base..];
+                for (p, px) in img.pixels.chunks_exact(3).enumerate() {
+                    dst[p] = f32::from(px[0]) / 255.0;
+                    dst[plane + p] = f32::from(px[1]) / 255.0;
+                    dst[2 * plane + p] = f32::from(px[2]) / 255.0;
+                }
             }
             if self.offsets(&cam).is_some() {
                 pads.insert(cam.clone(), pad);
             }
-            images.insert(cam, bytes);
+            images.insert(cam, chw);
         }
         Ok(RowValues {
             numbers,
@@ -537,7 +546,7 @@ impl Dataset {
     fn batch<'py>(&self, py: Python<'py>, rows: Vec<usize>) -> PyResult<Bound<'py, PyDict>> {
         let n = rows.len();
         let per = n.div_ceil(self.workers.len()).max(1);
-        let values: Result<Vec<RowValues>, String> = py.detach(|| {
+        let values: Result<(Vec<RowValues>, BTreeMap<String, Vec<f32>>), String> = py.detach(|| {
             let chunks: Vec<&[usize]> = rows.chunks(per).collect();
             for (chunk, w) in chunks.iter().zip(&self.workers) {
                 w.rows.as_ref().ok_or("the dataset was closed")?.send(chunk.to_vec()).map_err(|_| "a decoding thread ended".to_string())?;
@@ -547,10 +556,20 @@ impl Dataset {
                 let rx = w.values.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                 out.extend(rx.recv().map_err(|_| "a decoding thread ended".to_string())??);
             }
-            Ok(out)
+            // The batch's images as one array per camera, still without the GIL.
+            let mut images = BTreeMap::new();
+            let cams: Vec<String> = out.first().map(|v| v.images.keys().cloned().collect()).unwrap_or_default();
+            for cam in cams {
+                let mut all = Vec::with_capacity(out.iter().map(|v| v.images[&cam].len()).sum());
+                for v in &mut out {
+                    all.extend_from_slice(&v.images.remove(&cam).unwrap_or_default());
+                }
+                images.insert(cam, all);
+            }
+            Ok((out, images))
         });
         let r = &*self.reader;
-        let values = values.map_err(|e| value_err(format!("{}: {e}", r.ds.root().display())))?;
+        let (values, images) = values.map_err(|e| value_err(format!("{}: {e}", r.ds.root().display())))?;
         let d = PyDict::new(py);
         if values.is_empty() {
             return Ok(d);
@@ -575,26 +594,13 @@ impl Dataset {
             let flags: Vec<bool> = values.iter().flat_map(|r| r.pads[key].iter().copied()).collect();
             d.set_item(format!("{key}_is_pad"), PyArray1::from_vec(py, flags).reshape([n, k])?)?;
         }
-        for cam in first.images.keys() {
-            let (h, w) = r.image_hw(cam);
-            let t = r.offsets(cam).map_or(1, <[i64]>::len);
-            // HWC bytes -> CHW floats in [0, 1], as LeRobot's reader returns them.
-            let plane = h * w;
-            let mut all = vec![0f32; n * t * 3 * plane];
-            for (i, r) in values.iter().enumerate() {
-                let src = &r.images[cam];
-                for f in 0..t {
-                    let img = &src[f * plane * 3..(f + 1) * plane * 3];
-                    let dst = &mut all[(i * t + f) * 3 * plane..(i * t + f + 1) * 3 * plane];
-                    for (p, px) in img.chunks_exact(3).enumerate() {
-                        dst[p] = f32::from(px[0]) / 255.0;
-                        dst[plane + p] = f32::from(px[1]) / 255.0;
-                        dst[2 * plane + p] = f32::from(px[2]) / 255.0;
-                    }
-                }
-            }
+        for (cam, all) in images {
+            let (h, w) = r.image_hw(&cam);
             let arr = PyArray1::from_vec(py, all);
-            let shaped = if r.offsets(cam).is_some() { arr.reshape(vec![n, t, 3, h, w])? } else { arr.reshape(vec![n, 3, h, w])? };
+            let shaped = match r.offsets(&cam) {
+                Some(offs) => arr.reshape(vec![n, offs.len(), 3, h, w])?,
+                None => arr.reshape(vec![n, 3, h, w])?,
+            };
             d.set_item(cam, shaped)?;
         }
         let idx = |j: usize| values.iter().map(|r| r.index[j]).collect::<Vec<i64>>();
