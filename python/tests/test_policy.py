@@ -57,3 +57,32 @@ def test_the_imported_lerobot_act(tmp_path):
     np.testing.assert_allclose(ensembled.act(obs), chunk[0], atol=1e-6)
     with pytest.raises(ValueError, match="imported ACT takes only"):
         mimic.load_policy(ckpt, ["policy.dropout=0.5"])
+
+
+@pytest.mark.parametrize("kind", ["promp", "dmp"])
+def test_movement_primitives_act_through_the_same_interface(tmp_path, state_demos, kind):
+    config = tmp_path / f"{kind}.toml"
+    config.write_text(
+        f"""
+[run]
+name = "{kind}_tiny"
+output_dir = "{tmp_path}"
+[dataset]
+path = "{state_demos}"
+held_out_fraction = 0.25
+[policy]
+type = "{kind}"
+"""
+    )
+    summary = mimic.train(config)
+    assert summary["run_dir"].endswith(f"{kind}_tiny")
+    policy = mimic.load_policy(summary["run_dir"])
+    env = gymnasium.make("mimic/AlohaTransferCube-v0", obs_type="state")
+    obs, _ = env.reset(seed=3)
+    policy.reset()
+    first = policy.act(obs)
+    assert first.shape == (14,) and np.isfinite(first).all()
+    # A primitive replays a trajectory in time: the targets move along it, step by step.
+    later = [policy.act(env.step(first)[0]) for _ in range(30)][-1]
+    assert np.abs(later - first).max() > 1e-3
+    env.close()
