@@ -7,6 +7,7 @@
 #   scripts/reproduce.sh --quick         # smoke check: ProMP, DMP and BC on the transfer cube, seed 0
 #   scripts/reproduce.sh act_transfer_cube bc_transfer_cube   # some rows
 #   scripts/reproduce.sh --list          # the rows, with their configs
+#   scripts/reproduce.sh --readme ...    # also write the table into README.md's results block
 #
 # Seeds: training seed S (`run.seed = S`) learns from demos recorded with `mimic record --seed
 # 1000*S` (episode i of them uses seed 1000*S + i), so each training seed also sees other demos.
@@ -71,9 +72,11 @@ row_field() {  # row-name field-index
 
 selected=()
 quick=0
+readme=()
 for a in "$@"; do
   case "$a" in
     --quick) quick=1 ;;
+    --readme) readme=(--readme README.md) ;;
     --list)
       for r in "${ROWS[@]}"; do IFS='|' read -r -a f <<< "$r"; printf '%-26s %-10s %s\n' "${f[0]}" "$(task_of "${f[1]}")" "${f[2]}"; done
       exit 0 ;;
@@ -144,4 +147,4 @@ done
 
 all_rows=()
 for r in "${ROWS[@]}"; do all_rows+=("${r%%|*}"); done
-python3 scripts/reproduce_table.py "$OUT" "${all_rows[@]}"
+python3 scripts/reproduce_table.py "${readme[@]}" "$OUT" "${all_rows[@]}"

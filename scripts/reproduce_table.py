@@ -4,7 +4,9 @@
 Reads OUT/runs/<row>_s<seed>/config.toml (the resolved config), train_summary.json (neural
 policies), <row>_s<seed>.seconds (wall time of every training invocation) and
 OUT/evals/<row>_s<seed>.json (the `mimic eval sim --json` report), and writes OUT/results.json
-and OUT/results.md. Usage: reproduce_table.py OUT [ROW ...] (rows in that order first).
+and OUT/results.md. Usage: reproduce_table.py [--readme FILE] OUT [ROW ...] (rows in that order
+first). With --readme, the table also replaces what stands between the lines
+`<!-- reproduce.sh results -->` and `<!-- end of reproduce.sh results -->` of FILE.
 """
 import json
 import math
@@ -68,7 +70,26 @@ def describe(cfg, eval_sets):
     return kind
 
 
+BEGIN, END = "<!-- reproduce.sh results -->", "<!-- end of reproduce.sh results -->"
+
+
+def splice(readme, md):
+    text = readme.read_text()
+    if BEGIN not in text or END not in text:
+        sys.exit(f"reproduce_table: {readme} has no {BEGIN} ... {END} block to replace")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    tmp = readme.with_name(f".{readme.name}.tmp")
+    tmp.write_text(head + BEGIN + "\n" + md + END + tail)
+    tmp.replace(readme)
+
+
 def main():
+    args = sys.argv[1:]
+    readme = None
+    if args[:1] == ["--readme"]:
+        readme, args = Path(args[1]), args[2:]
+    sys.argv = [sys.argv[0]] + args
     out = Path(sys.argv[1])
     runs = out / "runs"
     evals = out / "evals"
@@ -174,6 +195,8 @@ def main():
     tmp = out / ".results.md.tmp"
     tmp.write_text(md)
     tmp.replace(out / "results.md")
+    if readme is not None:
+        splice(readme, md)
     print(md, end="")
 
 
