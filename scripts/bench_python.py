@@ -49,30 +49,9 @@ def bench_env(side, task_id, steps, num_envs):
     return {"side": side, "env": env_id, "num_envs": 1, "calls": steps, "env_steps_per_s": steps / secs}
 
 
-def bench_loader(side, root, samples):
-    chunk, batch, workers = 100, 8, 2
-    if side == "mimic":
-        import mimic
-        ds = mimic.LeRobotDataset(root, delta_timestamps={"action": [i / 50 for i in range(chunk)]}, workers=workers)
-        loader = mimic.Loader(ds, batch_size=batch, shuffle=True, seed=0)
-        it = iter(loader)
-        next(it)  # the first batch opens the video files
-        t = time.perf_counter()
-        n = 0
-        while n < samples:
-            try:
-                b = next(it)
-            except StopIteration:
-                it = iter(loader)
-                b = next(it)
-            n += len(b["index"])
-        secs = time.perf_counter() - t
-        return {"side": side, "loader": f"mimic.Loader, {workers} decoding threads", "samples": n, "samples_per_s": n / secs}
-    import torch
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    ds = LeRobotDataset("local/bench", root=root, video_backend="pyav", delta_timestamps={"action": [i / 50 for i in range(chunk)]})
-    loader = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=True, num_workers=workers,
-                                         generator=torch.Generator().manual_seed(0), persistent_workers=True)
+def time_batches(loader, samples):
+    """(samples, seconds) of batches after the first (which opens the video files), over epochs
+    until `samples` are read."""
     it = iter(loader)
     next(it)
     t = time.perf_counter()
@@ -84,7 +63,23 @@ def bench_loader(side, root, samples):
             it = iter(loader)
             b = next(it)
         n += len(b["index"])
-    secs = time.perf_counter() - t
+    return n, time.perf_counter() - t
+
+
+def bench_loader(side, root, samples):
+    chunk, batch, workers = 100, 8, 2
+    if side == "mimic":
+        import mimic
+        ds = mimic.LeRobotDataset(root, delta_timestamps={"action": [i / 50 for i in range(chunk)]}, workers=workers)
+        loader = mimic.Loader(ds, batch_size=batch, shuffle=True, seed=0)
+        n, secs = time_batches(loader, samples)
+        return {"side": side, "loader": f"mimic.Loader, {workers} decoding threads", "samples": n, "samples_per_s": n / secs}
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    ds = LeRobotDataset("local/bench", root=root, video_backend="pyav", delta_timestamps={"action": [i / 50 for i in range(chunk)]})
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch, shuffle=True, num_workers=workers,
+                                         generator=torch.Generator().manual_seed(0), persistent_workers=True)
+    n, secs = time_batches(loader, samples)
     return {"side": side, "loader": f"LeRobotDataset (pyav) in torch DataLoader, {workers} workers", "samples": n, "samples_per_s": n / secs}
 
 

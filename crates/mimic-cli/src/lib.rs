@@ -98,7 +98,7 @@ fn init_logging(verbose: u8) {
 
 /// An error and its causes on one line, each separated by ": ", leaving out a cause whose text
 /// the message before it already carries (many errors quote their source in their own text).
-fn error_chain(e: &anyhow::Error) -> String {
+pub fn error_chain(e: &anyhow::Error) -> String {
     let mut text = String::new();
     for cause in e.chain() {
         let part = cause.to_string();

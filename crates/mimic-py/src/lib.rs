@@ -32,22 +32,6 @@ fn runtime_err(e: impl std::fmt::Display) -> PyErr {
     PyRuntimeError::new_err(e.to_string())
 }
 
-/// An error and its causes on one line.
-fn chain(e: &anyhow::Error) -> String {
-    let mut text = String::new();
-    for cause in e.chain() {
-        let part = cause.to_string();
-        if text.contains(&part) {
-            continue;
-        }
-        if !text.is_empty() {
-            text.push_str(": ");
-        }
-        text.push_str(&part);
-    }
-    text
-}
-
 // ------------------------------------------------------------------------------------ simulation
 
 enum Command {
@@ -111,16 +95,22 @@ struct AlohaWorkers {
     height: u32,
 }
 
+/// Ends worker threads: every channel is closed first, so all threads stop at once, then each is
+/// joined.
+fn stop_threads<'a, C: 'a>(workers: impl Iterator<Item = (&'a mut Option<C>, &'a mut Option<JoinHandle<()>>)>) {
+    let mut threads = Vec::new();
+    for (channel, thread) in workers {
+        drop(channel.take());
+        threads.extend(thread.take());
+    }
+    for t in threads {
+        let _ = t.join();
+    }
+}
+
 impl Drop for AlohaWorkers {
     fn drop(&mut self) {
-        for w in &mut self.workers {
-            drop(w.commands.take());
-        }
-        for w in &mut self.workers {
-            if let Some(t) = w.thread.take() {
-                let _ = t.join();
-            }
-        }
+        stop_threads(self.workers.iter_mut().map(|w| (&mut w.commands, &mut w.thread)));
     }
 }
 
@@ -300,16 +290,7 @@ impl AlohaWorkers {
 
     /// Stops the simulation threads (also done when the object is collected).
     fn close(&mut self, py: Python<'_>) {
-        py.detach(|| {
-            for w in &mut self.workers {
-                drop(w.commands.take());
-            }
-            for w in &mut self.workers {
-                if let Some(t) = w.thread.take() {
-                    let _ = t.join();
-                }
-            }
-        });
+        py.detach(|| stop_threads(self.workers.iter_mut().map(|w| (&mut w.commands, &mut w.thread))));
     }
 }
 
@@ -347,14 +328,7 @@ struct DecodeWorker {
 
 impl Drop for Dataset {
     fn drop(&mut self) {
-        for w in &mut self.workers {
-            drop(w.rows.take());
-        }
-        for w in &mut self.workers {
-            if let Some(t) = w.thread.take() {
-                let _ = t.join();
-            }
-        }
+        stop_threads(self.workers.iter_mut().map(|w| (&mut w.rows, &mut w.thread)));
     }
 }
 
@@ -645,7 +619,7 @@ impl Policy {
     #[new]
     #[pyo3(signature = (checkpoint, overrides=Vec::new()))]
     fn new(py: Python<'_>, checkpoint: PathBuf, overrides: Vec<String>) -> PyResult<Self> {
-        let p = py.detach(|| mimic_cli::train_cmd::load_policy(&checkpoint, &overrides)).map_err(|e| value_err(chain(&e)))?;
+        let p = py.detach(|| mimic_cli::train_cmd::load_policy(&checkpoint, &overrides)).map_err(|e| value_err(mimic_cli::error_chain(&e)))?;
         Ok(Self { inner: Mutex::new(p) })
     }
 
@@ -716,13 +690,13 @@ fn run_cli(py: Python<'_>, args: Vec<String>) -> i32 {
 /// `mimic eval sim ARGS --json` in this process: the report as a JSON string.
 #[pyfunction]
 fn eval_sim_json(py: Python<'_>, args: Vec<String>) -> PyResult<String> {
-    py.detach(|| mimic_cli::sim_cmd::eval_sim_json(&args)).map_err(|e| value_err(chain(&e)))
+    py.detach(|| mimic_cli::sim_cmd::eval_sim_json(&args)).map_err(|e| value_err(mimic_cli::error_chain(&e)))
 }
 
 /// The run folder a training config (with `--set` overrides) writes.
 #[pyfunction]
 fn run_dir(config: PathBuf, overrides: Vec<String>) -> PyResult<PathBuf> {
-    let exp = mimic_core::config::load(&config, &overrides).map_err(|e| value_err(chain(&anyhow::Error::from(e))))?;
+    let exp = mimic_core::config::load(&config, &overrides).map_err(|e| value_err(mimic_cli::error_chain(&anyhow::Error::from(e))))?;
     Ok(exp.run.output_dir.join(&exp.run.name))
 }
 
