@@ -275,6 +275,46 @@ fn recorded_episodes_replay_to_the_same_states() {
     assert_eq!(ds.frames().vector("next.done", 398), Some(&[0.0f32][..]));
 }
 
+/// `record --workers 2` simulates and renders in two processes and writes the dataset one worker
+/// writes, byte for byte.
+#[test]
+fn record_with_two_worker_processes_writes_the_same_dataset() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let record = |name: &str, workers: &str| {
+        let out = tmp.path().join(name);
+        let rec = mimic(&[
+            "record", "--task", "transfer_cube", "--episodes", "3", "--seed", "11", "--width", "64", "--height", "48", "--render-quality", "fast", "--workers",
+            workers, "--out", out.to_str().expect("utf-8"),
+        ]);
+        assert!(rec.status.success(), "{}", text(&rec.stderr));
+        out
+    };
+    let (one, two) = (record("one", "1"), record("two", "2"));
+    let files = |root: &Path| {
+        let mut found = Vec::new();
+        let mut dirs = vec![root.to_path_buf()];
+        while let Some(d) = dirs.pop() {
+            for e in std::fs::read_dir(&d).expect("read_dir") {
+                let p = e.expect("entry").path();
+                if p.is_dir() {
+                    dirs.push(p);
+                } else {
+                    found.push((p.strip_prefix(root).expect("inside").to_path_buf(), std::fs::read(&p).expect("read")));
+                }
+            }
+        }
+        found.sort();
+        found
+    };
+    let (a, b) = (files(&one), files(&two));
+    assert!(a.iter().any(|(p, _)| p.extension().is_some_and(|x| x == "mp4")), "the recording has videos: {:?}", a.iter().map(|f| &f.0).collect::<Vec<_>>());
+    assert_eq!(a.iter().map(|f| &f.0).collect::<Vec<_>>(), b.iter().map(|f| &f.0).collect::<Vec<_>>());
+    for ((p, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{} differs between one and two workers", p.display());
+    }
+    assert_eq!(mimic_data::LeRobotDataset::open(&two).expect("readable").episodes().len(), 3);
+}
+
 /// With stderr not a terminal (here a pipe), where the progress bar hides itself, an evaluation
 /// logs a line at every tenth of its episodes.
 #[test]
@@ -419,7 +459,21 @@ fn train_bc_and_ibc_on_particle_demos_then_evaluate_offline_and_in_closed_loop()
         assert!(ev.status.success(), "{name}: {}", text(&ev.stderr));
         let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
         assert_eq!((rep["episodes"].as_u64(), rep["errors"].as_u64()), (Some(1), Some(0)), "{name}: {rep}");
-        let off = mimic(&["eval", "offline", "--checkpoint", r, "--json"]);
+        // Two workers are two processes, each with its own renderer: the same episodes, step for
+    // step, as one worker.
+    let per_episode = |workers: &str| {
+        let ev = mimic(&[
+            "eval", "sim", "--task", "transfer_cube", "--episodes", "3", "--max-steps", "6", "--render-quality", "fast", "--checkpoint", r, "--workers", workers,
+            "--json",
+        ]);
+        assert!(ev.status.success(), "{}", text(&ev.stderr));
+        let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
+        (rep["policy"].clone(), rep["per_episode"].clone())
+    };
+    let (one, two) = (per_episode("1"), per_episode("2"));
+    assert_eq!(one.1.as_array().map(Vec::len), Some(3), "{one:?}");
+    assert_eq!(one, two, "--workers 2 changed the evaluation");
+    let off = mimic(&["eval", "offline", "--checkpoint", r, "--json"]);
         assert!(off.status.success(), "{name}: {}", text(&off.stderr));
         let rep: serde_json::Value = serde_json::from_str(text(&off.stdout).trim()).expect("report");
         assert_eq!(rep["held_out_episodes"], serde_json::json!([18, 19]));
@@ -487,6 +541,20 @@ fn train_act_and_image_bc_from_recorded_camera_demos_and_evaluate_them() {
     assert!(ev.status.success(), "{}", text(&ev.stderr));
     let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
     assert_eq!((rep["errors"].as_u64(), rep["per_episode"][0]["steps"].as_u64()), (Some(0), Some(6)), "{rep}");
+    // Two workers are two processes, each with its own renderer: the same episodes, step for
+    // step, as one worker.
+    let per_episode = |workers: &str| {
+        let ev = mimic(&[
+            "eval", "sim", "--task", "transfer_cube", "--episodes", "3", "--max-steps", "6", "--render-quality", "fast", "--checkpoint", r, "--workers", workers,
+            "--json",
+        ]);
+        assert!(ev.status.success(), "{}", text(&ev.stderr));
+        let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
+        (rep["policy"].clone(), rep["per_episode"].clone())
+    };
+    let (one, two) = (per_episode("1"), per_episode("2"));
+    assert_eq!(one.1.as_array().map(Vec::len), Some(3), "{one:?}");
+    assert_eq!(one, two, "--workers 2 changed the evaluation");
     let off = mimic(&["eval", "offline", "--checkpoint", r, "--json"]);
     assert!(off.status.success(), "{}", text(&off.stderr));
     let rep: serde_json::Value = serde_json::from_str(text(&off.stdout).trim()).expect("report");

@@ -218,6 +218,27 @@ fn a_kill_or_a_full_disk_during_a_checkpoint_write_keeps_the_last_good_one() {
     assert!(ev.status.success(), "the last good checkpoint loads: {}", text(&ev.stderr));
 }
 
+/// A worker process that dies (as a renderer crashing would take it down) fails the evaluation
+/// or the recording with an error naming the worker: no panic, no video, no dataset left behind.
+#[test]
+fn a_worker_process_that_dies_fails_the_command_cleanly() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let small = ["--width", "64", "--height", "48", "--render-quality", "fast", "--workers", "2"];
+    let video = tmp.path().join("eval.mp4");
+    let mut eval = vec!["eval", "sim", "--task", "transfer_cube", "--episodes", "4", "--max-steps", "5", "--policy", "scripted", "--video", s(&video), "--video-episodes", "4"];
+    eval.extend(small);
+    let stderr = clean_failure(&mimic_with_fault("worker.episode:kill@2", &eval));
+    assert!(stderr.contains("evaluation worker process") && stderr.contains("stopped"), "{stderr}");
+    assert!(!video.exists(), "no video of a failed evaluation");
+    let demos = tmp.path().join("demos");
+    let mut rec = vec!["record", "--task", "transfer_cube", "--episodes", "4", "--out", s(&demos)];
+    rec.extend(small);
+    let stderr = clean_failure(&mimic_with_fault("worker.episode:kill@2", &rec));
+    assert!(stderr.contains("recording worker process") && stderr.contains("stopped"), "{stderr}");
+    assert!(!demos.exists(), "no half-written dataset");
+    assert!(names(tmp.path()).is_empty(), "nothing left behind: {:?}", names(tmp.path()));
+}
+
 #[test]
 fn record_and_convert_leave_their_destination_complete_or_absent() {
     let tmp = tempfile::tempdir().expect("tempdir");

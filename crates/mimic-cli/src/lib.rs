@@ -14,6 +14,7 @@ pub mod primitives_cmd;
 pub mod serve_cmd;
 pub mod sim_cmd;
 pub mod train_cmd;
+pub mod workers;
 
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};

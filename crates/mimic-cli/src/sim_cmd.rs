@@ -13,7 +13,7 @@ use mimic_core::policy::Policy;
 use mimic_data::meta::Feature;
 use mimic_data::{DatasetWriter, Dtype, FrameData, RgbImage};
 use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, FPS};
-use mimic_sim::eval::{ClosedLoopEnv, EVAL_SEED_OFFSET, EvalConfig, EvalTask, evaluate};
+use mimic_sim::eval::{ClosedLoopEnv, EVAL_SEED_OFFSET, EpisodeRunner, EpisodeWorker, EvalConfig, EvalTask, evaluate, evaluate_on};
 use mimic_sim::expert::{ScriptedPolicy, scripted_actions_with};
 use mimic_sim::particle::{ParticleEnv, ParticleExpert, ParticleTask};
 use mimic_sim::RenderQuality;
@@ -110,6 +110,14 @@ pub struct RecordArgs {
     /// Keep unsuccessful episodes too.
     #[arg(long)]
     keep_failed: bool,
+    /// Episodes simulated and rendered at once, each worker a process of its own; the dataset
+    /// is written in episode order, the same bytes as with one worker.
+    #[arg(long, default_value_t = 1)]
+    workers: usize,
+    /// Run as a worker process of a parent `record --workers N` (episodes named on stdin, their
+    /// frames on stdout; see `workers.rs`).
+    #[arg(long, hide = true)]
+    serve: bool,
 }
 
 /// How a recorded episode ended.
@@ -271,14 +279,33 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         });
     }
     let cam_refs: Vec<&str> = cameras.iter().map(String::as_str).collect();
-    let mut env = AlohaEnv::with_quality(task, &cam_refs, args.width, args.height, quality)
-        .context("cannot start the simulation")?;
-    let mut twin = mimic_sim::aloha::EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
+    let open = || -> anyhow::Result<(AlohaEnv, mimic_sim::aloha::EndEffectorTwin)> {
+        let env = AlohaEnv::with_quality(task, &cam_refs, args.width, args.height, quality).context("cannot start the simulation")?;
+        let twin = mimic_sim::aloha::EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
+        Ok((env, twin))
+    };
+    if args.serve {
+        let (mut env, mut twin) = open()?;
+        return crate::workers::serve(&[], |i| {
+            if i >= args.episodes {
+                bail!("episode {i} is not among the {} episodes", args.episodes);
+            }
+            let mut frames = Vec::new();
+            let outcome = record_episode(&mut env, &mut twin, task, i, args.seed + i as u64, &mut |f| {
+                frames.push(f);
+                Ok(())
+            })?;
+            encode_episode(&outcome, &frames)
+        })
+        .map(|()| ExitCode::SUCCESS);
+    }
     // An MPI job: rank r simulates and renders episodes r, r + N, r + 2N, ... and sends each to
     // rank 0, which writes every episode in order into the one dataset (the same bytes as one
     // process recording the same seeds).
     let world = mimic_core::dist::world();
     let (rank, ranks) = (world.rank(), world.size());
+    let processes = args.workers > 1 && args.episodes > 1 && ranks == 1 && !crate::embedded();
+    let mut sim = if processes { None } else { Some(open()?) };
     let mut writer = if rank == 0 {
         Some(DatasetWriter::create(&args.out, FPS, Some("aloha"), features).with_context(|| format!("cannot create the dataset {}", args.out.display()))?)
     } else {
@@ -288,14 +315,43 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     let bar = if rank == 0 { progress_bar(args.episodes as u64, &what) } else { indicatif::ProgressBar::hidden() };
     let start = std::time::Instant::now();
     let (mut successes, mut kept) = (0usize, 0usize);
-    for i in 0..args.episodes {
+    // Rank 0's bookkeeping once episode i's frames are in the writer.
+    let mut tally = |writer: &mut DatasetWriter, i: usize, outcome: EpisodeOutcome| -> anyhow::Result<()> {
+        let seed = args.seed + i as u64;
+        let success = outcome.failed.is_none() && outcome.max_reward == 4;
+        successes += usize::from(success);
+        if let Some(why) = &outcome.failed {
+            bar.println(format!("episode {i} (seed {seed}): {why}; dropped"));
+            writer.discard_episode();
+        } else if success || args.keep_failed {
+            writer.save_episode()?;
+            kept += 1;
+        } else {
+            writer.discard_episode();
+        }
+        bar.set_message(format!("{successes}/{} successful", i + 1));
+        bar.inc(1);
+        log_progress(&what, i + 1, args.episodes, start);
+        Ok(())
+    };
+    if processes {
+        let w = writer.as_mut().context("no dataset writer")?;
+        record_in_processes(args, |i, outcome, frames| {
+            for f in frames {
+                w.add_frame(f)?;
+            }
+            tally(w, i, outcome)
+        })?;
+    }
+    for i in (0..args.episodes).filter(|_| !processes) {
         let seed = args.seed + i as u64;
         let owner = i % ranks;
+        let (env, twin) = sim.as_mut().map(|(e, t)| (e, t)).context("no simulation")?;
         let outcome = match (&mut writer, owner == rank) {
-            (Some(w), true) => record_episode(&mut env, &mut twin, task, i, seed, &mut |f| Ok(w.add_frame(f)?))?,
+            (Some(w), true) => record_episode(env, twin, task, i, seed, &mut |f| Ok(w.add_frame(f)?))?,
             (None, true) => {
                 let mut frames = Vec::new();
-                let outcome = record_episode(&mut env, &mut twin, task, i, seed, &mut |f| {
+                let outcome = record_episode(env, twin, task, i, seed, &mut |f| {
                     frames.push(f);
                     Ok(())
                 })?;
@@ -311,21 +367,9 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
             }
             (None, false) => continue,
         };
-        let Some(writer) = writer.as_mut() else { continue };
-        let success = outcome.failed.is_none() && outcome.max_reward == 4;
-        successes += usize::from(success);
-        if let Some(why) = &outcome.failed {
-            bar.println(format!("episode {i} (seed {seed}): {why}; dropped"));
-            writer.discard_episode();
-        } else if success || args.keep_failed {
-            writer.save_episode()?;
-            kept += 1;
-        } else {
-            writer.discard_episode();
+        if let Some(w) = writer.as_mut() {
+            tally(w, i, outcome)?;
         }
-        bar.set_message(format!("{successes}/{} successful", i + 1));
-        bar.inc(1);
-        log_progress(&what, i + 1, args.episodes, start);
     }
     let Some(writer) = writer else { return Ok(ExitCode::SUCCESS) };
     bar.finish_and_clear();
@@ -343,6 +387,105 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     let root = writer.finish()?;
     eprintln!("wrote {} ({kept} episodes of {EPISODE_STEPS} frames, LeRobot v3.0)", root.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// `record --workers N`: N worker processes simulate and render the episodes, each taking the
+/// next one as it finishes; `each(i, outcome, frames)` gets them in episode order. At most
+/// `2N` episodes are in flight or waiting, so memory stays bounded whatever `--episodes` is.
+fn record_in_processes(args: &RecordArgs, mut each: impl FnMut(usize, EpisodeOutcome, Vec<FrameData>) -> anyhow::Result<()>) -> anyhow::Result<()> {
+    use std::sync::{Condvar, Mutex, mpsc};
+    let n = args.workers.min(args.episodes);
+    let window = 2 * n;
+    let worker_args = record_worker_args(args);
+    let threads = crate::workers::threads_each();
+    // (next episode to hand out, episodes written, stop)
+    let state = Mutex::new((0usize, 0usize, false));
+    let moved = Condvar::new();
+    let stop = || {
+        state.lock().expect("lock").2 = true;
+        moved.notify_all();
+    };
+    let (tx, rx) = mpsc::channel::<anyhow::Result<(usize, Vec<u8>)>>();
+    std::thread::scope(|s| {
+        for k in 0..n {
+            let (tx, state, moved, worker_args) = (tx.clone(), &state, &moved, &worker_args);
+            s.spawn(move || {
+                let label = format!("recording worker process {} of {n}", k + 1);
+                let mut worker = match crate::workers::Worker::spawn(label, worker_args, threads) {
+                    Ok((w, _)) => w,
+                    Err(e) => return drop(tx.send(Err(e))),
+                };
+                loop {
+                    let i = {
+                        let mut st = state.lock().expect("lock");
+                        while !st.2 && st.0 < args.episodes && st.0 >= st.1 + window {
+                            st = moved.wait(st).expect("lock");
+                        }
+                        if st.2 || st.0 >= args.episodes {
+                            return;
+                        }
+                        st.0 += 1;
+                        st.0 - 1
+                    };
+                    let answer = worker.request(i).map(|bytes| (i, bytes));
+                    let failed = answer.is_err();
+                    if tx.send(answer).is_err() || failed {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut waiting = BTreeMap::new();
+        let mut written = 0usize;
+        let result = (|| -> anyhow::Result<()> {
+            for answer in &rx {
+                let (i, bytes) = answer?;
+                waiting.insert(i, bytes);
+                while let Some(bytes) = waiting.remove(&written) {
+                    let (outcome, frames) = decode_episode(&bytes).with_context(|| format!("episode {written}: a worker sent an unreadable episode"))?;
+                    each(written, outcome, frames)?;
+                    written += 1;
+                    state.lock().expect("lock").1 = written;
+                    moved.notify_all();
+                }
+            }
+            if written < args.episodes {
+                bail!("the worker processes stopped after {written} of {} episodes", args.episodes);
+            }
+            Ok(())
+        })();
+        if result.is_err() {
+            stop();
+        }
+        result
+    })
+}
+
+/// The arguments of a `record` worker process: the same task, cameras and seeds, and `--serve`.
+fn record_worker_args(args: &RecordArgs) -> Vec<std::ffi::OsString> {
+    let mut a: Vec<std::ffi::OsString> = vec!["record".into()];
+    let mut push = |k: &str, v: String| {
+        a.push(k.into());
+        a.push(v.into());
+    };
+    push("--task", args.task.task.clone());
+    push("--dims", args.task.dims.to_string());
+    push("--render-quality", args.task.render_quality.clone());
+    push("--episodes", args.episodes.to_string());
+    push("--seed", args.seed.to_string());
+    push("--width", args.width.to_string());
+    push("--height", args.height.to_string());
+    for c in &args.cameras {
+        push("--camera", c.clone());
+    }
+    a.push("--out".into());
+    a.push(args.out.clone().into_os_string());
+    if args.no_images {
+        a.push("--no-images".into());
+    }
+    a.push("--serve".into());
+    a
 }
 
 /// Records the particle expert: state = position and velocity, environment state = both goals.
@@ -427,7 +570,9 @@ pub struct EvalSimArgs {
     /// Override how the policy acts, e.g. `--set policy.n_action_steps=10` (repeatable).
     #[arg(long = "set", value_name = "policy.KEY=VALUE")]
     set: Vec<String>,
-    /// Parallel episodes (each with its own simulation and renderer).
+    /// Parallel episodes, each worker with its own simulation and renderer. Where cameras render
+    /// (an image policy, --video), each worker is a process of its own, so renderers run at once;
+    /// the episodes and results are the same for any number of workers.
     #[arg(long, default_value_t = 1)]
     workers: usize,
     /// Control steps per episode (default: the task's limit, 400 for ALOHA, 50 for particle).
@@ -453,6 +598,13 @@ pub struct EvalSimArgs {
     /// (`RUN/success_curve.json`, `RUN/success_curve.svg`).
     #[arg(long, requires = "checkpoint", conflicts_with = "video")]
     all_checkpoints: bool,
+    /// Run as a worker process of a parent `eval sim --workers N` (episodes named on stdin,
+    /// results on stdout; see `workers.rs`).
+    #[arg(long, hide = true, conflicts_with_all = ["video", "json", "all_checkpoints"])]
+    serve: bool,
+    /// A worker's video episodes (the parent's `--video-episodes` when it writes a video).
+    #[arg(long, hide = true, default_value_t = 0, requires = "serve")]
+    serve_video: usize,
 }
 
 pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
@@ -513,16 +665,21 @@ fn eval_one(args: &EvalSimArgs, checkpoint: Option<&PathBuf>) -> anyhow::Result<
             }
         }
     }
-    if args.video.is_some() && cfg.policy_uses_images {
-        cfg.record_video = args.video_episodes;
-    } else if args.video.is_some() {
+    let video_episodes = match (args.serve, &args.video) {
+        (true, _) => args.serve_video,
+        (false, Some(_)) => args.video_episodes,
+        (false, None) => 0,
+    };
+    if video_episodes > 0 && cfg.policy_uses_images {
+        cfg.record_video = video_episodes;
+    } else if video_episodes > 0 {
         if matches!(task, EvalTask::Particle(_)) {
             bail!("--video needs an ALOHA task (the particle task has no camera)");
         }
         cfg.cameras = vec!["top".into()];
         cfg.width = args.width;
         cfg.height = args.height;
-        cfg.record_video = args.video_episodes;
+        cfg.record_video = video_episodes;
     }
     // An MPI job: each rank runs its share of the episodes (own simulator, renderer, policy);
     // rank 0 gathers them and reports as one process would.
@@ -545,13 +702,28 @@ fn eval_one(args: &EvalSimArgs, checkpoint: Option<&PathBuf>) -> anyhow::Result<
             }),
         }
     };
+    if args.serve {
+        serve_episodes(&cfg, &make)?;
+        return Ok(None);
+    }
     let root = world.rank() == 0;
-    let report = evaluate(&cfg, make, |done, total| {
+    let shown = |done: usize, total: usize| {
         bar.set_position(done as u64);
         if root {
             log_progress(&what, done, total, start);
         }
-    })
+    };
+    // Where cameras render, workers are processes (one renderer each, rendering at once);
+    // otherwise threads of this process. Under MPI or inside another program: threads.
+    let processes = cfg.workers > 1 && (cfg.policy_uses_images || cfg.record_video > 0) && world.size() == 1 && !crate::embedded();
+    let report = if processes {
+        let threads = crate::workers::threads_each();
+        let worker_args = eval_worker_args(args, checkpoint.as_ref(), cfg.record_video);
+        let workers = cfg.workers.min(cfg.episodes);
+        evaluate_on(&cfg, |k| Ok(Box::new(ProcessEpisodes::spawn(k, workers, &worker_args, threads)?) as Box<dyn EpisodeWorker>), shown)
+    } else {
+        evaluate(&cfg, make, shown)
+    }
     .context("the evaluation could not start")?;
     bar.finish_and_clear();
     let report = if world.size() > 1 {
@@ -581,6 +753,89 @@ fn eval_one(args: &EvalSimArgs, checkpoint: Option<&PathBuf>) -> anyhow::Result<
         eprintln!("wrote {} ({} episodes)", path.display(), report.video.len());
     }
     Ok(Some(report))
+}
+
+/// The arguments of a worker process for `args` (evaluating `checkpoint`, or the scripted
+/// policy): the same task, policy, overrides and episodes, and `--serve`.
+fn eval_worker_args(args: &EvalSimArgs, checkpoint: Option<&PathBuf>, video: usize) -> Vec<std::ffi::OsString> {
+    let mut a: Vec<std::ffi::OsString> = Vec::new();
+    let mut push = |k: &str, v: std::ffi::OsString| {
+        a.push(k.into());
+        a.push(v);
+    };
+    push("eval", "sim".into());
+    push("--task", args.task.task.clone().into());
+    push("--dims", args.task.dims.to_string().into());
+    push("--render-quality", args.task.render_quality.clone().into());
+    push("--device", args.device.name().into());
+    push("--episodes", args.episodes.to_string().into());
+    push("--seed", args.seed.to_string().into());
+    push("--width", args.width.to_string().into());
+    push("--height", args.height.to_string().into());
+    push("--serve-video", video.to_string().into());
+    match (checkpoint, &args.policy) {
+        (Some(dir), _) => push("--checkpoint", dir.clone().into_os_string()),
+        (None, Some(p)) => push("--policy", p.into()),
+        (None, None) => {}
+    }
+    for s in &args.set {
+        push("--set", s.into());
+    }
+    if let Some(n) = args.max_steps {
+        push("--max-steps", n.to_string().into());
+    }
+    a.push("--serve".into());
+    a
+}
+
+/// A worker process's episodes, as the evaluator sees them.
+struct ProcessEpisodes {
+    worker: crate::workers::Worker,
+    policy: String,
+}
+
+impl ProcessEpisodes {
+    fn spawn(k: usize, n: usize, args: &[std::ffi::OsString], threads: usize) -> Result<Self, mimic_sim::SimError> {
+        let label = format!("evaluation worker process {} of {n}", k + 1);
+        let broken = |e: anyhow::Error| mimic_sim::SimError::Worker(crate::error_chain(&e));
+        let (worker, ready) = crate::workers::Worker::spawn(label, args, threads).map_err(broken)?;
+        let policy = String::from_utf8(ready).map_err(|e| broken(anyhow::anyhow!("its ready message is not text: {e}")))?;
+        Ok(Self { worker, policy })
+    }
+}
+
+impl EpisodeWorker for ProcessEpisodes {
+    fn policy_name(&self) -> String {
+        self.policy.clone()
+    }
+
+    fn run(&mut self, episode: usize) -> Result<(mimic_sim::eval::EpisodeResult, Vec<mimic_core::policy::CameraImage>), mimic_sim::SimError> {
+        let broken = |e: anyhow::Error| mimic_sim::SimError::Worker(crate::error_chain(&e));
+        let bytes = self.worker.request(episode).map_err(broken)?;
+        let (mut results, video) = decode_shard(&bytes).context("an unreadable answer").map_err(broken)?;
+        let (Some(result), true) = (results.pop(), results.is_empty()) else {
+            return Err(broken(anyhow::anyhow!("episode {episode}: the worker answered with other than one episode")));
+        };
+        if result.episode != episode {
+            return Err(broken(anyhow::anyhow!("asked for episode {episode}, the worker ran {}", result.episode)));
+        }
+        Ok((result, video.into_iter().next().unwrap_or_default()))
+    }
+}
+
+/// `eval sim --serve`: one simulation and policy for `cfg`, running the episodes the parent asks
+/// for.
+fn serve_episodes(cfg: &EvalConfig, make: &dyn Fn() -> Result<Box<dyn Policy>, String>) -> anyhow::Result<()> {
+    let policy = make().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut runner = EpisodeRunner::new(cfg, policy).context("cannot open the simulation")?;
+    crate::workers::serve(runner.policy_name().as_bytes(), |i| {
+        if i >= cfg.episodes {
+            bail!("episode {i} is not among the {} episodes", cfg.episodes);
+        }
+        let (result, frames) = runner.run(i)?;
+        let video: Vec<Vec<mimic_core::policy::CameraImage>> = if frames.is_empty() { Vec::new() } else { vec![frames] };
+        encode_results(std::slice::from_ref(&result), &video)
+    })
 }
 
 /// `success S% (95% CI L-H%), mean max reward R`.
@@ -705,8 +960,13 @@ fn success_svg(run: &Path, task: &str, rows: &[Value]) -> String {
 /// A rank's evaluation for rank 0: its episode results and the sizes of its kept video frames,
 /// then the frames' bytes.
 fn encode_shard(report: &mimic_sim::eval::EvalReport) -> anyhow::Result<Vec<u8>> {
-    let sizes: Vec<Vec<(u32, u32)>> = report.video.iter().map(|ep| ep.iter().map(|f| (f.width, f.height)).collect()).collect();
-    message(&(&report.per_episode, sizes), report.video.iter().flatten().map(|f| f.pixels.as_slice()))
+    encode_results(&report.per_episode, &report.video)
+}
+
+/// Episode results and the frames kept of some of them (one list per video episode).
+fn encode_results(per_episode: &[mimic_sim::eval::EpisodeResult], video: &[Vec<mimic_core::policy::CameraImage>]) -> anyhow::Result<Vec<u8>> {
+    let sizes: Vec<Vec<(u32, u32)>> = video.iter().map(|ep| ep.iter().map(|f| (f.width, f.height)).collect()).collect();
+    message(&(per_episode, sizes), video.iter().flatten().map(|f| f.pixels.as_slice()))
 }
 
 type Shard = (Vec<mimic_sim::eval::EpisodeResult>, Vec<Vec<mimic_core::policy::CameraImage>>);

@@ -268,10 +268,74 @@ fn run_episode(env: &mut dyn ClosedLoopEnv, policy: &mut dyn Policy, episode: us
     (result, frames)
 }
 
-/// Evaluates policies made by `make_policy` (one per worker).
-pub fn evaluate<F>(cfg: &EvalConfig, make_policy: F, mut progress: impl FnMut(usize, usize) + Send) -> Result<EvalReport, crate::SimError>
+/// What runs evaluation episodes by number: one simulation and policy in this process
+/// ([`EpisodeRunner`]), or one in another process (the CLI's worker processes).
+pub trait EpisodeWorker {
+    /// The policy's name in reports.
+    fn policy_name(&self) -> String;
+    /// Runs episode `episode` of the evaluation (with its seed [`eval_seed`]); its frames when
+    /// it is one of the video episodes. An `Err` is a broken worker, not a failed episode (those
+    /// are results with `error` set).
+    fn run(&mut self, episode: usize) -> Result<(EpisodeResult, Vec<CameraImage>), crate::SimError>;
+}
+
+/// One worker's environment and policy for `cfg`'s episodes.
+pub struct EpisodeRunner {
+    cfg: EvalConfig,
+    env: Box<dyn ClosedLoopEnv>,
+    policy: Box<dyn Policy>,
+}
+
+impl std::fmt::Debug for EpisodeRunner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpisodeRunner").field("task", &self.cfg.task).field("policy", &self.policy.name()).finish_non_exhaustive()
+    }
+}
+
+impl EpisodeRunner {
+    /// Opens `cfg`'s environment (its cameras and renderers) for `policy`.
+    pub fn new(cfg: &EvalConfig, policy: Box<dyn Policy>) -> Result<Self, crate::SimError> {
+        let cams: Vec<&str> = cfg.cameras.iter().map(String::as_str).collect();
+        let mut env = cfg.task.make_env(&cams, cfg.width, cfg.height, cfg.render_quality)?;
+        env.set_max_steps(cfg.max_steps);
+        Ok(Self { cfg: cfg.clone(), env, policy })
+    }
+}
+
+impl EpisodeWorker for EpisodeRunner {
+    fn policy_name(&self) -> String {
+        self.policy.name()
+    }
+
+    fn run(&mut self, i: usize) -> Result<(EpisodeResult, Vec<CameraImage>), crate::SimError> {
+        let cfg = &self.cfg;
+        let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
+        self.env.set_rendering(cfg.policy_uses_images || cam.is_some());
+        Ok(run_episode(self.env.as_mut(), self.policy.as_mut(), i, eval_seed(cfg.seed, i), cam))
+    }
+}
+
+/// Evaluates policies made by `make_policy` (one per worker thread).
+pub fn evaluate<F>(cfg: &EvalConfig, make_policy: F, progress: impl FnMut(usize, usize) + Send) -> Result<EvalReport, crate::SimError>
 where
     F: Fn() -> Result<Box<dyn Policy>, String> + Sync,
+{
+    evaluate_on(
+        cfg,
+        |_| {
+            let policy = make_policy().map_err(|e| crate::SimError::SceneLoad { path: "(policy)".into(), message: e })?;
+            Ok(Box::new(EpisodeRunner::new(cfg, policy)?) as Box<dyn EpisodeWorker>)
+        },
+        progress,
+    )
+}
+
+/// Evaluates `cfg` on `cfg.workers` workers made by `make_worker(k)` (k = 0, 1, ...), each
+/// driven by a thread of its own: a worker takes the next episode number when it finishes one,
+/// so long and short episodes balance out. The first worker error ends the evaluation.
+pub fn evaluate_on<F>(cfg: &EvalConfig, make_worker: F, mut progress: impl FnMut(usize, usize) + Send) -> Result<EvalReport, crate::SimError>
+where
+    F: Fn(usize) -> Result<Box<dyn EpisodeWorker>, crate::SimError> + Sync,
 {
     let start = std::time::Instant::now();
     let range = cfg.only.clone().unwrap_or(0..cfg.episodes);
@@ -280,39 +344,33 @@ where
     let results: Mutex<Vec<(EpisodeResult, Vec<CameraImage>)>> = Mutex::new(Vec::new());
     let done = AtomicUsize::new(0);
     let progress = Mutex::new(&mut progress);
-    let setup_error: Mutex<Option<crate::SimError>> = Mutex::new(None);
+    let first_error: Mutex<Option<crate::SimError>> = Mutex::new(None);
+    let failed = std::sync::atomic::AtomicBool::new(false);
     let mut policy_name = String::new();
     let name_slot = Mutex::new(&mut policy_name);
     let workers = cfg.workers.max(1).min(range.len().max(1));
+    let fail = |e: crate::SimError| {
+        failed.store(true, Ordering::SeqCst);
+        first_error.lock().expect("lock").get_or_insert(e);
+    };
     std::thread::scope(|s| {
-        for _ in 0..workers {
-            s.spawn(|| {
-                let cams: Vec<&str> = cfg.cameras.iter().map(String::as_str).collect();
-                let mut env = match cfg.task.make_env(&cams, cfg.width, cfg.height, cfg.render_quality) {
-                    Ok(e) => e,
-                    Err(e) => {
-                        *setup_error.lock().expect("lock") = Some(e);
-                        return;
-                    }
+        for k in 0..workers {
+            let (make_worker, fail, next, results, done, progress, name_slot, failed, range) = (&make_worker, &fail, &next, &results, &done, &progress, &name_slot, &failed, &range);
+            s.spawn(move || {
+                let mut worker = match make_worker(k) {
+                    Ok(w) => w,
+                    Err(e) => return fail(e),
                 };
-                env.set_max_steps(cfg.max_steps);
-                let mut policy = match make_policy() {
-                    Ok(p) => p,
-                    Err(e) => {
-                        *setup_error.lock().expect("lock") = Some(crate::SimError::SceneLoad { path: "(policy)".into(), message: e });
-                        return;
-                    }
-                };
-                **name_slot.lock().expect("lock") = policy.name();
-                loop {
+                **name_slot.lock().expect("lock") = worker.policy_name();
+                while !failed.load(Ordering::SeqCst) {
                     let i = next.fetch_add(1, Ordering::SeqCst);
                     if i >= range.end {
                         break;
                     }
-                    let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
-                    env.set_rendering(cfg.policy_uses_images || cam.is_some());
-                    let r = run_episode(env.as_mut(), policy.as_mut(), i, eval_seed(cfg.seed, i), cam);
-                    results.lock().expect("lock").push(r);
+                    match worker.run(i) {
+                        Ok(r) => results.lock().expect("lock").push(r),
+                        Err(e) => return fail(e),
+                    }
                     // Counted under the lock, so the callback sees 1, 2, 3... in order.
                     let mut report = progress.lock().expect("lock");
                     let d = done.fetch_add(1, Ordering::SeqCst) + 1;
@@ -321,7 +379,7 @@ where
             });
         }
     });
-    if let Some(e) = setup_error.into_inner().expect("lock") {
+    if let Some(e) = first_error.into_inner().expect("lock") {
         return Err(e);
     }
     let mut results = results.into_inner().expect("lock");

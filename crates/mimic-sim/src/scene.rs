@@ -49,6 +49,9 @@ pub enum SimError {
         /// The renderer's message.
         message: String,
     },
+    /// A worker process of a parallel evaluation or recording failed.
+    #[error("{0}")]
+    Worker(String),
     /// The physics produced NaN or infinite state.
     #[error("the simulation went unstable (non-finite state) at time {time:.3} s")]
     Unstable {
@@ -259,7 +262,11 @@ impl Scene {
 /// time where rendering dominates: 4 insertion episodes (96x128, fast quality, a chunk of 25
 /// actions per query) on two workers took 37-44 s with it, 26-27 s without and 41-45 s on one
 /// worker; with a policy query every step (temporal ensembling) 50 episodes took 463 s with it
-/// and 479 s without.
+/// and 479 s without. (Three later runs of 12 camera-ACT episodes on two unlocked threads did not
+/// crash, so the fault is rare rather than gone.) The CLI therefore runs parallel evaluation
+/// and recording with cameras as worker processes, each with its own renderer and no lock to
+/// share (`mimic-cli/src/workers.rs`); threads here are for physics-only work and for callers
+/// inside one process (the Python package's vector env).
 static GL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn gl_lock() -> std::sync::MutexGuard<'static, ()> {
