@@ -4,14 +4,17 @@
 #   scripts/bench_bc.sh [OBS ACT HIDDEN BATCH STEPS CALLS]   (default 21 14 256,256 256 1000 2000)
 # PyTorch runs from the venv named by TORCH_VENV (default third_party/venv-torch, created with
 # `pip install torch` from the CPU index when missing). The two alternate ROUNDS times (default 3)
-# and the medians are compared: on a shared VM one run can be 30% off another. mimic runs with
-# `--threads ${MIMIC_THREADS:-1}` (this MLP trains faster on one thread than on two), PyTorch with 2.
+# and the medians are compared: on a shared VM one run can be 30% off another. Both run on 2
+# threads (mimic: `--threads ${MIMIC_THREADS:-2}`). MIMIC_BIN runs a built `mimic` instead of
+# building one.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 obs="${1:-21}" act="${2:-14}" hidden="${3:-256,256}" batch="${4:-256}" steps="${5:-1000}" calls="${6:-2000}" rounds="${ROUNDS:-3}"
 # The same build as scripts/test.sh (one feature set: burn compiles once for both).
-cargo build --locked -q --workspace --all-targets
-bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
+if [ -z "${MIMIC_BIN:-}" ]; then
+  cargo build --locked -q --workspace --all-targets
+fi
+bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"
 venv="${TORCH_VENV:-third_party/venv-torch}"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
@@ -19,12 +22,12 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 ours=() theirs=()
 for _ in $(seq "$rounds"); do
-  ours+=("$("$bin" --threads "${MIMIC_THREADS:-1}" bench bc --obs "$obs" --act "$act" --hidden "$hidden" --batch "$batch" --steps "$steps" --calls "$calls" --json)")
+  ours+=("$("$bin" --threads "${MIMIC_THREADS:-2}" bench bc --obs "$obs" --act "$act" --hidden "$hidden" --batch "$batch" --steps "$steps" --calls "$calls" --json)")
   theirs+=("$("$venv/bin/python" scripts/bench_bc_torch.py "$obs" "$act" "$hidden" "$batch" "$steps" "$calls" | tail -n 1)")
   echo "mimic:   ${ours[-1]}"
   echo "pytorch: ${theirs[-1]}"
 done
-python3 - "$rounds" "${MIMIC_THREADS:-1}" "${ours[@]}" "${theirs[@]}" <<'PY'
+python3 - "$rounds" "${MIMIC_THREADS:-2}" "${ours[@]}" "${theirs[@]}" <<'PY'
 import json, statistics, sys
 n, threads = int(sys.argv[1]), sys.argv[2]
 a = [json.loads(x) for x in sys.argv[3:3 + n]]

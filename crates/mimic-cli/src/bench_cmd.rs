@@ -43,6 +43,39 @@ pub enum BenchCommand {
         #[arg(long, default_value = "cpu", value_parser = crate::devices::parse_arg)]
         device: mimic_core::config::Device,
     },
+    /// IBC training speed at `configs/ibc_particle.toml`'s shape (InfoNCE against uniform
+    /// counter-examples, AdamW, global-norm clip 10, synthetic batches), and the latency of
+    /// derivative-free (1024 samples, 3 iterations) and Langevin (50 steps, 128 samples)
+    /// inference on one observation.
+    Ibc {
+        /// Observation width (the 2-D particle task's state and goals: 8).
+        #[arg(long, default_value_t = 8)]
+        obs: usize,
+        /// Action width.
+        #[arg(long, default_value_t = 2)]
+        act: usize,
+        /// Energy MLP width.
+        #[arg(long, default_value_t = 128)]
+        width: usize,
+        /// Residual blocks.
+        #[arg(long, default_value_t = 2)]
+        blocks: usize,
+        /// Uniform counter-examples per sample.
+        #[arg(long, default_value_t = 256)]
+        counter_examples: usize,
+        /// Samples per step.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Timed training steps (after 3 warm-up steps).
+        #[arg(long, default_value_t = 30)]
+        steps: usize,
+        /// Timed inference calls of each kind.
+        #[arg(long, default_value_t = 20)]
+        calls: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// BC MLP training speed (AdamW, global-norm clipping, MSE, synthetic batches) and the
     /// per-call latency of the policy's act() on one observation.
     Bc {
@@ -227,9 +260,10 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
         }
         last
     };
-    timed(20, &mut model);
+    // On a pool worker, as the trainer runs its steps.
+    mimic_policies::on_pool(|| timed(20, &mut model));
     let t = Instant::now();
-    let loss = timed(steps, &mut model);
+    let loss = mimic_policies::on_pool(|| timed(steps, &mut model));
     let train_s = t.elapsed().as_secs_f64();
     let mut norm = Normalizer::default();
     norm.features.insert("observation.state".into(), FeatureNorm::from_rows(obs, &data(64 * obs)));
@@ -264,10 +298,122 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
     Ok(ExitCode::SUCCESS)
 }
 
+/// The model and batch of `bench ibc`.
+struct IbcShape {
+    obs: usize,
+    act: usize,
+    width: usize,
+    blocks: usize,
+    counter_examples: usize,
+    batch: usize,
+}
+
+fn bench_ibc(shape: IbcShape, steps: usize, calls: usize, json_out: bool) -> anyhow::Result<ExitCode> {
+    use burn::optim::GradientsParams;
+    use burn::tensor::{Tensor, TensorData};
+    use mimic_core::normalize::{FeatureNorm, Normalizer};
+    use mimic_core::policy::{Observation, Policy};
+    use mimic_policies::trainer::{TrainableModel, global_norm_factor};
+    let IbcShape { obs, act, width, blocks, counter_examples, batch } = shape;
+    if obs < 2 || obs % 2 != 0 {
+        bail!("--obs must be even and at least 2 (half state, half environment state)");
+    }
+    let config = |inference: &str| -> anyhow::Result<mimic_core::config::IbcPolicy> {
+        let toml = format!(
+            "[run]\nname = \"bench\"\n[dataset]\npath = \"-\"\n[policy]\ntype = \"ibc\"\nwidth = {width}\nblocks = {blocks}\nuse_environment_state = true\ncounter_examples = {counter_examples}\ninference = \"{inference}\"\ndfo_samples = 1024\nlangevin_samples = 128\n"
+        );
+        match mimic_core::config::parse(&toml, "bench", &[])?.policy {
+            mimic_core::config::PolicyConfig::Ibc(c) => Ok(c),
+            _ => bail!("not an IBC config"),
+        }
+    };
+    let (dfo_cfg, langevin_cfg) = (config("dfo")?, config("langevin")?);
+    let half = obs / 2;
+    let f = mimic_policies::data::Features { state_dim: half, env_dim: half, action_dim: act, chunk: 1, cameras: Vec::new(), image_size: None };
+    let device = mimic_policies::training_device();
+    device.seed(0);
+    let (low, high) = (vec![-1.05f32; act], vec![1.05f32; act]);
+    let mut model = mimic_policies::ibc::model::EnergyModel::new(&dfo_cfg, &f, low, high, &device);
+    let adamw = mimic_policies::optim::FusedAdamW::new(0.9, 0.999, 1e-8, 1e-4);
+    let grad_scale = adamw.grad_scale();
+    let mut optim = adamw.init();
+    let mut rng = SplitMix64::new(1);
+    let mut data = |n: usize| (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
+    let batches: Vec<mimic_policies::data::TensorBatch> = (0..8)
+        .map(|_| mimic_policies::data::TensorBatch {
+            state: Tensor::zeros([batch, half], &device),
+            env_state: None,
+            images: Vec::new(),
+            obs: Tensor::from_data(TensorData::new(data(batch * obs), [batch, obs]), &device),
+            actions: Tensor::from_data(TensorData::new(data(batch * act), [batch, 1, act]), &device),
+            is_pad: Tensor::zeros([batch, 1], &device),
+            len: batch,
+        })
+        .collect();
+    let mut step_rng = SplitMix64::new(2);
+    let mut timed = |n: usize, model: &mut mimic_policies::ibc::model::EnergyModel| -> f32 {
+        let mut last = 0.0;
+        for i in 0..n {
+            let terms = model.loss(&batches[i % batches.len()], &mut step_rng);
+            last = terms.total.clone().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(terms.total.backward(), &*model);
+            grad_scale.set(global_norm_factor(&*model, &grads, Some(10.0)).1);
+            *model = optim.step(1e-3, model.clone(), grads);
+        }
+        last
+    };
+    // On a pool worker, as the trainer runs its steps.
+    mimic_policies::on_pool(|| timed(3, &mut model));
+    let t = Instant::now();
+    let loss = mimic_policies::on_pool(|| timed(steps, &mut model));
+    let train_s = t.elapsed().as_secs_f64();
+    let mut norm = Normalizer::default();
+    norm.features.insert("observation.state".into(), FeatureNorm::from_rows(half, &data(64 * half)));
+    norm.features.insert("observation.environment_state".into(), FeatureNorm::from_rows(half, &data(64 * half)));
+    norm.features.insert("action".into(), FeatureNorm::from_rows(act, &data(64 * act)));
+    let o = Observation { state: data(half), environment_state: Some(data(half)), ..Default::default() };
+    let latency = |cfg: &mimic_core::config::IbcPolicy| -> anyhow::Result<f64> {
+        let mut policy = mimic_policies::ibc::IbcPolicy::new(&model, cfg, norm.clone(), f.clone(), 3);
+        for _ in 0..3 {
+            policy.act(&o).map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        let mut lat: Vec<f64> = (0..calls.max(1))
+            .map(|_| {
+                let t = Instant::now();
+                policy.act(&o).map(|_| t.elapsed().as_secs_f64() * 1e3).map_err(|e| anyhow::anyhow!("{e}"))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        lat.sort_by(f64::total_cmp);
+        Ok(lat[lat.len() / 2])
+    };
+    let (dfo_ms, langevin_ms) = (latency(&dfo_cfg)?, latency(&langevin_cfg)?);
+    let r = json!({
+        "steps_per_s": steps as f64 / train_s,
+        "ms_per_step": 1e3 * train_s / steps as f64,
+        "final_loss": loss,
+        "dfo_median_ms": dfo_ms,
+        "langevin_median_ms": langevin_ms,
+        "obs": obs, "act": act, "width": width, "blocks": blocks, "counter_examples": counter_examples, "batch": batch,
+    });
+    if json_out {
+        println!("{r}");
+    } else {
+        println!(
+            "IBC energy MLP {obs}+{act} -> {width} x {blocks} blocks, {counter_examples} counter-examples, batch {batch}: {:.1} training steps/s ({:.1} ms/step); act() median: DFO {dfo_ms:.1} ms, Langevin {langevin_ms:.1} ms",
+            steps as f64 / train_s,
+            1e3 * train_s / steps as f64
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
     let (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json) = match cmd {
         BenchCommand::Sim { task, steps, frames, sizes, json } => return bench_sim(task, *steps, *frames, sizes, *json),
         BenchCommand::Bc { obs, act, hidden, batch, steps, calls, json } => return bench_bc(*obs, *act, hidden, *batch, *steps, *calls, *json),
+        BenchCommand::Ibc { obs, act, width, blocks, counter_examples, batch, steps, calls, json } => {
+            return bench_ibc(IbcShape { obs: *obs, act: *act, width: *width, blocks: *blocks, counter_examples: *counter_examples, batch: *batch }, *steps, *calls, *json);
+        }
         BenchCommand::Act { size, dim, ff, chunk, batch, steps, calls, device } => {
             crate::devices::select(*device)?;
             return bench_act(size, *dim, *ff, *chunk, *batch, *steps, *calls);

@@ -401,6 +401,10 @@ impl SharedOut {
     }
 }
 
+/// Multiply-adds below which [`matmul`] does not thread a product: about 10 us of one core's
+/// work, the order of a fork and join on the pool.
+const THREADED_MIN_WORK: usize = 1 << 18;
+
 /// Row-major `dst [m, n] (+)= lhs @ rhs`, where `lhs` is `[m, k]` and `rhs` `[k, n]`, each given
 /// with its (column, row) strides. With `threads`, the rows are split across the worker pool,
 /// each part one single-threaded product: gemm's own threading left the second core idle on
@@ -416,6 +420,9 @@ fn matmul_strided(dst: &mut [f32], dst_rs: usize, accumulate: bool, m: usize, n:
     assert!(dst_rs >= n && (m == 0 || dst.len() >= (m - 1) * dst_rs + n));
     let last = |cs: isize, rs: isize, rows: usize, cols: usize| (rows.max(1) - 1) as isize * rs + (cols.max(1) - 1) as isize * cs;
     assert!(m == 0 || n == 0 || k == 0 || (last(lhs.1, lhs.2, m, k) < lhs.0.len() as isize && last(rhs.1, rhs.2, k, n) < rhs.0.len() as isize));
+    // A product too small to pay for a fork and join runs on this thread (a single
+    // observation's layers: forking cost more than the product).
+    let threads = threads && m * n * k >= THREADED_MIN_WORK;
     let parts = if threads { rayon::current_num_threads() } else { 1 };
     if parts > 1 && n >= 2 * m && n >= 128 * parts {
         // A wide product (the shallow layers of a single image): columns split across the

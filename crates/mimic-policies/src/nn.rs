@@ -30,12 +30,13 @@ pub fn standard_normal(rng: &mut mimic_core::rng::SplitMix64) -> f32 {
     ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
 }
 
-/// Applies a hidden-layer nonlinearity (`0` relu, `1` gelu, `2` mish).
+/// Applies a hidden-layer nonlinearity (`0` relu, `1` gelu, `2` mish); ReLU through
+/// [`crate::fused::relu`] (in place, one pass backward).
 pub fn activate<const D: usize>(kind: usize, x: Tensor<D>) -> Tensor<D> {
     match kind {
         1 => activation::gelu(x),
         2 => activation::mish(x),
-        _ => activation::relu(x),
+        _ => crate::fused::relu(x),
     }
 }
 
@@ -48,7 +49,9 @@ pub fn activation_code(a: Activation) -> usize {
     }
 }
 
-/// A multilayer perceptron: hidden layers with activation and dropout, then a linear output.
+/// A multilayer perceptron: hidden layers with activation and dropout, then a linear output. The
+/// layers run through [`crate::fused::linear`] (the product and bias in one op, each backward
+/// product threaded by rows).
 #[derive(Module, Debug)]
 pub struct Mlp {
     /// Hidden layers then the output layer.
@@ -73,7 +76,7 @@ impl Mlp {
     pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
         let n = self.layers.len();
         for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(x);
+            x = crate::fused::linear(layer, x);
             if i + 1 < n {
                 x = dropout(&self.dropout, activate(self.activation, x));
             }

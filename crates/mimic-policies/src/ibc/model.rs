@@ -151,14 +151,17 @@ impl EnergyModel {
         let [_, o] = obs.dims();
         let obs = obs.reshape([b, 1, o]).expand([b, n, o]);
         let x = Tensor::cat(vec![obs, actions], 2).reshape([b * n, o + a]);
-        let lin = |l: &Linear, x: Tensor<2>| if self.spectral_norm == 1 { spectral_linear(l, x) } else { l.forward(x) };
+        // The products through the fused linear op (product and bias in one pass, its backward
+        // products threaded by rows: every candidate of every observation is a row here).
+        let lin = |l: &Linear, x: Tensor<2>| if self.spectral_norm == 1 { spectral_linear(l, x) } else { crate::fused::linear(l, x) };
+        let relu = crate::fused::relu::<2>;
         let mut h = lin(&self.input, x);
         for blk in &self.blocks {
-            let y = lin(&blk.fc1, activation::relu(h.clone()));
-            let y = lin(&blk.fc2, crate::nn::dropout(&self.dropout, activation::relu(y)));
+            let y = lin(&blk.fc1, relu(h.clone()));
+            let y = lin(&blk.fc2, crate::nn::dropout(&self.dropout, relu(y)));
             h = h + y;
         }
-        lin(&self.output, activation::relu(h)).reshape([b, n])
+        lin(&self.output, relu(h)).reshape([b, n])
     }
 
     /// Gradients `dE/da` of flat candidates `[B, N, A]` (observations on an autodiff device);
