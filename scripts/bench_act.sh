@@ -8,18 +8,29 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 h="${1:-120}" w="${2:-160}" dim="${3:-256}" ff="${4:-1024}" chunk="${5:-100}" batch="${6:-8}" steps="${7:-3}" calls="${8:-5}" rounds="${ROUNDS:-3}"
-# The same build as scripts/test.sh (one feature set: burn compiles once for both).
-cargo build --locked -q --workspace --all-targets
-bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
+# The same build as scripts/test.sh (one feature set: burn compiles once for both); MIMIC_BIN runs a
+# built `mimic` instead.
+if [ -z "${MIMIC_BIN:-}" ]; then
+  cargo build --locked -q --workspace --all-targets
+fi
+bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"
+mem=$(mktemp -d)
+trap 'rm -rf "$mem"' EXIT
 venv="${LEROBOT_VENV:-third_party/venv-lerobot}"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install -q lerobot==0.4.4
 fi
+# Each side's peak memory (the process tree's proportional set size) rides along in its JSON.
+with_mem() {  # JSON-line MEMFILE
+  python3 -c 'import json,sys; r=json.loads(sys.argv[1]); r.update(json.load(open(sys.argv[2]))); print(json.dumps(r))' "$1" "$2"
+}
 ours=() theirs=()
-for _ in $(seq "$rounds"); do
-  ours+=("$("$bin" bench act --size "${h}x${w}" --dim "$dim" --ff "$ff" --chunk "$chunk" --batch "$batch" --steps "$steps" --calls "$calls")")
-  theirs+=("$("$venv/bin/python" scripts/bench_act_lerobot.py "$h" "$w" "$dim" "$ff" "$chunk" "$batch" "$steps" "$calls" 2>/dev/null | tail -n 1)")
+for r in $(seq "$rounds"); do
+  line=$(python3 scripts/peak_mem.py "$mem/ours_$r" -- "$bin" bench act --size "${h}x${w}" --dim "$dim" --ff "$ff" --chunk "$chunk" --batch "$batch" --steps "$steps" --calls "$calls")
+  ours+=("$(with_mem "$line" "$mem/ours_$r")")
+  line=$(python3 scripts/peak_mem.py "$mem/theirs_$r" -- "$venv/bin/python" scripts/bench_act_lerobot.py "$h" "$w" "$dim" "$ff" "$chunk" "$batch" "$steps" "$calls" 2>/dev/null | tail -n 1)
+  theirs+=("$(with_mem "$line" "$mem/theirs_$r")")
   echo "mimic:   ${ours[-1]}"
   echo "lerobot: ${theirs[-1]}"
 done
@@ -28,10 +39,13 @@ import json, statistics, sys
 n = int(sys.argv[1])
 a = [json.loads(x) for x in sys.argv[2:2 + n]]
 b = [json.loads(x) for x in sys.argv[2 + n:2 + 2 * n]]
+spread = lambda rows, k: ", ".join(f"{r[k]:.1f}" for r in rows)
 med = lambda rows, k: statistics.median(r[k] for r in rows)
 ta, tb = med(a, "train_ms_per_step"), med(b, "train_ms_per_step")
 ia, ib = med(a, "inference_ms"), med(b, "inference_ms")
 print(f"medians of {n} alternating rounds; params: mimic {a[0]['params']}, LeRobot {b[0]['params']}")
-print(f"training step: mimic {ta:.0f} ms, LeRobot {tb:.0f} ms: mimic {tb / ta:.2f}x LeRobot's speed")
-print(f"inference: mimic {ia:.1f} ms, LeRobot {ib:.1f} ms: mimic {ib / ia:.2f}x")
+print(f"training step: mimic {ta:.0f} ms (rounds {spread(a, 'train_ms_per_step')}), LeRobot {tb:.0f} ms (rounds {spread(b, 'train_ms_per_step')}): mimic {tb / ta:.2f}x LeRobot's speed")
+print(f"inference: mimic {ia:.1f} ms (rounds {spread(a, 'inference_ms')}), LeRobot {ib:.1f} ms (rounds {spread(b, 'inference_ms')}): mimic {ib / ia:.2f}x")
+ma, mb = med(a, "peak_pss_mb"), med(b, "peak_pss_mb")
+print(f"peak memory (PSS of the process tree, training then inference): mimic {ma:.0f} MB, LeRobot {mb:.0f} MB: mimic {ma / mb:.2f}x")
 PY

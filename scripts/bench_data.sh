@@ -10,9 +10,14 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 samples="${1:-200}"
 size="${2:-}"
 bash scripts/bootstrap.sh
-# The same build as scripts/test.sh (one feature set: burn compiles once for both).
-cargo build --locked -q --workspace --all-targets
-bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
+# The same build as scripts/test.sh (one feature set: burn compiles once for both); MIMIC_BIN runs a
+# built `mimic` instead.
+if [ -z "${MIMIC_BIN:-}" ]; then
+  cargo build --locked -q --workspace --all-targets
+fi
+bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"
+mem=$(mktemp -d)
+trap 'rm -rf "$mem"' EXIT
 data=datasets/bench_480x640
 venv="${LEROBOT_VENV:-third_party/venv-lerobot}"
 if [ ! -x "$venv/bin/python" ]; then
@@ -22,12 +27,18 @@ fi
 export SVT_LOG=1
 args=(bench data "$data" --synthesize --samples "$samples" --chunk 100 --batch 8 --workers 2 --json)
 [ -n "$size" ] && args+=(--size "$size")
-ours=$("$bin" "${args[@]}")
-theirs=$("$venv/bin/python" scripts/bench_data_lerobot.py "$data" "$samples" 100 $size 2>/dev/null | tail -n 1)
+# The synthetic dataset is written first, outside the measured runs.
+[ -f "$data/meta/info.json" ] || "$bin" bench data "$data" --synthesize --samples 8 --json >/dev/null
+# Peak memory: the proportional set size of each side's whole process tree (LeRobot's DataLoader
+# workers are processes), so pages its workers share are counted once.
+ours=$(python3 scripts/peak_mem.py "$mem/ours" -- "$bin" "${args[@]}")
+theirs=$(python3 scripts/peak_mem.py "$mem/theirs" -- "$venv/bin/python" scripts/bench_data_lerobot.py "$data" "$samples" 100 $size 2>/dev/null | tail -n 1)
 echo "mimic:   $ours"
 echo "lerobot: $theirs"
-python3 - "$ours" "$theirs" <<'PY'
+python3 - "$ours" "$theirs" "$mem/ours" "$mem/theirs" <<'PY'
 import json, sys
 a, b = json.loads(sys.argv[1]), json.loads(sys.argv[2])
+ma, mb = json.load(open(sys.argv[3])), json.load(open(sys.argv[4]))
 print(f"frames/s: mimic {a['frames_per_s']:.1f}, LeRobot {b['frames_per_s']:.1f}, ratio {a['frames_per_s'] / b['frames_per_s']:.1f}x")
+print(f"peak memory (PSS of the process tree): mimic {ma['peak_pss_mb']:.0f} MB, LeRobot {mb['peak_pss_mb']:.0f} MB: mimic {ma['peak_pss_mb'] / mb['peak_pss_mb']:.2f}x")
 PY

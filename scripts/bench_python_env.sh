@@ -32,8 +32,11 @@ for r in $(seq "$rounds"); do
   "$venv/bin/python" scripts/bench_python.py env mimic AlohaInsertion-v0 "$steps" >>"$log"
   "$peer/bin/python" scripts/bench_python.py env gym_aloha AlohaInsertion-v0 "$steps" 2>/dev/null | tail -n 1 >>"$log"
   "$venv/bin/python" scripts/bench_python.py env mimic AlohaInsertion-v0 "$steps" 2 >>"$log"
-  "$venv/bin/python" scripts/bench_python.py loader mimic "$data" "$samples" >>"$log"
-  "$peer/bin/python" scripts/bench_python.py loader lerobot "$data" "$samples" 2>/dev/null | tail -n 1 >>"$log"
+  # Peak memory of each loader: PSS of the process tree (the DataLoader's workers are processes).
+  python3 scripts/peak_mem.py "$log.mem" -- "$venv/bin/python" scripts/bench_python.py loader mimic "$data" "$samples" >>"$log"
+  echo "{\"loader_mem\": \"mimic\", $(cut -c2- "$log.mem")" >>"$log"
+  python3 scripts/peak_mem.py "$log.mem" -- "$peer/bin/python" scripts/bench_python.py loader lerobot "$data" "$samples" 2>/dev/null | tail -n 1 >>"$log"
+  echo "{\"loader_mem\": \"lerobot\", $(cut -c2- "$log.mem")" >>"$log"
 done
 python3 - "$log" <<'PY'
 import json, statistics, sys
@@ -50,5 +53,8 @@ ll = vals(lambda r: r.get("side") == "lerobot", "samples_per_s")
 print(f"env steps/s, AlohaInsertion-v0, pixels_agent_pos 480x640: mimic {show(ours)}, gym-aloha {show(theirs)}, ratio {statistics.median(ours) / statistics.median(theirs):.2f}x")
 print(f"  mimic vector env, 2 envs: {show(vec)} env steps/s, {statistics.median(vec) / statistics.median(theirs):.2f}x gym-aloha's single env, {statistics.median(vec) / statistics.median(ours):.2f}x mimic's")
 print(f"loader samples/s (batch 8, chunk 100, 2 workers, 480x640 AV1): mimic {show(lm)}, LeRobot DataLoader {show(ll)}, ratio {statistics.median(lm) / statistics.median(ll):.2f}x")
+mm = vals(lambda r: r.get("loader_mem") == "mimic", "peak_pss_mb")
+ml = vals(lambda r: r.get("loader_mem") == "lerobot", "peak_pss_mb")
+print(f"loader peak memory (PSS of the process tree, MB): mimic {show(mm)}, LeRobot DataLoader {show(ml)}, ratio {statistics.median(mm) / statistics.median(ml):.2f}x")
 PY
-rm -f "$log"
+rm -f "$log" "$log.mem"

@@ -275,6 +275,29 @@ fn recorded_episodes_replay_to_the_same_states() {
     assert_eq!(ds.frames().vector("next.done", 398), Some(&[0.0f32][..]));
 }
 
+/// `--video` with two worker processes writes the video one worker writes: the first episodes'
+/// frames come back from whichever process ran them.
+#[test]
+fn eval_sim_video_is_the_same_with_two_worker_processes() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let run = |workers: &str| {
+        let video = tmp.path().join(format!("eval_{workers}.mp4"));
+        let out = mimic(&[
+            "eval", "sim", "--task", "transfer_cube", "--episodes", "3", "--max-steps", "5", "--policy", "scripted", "--video", video.to_str().expect("utf-8"),
+            "--video-episodes", "2", "--width", "64", "--height", "48", "--render-quality", "fast", "--workers", workers, "--json",
+        ]);
+        let stderr = text(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        assert!(stderr.contains("(2 episodes)"), "two episodes in the video: {stderr}");
+        let rep: serde_json::Value = serde_json::from_str(text(&out.stdout).trim()).expect("report");
+        (rep["per_episode"].clone(), std::fs::read(&video).expect("the video is written"))
+    };
+    let (one, two) = (run("1"), run("2"));
+    assert_eq!(one.0.as_array().map(Vec::len), Some(3));
+    assert_eq!(one.0, two.0, "the same episodes");
+    assert!(!one.1.is_empty() && one.1 == two.1, "the same video bytes ({} and {} bytes)", one.1.len(), two.1.len());
+}
+
 /// `record --workers 2` simulates and renders in two processes and writes the dataset one worker
 /// writes, byte for byte.
 #[test]
@@ -459,21 +482,7 @@ fn train_bc_and_ibc_on_particle_demos_then_evaluate_offline_and_in_closed_loop()
         assert!(ev.status.success(), "{name}: {}", text(&ev.stderr));
         let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
         assert_eq!((rep["episodes"].as_u64(), rep["errors"].as_u64()), (Some(1), Some(0)), "{name}: {rep}");
-        // Two workers are two processes, each with its own renderer: the same episodes, step for
-    // step, as one worker.
-    let per_episode = |workers: &str| {
-        let ev = mimic(&[
-            "eval", "sim", "--task", "transfer_cube", "--episodes", "3", "--max-steps", "6", "--render-quality", "fast", "--checkpoint", r, "--workers", workers,
-            "--json",
-        ]);
-        assert!(ev.status.success(), "{}", text(&ev.stderr));
-        let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
-        (rep["policy"].clone(), rep["per_episode"].clone())
-    };
-    let (one, two) = (per_episode("1"), per_episode("2"));
-    assert_eq!(one.1.as_array().map(Vec::len), Some(3), "{one:?}");
-    assert_eq!(one, two, "--workers 2 changed the evaluation");
-    let off = mimic(&["eval", "offline", "--checkpoint", r, "--json"]);
+        let off = mimic(&["eval", "offline", "--checkpoint", r, "--json"]);
         assert!(off.status.success(), "{name}: {}", text(&off.stderr));
         let rep: serde_json::Value = serde_json::from_str(text(&off.stdout).trim()).expect("report");
         assert_eq!(rep["held_out_episodes"], serde_json::json!([18, 19]));
