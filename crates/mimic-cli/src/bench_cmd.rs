@@ -218,12 +218,53 @@ fn bench_act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, step
     Ok(ExitCode::SUCCESS)
 }
 
-fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, calls: usize, json_out: bool) -> anyhow::Result<ExitCode> {
-    use burn::optim::GradientsParams;
+/// Eight batches of `batch` rows: observations of `obs` and actions of `act` values from `data`
+/// (uniform in [-1, 1], already normalized), a zero state of `state` values.
+fn synthetic_batches(data: &mut dyn FnMut(usize) -> Vec<f32>, batch: usize, state: usize, obs: usize, act: usize, device: &burn::tensor::Device) -> Vec<mimic_policies::data::TensorBatch> {
     use burn::tensor::{Tensor, TensorData};
+    (0..8)
+        .map(|_| mimic_policies::data::TensorBatch {
+            state: Tensor::zeros([batch, state], device),
+            env_state: None,
+            images: Vec::new(),
+            obs: Tensor::from_data(TensorData::new(data(batch * obs), [batch, obs]), device),
+            actions: Tensor::from_data(TensorData::new(data(batch * act), [batch, 1, act]), device),
+            is_pad: Tensor::zeros([batch, 1], device),
+            len: batch,
+        })
+        .collect()
+}
+
+/// `warmup` then `steps` timed training steps of `model` as the trainer runs them, on a pool
+/// worker: the loss on `batches` in turn, backward, global-norm clipping at 10 and the fused
+/// AdamW (lr 1e-3, epsilon `eps`, weight decay 1e-4). The model, the last loss and the timed
+/// seconds.
+fn time_training<M: mimic_policies::trainer::TrainableModel>(mut model: M, batches: &[mimic_policies::data::TensorBatch], eps: f32, warmup: usize, steps: usize) -> (M, f32, f64) {
+    use burn::optim::GradientsParams;
+    let adamw = mimic_policies::optim::FusedAdamW::new(0.9, 0.999, eps, 1e-4);
+    let grad_scale = adamw.grad_scale();
+    let mut optim = adamw.init();
+    let mut step_rng = SplitMix64::new(2);
+    let mut timed = |n: usize, model: &mut M| -> f32 {
+        let mut last = 0.0;
+        for i in 0..n {
+            let terms = model.loss(&batches[i % batches.len()], &mut step_rng);
+            last = terms.total.clone().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(terms.total.backward(), &*model);
+            grad_scale.set(mimic_policies::trainer::global_norm_factor(&*model, &grads, Some(10.0)).1);
+            *model = optim.step(1e-3, model.clone(), grads);
+        }
+        last
+    };
+    mimic_policies::on_pool(|| timed(warmup, &mut model));
+    let t = Instant::now();
+    let loss = mimic_policies::on_pool(|| timed(steps, &mut model));
+    (model, loss, t.elapsed().as_secs_f64())
+}
+
+fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, calls: usize, json_out: bool) -> anyhow::Result<ExitCode> {
     use mimic_core::normalize::{FeatureNorm, Normalizer};
     use mimic_core::policy::{Observation, Policy};
-    use mimic_policies::trainer::{TrainableModel, global_norm_factor};
     let hidden: Vec<usize> = hidden.split(',').filter(|s| !s.is_empty()).map(|s| s.trim().parse()).collect::<Result<_, _>>().context("--hidden takes widths like 256,256")?;
     let toml = format!("[run]\nname = \"bench\"\n[dataset]\npath = \"-\"\n[policy]\ntype = \"bc\"\nhidden = {hidden:?}\n");
     let exp = mimic_core::config::parse(&toml, "bench", &[])?;
@@ -231,40 +272,11 @@ fn bench_bc(obs: usize, act: usize, hidden: &str, batch: usize, steps: usize, ca
     let f = mimic_policies::data::Features { state_dim: obs, env_dim: 0, action_dim: act, chunk: 1, cameras: Vec::new(), image_size: None };
     let device = mimic_policies::training_device();
     device.seed(0);
-    let mut model = mimic_policies::bc::BcModel::new(cfg, &f, &device);
-    let adamw = mimic_policies::optim::FusedAdamW::new(0.9, 0.999, 1e-5, 1e-4);
-    let grad_scale = adamw.grad_scale();
-    let mut optim = adamw.init();
+    let model = mimic_policies::bc::BcModel::new(cfg, &f, &device);
     let mut rng = SplitMix64::new(1);
     let mut data = |n: usize| (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
-    let batches: Vec<mimic_policies::data::TensorBatch> = (0..8)
-        .map(|_| mimic_policies::data::TensorBatch {
-            state: Tensor::zeros([batch, obs], &device),
-            env_state: None,
-            images: Vec::new(),
-            obs: Tensor::from_data(TensorData::new(data(batch * obs), [batch, obs]), &device),
-            actions: Tensor::from_data(TensorData::new(data(batch * act), [batch, 1, act]), &device),
-            is_pad: Tensor::zeros([batch, 1], &device),
-            len: batch,
-        })
-        .collect();
-    let mut step_rng = SplitMix64::new(2);
-    let mut timed = |n: usize, model: &mut mimic_policies::bc::BcModel| -> f32 {
-        let mut last = 0.0;
-        for i in 0..n {
-            let terms = model.loss(&batches[i % batches.len()], &mut step_rng);
-            last = terms.total.clone().into_scalar::<f32>();
-            let grads = GradientsParams::from_grads(terms.total.backward(), &*model);
-            grad_scale.set(global_norm_factor(&*model, &grads, Some(10.0)).1);
-            *model = optim.step(1e-3, model.clone(), grads);
-        }
-        last
-    };
-    // On a pool worker, as the trainer runs its steps.
-    mimic_policies::on_pool(|| timed(20, &mut model));
-    let t = Instant::now();
-    let loss = mimic_policies::on_pool(|| timed(steps, &mut model));
-    let train_s = t.elapsed().as_secs_f64();
+    let batches = synthetic_batches(&mut data, batch, obs, obs, act, &device);
+    let (model, loss, train_s) = time_training(model, &batches, 1e-5, 20, steps);
     let mut norm = Normalizer::default();
     norm.features.insert("observation.state".into(), FeatureNorm::from_rows(obs, &data(64 * obs)));
     norm.features.insert("action".into(), FeatureNorm::from_rows(act, &data(64 * act)));
@@ -309,11 +321,8 @@ struct IbcShape {
 }
 
 fn bench_ibc(shape: IbcShape, steps: usize, calls: usize, json_out: bool) -> anyhow::Result<ExitCode> {
-    use burn::optim::GradientsParams;
-    use burn::tensor::{Tensor, TensorData};
     use mimic_core::normalize::{FeatureNorm, Normalizer};
     use mimic_core::policy::{Observation, Policy};
-    use mimic_policies::trainer::{TrainableModel, global_norm_factor};
     let IbcShape { obs, act, width, blocks, counter_examples, batch } = shape;
     if obs < 2 || obs % 2 != 0 {
         bail!("--obs must be even and at least 2 (half state, half environment state)");
@@ -333,40 +342,11 @@ fn bench_ibc(shape: IbcShape, steps: usize, calls: usize, json_out: bool) -> any
     let device = mimic_policies::training_device();
     device.seed(0);
     let (low, high) = (vec![-1.05f32; act], vec![1.05f32; act]);
-    let mut model = mimic_policies::ibc::model::EnergyModel::new(&dfo_cfg, &f, low, high, &device);
-    let adamw = mimic_policies::optim::FusedAdamW::new(0.9, 0.999, 1e-8, 1e-4);
-    let grad_scale = adamw.grad_scale();
-    let mut optim = adamw.init();
+    let model = mimic_policies::ibc::model::EnergyModel::new(&dfo_cfg, &f, low, high, &device);
     let mut rng = SplitMix64::new(1);
     let mut data = |n: usize| (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
-    let batches: Vec<mimic_policies::data::TensorBatch> = (0..8)
-        .map(|_| mimic_policies::data::TensorBatch {
-            state: Tensor::zeros([batch, half], &device),
-            env_state: None,
-            images: Vec::new(),
-            obs: Tensor::from_data(TensorData::new(data(batch * obs), [batch, obs]), &device),
-            actions: Tensor::from_data(TensorData::new(data(batch * act), [batch, 1, act]), &device),
-            is_pad: Tensor::zeros([batch, 1], &device),
-            len: batch,
-        })
-        .collect();
-    let mut step_rng = SplitMix64::new(2);
-    let mut timed = |n: usize, model: &mut mimic_policies::ibc::model::EnergyModel| -> f32 {
-        let mut last = 0.0;
-        for i in 0..n {
-            let terms = model.loss(&batches[i % batches.len()], &mut step_rng);
-            last = terms.total.clone().into_scalar::<f32>();
-            let grads = GradientsParams::from_grads(terms.total.backward(), &*model);
-            grad_scale.set(global_norm_factor(&*model, &grads, Some(10.0)).1);
-            *model = optim.step(1e-3, model.clone(), grads);
-        }
-        last
-    };
-    // On a pool worker, as the trainer runs its steps.
-    mimic_policies::on_pool(|| timed(3, &mut model));
-    let t = Instant::now();
-    let loss = mimic_policies::on_pool(|| timed(steps, &mut model));
-    let train_s = t.elapsed().as_secs_f64();
+    let batches = synthetic_batches(&mut data, batch, half, obs, act, &device);
+    let (model, loss, train_s) = time_training(model, &batches, 1e-8, 3, steps);
     let mut norm = Normalizer::default();
     norm.features.insert("observation.state".into(), FeatureNorm::from_rows(half, &data(64 * half)));
     norm.features.insert("observation.environment_state".into(), FeatureNorm::from_rows(half, &data(64 * half)));
