@@ -275,6 +275,20 @@ fn recorded_episodes_replay_to_the_same_states() {
     assert_eq!(ds.frames().vector("next.done", 398), Some(&[0.0f32][..]));
 }
 
+/// `mimic bench ibc` times real InfoNCE steps: a barely trained energy model scores the
+/// demonstrated action about as likely as each of its 64 counter-examples, a loss near ln 65.
+#[test]
+fn bench_ibc_times_infonce_steps_and_both_inferences() {
+    let out = mimic(&["--threads", "1", "bench", "ibc", "--steps", "2", "--calls", "1", "--counter-examples", "64", "--batch", "8", "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let r: serde_json::Value = serde_json::from_str(text(&out.stdout).trim()).expect("JSON");
+    let loss = r["final_loss"].as_f64().expect("loss");
+    assert!((loss - 65f64.ln()).abs() < 0.5, "InfoNCE over 65 candidates: {r}");
+    for key in ["steps_per_s", "dfo_median_ms", "langevin_median_ms"] {
+        assert!(r[key].as_f64().is_some_and(|v| v.is_finite() && v > 0.0), "{key}: {r}");
+    }
+}
+
 /// `--video` with two worker processes writes the video one worker writes: the first episodes'
 /// frames come back from whichever process ran them.
 #[test]
