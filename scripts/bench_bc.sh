@@ -10,16 +10,7 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 obs="${1:-21}" act="${2:-14}" hidden="${3:-256,256}" batch="${4:-256}" steps="${5:-1000}" calls="${6:-2000}" rounds="${ROUNDS:-3}"
-# The same build as scripts/test.sh (one feature set: burn compiles once for both).
-if [ -z "${MIMIC_BIN:-}" ]; then
-  cargo build --locked -q --workspace --all-targets
-fi
-bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"
-venv="${TORCH_VENV:-third_party/venv-torch}"
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
-  "$venv/bin/pip" install -q torch --index-url https://download.pytorch.org/whl/cpu || "$venv/bin/pip" install -q torch
-fi
+source scripts/bench_torch_setup.sh
 ours=() theirs=()
 for _ in $(seq "$rounds"); do
   ours+=("$("$bin" --threads "${MIMIC_THREADS:-2}" bench bc --obs "$obs" --act "$act" --hidden "$hidden" --batch "$batch" --steps "$steps" --calls "$calls" --json)")

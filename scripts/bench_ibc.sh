@@ -11,15 +11,7 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 obs="${1:-8}" act="${2:-2}" width="${3:-128}" blocks="${4:-2}" k="${5:-256}" batch="${6:-64}" steps="${7:-30}" calls="${8:-20}" rounds="${ROUNDS:-3}"
-if [ -z "${MIMIC_BIN:-}" ]; then
-  cargo build --locked -q --workspace --all-targets
-fi
-bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"
-venv="${TORCH_VENV:-third_party/venv-torch}"
-if [ ! -x "$venv/bin/python" ]; then
-  python3 -m venv "$venv"
-  "$venv/bin/pip" install -q torch --index-url https://download.pytorch.org/whl/cpu || "$venv/bin/pip" install -q torch
-fi
+source scripts/bench_torch_setup.sh
 ours=() theirs=()
 for _ in $(seq "$rounds"); do
   ours+=("$("$bin" --threads "${MIMIC_THREADS:-2}" bench ibc --obs "$obs" --act "$act" --width "$width" --blocks "$blocks" --counter-examples "$k" --batch "$batch" --steps "$steps" --calls "$calls" --json)")
