@@ -286,10 +286,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
     };
     if args.serve {
         let (mut env, mut twin) = open()?;
-        return crate::workers::serve(&[], |i| {
-            if i >= args.episodes {
-                bail!("episode {i} is not among the {} episodes", args.episodes);
-            }
+        return crate::workers::serve(&[], args.episodes, |i| {
             let mut frames = Vec::new();
             let outcome = record_episode(&mut env, &mut twin, task, i, args.seed + i as u64, &mut |f| {
                 frames.push(f);
@@ -334,7 +331,36 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         log_progress(&what, i + 1, args.episodes, start);
         Ok(())
     };
-    if processes {
+    // `sim` is this process's simulation unless worker processes run the episodes.
+    if let Some((env, twin)) = sim.as_mut() {
+        for i in 0..args.episodes {
+            let seed = args.seed + i as u64;
+            let owner = i % ranks;
+            let outcome = match (&mut writer, owner == rank) {
+                (Some(w), true) => record_episode(env, twin, task, i, seed, &mut |f| Ok(w.add_frame(f)?))?,
+                (None, true) => {
+                    let mut frames = Vec::new();
+                    let outcome = record_episode(env, twin, task, i, seed, &mut |f| {
+                        frames.push(f);
+                        Ok(())
+                    })?;
+                    world.send_to_root(&encode_episode(&outcome, &frames)?);
+                    continue;
+                }
+                (Some(w), false) => {
+                    let (outcome, frames) = decode_episode(&world.receive_from(owner)).with_context(|| format!("episode {i}: rank {owner} sent an unreadable episode"))?;
+                    for f in frames {
+                        w.add_frame(f)?;
+                    }
+                    outcome
+                }
+                (None, false) => continue,
+            };
+            if let Some(w) = writer.as_mut() {
+                tally(w, i, outcome)?;
+            }
+        }
+    } else {
         let w = writer.as_mut().context("no dataset writer")?;
         record_in_processes(args, |i, outcome, frames| {
             for f in frames {
@@ -342,34 +368,6 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
             }
             tally(w, i, outcome)
         })?;
-    }
-    for i in (0..args.episodes).filter(|_| !processes) {
-        let seed = args.seed + i as u64;
-        let owner = i % ranks;
-        let (env, twin) = sim.as_mut().map(|(e, t)| (e, t)).context("no simulation")?;
-        let outcome = match (&mut writer, owner == rank) {
-            (Some(w), true) => record_episode(env, twin, task, i, seed, &mut |f| Ok(w.add_frame(f)?))?,
-            (None, true) => {
-                let mut frames = Vec::new();
-                let outcome = record_episode(env, twin, task, i, seed, &mut |f| {
-                    frames.push(f);
-                    Ok(())
-                })?;
-                world.send_to_root(&encode_episode(&outcome, &frames)?);
-                continue;
-            }
-            (Some(w), false) => {
-                let (outcome, frames) = decode_episode(&world.receive_from(owner)).with_context(|| format!("episode {i}: rank {owner} sent an unreadable episode"))?;
-                for f in frames {
-                    w.add_frame(f)?;
-                }
-                outcome
-            }
-            (None, false) => continue,
-        };
-        if let Some(w) = writer.as_mut() {
-            tally(w, i, outcome)?;
-        }
     }
     let Some(writer) = writer else { return Ok(ExitCode::SUCCESS) };
     bar.finish_and_clear();
@@ -462,30 +460,43 @@ fn record_in_processes(args: &RecordArgs, mut each: impl FnMut(usize, EpisodeOut
     })
 }
 
-/// The arguments of a `record` worker process: the same task, cameras and seeds, and `--serve`.
+/// The arguments of a worker process (`record --serve`, `eval sim --serve`), flag by flag: the
+/// command, its task and the episodes, seeds and image size every worker shares.
+struct WorkerArgs(Vec<std::ffi::OsString>);
+
+impl WorkerArgs {
+    fn new(command: &[&str], task: &TaskArgs, episodes: usize, seed: u64, width: u32, height: u32) -> Self {
+        let mut a = Self(command.iter().map(|w| (*w).into()).collect());
+        a.flag("--task", &task.task).flag("--dims", task.dims.to_string()).flag("--render-quality", &task.render_quality);
+        a.flag("--episodes", episodes.to_string()).flag("--seed", seed.to_string());
+        a.flag("--width", width.to_string()).flag("--height", height.to_string());
+        a
+    }
+
+    fn flag(&mut self, name: &str, value: impl Into<std::ffi::OsString>) -> &mut Self {
+        self.0.push(name.into());
+        self.0.push(value.into());
+        self
+    }
+
+    /// The arguments, ending with `--serve`.
+    fn serve(mut self) -> Vec<std::ffi::OsString> {
+        self.0.push("--serve".into());
+        self.0
+    }
+}
+
+/// The arguments of a `record` worker process: the same task, cameras and seeds.
 fn record_worker_args(args: &RecordArgs) -> Vec<std::ffi::OsString> {
-    let mut a: Vec<std::ffi::OsString> = vec!["record".into()];
-    let mut push = |k: &str, v: String| {
-        a.push(k.into());
-        a.push(v.into());
-    };
-    push("--task", args.task.task.clone());
-    push("--dims", args.task.dims.to_string());
-    push("--render-quality", args.task.render_quality.clone());
-    push("--episodes", args.episodes.to_string());
-    push("--seed", args.seed.to_string());
-    push("--width", args.width.to_string());
-    push("--height", args.height.to_string());
+    let mut a = WorkerArgs::new(&["record"], &args.task, args.episodes, args.seed, args.width, args.height);
     for c in &args.cameras {
-        push("--camera", c.clone());
+        a.flag("--camera", c);
     }
-    a.push("--out".into());
-    a.push(args.out.clone().into_os_string());
+    a.flag("--out", &args.out);
     if args.no_images {
-        a.push("--no-images".into());
+        a.0.push("--no-images".into());
     }
-    a.push("--serve".into());
-    a
+    a.serve()
 }
 
 /// Records the particle expert: state = position and velocity, environment state = both goals.
@@ -758,34 +769,20 @@ fn eval_one(args: &EvalSimArgs, checkpoint: Option<&PathBuf>) -> anyhow::Result<
 /// The arguments of a worker process for `args` (evaluating `checkpoint`, or the scripted
 /// policy): the same task, policy, overrides and episodes, and `--serve`.
 fn eval_worker_args(args: &EvalSimArgs, checkpoint: Option<&PathBuf>, video: usize) -> Vec<std::ffi::OsString> {
-    let mut a: Vec<std::ffi::OsString> = Vec::new();
-    let mut push = |k: &str, v: std::ffi::OsString| {
-        a.push(k.into());
-        a.push(v);
-    };
-    push("eval", "sim".into());
-    push("--task", args.task.task.clone().into());
-    push("--dims", args.task.dims.to_string().into());
-    push("--render-quality", args.task.render_quality.clone().into());
-    push("--device", args.device.name().into());
-    push("--episodes", args.episodes.to_string().into());
-    push("--seed", args.seed.to_string().into());
-    push("--width", args.width.to_string().into());
-    push("--height", args.height.to_string().into());
-    push("--serve-video", video.to_string().into());
+    let mut a = WorkerArgs::new(&["eval", "sim"], &args.task, args.episodes, args.seed, args.width, args.height);
+    a.flag("--device", args.device.name()).flag("--serve-video", video.to_string());
     match (checkpoint, &args.policy) {
-        (Some(dir), _) => push("--checkpoint", dir.clone().into_os_string()),
-        (None, Some(p)) => push("--policy", p.into()),
-        (None, None) => {}
-    }
+        (Some(dir), _) => a.flag("--checkpoint", dir),
+        (None, Some(p)) => a.flag("--policy", p),
+        (None, None) => &mut a,
+    };
     for s in &args.set {
-        push("--set", s.into());
+        a.flag("--set", s);
     }
     if let Some(n) = args.max_steps {
-        push("--max-steps", n.to_string().into());
+        a.flag("--max-steps", n.to_string());
     }
-    a.push("--serve".into());
-    a
+    a.serve()
 }
 
 /// A worker process's episodes, as the evaluator sees them.
@@ -828,10 +825,7 @@ impl EpisodeWorker for ProcessEpisodes {
 fn serve_episodes(cfg: &EvalConfig, make: &dyn Fn() -> Result<Box<dyn Policy>, String>) -> anyhow::Result<()> {
     let policy = make().map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut runner = EpisodeRunner::new(cfg, policy).context("cannot open the simulation")?;
-    crate::workers::serve(runner.policy_name().as_bytes(), |i| {
-        if i >= cfg.episodes {
-            bail!("episode {i} is not among the {} episodes", cfg.episodes);
-        }
+    crate::workers::serve(runner.policy_name().as_bytes(), cfg.episodes, |i| {
         let (result, frames) = runner.run(i)?;
         let video: Vec<Vec<mimic_core::policy::CameraImage>> = if frames.is_empty() { Vec::new() } else { vec![frames] };
         encode_results(std::slice::from_ref(&result), &video)

@@ -91,9 +91,9 @@ impl Drop for Worker {
     }
 }
 
-/// The worker's side: sends `ready`, then answers each job number read from stdin with
-/// `job(n)`, until stdin closes.
-pub fn serve(ready: &[u8], mut job: impl FnMut(usize) -> anyhow::Result<Vec<u8>>) -> anyhow::Result<()> {
+/// The worker's side: sends `ready`, then answers each job number read from stdin (one of
+/// `0..jobs`) with `job(n)`, until stdin closes.
+pub fn serve(ready: &[u8], jobs: usize, mut job: impl FnMut(usize) -> anyhow::Result<Vec<u8>>) -> anyhow::Result<()> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     let send = |out: &mut std::io::StdoutLock<'_>, bytes: &[u8]| -> anyhow::Result<()> {
@@ -106,6 +106,9 @@ pub fn serve(ready: &[u8], mut job: impl FnMut(usize) -> anyhow::Result<Vec<u8>>
     for line in std::io::stdin().lock().lines() {
         let line = line.context("cannot read from the parent process")?;
         let Ok(n) = line.trim().parse::<usize>() else { bail!("the parent process sent `{line}`, not a job number") };
+        if n >= jobs {
+            bail!("the parent process asked for episode {n}, not among the {jobs} episodes");
+        }
         // A test's stand-in for a worker that crashes (`MIMIC_FAULT=worker.episode:kill`).
         mimic_core::fsutil::fault("worker.episode")?;
         let answer = job(n)?;

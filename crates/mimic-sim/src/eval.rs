@@ -345,24 +345,24 @@ where
     let done = AtomicUsize::new(0);
     let progress = Mutex::new(&mut progress);
     let first_error: Mutex<Option<crate::SimError>> = Mutex::new(None);
-    let failed = std::sync::atomic::AtomicBool::new(false);
     let mut policy_name = String::new();
     let name_slot = Mutex::new(&mut policy_name);
     let workers = cfg.workers.max(1).min(range.len().max(1));
     let fail = |e: crate::SimError| {
-        failed.store(true, Ordering::SeqCst);
         first_error.lock().expect("lock").get_or_insert(e);
     };
+    // Once a worker has failed, the others stop at their next episode.
+    let failed = || first_error.lock().expect("lock").is_some();
     std::thread::scope(|s| {
         for k in 0..workers {
-            let (make_worker, fail, next, results, done, progress, name_slot, failed, range) = (&make_worker, &fail, &next, &results, &done, &progress, &name_slot, &failed, &range);
+            let (make_worker, fail, failed, next, results, done, progress, name_slot, range) = (&make_worker, &fail, &failed, &next, &results, &done, &progress, &name_slot, &range);
             s.spawn(move || {
                 let mut worker = match make_worker(k) {
                     Ok(w) => w,
                     Err(e) => return fail(e),
                 };
                 **name_slot.lock().expect("lock") = worker.policy_name();
-                while !failed.load(Ordering::SeqCst) {
+                while !failed() {
                     let i = next.fetch_add(1, Ordering::SeqCst);
                     if i >= range.end {
                         break;
