@@ -16,8 +16,10 @@
 # evaluation episodes, the particle rows 100 (as the IBC paper).
 #
 # Environment: SEEDS ("0 1 2"), OUT (checkpoints/reproduce), EVAL_SEED (0), STEPS (overrides
-# train.steps of every neural row: for trying the script, not for the table), MIMIC_BIN (a built
-# `mimic` to use instead of building one; a long run then stays on one binary while you build).
+# train.steps of every neural row: for trying the script, not for the table), WORKERS (2: worker
+# processes of `eval sim` and of camera `record`; any count gives the same episodes and the same
+# dataset bytes), MIMIC_BIN (a built `mimic` to use instead of building one; a long run then stays
+# on one binary while you build).
 #
 # Each piece is kept as it finishes (datasets are written whole or not at all, a run is marked done
 # when `mimic train` exits 0, each evaluation is one JSON file), so a second call does only what
@@ -30,6 +32,7 @@ OUT=${OUT:-checkpoints/reproduce}
 SEEDS=${SEEDS:-0 1 2}
 EVAL_SEED=${EVAL_SEED:-0}
 STEPS=${STEPS:-}
+WORKERS=${WORKERS:-2}
 
 # name | dataset kind | config | eval episodes | extra `eval sim` arguments
 # Rows are listed cheapest first.
@@ -53,8 +56,8 @@ record_args() {
   case "$1" in
     tc_state) echo "--task transfer_cube --episodes 50 --no-images" ;;
     ins_state) echo "--task insertion --episodes 50 --no-images" ;;
-    tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast" ;;
-    ins_cam96) echo "--task insertion --episodes 50 --width 128 --height 96 --render-quality fast" ;;
+    tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
+    ins_cam96) echo "--task insertion --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     particle_8d) echo "--task particle --dims 8 --episodes 500" ;;
     *) echo "reproduce: unknown dataset kind $1" >&2; exit 2 ;;
   esac
@@ -137,7 +140,7 @@ for row in "${selected[@]}"; do
     if [ ! -f "$ev" ]; then
       log "$row seed $s: evaluating $run on $episodes episodes (seed $EVAL_SEED)"
       # shellcheck disable=SC2086
-      "$M" eval sim --task "$task" --episodes "$episodes" --seed "$EVAL_SEED" --workers 2 \
+      "$M" eval sim --task "$task" --episodes "$episodes" --seed "$EVAL_SEED" --workers "$WORKERS" \
         --checkpoint "$run" $extra --json > "$ev.tmp"
       echo "$extra" > "$OUT/evals/$id.args"
       mv "$ev.tmp" "$ev"
