@@ -289,6 +289,22 @@ fn bench_ibc_times_infonce_steps_and_both_inferences() {
     }
 }
 
+/// `mimic bench conv` times each of ResNet18's stages both ways and says where Winograd's
+/// algorithm does not apply (a 2x2 map at 64x64 is one tile); a bad size is a clear error.
+#[test]
+fn bench_conv_times_both_paths_per_stage() {
+    let out = mimic(&["--threads", "1", "bench", "conv", "--size", "64x64", "--batch", "2", "--rounds", "1"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    let stages: Vec<&str> = stdout.lines().filter(|l| l.starts_with("stage ")).collect();
+    assert_eq!(stages.len(), 4, "{stdout}");
+    assert!(stages[0].starts_with("stage 1 (64 channels, 16x16):") && !stages[0].contains("too few tiles"), "{stdout}");
+    assert!(stages[3].starts_with("stage 4 (512 channels, 2x2):") && stages[3].matches("direct: too few tiles").count() == 3, "{stdout}");
+    assert!(stdout.lines().any(|l| l.starts_with("one convolution per stage: 1 image forward")), "{stdout}");
+    let out = mimic(&["bench", "conv", "--size", "64"]);
+    assert!(!out.status.success() && text(&out.stderr).contains("--size takes HxW"), "{}", text(&out.stderr));
+}
+
 /// `--video` with two worker processes writes the video one worker writes: the first episodes'
 /// frames come back from whichever process ran them.
 #[test]

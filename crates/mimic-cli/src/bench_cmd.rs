@@ -43,6 +43,21 @@ pub enum BenchCommand {
         #[arg(long, default_value = "cpu", value_parser = crate::devices::parse_arg)]
         device: mimic_core::config::Device,
     },
+    /// The 3x3 stride-1 convolutions of a ResNet18 backbone at an image size, each timed through
+    /// Winograd's algorithm and through the direct products in the same process (alternating
+    /// rounds, medians): forward on one image and on the batch, forward and backward on the
+    /// batch.
+    Conv {
+        /// Image `HxW` the backbone sees.
+        #[arg(long, default_value = "120x160")]
+        size: String,
+        /// Images per training batch.
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        /// Alternating rounds per path.
+        #[arg(long, default_value_t = 5)]
+        rounds: usize,
+    },
     /// IBC training speed at `configs/ibc_particle.toml`'s shape (InfoNCE against uniform
     /// counter-examples, AdamW, global-norm clip 10, synthetic batches), and the latency of
     /// derivative-free (1024 samples, 3 iterations) and Langevin (50 steps, 128 samples)
@@ -387,6 +402,76 @@ fn bench_ibc(shape: IbcShape, steps: usize, calls: usize, json_out: bool) -> any
     Ok(ExitCode::SUCCESS)
 }
 
+/// `mimic bench conv`: ResNet18's 3x3 stride-1 convolutions (stages of 64, 128, 256 and 512
+/// channels at 1/4, 1/8, 1/16 and 1/32 of the image), Winograd against the direct products.
+fn bench_conv(size: &str, batch: usize, rounds: usize) -> anyhow::Result<ExitCode> {
+    use burn::tensor::{Distribution, Tensor};
+    let (h, w) = size.split_once('x').and_then(|(h, w)| Some((h.parse::<usize>().ok()?, w.parse::<usize>().ok()?))).context("--size takes HxW")?;
+    anyhow::ensure!(h >= 32 && w >= 32 && batch >= 1 && rounds >= 1, "--size must be at least 32x32, --batch and --rounds at least 1");
+    let plain = mimic_policies::inference_device();
+    let train = mimic_policies::training_device();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!("ResNet18 3x3 stride-1 convolutions at {h}x{w}, batch {batch}: median ms of {rounds} alternating rounds, direct products -> Winograd (speed-up)");
+    let mut totals = [[0.0f64; 2]; 3];
+    for (stage, c) in [64usize, 128, 256, 512].into_iter().enumerate() {
+        let div = 4 << stage;
+        let (fh, fw) = (h.div_ceil(div), w.div_ceil(div));
+        let weight = Tensor::<4>::random([c, c, 3, 3], Distribution::Normal(0.0, 0.05), &plain);
+        let bias = Tensor::<1>::zeros([c], &plain);
+        let one = Tensor::<4>::random([1, c, fh, fw], Distribution::Normal(0.0, 1.0), &plain);
+        let many = Tensor::<4>::random([batch, c, fh, fw], Distribution::Normal(0.0, 1.0), &plain);
+        let wt = Tensor::<4>::from_data(weight.to_data(), &train).require_grad();
+        let xt = Tensor::<4>::from_data(many.to_data(), &train).require_grad();
+        let bt = Tensor::<1>::zeros([c], &train).require_grad();
+        // Each case's milliseconds per call, direct then Winograd.
+        let time = |case: usize, on: bool| -> f64 {
+            mimic_kernels::conv::set_winograd(on);
+            let reps = if case == 0 { 20 } else { 3 };
+            mimic_policies::on_pool(|| {
+                let run = || match case {
+                    0 => drop(mimic_kernels::conv::conv2d(one.clone(), weight.clone(), bias.clone(), 1, 1).into_data()),
+                    1 => drop(mimic_kernels::conv::conv2d(many.clone(), weight.clone(), bias.clone(), 1, 1).into_data()),
+                    _ => {
+                        let y = mimic_kernels::conv::conv2d(xt.clone(), wt.clone(), bt.clone(), 1, 1);
+                        let g = y.sum().backward();
+                        drop(wt.grad(&g).map(|t| t.into_data()));
+                        drop(xt.grad(&g).map(|t| t.into_data()));
+                    }
+                };
+                run();
+                let t = Instant::now();
+                for _ in 0..reps {
+                    run();
+                }
+                1e3 * t.elapsed().as_secs_f64() / reps as f64
+            })
+        };
+        let mut line = format!("stage {} ({c} channels, {fh}x{fw}):", stage + 1);
+        for (case, what) in ["1 image forward", "batch forward", "batch forward+backward"].into_iter().enumerate() {
+            let (mut direct, mut fast) = (Vec::new(), Vec::new());
+            for _ in 0..rounds {
+                direct.push(time(case, false));
+                fast.push(time(case, true));
+            }
+            let (d, f) = (median(direct), median(fast));
+            totals[case][0] += d;
+            totals[case][1] += f;
+            let applies = mimic_kernels::conv::winograd_applies([if case == 0 { 1 } else { batch }, c, fh, fw], [c, c, 3, 3], 1, 1);
+            line += &format!(" {what} {d:.2} -> {f:.2} ({:.2}x{})", d / f, if applies { "" } else { ", direct: too few tiles" });
+        }
+        println!("{line}");
+    }
+    mimic_kernels::conv::set_winograd(true);
+    println!(
+        "one convolution per stage: 1 image forward {:.2} -> {:.2} ms ({:.2}x), batch forward {:.2} -> {:.2} ms ({:.2}x), batch forward+backward {:.2} -> {:.2} ms ({:.2}x)",
+        totals[0][0], totals[0][1], totals[0][0] / totals[0][1], totals[1][0], totals[1][1], totals[1][0] / totals[1][1], totals[2][0], totals[2][1], totals[2][0] / totals[2][1]
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
     let (dir, synthesize, episodes, length, samples, batch, chunk, size, workers, json) = match cmd {
         BenchCommand::Sim { task, steps, frames, sizes, json } => return bench_sim(task, *steps, *frames, sizes, *json),
@@ -394,6 +479,7 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Ibc { obs, act, width, blocks, counter_examples, batch, steps, calls, json } => {
             return bench_ibc(IbcShape { obs: *obs, act: *act, width: *width, blocks: *blocks, counter_examples: *counter_examples, batch: *batch }, *steps, *calls, *json);
         }
+        BenchCommand::Conv { size, batch, rounds } => return bench_conv(size, *batch, *rounds),
         BenchCommand::Act { size, dim, ff, chunk, batch, steps, calls, device } => {
             crate::devices::select(*device)?;
             return bench_act(size, *dim, *ff, *chunk, *batch, *steps, *calls);

@@ -156,6 +156,47 @@ impl Backward<Flex, 3> for ConvBackward {
     }
 }
 
+mod winograd;
+
+/// 0: not yet read from the environment, 1: Winograd's algorithm where it applies, 2: direct
+/// products everywhere (the default).
+static WINOGRAD: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+/// Whether this convolution runs through Winograd's algorithm ([`winograd`]): only where it
+/// applies and `MIMIC_WINOGRAD=1` (read once per process) or [`set_winograd`] turned it on. It is
+/// off by default: on this project's 2-core AVX2 machine its transforms cost as much as the
+/// multiplies it saves at ResNet18's shapes (`mimic bench conv` measures both paths), and the
+/// direct products keep every result the same as the releases before it.
+fn winograd_on(g: &Geometry) -> bool {
+    use std::sync::atomic::Ordering::Relaxed;
+    let mut mode = WINOGRAD.load(Relaxed);
+    if mode == 0 {
+        mode = if std::env::var("MIMIC_WINOGRAD").is_ok_and(|v| v == "1") { 1 } else { 2 };
+        WINOGRAD.store(mode, Relaxed);
+    }
+    mode == 1 && winograd::applies(g)
+}
+
+/// Turns Winograd's algorithm for the 3x3 stride-1 convolutions on or off (the default) for this
+/// process: `mimic bench conv` times both paths in one process with it. Switch it before any
+/// convolution runs, not while one does: a forward pass and its backward pass may otherwise take
+/// different paths (both correct, rounded differently).
+pub fn set_winograd(on: bool) {
+    WINOGRAD.store(if on { 1 } else { 2 }, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Whether a convolution of `x [B, C_in, H, W]` with `weight [C_out, C_in, kh, kw]` at this
+/// stride and padding would run through Winograd's algorithm when it is on.
+pub fn winograd_applies(x: [usize; 4], weight: [usize; 4], stride: usize, padding: usize) -> bool {
+    let [batch, c_in, h, w] = x;
+    let [c_out, _, kh, kw] = weight;
+    if stride == 0 || h + 2 * padding < kh || w + 2 * padding < kw {
+        return false;
+    }
+    let (ho, wo) = ((h + 2 * padding - kh) / stride + 1, (w + 2 * padding - kw) / stride + 1);
+    winograd::applies(&Geometry { batch, c_in, h, w, c_out, kh, kw, stride, pad: padding, ho, wo })
+}
+
 /// The geometry of one convolution.
 #[derive(Debug, Clone, Copy)]
 struct Geometry {
@@ -480,6 +521,9 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, bias: &FlexT
     let g = Geometry::new(x, weight, stride, pad);
     let (xd, wd, sd, bd) = (data(x), data(weight), data(scale), data(bias));
     assert!(bd.len() == g.c_out && sd.len() == g.c_out, "conv2d: scale and bias must have one value per output channel");
+    if winograd_on(&g) {
+        return tensor(winograd::forward(&g, &xd, &wd, &sd, &bd), &[g.batch, g.c_out, g.ho, g.wo]);
+    }
     if g.shifted() {
         return shifted::forward(&g, &xd, &wd, &sd, &bd);
     }
@@ -693,9 +737,16 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
     for image in plane_sums.chunks(g.c_out.max(1)) {
         db.iter_mut().zip(image).for_each(|(d, v)| *d += v);
     }
+    // The input gradient through Winograd's algorithm where the forward pass ran through it; the
+    // weight gradient stays a direct product below.
+    let winograd_dx = (want_dx && winograd_on(&g)).then(|| tensor(winograd::input_grad(&g, &wd, &sd, &dyd), &[g.batch, g.c_in, g.h, g.w]));
+    let want_dx = want_dx && winograd_dx.is_none();
+    if !want_dx && !want_dw {
+        return Grads { dx: winograd_dx, dw: None, db: tensor(db, &[g.c_out]) };
+    }
     if g.shifted() {
         let (dx, dw) = shifted::backward(&g, &xd, &wd, &sd, &dyd, want_dx, want_dw);
-        return Grads { dx: dx.map(|v| tensor(v, &[g.batch, g.c_in, g.h, g.w])), dw: dw.map(|v| tensor(v, &[g.c_out, g.c_in, g.kh, g.kw])), db: tensor(db, &[g.c_out]) };
+        return Grads { dx: dx.map(|v| tensor(v, &[g.batch, g.c_in, g.h, g.w])).or(winograd_dx), dw: dw.map(|v| tensor(v, &[g.c_out, g.c_in, g.kh, g.kw])), db: tensor(db, &[g.c_out]) };
     }
     let (per, threaded) = grouping(&g);
     let groups = g.batch.div_ceil(per);
@@ -727,7 +778,7 @@ fn backward(x: &FlexTensor, weight: &FlexTensor, scale: &FlexTensor, dy: &FlexTe
     };
     let total = per_part(&mut dx, want_dx, per * img, groups, threaded, run);
     let dw = want_dw.then(|| tensor(total, &[g.c_out, g.c_in, g.kh, g.kw]));
-    Grads { dx: want_dx.then(|| tensor(dx, &[g.batch, g.c_in, g.h, g.w])), dw, db: tensor(db, &[g.c_out]) }
+    Grads { dx: want_dx.then(|| tensor(dx, &[g.batch, g.c_in, g.h, g.w])).or(winograd_dx), dw, db: tensor(db, &[g.c_out]) }
 }
 
 #[cfg(test)]
@@ -751,6 +802,7 @@ mod tests {
     /// column passes to run in parallel (the seventh case). The stride-1 cases with wide rows
     /// (the sixth, seventh and the last two: a 5x5 kernel with padding 2, a 3x3 without padding)
     /// run as shifted products, the images in parallel or one image's products threaded.
+    /// Winograd's algorithm through the same comparison: `tests/winograd.rs`.
     #[test]
     fn matches_burn_conv2d_forward_and_gradients() {
         let cases = [(2, 3, 13, 17, 8, 7, 2, 3), (3, 5, 9, 11, 6, 3, 1, 1), (1, 4, 10, 7, 5, 3, 2, 1), (3, 6, 9, 8, 4, 1, 2, 0), (2, 6, 5, 6, 7, 1, 1, 0), (3, 2, 40, 40, 3, 3, 1, 1), (1, 16, 64, 64, 8, 3, 1, 1), (2, 3, 7, 40, 4, 5, 1, 2), (1, 4, 6, 33, 5, 3, 1, 0)];
@@ -793,11 +845,11 @@ mod tests {
     /// same curve depends on it.
     #[test]
     fn repeated_runs_are_bit_identical() {
-        for (b, h, stride) in [(1, 24, 2), (4, 40, 2), (1, 40, 1), (4, 40, 1)] {
+        for (b, h, stride, ci) in [(1, 24, 2, 8), (4, 40, 2, 8), (1, 40, 1, 8), (4, 40, 1, 8)] {
             let device = Device::flex().autodiff();
             device.seed(7);
-            let x = Tensor::<4>::random([b, 8, h, h], Distribution::Normal(0.0, 1.0), &device).require_grad();
-            let wt = Tensor::<4>::random([16, 8, 3, 3], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let x = Tensor::<4>::random([b, ci, h, h], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let wt = Tensor::<4>::random([16, ci, 3, 3], Distribution::Normal(0.0, 1.0), &device).require_grad();
             let bias = Tensor::<1>::zeros([16], &device).require_grad();
             let run = || {
                 let y = conv2d(x.clone(), wt.clone(), bias.clone(), stride, 1);
@@ -809,6 +861,75 @@ mod tests {
             for _ in 0..3 {
                 assert!(run() == first, "batch {b}: a rerun differs");
             }
+        }
+    }
+
+    /// A direct 3x3, stride-1, padding-1 convolution in f64: the reference both paths are
+    /// measured against.
+    fn direct_f64(x: &[f32], w: &[f32], [b, ci, h, wd, co]: [usize; 5]) -> Vec<f64> {
+        let mut y = vec![0.0f64; b * co * h * wd];
+        for (n, k, oy, ox) in grid(b, co, h, wd) {
+            let mut acc = 0.0f64;
+            for c in 0..ci {
+                for i in 0..3 {
+                    for j in 0..3 {
+                        let (iy, ix) = (oy as isize + i as isize - 1, ox as isize + j as isize - 1);
+                        if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < wd {
+                            acc += x[((n * ci + c) * h + iy as usize) * wd + ix as usize] as f64 * w[((k * ci + c) * 3 + i) * 3 + j] as f64;
+                        }
+                    }
+                }
+            }
+            y[((n * co + k) * h + oy) * wd + ox] = acc;
+        }
+        y
+    }
+
+    fn grid(a: usize, b: usize, c: usize, d: usize) -> impl Iterator<Item = (usize, usize, usize, usize)> {
+        (0..a).flat_map(move |i| (0..b).flat_map(move |j| (0..c).flat_map(move |k| (0..d).map(move |l| (i, j, k, l)))))
+    }
+
+    /// The worst difference from the f64 reference, relative to the reference's largest value.
+    fn relative_error(a: &[f32], reference: &[f64]) -> f64 {
+        let scale = reference.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        a.iter().zip(reference).map(|(x, y)| (*x as f64 - y).abs()).fold(0.0f64, f64::max) / scale
+    }
+
+    /// Winograd's algorithm, forward and input gradient, against a direct convolution in f64 and
+    /// beside the direct f32 products: odd and even map sizes, one block of tiles, a block that
+    /// ends inside a tile row, and enough blocks to run in parallel. Its error stays within a
+    /// small multiple of the direct products' (measured: about 2x) and below 1e-6 of the largest
+    /// output.
+    #[test]
+    fn winograd_matches_a_direct_convolution() {
+        for (case, &[b, ci, h, wd, co]) in [[1usize, 16, 15, 20, 24], [2, 24, 9, 13, 16], [4, 16, 30, 40, 32], [4, 64, 8, 10, 64]].iter().enumerate() {
+            let device = Device::flex();
+            device.seed(40 + case as u64);
+            let x = Tensor::<4>::random([b, ci, h, wd], Distribution::Normal(0.0, 1.0), &device);
+            let w = Tensor::<4>::random([co, ci, 3, 3], Distribution::Normal(0.0, 0.1), &device);
+            let (xv, wv) = (crate::testing::values(x.clone()), crate::testing::values(w.clone()));
+            let g = Geometry::new(&tensor(xv.clone(), &[b, ci, h, wd]), &tensor(wv.clone(), &[co, ci, 3, 3]), 1, 1);
+            assert!(winograd::applies(&g), "case {case}: Winograd applies");
+            let (ones, zero) = (vec![1.0f32; co], vec![0.0f32; co]);
+            let reference = direct_f64(&xv, &wv, [b, ci, h, wd, co]);
+            let fast = winograd::forward(&g, &xv, &wv, &ones, &zero);
+            let direct = if g.shifted() { super::shifted::forward(&g, &xv, &wv, &ones, &zero).into_data().try_to_vec::<f32>().expect("f32") } else { crate::testing::values(conv2d_scaled_burn(x.clone(), w.clone(), Tensor::ones([co], &device), Tensor::zeros([co], &device), 1, 1)) };
+            let (e_fast, e_direct) = (relative_error(&fast, &reference), relative_error(&direct, &reference));
+            assert!(e_fast < 1e-6 && e_fast < 4.0 * e_direct + 1e-7, "case {case}: forward error {e_fast:e} (direct {e_direct:e})");
+            // The input gradient of dy is the convolution of dy with the kernels rotated and
+            // transposed, times the output channels' scale.
+            let dy = crate::testing::values(Tensor::<4>::random([b, co, h, wd], Distribution::Normal(0.0, 1.0), &device));
+            let scale: Vec<f32> = (0..co).map(|c| 0.5 + c as f32 / co as f32).collect();
+            let dy_scaled: Vec<f32> = dy.chunks(h * wd).enumerate().flat_map(|(i, p)| p.iter().map(|v| v * scale[i % co]).collect::<Vec<_>>()).collect();
+            let mut w_t = vec![0.0f32; wv.len()];
+            for (k, c, t) in (0..co).flat_map(|k| (0..ci).flat_map(move |c| (0..9).map(move |t| (k, c, t)))) {
+                w_t[(c * co + k) * 9 + 8 - t] = wv[(k * ci + c) * 9 + t];
+            }
+            let reference = direct_f64(&dy_scaled, &w_t, [b, co, h, wd, ci]);
+            let dx = winograd::input_grad(&g, &wv, &scale, &dy);
+            let e_dx = relative_error(&dx, &reference);
+            assert!(e_dx < 1e-6, "case {case}: input gradient error {e_dx:e}");
+            eprintln!("case {case} {:?}: forward error {e_fast:.2e} (direct products {e_direct:.2e}), input gradient {e_dx:.2e}, of the largest value", [b, ci, h, wd, co]);
         }
     }
 
