@@ -575,6 +575,25 @@ fn train_act_and_image_bc_from_recorded_camera_demos_and_evaluate_them() {
     let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("policy.json")).expect("meta")).expect("JSON");
     assert_eq!(meta["features"]["cameras"], serde_json::json!(["observation.images.top"]));
     assert_eq!(meta["features"]["image_size"], serde_json::json!([48, 64]));
+    // Random shifts of the camera images: the same seed trains on other pixels (another first
+    // loss), the run's config keeps the setting, and a policy without cameras refuses it.
+    let shifted = mimic(&["train", &cfg, "--set", "train.augment_shift=3", "--set", "run.name=act_shift"]);
+    assert!(shifted.status.success(), "{}", text(&shifted.stderr));
+    let first_loss = |run: &std::path::Path| -> f64 {
+        let rows = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
+        let row: serde_json::Value = serde_json::from_str(rows.lines().next().expect("a row")).expect("JSON");
+        row["loss"].as_f64().expect("loss")
+    };
+    assert_ne!(first_loss(&run), first_loss(&runs.join("act_shift")), "shifted images give another loss");
+    assert!(std::fs::read_to_string(runs.join("act_shift").join("config.toml")).expect("config").contains("augment_shift = 3"));
+    assert!(!std::fs::read_to_string(run.join("config.toml")).expect("config").contains("augment_shift"), "off, the setting is not written");
+    let state_bc = write_config(
+        tmp.path(),
+        "bc_state.toml",
+        &format!("[run]\nname = \"bc_state\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{d}\"\nheld_out_episodes = [1]\n[policy]\ntype = \"bc\"\nhidden = [16]\n[train]\nsteps = 2\nbatch_size = 4\naugment_shift = 2\n", runs.display()),
+    );
+    let stderr = assert_clean_failure(&mimic(&["train", &state_bc]));
+    assert!(stderr.contains("train.augment_shift = 2") && stderr.contains("reads none"), "{stderr}");
     let r = run.to_str().expect("utf-8");
     let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "6", "--render-quality", "fast", "--checkpoint", r, "--json"]);
     assert!(ev.status.success(), "{}", text(&ev.stderr));

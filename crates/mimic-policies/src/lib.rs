@@ -11,6 +11,7 @@
 //! ([`fused`]), and AdamW as one in-place pass per parameter ([`optim`]).
 #![warn(missing_docs)]
 
+pub mod augment;
 pub mod bc;
 // The hot operations live in mimic-kernels; these paths stay for the models' code.
 pub use mimic_kernels::{conv, fused, optim, pool, simd};

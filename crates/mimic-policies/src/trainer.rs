@@ -592,6 +592,9 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     if train_rows.is_empty() {
         return Err(PoliciesError::Config(format!("{}: no training rows (check dataset.held_out_*)", ds.root().display())));
     }
+    if t.augment_shift > 0 && f.cameras.is_empty() {
+        return Err(PoliciesError::Config(format!("train.augment_shift = {} shifts camera images, and this policy reads none (policy.cameras is empty)", t.augment_shift)));
+    }
     let per_epoch = (train_rows.len() / bs).max(1) as u64;
     let groups: Vec<(ParamGroup, f64)> = t.lr_groups.iter().map(|(p, lr)| (ParamGroup::from_predicate(p.clone()), *lr)).collect();
 
@@ -629,6 +632,10 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             Some(b) => b?,
             None => return Err(PoliciesError::Config(format!("the loader ran dry at step {step}"))),
         };
+        let mut batch = batch;
+        // The shifts draw from their own stream of the step seed: the model's randomness is
+        // the same with and without them.
+        crate::augment::random_shift(&mut batch, t.augment_shift, step_seed(exp.run.seed, step) ^ 0xA5A5_1F0F_3C3C_9696, part.start);
         let tb = to_tensors(&batch, norm, f, &device)?;
         let seed = step_seed(exp.run.seed, step);
         device.seed(seed);

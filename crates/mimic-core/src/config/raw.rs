@@ -451,6 +451,10 @@ pub struct RawTrain {
     /// How many of the latest checkpoints to keep (the best one is kept besides).
     #[serde(default = "default_keep_last")]
     pub keep_last: i64,
+    /// Random-shift augmentation of camera images: each training image moves by up to this many
+    /// pixels on each axis, its border repeated (0, the default, turns it off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub augment_shift: i64,
     /// `[train.optimizer]`
     #[serde(default)]
     pub optimizer: RawOptimizer,
@@ -488,6 +492,9 @@ fn default_checkpoint_every() -> i64 {
 fn default_keep_last() -> i64 {
     3
 }
+fn is_zero(v: &i64) -> bool {
+    *v == 0
+}
 
 impl Default for RawTrain {
     fn default() -> Self {
@@ -499,6 +506,7 @@ impl Default for RawTrain {
             checkpoint_every: default_checkpoint_every(),
             eval_every: default_checkpoint_every(),
             keep_last: default_keep_last(),
+            augment_shift: 0,
             optimizer: RawOptimizer::default(),
             schedule: RawSchedule::default(),
             lr_groups: Vec::new(),

@@ -49,6 +49,7 @@ fn minimal_config_gets_the_defaults() {
     assert_eq!(bc.loss, RegressionLoss::Mse);
     assert_eq!(e.train.steps, 10_000);
     assert_eq!(e.train.batch_size, 64);
+    assert_eq!(e.train.augment_shift, 0, "no image augmentation unless asked");
     assert_eq!(e.train.schedule, Schedule::Constant);
     let Optimizer::AdamW(o) = &e.train.optimizer;
     assert_eq!(o.lr, 1e-4);
@@ -128,6 +129,8 @@ fn invalid_values_are_explained() {
         ("policy.activation=tanh", "policy.activation", "`relu`"),
         ("policy.hidden=[64, 0]", "policy.hidden", "greater than 0"),
         ("eval.workers=0", "eval.workers", "greater than 0"),
+        ("train.augment_shift=-1", "train.augment_shift", "must not be negative"),
+        ("train.augment_shift=65", "train.augment_shift", "more than 64"),
     ];
     for (set, key, needle) in cases {
         let (origin, k, reason) = invalid_parts(err(MINIMAL, &[set]));

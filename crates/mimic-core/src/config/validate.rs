@@ -376,6 +376,8 @@ pub struct Train {
     pub eval_every: Option<u64>,
     /// Latest checkpoints kept.
     pub keep_last: usize,
+    /// Random-shift augmentation of camera images, in pixels (0: off).
+    pub augment_shift: usize,
     /// The optimizer.
     pub optimizer: Optimizer,
     /// Parameter groups with their own peak learning rate: `(path part, lr)`.
@@ -835,6 +837,10 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
         checkpoint_every: positive("train.checkpoint_every", t.checkpoint_every)?,
         eval_every: (eval_every > 0).then_some(eval_every),
         keep_last: positive("train.keep_last", t.keep_last)? as usize,
+        augment_shift: match non_negative("train.augment_shift", t.augment_shift)? {
+            s if s > 64 => return Err(invalid("train.augment_shift", &format!("{s} pixels is more than 64; a shift moves the image by at most a few pixels"))),
+            s => s as usize,
+        },
         optimizer,
         schedule,
         lr_groups: t
