@@ -46,7 +46,7 @@ pub enum BenchCommand {
     /// The 3x3 stride-1 convolutions of a ResNet18 backbone at an image size, each timed through
     /// Winograd's algorithm and through the direct products in the same process (alternating
     /// rounds, medians): forward on one image and on the batch, forward and backward on the
-    /// batch.
+    /// batch, each marked with the path the default picks.
     Conv {
         /// Image `HxW` the backbone sees.
         #[arg(long, default_value = "120x160")]
@@ -428,7 +428,7 @@ fn bench_conv(size: &str, batch: usize, rounds: usize) -> anyhow::Result<ExitCod
         let bt = Tensor::<1>::zeros([c], &train).require_grad();
         // Each case's milliseconds per call, direct then Winograd.
         let time = |case: usize, on: bool| -> f64 {
-            mimic_kernels::conv::set_winograd(on);
+            mimic_kernels::conv::set_winograd(if on { mimic_kernels::conv::Winograd::On } else { mimic_kernels::conv::Winograd::Off });
             let reps = if case == 0 { 20 } else { 3 };
             mimic_policies::on_pool(|| {
                 let run = || match case {
@@ -459,12 +459,17 @@ fn bench_conv(size: &str, batch: usize, rounds: usize) -> anyhow::Result<ExitCod
             let (d, f) = (median(direct), median(fast));
             totals[case][0] += d;
             totals[case][1] += f;
-            let applies = mimic_kernels::conv::winograd_applies([if case == 0 { 1 } else { batch }, c, fh, fw], [c, c, 3, 3], 1, 1);
-            line += &format!(" {what} {d:.2} -> {f:.2} ({:.2}x{})", d / f, if applies { "" } else { ", direct: too few tiles" });
+            let choice = mimic_kernels::conv::winograd_choice([if case == 0 { 1 } else { batch }, c, fh, fw], [c, c, 3, 3], 1, 1);
+            let note = match choice {
+                None => ", direct: too few tiles",
+                Some(true) => ", default: Winograd",
+                Some(false) => ", default: direct",
+            };
+            line += &format!(" {what} {d:.2} -> {f:.2} ({:.2}x{note})", d / f);
         }
         println!("{line}");
     }
-    mimic_kernels::conv::set_winograd(true);
+    mimic_kernels::conv::set_winograd(mimic_kernels::conv::Winograd::Auto);
     println!(
         "one convolution per stage: 1 image forward {:.2} -> {:.2} ms ({:.2}x), batch forward {:.2} -> {:.2} ms ({:.2}x), batch forward+backward {:.2} -> {:.2} ms ({:.2}x)",
         totals[0][0], totals[0][1], totals[0][0] / totals[0][1], totals[1][0], totals[1][1], totals[1][0] / totals[1][1], totals[2][0], totals[2][1], totals[2][0] / totals[2][1]

@@ -158,43 +158,67 @@ impl Backward<Flex, 3> for ConvBackward {
 
 mod winograd;
 
-/// 0: not yet read from the environment, 1: Winograd's algorithm where it applies, 2: direct
-/// products everywhere (the default).
+/// Where the 3x3 stride-1 convolutions use Winograd's algorithm ([`winograd`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Winograd {
+    /// Where it applies and pays (the default): the maps too large for the direct products to
+    /// stay in cache (see `winograd::pays`). At the 96x128 and 120x160 images of the shipped
+    /// configs no convolution qualifies; at 480x640 every stage of a ResNet18 does.
+    Auto,
+    /// Wherever it applies (`MIMIC_WINOGRAD=1`).
+    On,
+    /// Nowhere: the direct products everywhere (`MIMIC_WINOGRAD=0`).
+    Off,
+}
+
+/// 0: not yet read from the environment, then 1 + the [`Winograd`] mode.
 static WINOGRAD: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
 
-/// Whether this convolution runs through Winograd's algorithm ([`winograd`]): only where it
-/// applies and `MIMIC_WINOGRAD=1` (read once per process) or [`set_winograd`] turned it on. It is
-/// off by default: on this project's 2-core AVX2 machine its transforms cost as much as the
-/// multiplies it saves at ResNet18's shapes (`mimic bench conv` measures both paths), and the
-/// direct products keep every result the same as the releases before it.
+/// Whether this convolution runs through Winograd's algorithm, per the mode: `MIMIC_WINOGRAD`
+/// (`0` off, `1` on, read once per process) or [`set_winograd`], else [`Winograd::Auto`].
 fn winograd_on(g: &Geometry) -> bool {
     use std::sync::atomic::Ordering::Relaxed;
     let mut mode = WINOGRAD.load(Relaxed);
     if mode == 0 {
-        mode = if std::env::var("MIMIC_WINOGRAD").is_ok_and(|v| v == "1") { 1 } else { 2 };
+        mode = match std::env::var("MIMIC_WINOGRAD").as_deref() {
+            Ok("0") => 3,
+            Ok("1") => 2,
+            _ => 1,
+        };
         WINOGRAD.store(mode, Relaxed);
     }
-    mode == 1 && winograd::applies(g)
+    match mode {
+        1 => winograd::applies(g) && winograd::pays(g),
+        2 => winograd::applies(g),
+        _ => false,
+    }
 }
 
-/// Turns Winograd's algorithm for the 3x3 stride-1 convolutions on or off (the default) for this
-/// process: `mimic bench conv` times both paths in one process with it. Switch it before any
-/// convolution runs, not while one does: a forward pass and its backward pass may otherwise take
-/// different paths (both correct, rounded differently).
-pub fn set_winograd(on: bool) {
-    WINOGRAD.store(if on { 1 } else { 2 }, std::sync::atomic::Ordering::Relaxed);
+/// Sets where Winograd's algorithm runs for this process: `mimic bench conv` times both paths in
+/// one process with it. Set it before any convolution runs, not while one does: a forward pass
+/// and its backward pass could otherwise take different paths (both correct, rounded
+/// differently).
+pub fn set_winograd(mode: Winograd) {
+    let v = match mode {
+        Winograd::Auto => 1,
+        Winograd::On => 2,
+        Winograd::Off => 3,
+    };
+    WINOGRAD.store(v, std::sync::atomic::Ordering::Relaxed);
 }
 
-/// Whether a convolution of `x [B, C_in, H, W]` with `weight [C_out, C_in, kh, kw]` at this
-/// stride and padding would run through Winograd's algorithm when it is on.
-pub fn winograd_applies(x: [usize; 4], weight: [usize; 4], stride: usize, padding: usize) -> bool {
+/// For a convolution of `x [B, C_in, H, W]` with `weight [C_out, C_in, kh, kw]` at this stride
+/// and padding: `None` where Winograd's algorithm does not apply, else whether
+/// [`Winograd::Auto`] picks it.
+pub fn winograd_choice(x: [usize; 4], weight: [usize; 4], stride: usize, padding: usize) -> Option<bool> {
     let [batch, c_in, h, w] = x;
     let [c_out, _, kh, kw] = weight;
     if stride == 0 || h + 2 * padding < kh || w + 2 * padding < kw {
-        return false;
+        return None;
     }
     let (ho, wo) = ((h + 2 * padding - kh) / stride + 1, (w + 2 * padding - kw) / stride + 1);
-    winograd::applies(&Geometry { batch, c_in, h, w, c_out, kh, kw, stride, pad: padding, ho, wo })
+    let g = Geometry { batch, c_in, h, w, c_out, kh, kw, stride, pad: padding, ho, wo };
+    winograd::applies(&g).then(|| winograd::pays(&g))
 }
 
 /// The geometry of one convolution.

@@ -18,11 +18,11 @@
 //! Tiles are processed in blocks of a fixed [`BLOCK`] count, whatever the thread count, so every
 //! value is summed in the same order on any number of threads.
 //!
-//! Off by default (`MIMIC_WINOGRAD=1` turns it on; see `super::winograd_on`): on the 2-core AVX2
-//! machine it was measured on, `mimic bench conv` found it no faster than the direct products
-//! at ResNet18's shapes. The products shrink 2.25x, but the transforms, loops the compiler
-//! vectorizes only in part, take about as long as the multiplies they save at 64 channels, and
-//! at 128-256 channels the gain was 1.0-1.2x per convolution.
+//! Where it runs by default ([`pays`]): on the 2-core AVX2 machine it was measured on, `mimic
+//! bench conv` found it 1.2-1.6x faster than the direct products per convolution at 480x640
+//! images, where the direct products' outputs and columns outgrow the cache, and 0.75-1.3x at
+//! 120x160, where they do not and the transforms (loops the compiler vectorizes only in part)
+//! cost about what the 2.25x fewer multiplies save.
 use super::*;
 
 /// Tiles per block: the block's transformed input `[C_in, 16, BLOCK]` and products `[16, C_out,
@@ -38,6 +38,14 @@ const MIN_TILES: usize = 64;
 /// enough channels for the products to outweigh the transforms, and at least [`MIN_TILES`] tiles.
 pub(super) fn applies(g: &Geometry) -> bool {
     g.kh == 3 && g.kw == 3 && g.stride == 1 && g.pad == 1 && g.c_in >= 16 && g.c_out >= 16 && Tiles::new(g.batch, g.h, g.w).count >= MIN_TILES
+}
+
+/// Whether the algorithm pays for a convolution it applies to: one image's input is at least
+/// 2^17 values (512 KB, a core's L2 cache on the machines measured), beyond which the direct
+/// products stream their operands from memory. In a ResNet18 that is every stage at 480x640, the
+/// first two at 240x320 and none at 120x160 or smaller.
+pub(super) fn pays(g: &Geometry) -> bool {
+    g.c_in * g.h * g.w >= 1 << 17
 }
 
 /// The tiling of a batch of `h x w` maps.
