@@ -34,8 +34,8 @@ EVAL_SEED=${EVAL_SEED:-0}
 STEPS=${STEPS:-}
 WORKERS=${WORKERS:-2}
 
-# name | dataset kind | config | eval episodes | extra `eval sim` arguments
-# Rows are listed cheapest first.
+# name | dataset kind | config | eval episodes | extra `eval sim` arguments | extra `train` --set KEY=VALUE
+# Rows are listed cheapest first; the last ones are levers of the insertion study (issue 21).
 ROWS=(
   "promp_transfer_cube|tc_state|configs/promp_transfer_cube.toml|50|"
   "dmp_transfer_cube|tc_state|configs/dmp_transfer_cube.toml|50|"
@@ -48,6 +48,7 @@ ROWS=(
   "act_state_transfer_cube|tc_state|configs/act_state_transfer_cube.toml|50|"
   "act_state_insertion|ins_state|configs/act_state_insertion.toml|50|"
   "act_insertion|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
+  "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01|train.augment_shift=4"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
@@ -108,7 +109,7 @@ log() { printf '\nreproduce [%s]: %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 
 for row in "${selected[@]}"; do
   kind=$(row_field "$row" 1); config=$(row_field "$row" 2)
-  episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4)
+  episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4); train_sets=$(row_field "$row" 5)
   task=$(task_of "$kind")
   for s in $SEEDS; do
     demo_seed=$((1000 * s))
@@ -122,6 +123,7 @@ for row in "${selected[@]}"; do
     run="$OUT/runs/$id"
     if [ ! -f "$run.done" ]; then
       sets=(--set "dataset.path=$data" --set "run.name=$id" --set "run.output_dir=$OUT/runs" --set "run.seed=$s")
+      for kv in $train_sets; do sets+=(--set "$kv"); done
       if [ -n "$STEPS" ] && grep -q '^type = "\(bc\|ibc\|act\)"' "$config"; then sets+=(--set "train.steps=$STEPS"); fi
       start=$(date +%s.%N)
       if [ -d "$run/checkpoints" ] && ls "$run/checkpoints" | grep -q '^step_'; then
