@@ -869,11 +869,11 @@ mod tests {
     /// same curve depends on it.
     #[test]
     fn repeated_runs_are_bit_identical() {
-        for (b, h, stride, ci) in [(1, 24, 2, 8), (4, 40, 2, 8), (1, 40, 1, 8), (4, 40, 1, 8)] {
+        for (b, h, stride) in [(1, 24, 2), (4, 40, 2), (1, 40, 1), (4, 40, 1)] {
             let device = Device::flex().autodiff();
             device.seed(7);
-            let x = Tensor::<4>::random([b, ci, h, h], Distribution::Normal(0.0, 1.0), &device).require_grad();
-            let wt = Tensor::<4>::random([16, ci, 3, 3], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let x = Tensor::<4>::random([b, 8, h, h], Distribution::Normal(0.0, 1.0), &device).require_grad();
+            let wt = Tensor::<4>::random([16, 8, 3, 3], Distribution::Normal(0.0, 1.0), &device).require_grad();
             let bias = Tensor::<1>::zeros([16], &device).require_grad();
             let run = || {
                 let y = conv2d(x.clone(), wt.clone(), bias.clone(), stride, 1);
