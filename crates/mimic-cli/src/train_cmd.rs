@@ -63,14 +63,6 @@ fn train_neural(args: &TrainArgs, exp: &Experiment, resume_changes: Option<serde
         PolicyConfig::Act(c) => (c.use_environment_state, c.chunk_size),
         other => bail!("`{}` is not a neural policy", other.type_name()),
     };
-    let reads_cameras = match &exp.policy {
-        PolicyConfig::Act(c) => !c.cameras.is_empty(),
-        PolicyConfig::Bc(c) => !c.cameras.is_empty(),
-        _ => false,
-    };
-    if exp.train.augment_shift > 0 && !reads_cameras {
-        bail!("train.augment_shift = {} shifts camera images, and this {} policy reads none (policy.cameras is empty)", exp.train.augment_shift, exp.policy.type_name());
-    }
     // The device first: a build or machine without it stops here, before any work.
     crate::devices::select(exp.run.device)?;
     let ds = std::sync::Arc::new(

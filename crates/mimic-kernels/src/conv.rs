@@ -211,13 +211,10 @@ pub fn set_winograd(mode: Winograd) {
 /// and padding: `None` where Winograd's algorithm does not apply, else whether
 /// [`Winograd::Auto`] picks it.
 pub fn winograd_choice(x: [usize; 4], weight: [usize; 4], stride: usize, padding: usize) -> Option<bool> {
-    let [batch, c_in, h, w] = x;
-    let [c_out, _, kh, kw] = weight;
-    if stride == 0 || h + 2 * padding < kh || w + 2 * padding < kw {
+    if !Geometry::fits(x[2], x[3], weight[2], weight[3], stride, padding) {
         return None;
     }
-    let (ho, wo) = ((h + 2 * padding - kh) / stride + 1, (w + 2 * padding - kw) / stride + 1);
-    let g = Geometry { batch, c_in, h, w, c_out, kh, kw, stride, pad: padding, ho, wo };
+    let g = Geometry::from_dims(x, weight, stride, padding);
     winograd::applies(&g).then(|| winograd::pays(&g))
 }
 
@@ -245,8 +242,19 @@ impl Geometry {
         let (batch, c_in, h, wd) = (xs[0], xs[1], xs[2], xs[3]);
         let (c_out, kh, kw) = (ws[0], ws[2], ws[3]);
         assert_eq!(ws[1], c_in, "conv2d: the weight's input channels must match x's");
-        assert!(stride >= 1 && h + 2 * pad >= kh && wd + 2 * pad >= kw, "conv2d: the kernel is larger than the padded input");
-        Self { batch, c_in, h, w: wd, c_out, kh, kw, stride, pad, ho: (h + 2 * pad - kh) / stride + 1, wo: (wd + 2 * pad - kw) / stride + 1 }
+        assert!(Self::fits(h, wd, kh, kw, stride, pad), "conv2d: the kernel is larger than the padded input");
+        Self::from_dims([batch, c_in, h, wd], [c_out, c_in, kh, kw], stride, pad)
+    }
+
+    /// Whether a `kh x kw` kernel at `stride` fits in an `h x w` input padded by `pad`.
+    fn fits(h: usize, w: usize, kh: usize, kw: usize, stride: usize, pad: usize) -> bool {
+        stride >= 1 && h + 2 * pad >= kh && w + 2 * pad >= kw
+    }
+
+    /// The geometry of `x [B, C_in, H, W]` and `weight [C_out, C_in, kh, kw]` (the kernel
+    /// [`fits`](Self::fits)).
+    fn from_dims([batch, c_in, h, w]: [usize; 4], [c_out, _, kh, kw]: [usize; 4], stride: usize, pad: usize) -> Self {
+        Self { batch, c_in, h, w, c_out, kh, kw, stride, pad, ho: (h + 2 * pad - kh) / stride + 1, wo: (w + 2 * pad - kw) / stride + 1 }
     }
 
     /// Whether this convolution runs as [`shifted`] products instead of im2col: stride 1, and

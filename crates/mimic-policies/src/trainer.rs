@@ -592,9 +592,6 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     if train_rows.is_empty() {
         return Err(PoliciesError::Config(format!("{}: no training rows (check dataset.held_out_*)", ds.root().display())));
     }
-    if t.augment_shift > 0 && f.cameras.is_empty() {
-        return Err(PoliciesError::Config(format!("train.augment_shift = {} shifts camera images, and this policy reads none (policy.cameras is empty)", t.augment_shift)));
-    }
     let per_epoch = (train_rows.len() / bs).max(1) as u64;
     let groups: Vec<(ParamGroup, f64)> = t.lr_groups.iter().map(|(p, lr)| (ParamGroup::from_predicate(p.clone()), *lr)).collect();
 

@@ -131,6 +131,7 @@ fn invalid_values_are_explained() {
         ("eval.workers=0", "eval.workers", "greater than 0"),
         ("train.augment_shift=-1", "train.augment_shift", "must not be negative"),
         ("train.augment_shift=65", "train.augment_shift", "more than 64"),
+        ("train.augment_shift=2", "train.augment_shift", "this bc policy reads none (policy.cameras is empty)"),
     ];
     for (set, key, needle) in cases {
         let (origin, k, reason) = invalid_parts(err(MINIMAL, &[set]));

@@ -856,6 +856,18 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
             .collect::<Result<Vec<_>, _>>()?,
     };
 
+    let reads_cameras = match &policy {
+        PolicyConfig::Act(p) => !p.cameras.is_empty(),
+        PolicyConfig::Bc(p) => !p.cameras.is_empty(),
+        _ => false,
+    };
+    if train.augment_shift > 0 && !reads_cameras {
+        return Err(invalid(
+            "train.augment_shift",
+            format!("train.augment_shift = {} shifts camera images, and this {} policy reads none (policy.cameras is empty)", train.augment_shift, policy.type_name()),
+        ));
+    }
+
     let e = &raw.eval;
     let eval = Eval {
         episodes: positive("eval.episodes", e.episodes)? as usize,

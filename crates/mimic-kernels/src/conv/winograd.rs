@@ -73,23 +73,8 @@ impl Tiles {
         self.hp * self.wp
     }
 
-    /// The tiles `first..first + n` of one tile row cut where a block ends: `(_, _, first tile
-    /// column relative to first, length, offset in its block)`.
-    fn runs_in_blocks(&self, first: usize, n: usize) -> impl Iterator<Item = (usize, usize, usize, usize, usize)> + '_ {
-        let mut t = first;
-        std::iter::from_fn(move || {
-            if t >= first + n {
-                return None;
-            }
-            let len = (BLOCK - t % BLOCK).min(first + n - t);
-            let run = (0, 0, t - first, len, t % BLOCK);
-            t += len;
-            Some(run)
-        })
-    }
-
-    /// The runs of tiles `t0..t0 + n` that share an image and a tile row: `(image, tile row, first
-    /// tile column, length, offset in the block)`.
+    /// The runs of tiles `t0..t0 + n` that share an image, a tile row and a block: `(image, tile
+    /// row, first tile column, length, offset in the block)`.
     fn runs(&self, t0: usize, n: usize) -> impl Iterator<Item = (usize, usize, usize, usize, usize)> + '_ {
         let mut t = t0;
         std::iter::from_fn(move || {
@@ -97,8 +82,8 @@ impl Tiles {
                 return None;
             }
             let (row, tx) = (t / self.tw, t % self.tw);
-            let len = (self.tw - tx).min(t0 + n - t);
-            let run = (row / self.th, row % self.th, tx, len, t - t0);
+            let len = (self.tw - tx).min(t0 + n - t).min(BLOCK - t % BLOCK);
+            let run = (row / self.th, row % self.th, tx, len, t % BLOCK);
             t += len;
             Some(run)
         })
@@ -281,7 +266,7 @@ fn convolve(batch: usize, c_in: usize, h: usize, w: usize, c_out: usize, x: &[f3
         let (b, k) = (i / c_out, i % c_out);
         for ty in 0..tl.th {
             let first = (b * tl.th + ty) * tl.tw;
-            for (_, _, tx, len, j) in tl.runs_in_blocks(first, tl.tw) {
+            for (_, _, tx, len, j) in tl.runs(first, tl.tw) {
                 let blk = (first + tx) / BLOCK;
                 let n = size(blk);
                 let yb = &y[blk * per_block + k * 4 * n..][..4 * n];
