@@ -35,7 +35,10 @@ STEPS=${STEPS:-}
 WORKERS=${WORKERS:-2}
 
 # name | dataset kind | config | eval episodes | extra `eval sim` arguments | extra `train` --set KEY=VALUE
-# Rows are listed cheapest first; the last ones are levers of the insertion study (issue 21).
+#   | row whose runs this row evaluates instead of training its own (empty: its own runs)
+# Rows are listed cheapest first; the last ones are levers of the insertion study (issue 21). A row
+# that names another row's runs is an evaluation-only lever: the same checkpoints, the same
+# evaluation episodes, another way of acting, so the two rows compare episode by episode.
 ROWS=(
   "promp_transfer_cube|tc_state|configs/promp_transfer_cube.toml|50|"
   "dmp_transfer_cube|tc_state|configs/dmp_transfer_cube.toml|50|"
@@ -48,6 +51,7 @@ ROWS=(
   "act_state_transfer_cube|tc_state|configs/act_state_transfer_cube.toml|50|"
   "act_state_insertion|ins_state|configs/act_state_insertion.toml|50|"
   "act_insertion|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
+  "act_insertion_chunk25|ins_cam96|configs/act_insertion.toml|50|--render-quality fast||act_insertion"
   "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01|train.augment_shift=4"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
@@ -110,6 +114,11 @@ log() { printf '\nreproduce [%s]: %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 for row in "${selected[@]}"; do
   kind=$(row_field "$row" 1); config=$(row_field "$row" 2)
   episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4); train_sets=$(row_field "$row" 5)
+  trained_by=$(row_field "$row" 6)
+  if [ -n "$trained_by" ]; then
+    # Train (or find) the other row's runs exactly as that row would.
+    kind=$(row_field "$trained_by" 1); config=$(row_field "$trained_by" 2); train_sets=$(row_field "$trained_by" 5)
+  fi
   task=$(task_of "$kind")
   for s in $SEEDS; do
     demo_seed=$((1000 * s))
@@ -119,7 +128,7 @@ for row in "${selected[@]}"; do
       # shellcheck disable=SC2046
       "$M" record $(record_args "$kind") --seed "$demo_seed" --out "$data"
     fi
-    id="${row}_s${s}"
+    id="${trained_by:-$row}_s${s}"
     run="$OUT/runs/$id"
     if [ ! -f "$run.done" ]; then
       sets=(--set "dataset.path=$data" --set "run.name=$id" --set "run.output_dir=$OUT/runs" --set "run.seed=$s")
@@ -138,13 +147,15 @@ for row in "${selected[@]}"; do
       python3 -c "import sys,time; print(time.time()-float(sys.argv[1]))" "$start" >> "$run.seconds"
       touch "$run.done"
     fi
-    ev="$OUT/evals/$id.json"
+    ev="$OUT/evals/${row}_s${s}.json"
     if [ ! -f "$ev" ]; then
       log "$row seed $s: evaluating $run on $episodes episodes (seed $EVAL_SEED)"
       # shellcheck disable=SC2086
       "$M" eval sim --task "$task" --episodes "$episodes" --seed "$EVAL_SEED" --workers "$WORKERS" \
         --checkpoint "$run" $extra --json > "$ev.tmp"
-      echo "$extra" > "$OUT/evals/$id.args"
+      echo "$extra" > "$OUT/evals/${row}_s${s}.args"
+      # Which run was evaluated, for the table (a row's own run unless it names another row's).
+      echo "$id" > "$OUT/evals/${row}_s${s}.run"
       mv "$ev.tmp" "$ev"
     fi
   done

@@ -3,7 +3,9 @@
 
 Reads OUT/runs/<row>_s<seed>/config.toml (the resolved config), train_summary.json (neural
 policies), <row>_s<seed>.seconds (wall time of every training invocation) and
-OUT/evals/<row>_s<seed>.json (the `mimic eval sim --json` report), and writes OUT/results.json
+OUT/evals/<row>_s<seed>.json (the `mimic eval sim --json` report; <row>_s<seed>.run, where
+present, names the run it evaluated: an evaluation-only row reads another row's run), and writes
+OUT/results.json
 and OUT/results.md. Usage: reproduce_table.py [--readme FILE] OUT [ROW ...] (rows in that order
 first). With --readme, the table also replaces what stands between the lines
 `<!-- reproduce.sh results -->` and `<!-- end of reproduce.sh results -->` of FILE.
@@ -101,7 +103,10 @@ def main():
         if not m:
             continue
         row, seed = m.group(1), int(m.group(2))
-        run = runs / ev.stem
+        # An evaluation-only row evaluated another row's run; <row>_s<seed>.run names it.
+        run_file = evals / f"{ev.stem}.run"
+        run_id = run_file.read_text().strip() if run_file.exists() else ev.stem
+        run = runs / run_id
         try:
             report = json.loads(ev.read_text())
             cfg = tomllib.loads((run / "config.toml").read_text())
@@ -111,7 +116,7 @@ def main():
         summary = {}
         if (run / "train_summary.json").exists():
             summary = json.loads((run / "train_summary.json").read_text())
-        seconds_file = runs / f"{ev.stem}.seconds"
+        seconds_file = runs / f"{run_id}.seconds"
         seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else None
         invocations = len(seconds_file.read_text().split()) if seconds_file.exists() else 0
         n = report["episodes"]
@@ -127,6 +132,7 @@ def main():
                 sets[key.removeprefix("policy.")] = value
         entry = rows.setdefault(row, {"row": row, "task": report["task"], "seeds": [], "config": cfg, "sets": sets, "eval_args": eval_args})
         entry["seeds"].append({
+            "run": run_id,
             "train_seed": cfg["run"].get("seed", 0),
             "demo_seed": int(re.search(r"_d(\d+)$", cfg["dataset"]["path"]).group(1)) if re.search(r"_d(\d+)$", cfg["dataset"]["path"]) else None,
             "successes": k,
