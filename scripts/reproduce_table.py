@@ -31,6 +31,29 @@ def wilson(k, n, z=1.96):
     return [max(0.0, c - h), min(1.0, c + h)]
 
 
+def mcnemar_exact(b, c):
+    """Two-sided exact McNemar p-value: b and c are the discordant pairs."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
+def paired(this_report, base_report):
+    """Episode-by-episode comparison of two evaluations on the same episode seeds, or None."""
+    a = {e["seed"]: e["success"] for e in this_report.get("per_episode", [])}
+    b = {e["seed"]: e["success"] for e in base_report.get("per_episode", [])}
+    if not a or set(a) != set(b):
+        return None
+    both = sum(1 for k in a if a[k] and b[k])
+    only_this = sum(1 for k in a if a[k] and not b[k])
+    only_base = sum(1 for k in a if b[k] and not a[k])
+    return {"both": both, "only_this": only_this, "only_base": only_base,
+            "neither": len(a) - both - only_this - only_base,
+            "mcnemar_p": mcnemar_exact(only_this, only_base)}
+
+
 def cpu_model():
     try:
         for line in open("/proc/cpuinfo"):
@@ -131,8 +154,18 @@ def main():
                 key, value = a.split("=", 1)
                 sets[key.removeprefix("policy.")] = value
         entry = rows.setdefault(row, {"row": row, "task": report["task"], "seeds": [], "config": cfg, "sets": sets, "eval_args": eval_args})
+        comparison = None
+        if run_id != ev.stem and (evals / f"{run_id}.json").exists():
+            # The row that trained this run evaluated it on the same episode seeds.
+            try:
+                comparison = paired(report, json.loads((evals / f"{run_id}.json").read_text()))
+            except (OSError, ValueError) as e:
+                print(f"reproduce_table: no paired comparison for {ev}: {e}", file=sys.stderr)
+            if comparison is not None:
+                comparison["against"] = re.sub(r"_s\d+$", "", run_id)
         entry["seeds"].append({
             "run": run_id,
+            "paired": comparison,
             "train_seed": cfg["run"].get("seed", 0),
             "demo_seed": int(re.search(r"_d(\d+)$", cfg["dataset"]["path"]).group(1)) if re.search(r"_d(\d+)$", cfg["dataset"]["path"]) else None,
             "successes": k,
@@ -199,6 +232,16 @@ def main():
         rng = f"{pct(r['mean_success'])} ({pct(r['min_success'])}-{pct(r['max_success'])})" if len(r["seeds"]) > 1 else pct(r["mean_success"])
         ci = f"{pct(r['pooled_wilson95'][0])}-{pct(r['pooled_wilson95'][1])}"
         lines.append(f"| `{r['row']}` | {r['task']} | {r['policy']} | {per} | {rng} | {ci} | {tt} | {sp} |")
+    compared = [r for r in table if any(x["paired"] for x in r["seeds"])]
+    if compared:
+        lines += ["", "Evaluation-only rows beside the row whose checkpoints they evaluate, on the same episodes "
+                  "(both succeed / only this row / only the other row / neither; exact McNemar p):", ""]
+        for r in compared:
+            against = next(x["paired"]["against"] for x in r["seeds"] if x["paired"])
+            per = ", ".join(
+                f"s{x['train_seed']} {p['both']}/{p['only_this']}/{p['only_base']}/{p['neither']} (p {p['mcnemar_p']:.2f})"
+                for x in r["seeds"] if (p := x["paired"]))
+            lines.append(f"- `{r['row']}` against `{against}`: {per}")
     md = "\n".join(lines) + "\n"
     tmp = out / ".results.md.tmp"
     tmp.write_text(md)
