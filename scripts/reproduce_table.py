@@ -229,6 +229,10 @@ def main():
             tt = "-"
         sps = [x["steps_per_second"] for x in r["seeds"] if x["steps_per_second"]]
         sp = ", ".join(f"{v:.1f}" for v in sps) if sps else "-"
+        borrowed = {re.sub(r"_s\d+$", "", x["run"]) for x in r["seeds"]} - {r["row"]}
+        if borrowed:
+            # An evaluation-only row: its training is the other row's.
+            tt = sp = "runs of " + ", ".join(f"`{b}`" for b in sorted(borrowed))
         rng = f"{pct(r['mean_success'])} ({pct(r['min_success'])}-{pct(r['max_success'])})" if len(r["seeds"]) > 1 else pct(r["mean_success"])
         ci = f"{pct(r['pooled_wilson95'][0])}-{pct(r['pooled_wilson95'][1])}"
         lines.append(f"| `{r['row']}` | {r['task']} | {r['policy']} | {per} | {rng} | {ci} | {tt} | {sp} |")
