@@ -52,6 +52,7 @@ ROWS=(
   "act_state_insertion|ins_state|configs/act_state_insertion.toml|50|"
   "act_insertion|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
   "act_insertion_chunk25|ins_cam96|configs/act_insertion.toml|50|--render-quality fast||act_insertion"
+  "act_state_insertion_demos100|ins_state100|configs/act_state_insertion.toml|50|"
   "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01|train.augment_shift=4"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
@@ -61,6 +62,7 @@ record_args() {
   case "$1" in
     tc_state) echo "--task transfer_cube --episodes 50 --no-images" ;;
     ins_state) echo "--task insertion --episodes 50 --no-images" ;;
+    ins_state100) echo "--task insertion --episodes 100 --no-images" ;;
     tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96) echo "--task insertion --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     particle_8d) echo "--task particle --dims 8 --episodes 500" ;;
@@ -86,7 +88,7 @@ for a in "$@"; do
     --quick) quick=1 ;;
     --readme) readme=(--readme README.md) ;;
     --list)
-      for r in "${ROWS[@]}"; do IFS='|' read -r -a f <<< "$r"; printf '%-26s %-10s %s\n' "${f[0]}" "$(task_of "${f[1]}")" "${f[2]}"; done
+      for r in "${ROWS[@]}"; do IFS='|' read -r -a f <<< "$r"; printf '%-30s %-14s %s\n' "${f[0]}" "$(task_of "${f[1]}")" "${f[2]}"; done
       exit 0 ;;
     -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; exit 0 ;;
     -*) echo "reproduce: unknown option $a (see --help)" >&2; exit 2 ;;

@@ -54,6 +54,15 @@ def paired(this_report, base_report):
             "mcnemar_p": mcnemar_exact(only_this, only_base)}
 
 
+def demo_count(cfg):
+    """Episodes in the dataset a run learned from (its meta/info.json), or None."""
+    try:
+        info = json.loads((Path(cfg["dataset"]["path"]) / "meta" / "info.json").read_text())
+        return int(info["total_episodes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def cpu_model():
     try:
         for line in open("/proc/cpuinfo"):
@@ -165,6 +174,7 @@ def main():
                 comparison["against"] = re.sub(r"_s\d+$", "", run_id)
         entry["seeds"].append({
             "run": run_id,
+            "demos": demo_count(cfg),
             "paired": comparison,
             "train_seed": cfg["run"].get("seed", 0),
             "demo_seed": int(re.search(r"_d(\d+)$", cfg["dataset"]["path"]).group(1)) if re.search(r"_d(\d+)$", cfg["dataset"]["path"]) else None,
@@ -216,8 +226,8 @@ def main():
     lines = [
         f"Measured by `scripts/reproduce.sh` at commit {meta['commit']} on {meta['machine']['cpu']} ({meta['machine']['cores']} cores).",
         "",
-        "| result | task | policy | success per training seed (demo seed) | mean (range) | pooled 95% CI | training time per seed (wall) | steps/s (wall) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| result | task | policy | demos per seed | success per training seed (demo seed) | mean (range) | pooled 95% CI | training time per seed (wall) | steps/s (wall) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in table:
         per = ", ".join(f"{x['successes']}/{x['episodes']} (s{x['train_seed']}/d{x['demo_seed']})" for x in r["seeds"])
@@ -235,7 +245,8 @@ def main():
             tt = sp = "runs of " + ", ".join(f"`{b}`" for b in sorted(borrowed))
         rng = f"{pct(r['mean_success'])} ({pct(r['min_success'])}-{pct(r['max_success'])})" if len(r["seeds"]) > 1 else pct(r["mean_success"])
         ci = f"{pct(r['pooled_wilson95'][0])}-{pct(r['pooled_wilson95'][1])}"
-        lines.append(f"| `{r['row']}` | {r['task']} | {r['policy']} | {per} | {rng} | {ci} | {tt} | {sp} |")
+        demos = ", ".join(str(x["demos"]) if x["demos"] is not None else "?" for x in r["seeds"])
+        lines.append(f"| `{r['row']}` | {r['task']} | {r['policy']} | {demos} | {per} | {rng} | {ci} | {tt} | {sp} |")
     compared = [r for r in table if any(x["paired"] for x in r["seeds"])]
     if compared:
         lines += ["", "Evaluation-only rows beside the row whose checkpoints they evaluate, on the same episodes "
