@@ -53,6 +53,7 @@ ROWS=(
   "act_insertion|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
   "act_insertion_chunk25|ins_cam96|configs/act_insertion.toml|50|--render-quality fast||act_insertion"
   "act_state_insertion_demos100|ins_state100|configs/act_state_insertion.toml|50|"
+  "act_insertion_demos100|ins_cam96_100|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
   "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01|train.augment_shift=4"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
@@ -65,6 +66,7 @@ record_args() {
     ins_state100) echo "--task insertion --episodes 100 --no-images" ;;
     tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96) echo "--task insertion --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
+    ins_cam96_100) echo "--task insertion --episodes 100 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     particle_8d) echo "--task particle --dims 8 --episodes 500" ;;
     *) echo "reproduce: unknown dataset kind $1" >&2; exit 2 ;;
   esac
