@@ -5,8 +5,7 @@ Reads OUT/runs/<row>_s<seed>/config.toml (the resolved config), train_summary.js
 policies), <row>_s<seed>.seconds (wall time of every training invocation) and
 OUT/evals/<row>_s<seed>.json (the `mimic eval sim --json` report; <row>_s<seed>.run, where
 present, names the run it evaluated: an evaluation-only row reads another row's run), and writes
-OUT/results.json
-and OUT/results.md. Usage: reproduce_table.py [--readme FILE] OUT [ROW ...] (rows in that order
+OUT/results.json and OUT/results.md. Usage: reproduce_table.py [--readme FILE] OUT [ROW ...] (rows in that order
 first). With --readme, the table also replaces what stands between the lines
 `<!-- reproduce.sh results -->` and `<!-- end of reproduce.sh results -->` of FILE.
 """
@@ -139,6 +138,7 @@ def main():
         run_file = evals / f"{ev.stem}.run"
         run_id = run_file.read_text().strip() if run_file.exists() else ev.stem
         run = runs / run_id
+        trained_by = re.sub(r"_s\d+$", "", run_id)
         try:
             report = json.loads(ev.read_text())
             cfg = tomllib.loads((run / "config.toml").read_text())
@@ -171,9 +171,10 @@ def main():
             except (OSError, ValueError) as e:
                 print(f"reproduce_table: no paired comparison for {ev}: {e}", file=sys.stderr)
             if comparison is not None:
-                comparison["against"] = re.sub(r"_s\d+$", "", run_id)
+                comparison["against"] = trained_by
         entry["seeds"].append({
             "run": run_id,
+            "trained_by": trained_by,
             "demos": demo_count(cfg),
             "paired": comparison,
             "train_seed": cfg["run"].get("seed", 0),
@@ -239,7 +240,7 @@ def main():
             tt = "-"
         sps = [x["steps_per_second"] for x in r["seeds"] if x["steps_per_second"]]
         sp = ", ".join(f"{v:.1f}" for v in sps) if sps else "-"
-        borrowed = {re.sub(r"_s\d+$", "", x["run"]) for x in r["seeds"]} - {r["row"]}
+        borrowed = {x["trained_by"] for x in r["seeds"]} - {r["row"]}
         if borrowed:
             # An evaluation-only row: its training is the other row's.
             tt = sp = "runs of " + ", ".join(f"`{b}`" for b in sorted(borrowed))
