@@ -120,6 +120,7 @@ for row in "${selected[@]}"; do
   episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4); train_sets=$(row_field "$row" 5)
   trained_by=$(row_field "$row" 6)
   if [ -n "$trained_by" ]; then
+    row_field "$trained_by" 0 >/dev/null || { echo "reproduce: row $row evaluates the runs of $trained_by, which is no row" >&2; exit 2; }
     # Train (or find) the other row's runs exactly as that row would.
     kind=$(row_field "$trained_by" 1); config=$(row_field "$trained_by" 2); train_sets=$(row_field "$trained_by" 5)
   fi
