@@ -19,12 +19,16 @@
 # train.steps of every neural row: for trying the script, not for the table), WORKERS (2: worker
 # processes of `eval sim` and of camera `record`; any count gives the same episodes and the same
 # dataset bytes), MIMIC_BIN (a built `mimic` to use instead of building one; a long run then stays
-# on one binary while you build).
+# on one binary while you build), RESULTS (where the records go; see below).
 #
 # Each piece is kept as it finishes (datasets are written whole or not at all, a run is marked done
 # when `mimic train` exits 0, each evaluation is one JSON file), so a second call does only what
-# is missing, and a run that was interrupted resumes from its last checkpoint. The table is
-# rebuilt from whatever has finished: OUT/results.json and OUT/results.md.
+# is missing, and a run that was interrupted resumes from its last checkpoint. Each finished
+# evaluation also becomes a small record in RESULTS (results/reproduce/, committed: the figures,
+# per-episode outcomes, training time and the resolved config), and the table is rebuilt from
+# every record there, so rows measured on earlier machines stay in it: OUT/results.json and
+# OUT/results.md (and README.md's results block with --readme). With --quick, STEPS or another
+# EVAL_SEED the records go to OUT/records instead, and leave the committed table alone.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
@@ -33,6 +37,7 @@ SEEDS=${SEEDS:-0 1 2}
 EVAL_SEED=${EVAL_SEED:-0}
 STEPS=${STEPS:-}
 WORKERS=${WORKERS:-2}
+RESULTS_DEFAULT=results/reproduce
 
 # name | dataset kind | config | eval episodes | extra `eval sim` arguments | extra `train` --set KEY=VALUE
 #   | row whose runs this row evaluates instead of training its own (empty: its own runs)
@@ -100,12 +105,16 @@ for a in "$@"; do
 done
 if ((quick)); then
   SEEDS=${SEEDS_QUICK:-0}
+  RESULTS_DEFAULT=$OUT/records
   ((${#selected[@]})) || selected=("${QUICK_ROWS[@]}")
 fi
 if ((${#selected[@]} == 0)); then
   for r in "${ROWS[@]}"; do selected+=("${r%%|*}"); done
 fi
 
+# Figures that are not the table's (fewer steps, other evaluation episodes) never become its records.
+if [ -n "$STEPS" ] || [ "$EVAL_SEED" != 0 ]; then RESULTS_DEFAULT=$OUT/records; fi
+RESULTS=${RESULTS:-$RESULTS_DEFAULT}
 if [ -n "${MIMIC_BIN:-}" ]; then
   M=$MIMIC_BIN
 else
@@ -163,9 +172,13 @@ for row in "${selected[@]}"; do
       echo "$id" > "$OUT/evals/${row}_s${s}.run"
       mv "$ev.tmp" "$ev"
     fi
+    if [ ! -f "$RESULTS/${row}_s${s}.json" ] || [ "$ev" -nt "$RESULTS/${row}_s${s}.json" ]; then
+      python3 scripts/reproduce_table.py record "$OUT" "$row" "$s" "$RESULTS"
+      log "$row seed $s: recorded $RESULTS/${row}_s${s}.json"
+    fi
   done
 done
 
 all_rows=()
 for r in "${ROWS[@]}"; do all_rows+=("${r%%|*}"); done
-python3 scripts/reproduce_table.py "${readme[@]}" "$OUT" "${all_rows[@]}"
+python3 scripts/reproduce_table.py table "${readme[@]}" "$RESULTS" "$OUT" "${all_rows[@]}"

@@ -1,14 +1,26 @@
 #!/usr/bin/env python3
-"""Builds the results table of scripts/reproduce.sh from what has finished under OUT.
+"""The results of scripts/reproduce.sh: one committed record per evaluated seed, and the table.
 
-Reads OUT/runs/<row>_s<seed>/config.toml (the resolved config), train_summary.json (neural
-policies), <row>_s<seed>.seconds (wall time of every training invocation) and
-OUT/evals/<row>_s<seed>.json (the `mimic eval sim --json` report; <row>_s<seed>.run, where
-present, names the run it evaluated: an evaluation-only row reads another row's run), and writes
-OUT/results.json and OUT/results.md. Usage: reproduce_table.py [--readme FILE] OUT [ROW ...] (rows in that order
-first). With --readme, the table also replaces what stands between the lines
-`<!-- reproduce.sh results -->` and `<!-- end of reproduce.sh results -->` of FILE.
+    reproduce_table.py record OUT ROW SEED RESULTS
+        Reads what reproduce.sh left under OUT for ROW's training seed SEED and writes
+        RESULTS/<ROW>_s<SEED>.json (atomically): OUT/evals/<ROW>_s<SEED>.json (the
+        `mimic eval sim --json` report), .args (the extra `eval sim` arguments) and .run (the run
+        it evaluated: an evaluation-only row reads another row's run), and from that run
+        OUT/runs/<run>/config.toml (the resolved config), train_summary.json (neural policies),
+        OUT/runs/<run>.seconds (wall time of every training invocation) and the dataset's
+        meta/info.json (how many demos were kept).
+
+    reproduce_table.py table [--readme FILE] RESULTS OUT [ROW ...]
+        Builds the table from every record in RESULTS (rows named first in that order, then the
+        rest by name) and writes OUT/results.json and OUT/results.md. With --readme, the table
+        also replaces what stands between the lines `<!-- reproduce.sh results -->` and
+        `<!-- end of reproduce.sh results -->` of FILE.
+
+The records live in the repository (results/reproduce/), so the table survives the machine that
+measured it, and a later run that adds or re-measures a row rebuilds the whole table: checkpoints
+and datasets (large, git-ignored) are not needed for that.
 """
+import datetime
 import json
 import math
 import os
@@ -39,10 +51,12 @@ def mcnemar_exact(b, c):
     return min(1.0, 2 * tail)
 
 
-def paired(this_report, base_report):
-    """Episode-by-episode comparison of two evaluations on the same episode seeds, or None."""
-    a = {e["seed"]: e["success"] for e in this_report.get("per_episode", [])}
-    b = {e["seed"]: e["success"] for e in base_report.get("per_episode", [])}
+def paired(this_episodes, base_episodes):
+    """Episode-by-episode comparison of two evaluations on the same episode seeds, or None.
+
+    Each argument is a report's `per_episode` list (dicts with `seed` and `success`)."""
+    a = {e["seed"]: e["success"] for e in this_episodes or []}
+    b = {e["seed"]: e["success"] for e in base_episodes or []}
     if not a or set(a) != set(b):
         return None
     both = sum(1 for k in a if a[k] and b[k])
@@ -105,6 +119,181 @@ def describe(cfg, eval_sets):
     return kind
 
 
+def write_json(path, value):
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(value, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def record(out, row, seed, results):
+    """The record of ROW's seed SEED from what reproduce.sh left under OUT."""
+    stem = f"{row}_s{seed}"
+    evals, runs = out / "evals", out / "runs"
+    ev = evals / f"{stem}.json"
+    run_file = evals / f"{stem}.run"
+    run_id = run_file.read_text().strip() if run_file.exists() else stem
+    run = runs / run_id
+    try:
+        report = json.loads(ev.read_text())
+        cfg = tomllib.loads((run / "config.toml").read_text())
+    except (OSError, ValueError) as e:
+        sys.exit(f"reproduce_table: cannot record {stem}: {e}")
+    summary = {}
+    if (run / "train_summary.json").exists():
+        summary = json.loads((run / "train_summary.json").read_text())
+    seconds_file = runs / f"{run_id}.seconds"
+    times = [float(x) for x in seconds_file.read_text().split()] if seconds_file.exists() else []
+    # How the policy acted: the extra `eval sim` arguments, among them `--set policy.KEY=VALUE`.
+    args_file = evals / f"{stem}.args"
+    eval_args = args_file.read_text().split() if args_file.exists() else []
+    sets = {a.split("=", 1)[0].removeprefix("policy."): a.split("=", 1)[1]
+            for a in eval_args if a.startswith("policy.") and "=" in a}
+    n = report["episodes"]
+    k = round(report["success_rate"] * n)
+    steps = summary.get("steps")
+    seconds = sum(times) if times else None
+    demo_seed = re.search(r"_d(\d+)$", cfg["dataset"]["path"])
+    rec = {
+        "row": row,
+        "task": report["task"],
+        "policy": describe(cfg, sets),
+        "policy_type": cfg["policy"]["type"],
+        "eval_args": eval_args,
+        "run": run_id,
+        "trained_by": re.sub(r"_s\d+$", "", run_id),
+        "train_seed": cfg["run"].get("seed", 0),
+        "demo_seed": int(demo_seed.group(1)) if demo_seed else None,
+        "demos": demo_count(cfg),
+        "successes": k,
+        "episodes": n,
+        "mean_max_reward": report.get("mean_max_reward"),
+        "reached_stage": report.get("reached_stage"),
+        "eval_errors": report.get("errors"),
+        "per_episode": [{"seed": e["seed"], "success": e["success"], "max_reward": e.get("max_reward")}
+                        for e in report.get("per_episode", [])],
+        "train_seconds": seconds,
+        "train_invocations": len(times),
+        "steps": steps,
+        "steps_per_second": (steps / seconds) if steps and seconds else None,
+        "last_loss": summary.get("last_loss"),
+        "best_held_out_loss": summary.get("best_held_out_loss"),
+        "commit": git_commit(),
+        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "system": platform.platform()},
+        "recorded": datetime.date.today().isoformat(),
+        "config": cfg,
+    }
+    results.mkdir(parents=True, exist_ok=True)
+    write_json(results / f"{stem}.json", rec)
+    return rec
+
+
+def load_records(results):
+    recs = []
+    for path in sorted(results.glob("*.json")):
+        try:
+            rec = json.loads(path.read_text())
+            if f"{rec['row']}_s{rec['train_seed']}.json" != path.name:
+                raise ValueError(f"it names row {rec['row']} seed {rec['train_seed']}")
+            for key in ("task", "policy", "successes", "episodes"):
+                rec[key]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            sys.exit(f"reproduce_table: {path} is not a reproduce.sh record: {e}")
+        recs.append(rec)
+    return recs
+
+
+def build(recs, order):
+    by_row = {}
+    for r in recs:
+        by_row.setdefault(r["row"], []).append(r)
+    own = {(r["row"], r["train_seed"]): r for r in recs}
+    table = []
+    rank = {name: i for i, name in enumerate(order)}
+    for row, seeds in sorted(by_row.items(), key=lambda kv: (rank.get(kv[0], len(rank)), kv[0])):
+        seeds = sorted(seeds, key=lambda x: x["train_seed"])
+        for s in seeds:
+            s["success_rate"] = s["successes"] / s["episodes"]
+            s["wilson95"] = wilson(s["successes"], s["episodes"])
+            # An evaluation-only row beside the row that trained its run, on the same episodes.
+            base = own.get((s.get("trained_by", row), s["train_seed"]))
+            if s.get("trained_by", row) != row and base is not None:
+                p = paired(s.get("per_episode"), base.get("per_episode")) or s.get("paired")
+                if p is not None:
+                    p["against"] = s["trained_by"]
+                s["paired"] = p
+            else:
+                s.setdefault("paired", None)
+        rates = [x["success_rate"] for x in seeds]
+        k = sum(x["successes"] for x in seeds)
+        n = sum(x["episodes"] for x in seeds)
+        table.append({
+            "row": row,
+            "task": seeds[-1]["task"],
+            "policy": seeds[-1]["policy"],
+            "commits": sorted({x.get("commit", "unknown") for x in seeds}),
+            "seeds": seeds,
+            "mean_success": sum(rates) / len(rates),
+            "min_success": min(rates),
+            "max_success": max(rates),
+            "pooled_successes": k,
+            "pooled_episodes": n,
+            "pooled_wilson95": wilson(k, n),
+        })
+    return table
+
+
+def markdown(table):
+    pct = lambda x: f"{100 * x:.0f}%"
+    # Where each row was measured: its commits and machines; the most common pair heads the line.
+    def where(r):
+        machines = sorted({f"{x['machine']['cpu']} ({x['machine']['cores']} cores)" for x in r["seeds"] if x.get("machine")})
+        return f"at commit {', '.join(r['commits'])} on {', '.join(machines) or 'an unrecorded machine'}"
+    count = {}
+    for r in table:
+        count[where(r)] = count.get(where(r), 0) + 1
+    main_where = max(count, key=lambda w: (count[w], w)) if count else "nowhere yet"
+    others = {}
+    for r in table:
+        if where(r) != main_where:
+            others.setdefault(where(r), []).append(f"`{r['row']}`")
+    at = main_where + "".join(f"; {', '.join(rows)} {w}" for w, rows in others.items())
+    lines = [
+        f"Measured by `scripts/reproduce.sh` {at}.",
+        "",
+        "| result | task | policy | demos per seed | success per training seed (demo seed) | mean (range) | pooled 95% CI | training time per seed (wall) | steps/s (wall) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in table:
+        per = ", ".join(f"{x['successes']}/{x['episodes']} (s{x['train_seed']}/d{x['demo_seed']})" for x in r["seeds"])
+        times = [x["train_seconds"] for x in r["seeds"] if x.get("train_seconds") is not None]
+        if times:
+            fmt = (lambda t: f"{t:.1f} s") if max(times) < 60 else (lambda t: f"{t / 60:.1f} min")
+            tt = ", ".join(fmt(t) for t in times)
+        else:
+            tt = "-"
+        sps = [x["steps_per_second"] for x in r["seeds"] if x.get("steps_per_second")]
+        sp = ", ".join(f"{v:.1f}" for v in sps) if sps else "-"
+        borrowed = {x.get("trained_by", r["row"]) for x in r["seeds"]} - {r["row"]}
+        if borrowed:
+            # An evaluation-only row: its training is the other row's.
+            tt = sp = "runs of " + ", ".join(f"`{b}`" for b in sorted(borrowed))
+        rng = f"{pct(r['mean_success'])} ({pct(r['min_success'])}-{pct(r['max_success'])})" if len(r["seeds"]) > 1 else pct(r["mean_success"])
+        ci = f"{pct(r['pooled_wilson95'][0])}-{pct(r['pooled_wilson95'][1])}"
+        demos = ", ".join(str(x["demos"]) if x.get("demos") is not None else "?" for x in r["seeds"])
+        lines.append(f"| `{r['row']}` | {r['task']} | {r['policy']} | {demos} | {per} | {rng} | {ci} | {tt} | {sp} |")
+    compared = [r for r in table if any(x["paired"] for x in r["seeds"])]
+    if compared:
+        lines += ["", "Evaluation-only rows beside the row whose checkpoints they evaluate, on the same episodes "
+                  "(both succeed / only this row / only the other row / neither; exact McNemar p):", ""]
+        for r in compared:
+            against = next(x["paired"]["against"] for x in r["seeds"] if x["paired"])
+            per = ", ".join(
+                f"s{x['train_seed']} {p['both']}/{p['only_this']}/{p['only_base']}/{p['neither']} (p {p['mcnemar_p']:.2f})"
+                for x in r["seeds"] if (p := x["paired"]))
+            lines.append(f"- `{r['row']}` against `{against}`: {per}")
+    return "\n".join(lines) + "\n"
+
+
 BEGIN, END = "<!-- reproduce.sh results -->", "<!-- end of reproduce.sh results -->"
 
 
@@ -119,146 +308,28 @@ def splice(readme, md):
     tmp.replace(readme)
 
 
-def main():
-    args = sys.argv[1:]
+USAGE = "usage: reproduce_table.py record OUT ROW SEED RESULTS | table [--readme FILE] RESULTS OUT [ROW ...]"
+
+
+def main(argv):
+    if argv[:1] == ["record"] and len(argv) == 5:
+        record(Path(argv[1]), argv[2], int(argv[3]), Path(argv[4]))
+        return
+    if argv[:1] != ["table"]:
+        sys.exit(USAGE)
+    args = argv[1:]
     readme = None
     if args[:1] == ["--readme"]:
+        if len(args) < 2:
+            sys.exit(USAGE)
         readme, args = Path(args[1]), args[2:]
-    sys.argv = [sys.argv[0]] + args
-    out = Path(sys.argv[1])
-    runs = out / "runs"
-    evals = out / "evals"
-    rows = {}
-    for ev in sorted(evals.glob("*.json")):
-        m = re.fullmatch(r"(.+)_s(\d+)\.json", ev.name)
-        if not m:
-            continue
-        row, seed = m.group(1), int(m.group(2))
-        # An evaluation-only row evaluated another row's run; <row>_s<seed>.run names it.
-        run_file = evals / f"{ev.stem}.run"
-        run_id = run_file.read_text().strip() if run_file.exists() else ev.stem
-        run = runs / run_id
-        trained_by = re.sub(r"_s\d+$", "", run_id)
-        try:
-            report = json.loads(ev.read_text())
-            cfg = tomllib.loads((run / "config.toml").read_text())
-        except (OSError, ValueError) as e:
-            print(f"reproduce_table: skipping {ev}: {e}", file=sys.stderr)
-            continue
-        summary = {}
-        if (run / "train_summary.json").exists():
-            summary = json.loads((run / "train_summary.json").read_text())
-        seconds_file = runs / f"{run_id}.seconds"
-        seconds = sum(float(x) for x in seconds_file.read_text().split()) if seconds_file.exists() else None
-        invocations = len(seconds_file.read_text().split()) if seconds_file.exists() else 0
-        n = report["episodes"]
-        k = round(report["success_rate"] * n)
-        steps = summary.get("steps")
-        # How the policy acted: the `--set policy.KEY=VALUE` arguments reproduce.sh evaluated with.
-        args_file = evals / f"{ev.stem}.args"
-        eval_args = args_file.read_text().split() if args_file.exists() else []
-        sets = {}
-        for a in eval_args:
-            if a.startswith("policy.") and "=" in a:
-                key, value = a.split("=", 1)
-                sets[key.removeprefix("policy.")] = value
-        entry = rows.setdefault(row, {"row": row, "task": report["task"], "seeds": [], "config": cfg, "sets": sets, "eval_args": eval_args})
-        comparison = None
-        if run_id != ev.stem and (evals / f"{run_id}.json").exists():
-            # The row that trained this run evaluated it on the same episode seeds.
-            try:
-                comparison = paired(report, json.loads((evals / f"{run_id}.json").read_text()))
-            except (OSError, ValueError) as e:
-                print(f"reproduce_table: no paired comparison for {ev}: {e}", file=sys.stderr)
-            if comparison is not None:
-                comparison["against"] = trained_by
-        entry["seeds"].append({
-            "run": run_id,
-            "trained_by": trained_by,
-            "demos": demo_count(cfg),
-            "paired": comparison,
-            "train_seed": cfg["run"].get("seed", 0),
-            "demo_seed": int(re.search(r"_d(\d+)$", cfg["dataset"]["path"]).group(1)) if re.search(r"_d(\d+)$", cfg["dataset"]["path"]) else None,
-            "successes": k,
-            "episodes": n,
-            "success_rate": k / n,
-            "wilson95": wilson(k, n),
-            "mean_max_reward": report.get("mean_max_reward"),
-            "reached_stage": report.get("reached_stage"),
-            "eval_errors": report.get("errors"),
-            "train_seconds": seconds,
-            "train_invocations": invocations,
-            "steps": steps,
-            "steps_per_second": (steps / seconds) if steps and seconds else None,
-            "last_loss": summary.get("last_loss"),
-            "best_held_out_loss": summary.get("best_held_out_loss"),
-        })
-    order = {name: i for i, name in enumerate(sys.argv[2:])}
-    table = []
-    for row, e in sorted(rows.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])):
-        s = sorted(e["seeds"], key=lambda x: x["train_seed"])
-        rates = [x["success_rate"] for x in s]
-        k = sum(x["successes"] for x in s)
-        n = sum(x["episodes"] for x in s)
-        table.append({
-            "row": row,
-            "task": e["task"],
-            "policy": describe(e["config"], e["sets"]),
-            "eval_args": e["eval_args"],
-            "policy_type": e["config"]["policy"]["type"],
-            "seeds": s,
-            "mean_success": sum(rates) / len(rates),
-            "min_success": min(rates),
-            "max_success": max(rates),
-            "pooled_successes": k,
-            "pooled_episodes": n,
-            "pooled_wilson95": wilson(k, n),
-        })
-    meta = {
-        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "system": platform.platform()},
-        "commit": git_commit(),
-        "rows": table,
-    }
-    tmp = out / ".results.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2) + "\n")
-    tmp.replace(out / "results.json")
-
-    pct = lambda x: f"{100 * x:.0f}%"
-    lines = [
-        f"Measured by `scripts/reproduce.sh` at commit {meta['commit']} on {meta['machine']['cpu']} ({meta['machine']['cores']} cores).",
-        "",
-        "| result | task | policy | demos per seed | success per training seed (demo seed) | mean (range) | pooled 95% CI | training time per seed (wall) | steps/s (wall) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for r in table:
-        per = ", ".join(f"{x['successes']}/{x['episodes']} (s{x['train_seed']}/d{x['demo_seed']})" for x in r["seeds"])
-        times = [x["train_seconds"] for x in r["seeds"] if x["train_seconds"] is not None]
-        if times:
-            fmt = (lambda t: f"{t:.1f} s") if max(times) < 60 else (lambda t: f"{t / 60:.1f} min")
-            tt = ", ".join(fmt(t) for t in times)
-        else:
-            tt = "-"
-        sps = [x["steps_per_second"] for x in r["seeds"] if x["steps_per_second"]]
-        sp = ", ".join(f"{v:.1f}" for v in sps) if sps else "-"
-        borrowed = {x["trained_by"] for x in r["seeds"]} - {r["row"]}
-        if borrowed:
-            # An evaluation-only row: its training is the other row's.
-            tt = sp = "runs of " + ", ".join(f"`{b}`" for b in sorted(borrowed))
-        rng = f"{pct(r['mean_success'])} ({pct(r['min_success'])}-{pct(r['max_success'])})" if len(r["seeds"]) > 1 else pct(r["mean_success"])
-        ci = f"{pct(r['pooled_wilson95'][0])}-{pct(r['pooled_wilson95'][1])}"
-        demos = ", ".join(str(x["demos"]) if x["demos"] is not None else "?" for x in r["seeds"])
-        lines.append(f"| `{r['row']}` | {r['task']} | {r['policy']} | {demos} | {per} | {rng} | {ci} | {tt} | {sp} |")
-    compared = [r for r in table if any(x["paired"] for x in r["seeds"])]
-    if compared:
-        lines += ["", "Evaluation-only rows beside the row whose checkpoints they evaluate, on the same episodes "
-                  "(both succeed / only this row / only the other row / neither; exact McNemar p):", ""]
-        for r in compared:
-            against = next(x["paired"]["against"] for x in r["seeds"] if x["paired"])
-            per = ", ".join(
-                f"s{x['train_seed']} {p['both']}/{p['only_this']}/{p['only_base']}/{p['neither']} (p {p['mcnemar_p']:.2f})"
-                for x in r["seeds"] if (p := x["paired"]))
-            lines.append(f"- `{r['row']}` against `{against}`: {per}")
-    md = "\n".join(lines) + "\n"
+    if len(args) < 2:
+        sys.exit(USAGE)
+    results, out, order = Path(args[0]), Path(args[1]), args[2:]
+    table = build(load_records(results), order)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "results.json", {"rows": table})
+    md = markdown(table)
     tmp = out / ".results.md.tmp"
     tmp.write_text(md)
     tmp.replace(out / "results.md")
@@ -268,4 +339,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
