@@ -44,6 +44,8 @@ RESULTS_DEFAULT=results/reproduce
 # Rows are listed cheapest first; the last ones are levers of the insertion study (issue 21). A row
 # that names another row's runs is an evaluation-only lever: the same checkpoints, the same
 # evaluation episodes, another way of acting, so the two rows compare episode by episode.
+# Camera ACT on insertion acts with temporal ensembling (one action a step, m = 0.01).
+ENSEMBLED="--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
 ROWS=(
   "promp_transfer_cube|tc_state|configs/promp_transfer_cube.toml|50|"
   "dmp_transfer_cube|tc_state|configs/dmp_transfer_cube.toml|50|"
@@ -55,11 +57,11 @@ ROWS=(
   "act_transfer_cube|tc_cam96|configs/act_transfer_cube.toml|50|--render-quality fast"
   "act_state_transfer_cube|tc_state|configs/act_state_transfer_cube.toml|50|"
   "act_state_insertion|ins_state|configs/act_state_insertion.toml|50|"
-  "act_insertion|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
+  "act_insertion|ins_cam96|configs/act_insertion.toml|50|$ENSEMBLED"
   "act_insertion_chunk25|ins_cam96|configs/act_insertion.toml|50|--render-quality fast||act_insertion"
   "act_state_insertion_demos100|ins_state100|configs/act_state_insertion.toml|50|"
-  "act_insertion_demos100|ins_cam96_100|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
-  "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01|train.augment_shift=4"
+  "act_insertion_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED"
+  "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|$ENSEMBLED|train.augment_shift=4"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
@@ -112,6 +114,21 @@ if ((${#selected[@]} == 0)); then
   for r in "${ROWS[@]}"; do selected+=("${r%%|*}"); done
 fi
 
+# An evaluation-only row trains (or finds) the other row's runs exactly as that row would: that row
+# must exist, and the row's own dataset, config and training settings must be its (else `--list`
+# would show what was not run). Checked for every row before any work starts.
+for row in "${selected[@]}"; do
+  trained_by=$(row_field "$row" 6)
+  [ -n "$trained_by" ] || continue
+  row_field "$trained_by" 0 >/dev/null || { echo "reproduce: row $row evaluates the runs of $trained_by, which is no row" >&2; exit 2; }
+  for i in 1 2 5; do
+    if [ "$(row_field "$row" $i)" != "$(row_field "$trained_by" $i)" ]; then
+      echo "reproduce: row $row evaluates the runs of $trained_by but names another dataset, config or training settings ($(row_field "$row" $i) against $(row_field "$trained_by" $i))" >&2
+      exit 2
+    fi
+  done
+done
+
 # Figures that are not the table's (fewer steps, other evaluation episodes) never become its records.
 if [ -n "$STEPS" ] || [ "$EVAL_SEED" != 0 ]; then RESULTS_DEFAULT=$OUT/records; fi
 RESULTS=${RESULTS:-$RESULTS_DEFAULT}
@@ -128,11 +145,6 @@ for row in "${selected[@]}"; do
   kind=$(row_field "$row" 1); config=$(row_field "$row" 2)
   episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4); train_sets=$(row_field "$row" 5)
   trained_by=$(row_field "$row" 6)
-  if [ -n "$trained_by" ]; then
-    row_field "$trained_by" 0 >/dev/null || { echo "reproduce: row $row evaluates the runs of $trained_by, which is no row" >&2; exit 2; }
-    # Train (or find) the other row's runs exactly as that row would.
-    kind=$(row_field "$trained_by" 1); config=$(row_field "$trained_by" 2); train_sets=$(row_field "$trained_by" 5)
-  fi
   task=$(task_of "$kind")
   for s in $SEEDS; do
     demo_seed=$((1000 * s))
