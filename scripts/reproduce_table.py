@@ -119,10 +119,15 @@ def describe(cfg, eval_sets):
     return kind
 
 
-def write_json(path, value):
+def write_atomic(path, text):
+    """Writes PATH whole or not at all (a temporary beside it, then a rename)."""
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(value, indent=2) + "\n")
+    tmp.write_text(text)
     tmp.replace(path)
+
+
+def write_json(path, value):
+    write_atomic(path, json.dumps(value, indent=2) + "\n")
 
 
 def record(out, row, seed, results):
@@ -133,14 +138,14 @@ def record(out, row, seed, results):
     run_file = evals / f"{stem}.run"
     run_id = run_file.read_text().strip() if run_file.exists() else stem
     run = runs / run_id
-    try:
-        report = json.loads(ev.read_text())
-        cfg = tomllib.loads((run / "config.toml").read_text())
-    except (OSError, ValueError) as e:
-        sys.exit(f"reproduce_table: cannot record {stem}: {e}")
-    summary = {}
-    if (run / "train_summary.json").exists():
-        summary = json.loads((run / "train_summary.json").read_text())
+    def read(path, parse):
+        try:
+            return parse(path.read_text())
+        except (OSError, ValueError) as e:
+            sys.exit(f"reproduce_table: cannot record {stem}: {path}: {e}")
+    report = read(ev, json.loads)
+    cfg = read(run / "config.toml", tomllib.loads)
+    summary = read(run / "train_summary.json", json.loads) if (run / "train_summary.json").exists() else {}
     seconds_file = runs / f"{run_id}.seconds"
     times = [float(x) for x in seconds_file.read_text().split()] if seconds_file.exists() else []
     # How the policy acted: the extra `eval sim` arguments, among them `--set policy.KEY=VALUE`.
@@ -215,8 +220,9 @@ def build(recs, order):
             s["success_rate"] = s["successes"] / s["episodes"]
             s["wilson95"] = wilson(s["successes"], s["episodes"])
             # An evaluation-only row beside the row that trained its run, on the same episodes.
-            base = own.get((s.get("trained_by", row), s["train_seed"]))
-            if s.get("trained_by", row) != row and base is not None:
+            trained_by = s.get("trained_by", row)
+            base = own.get((trained_by, s["train_seed"]))
+            if trained_by != row and base is not None:
                 p = paired(s.get("per_episode"), base.get("per_episode")) or s.get("paired")
                 if p is not None:
                     p["against"] = s["trained_by"]
@@ -248,14 +254,15 @@ def markdown(table):
     def where(r):
         machines = sorted({f"{x['machine']['cpu']} ({x['machine']['cores']} cores)" for x in r["seeds"] if x.get("machine")})
         return f"at commit {', '.join(r['commits'])} on {', '.join(machines) or 'an unrecorded machine'}"
+    places = {r["row"]: where(r) for r in table}
     count = {}
-    for r in table:
-        count[where(r)] = count.get(where(r), 0) + 1
+    for w in places.values():
+        count[w] = count.get(w, 0) + 1
     main_where = max(count, key=lambda w: (count[w], w)) if count else "nowhere yet"
     others = {}
-    for r in table:
-        if where(r) != main_where:
-            others.setdefault(where(r), []).append(f"`{r['row']}`")
+    for row, w in places.items():
+        if w != main_where:
+            others.setdefault(w, []).append(f"`{row}`")
     at = main_where + "".join(f"; {', '.join(rows)} {w}" for w, rows in others.items())
     lines = [
         f"Measured by `scripts/reproduce.sh` {at}.",
@@ -303,9 +310,7 @@ def splice(readme, md):
         sys.exit(f"reproduce_table: {readme} has no {BEGIN} ... {END} block to replace")
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    tmp = readme.with_name(f".{readme.name}.tmp")
-    tmp.write_text(head + BEGIN + "\n" + md + END + tail)
-    tmp.replace(readme)
+    write_atomic(readme, head + BEGIN + "\n" + md + END + tail)
 
 
 USAGE = "usage: reproduce_table.py record OUT ROW SEED RESULTS | table [--readme FILE] RESULTS OUT [ROW ...]"
@@ -330,9 +335,7 @@ def main(argv):
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "results.json", {"rows": table})
     md = markdown(table)
-    tmp = out / ".results.md.tmp"
-    tmp.write_text(md)
-    tmp.replace(out / "results.md")
+    write_atomic(out / "results.md", md)
     if readme is not None:
         splice(readme, md)
     print(md, end="")
