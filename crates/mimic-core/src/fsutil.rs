@@ -101,7 +101,7 @@ impl<E: std::fmt::Display> std::fmt::Display for WriteDirError<E> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Occupied(p) => write!(f, "{}: exists and is not empty", p.display()),
-            Self::Io(p, e) => write!(f, "{}: {e}", p.display()),
+            Self::Io(p, e) => write!(f, "{}: {}", public_path(p).display(), crate::text::io_reason(e)),
             Self::Write(e) => write!(f, "{e}"),
         }
     }
@@ -139,6 +139,38 @@ pub fn write_dir<E>(dest: &Path, write: impl FnOnce(&Path) -> Result<(), E>) -> 
     Ok(())
 }
 
+/// The path a user knows for `path`: the destination folder for a component of a partial
+/// folder (`.NAME.partial-PID` or `.NAME.partial` becomes `NAME`) and the file itself for a
+/// temporary sibling (`FILE.tmp`, `FILE.PID-N.tmp`). Error messages name this path, never the
+/// temporary one.
+pub fn public_path(path: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    let last = path.components().count().saturating_sub(1);
+    for (i, c) in path.components().enumerate() {
+        let text = c.as_os_str().to_string_lossy();
+        let hidden_partial = text
+            .strip_prefix('.')
+            .and_then(|t| t.rsplit_once(".partial").map(|(name, rest)| (name, rest)))
+            .filter(|(name, rest)| !name.is_empty() && (rest.is_empty() || rest.strip_prefix('-').is_some_and(|p| p.chars().all(|c| c.is_ascii_digit()))));
+        if let Some((name, _)) = hidden_partial {
+            out.push(name);
+        } else if i == last && text.ends_with(".tmp") && text.len() > 4 {
+            let stem = &text[..text.len() - 4];
+            // `FILE.PID-N.tmp`: drop the `.PID-N` too.
+            let stem = match stem.rsplit_once('.') {
+                Some((base, tag)) if !base.is_empty() && tag.split_once('-').is_some_and(|(a, b)| {
+                    !a.is_empty() && !b.is_empty() && a.chars().chain(b.chars()).all(|c| c.is_ascii_digit())
+                }) => base,
+                _ => stem,
+            };
+            out.push(stem);
+        } else {
+            out.push(c.as_os_str());
+        }
+    }
+    out
+}
+
 /// Writes `bytes` to `path` through a temporary sibling renamed into place: `path` keeps its
 /// old content until the new one is complete. A failed write removes the temporary file.
 pub fn write_file(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
@@ -155,6 +187,19 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn public_paths_name_the_destination_not_the_temporary_file() {
+        let p = |s: &str| public_path(Path::new(s));
+        assert_eq!(p("/r/ckpt/.step_00000800.partial/optimizer.bin"), PathBuf::from("/r/ckpt/step_00000800/optimizer.bin"));
+        assert_eq!(p("/d/.demos.partial-1234/data/chunk-000/file-000.parquet"), PathBuf::from("/d/demos/data/chunk-000/file-000.parquet"));
+        assert_eq!(p("/r/x/optimizer.bin.12129-7.tmp"), PathBuf::from("/r/x/optimizer.bin"));
+        assert_eq!(p("/r/x/stats.json.tmp"), PathBuf::from("/r/x/stats.json"));
+        // Ordinary names stay as they are.
+        assert_eq!(p("/r/.hidden/a.partial.txt"), PathBuf::from("/r/.hidden/a.partial.txt"));
+        assert_eq!(p("/r/v1.2-3/x"), PathBuf::from("/r/v1.2-3/x"));
+        assert_eq!(p(".tmp"), PathBuf::from(".tmp"));
+    }
 
     #[test]
     fn a_failed_writer_leaves_nothing_and_a_good_one_a_complete_folder() {

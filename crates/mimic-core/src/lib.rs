@@ -13,6 +13,7 @@ pub mod normalize;
 pub mod panic_guard;
 pub mod policy;
 pub mod rng;
+pub mod text;
 pub mod third_party;
 
 /// Whether `path` is there and is not an empty folder (an unreadable folder counts as taken):

@@ -86,6 +86,23 @@ fn read_columns_unguarded(path: &Path, columns: Option<&[&str]>) -> Result<Colum
     })
 }
 
+/// The number of rows `path` holds, from its parquet footer (nothing else is read).
+pub fn row_count(path: &Path) -> Result<usize> {
+    guarded(path, || {
+        let file = File::open(path).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::NotFound {
+                DataError::Missing { path: path.to_path_buf(), what: "the dataset's metadata points at this parquet file".into() }
+            } else {
+                DataError::io(path, e)
+            }
+        })?;
+        let builder = ParquetRecordBatchReaderBuilder::try_new(file)
+            .map_err(|e| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() })?;
+        let rows = builder.metadata().file_metadata().num_rows();
+        usize::try_from(rows).map_err(|_| DataError::inconsistent(path, format!("the footer says {rows} rows")))
+    })
+}
+
 impl ColumnSet {
     /// Rows read.
     pub fn rows(&self) -> usize {
@@ -154,7 +171,8 @@ impl ColumnSet {
     /// A vector column of `width` numbers per row, flattened row-major as f32. Accepts
     /// FixedSizeList, List and LargeList of f32/f64/bool/int, and bare scalars when `width` is 1.
     pub fn vectors(&self, name: &str, width: usize) -> Result<Vec<f32>> {
-        let mut out = Vec::with_capacity(self.rows * width);
+        // Sized by what the file holds, never by the claimed width (which may be a lie).
+        let mut out = Vec::new();
         for a in self.arrays(name)? {
             self.no_nulls(name, &a)?;
             let (values, per_row): (ArrayRef, Option<Vec<usize>>) = match a.data_type() {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crate::columns::read_columns;
 use crate::error::{DataError, Result};
 use crate::image::RgbImage;
-use crate::meta::{fill_template, read_jsonl, CodebaseVersion, Dtype, Episode, Info, VideoSpan};
+use crate::meta::{fill_template, read_jsonl, relative_inside, CodebaseVersion, Dtype, Episode, Info, VideoSpan, MAX_ROWS};
 use crate::stats::Stats;
 use crate::video::{VideoReader, DEFAULT_TOLERANCE_S};
 
@@ -267,7 +267,7 @@ impl LeRobotDataset {
                 times.push(s.from_timestamp + f64::from(self.frames.timestamp[rows[j]]));
                 j += 1;
             }
-            let reader = cache.get(&self.root.join(&span.file))?;
+            let reader = cache.get(&inside_root(&self.root, &span.file)?)?;
             let frames = reader.frames_at_size(&times, DEFAULT_TOLERANCE_S, size)?;
             let (h, w) = match size {
                 Some((w, h)) => (h, w),
@@ -313,7 +313,7 @@ impl VideoCache {
 impl LeRobotDataset {
     fn decode_png(&self, camera: &str, row: usize, size: Option<(u32, u32)>) -> Result<RgbImage> {
         let &(file, pos) = self.row_location.get(row).ok_or_else(|| self.out_of_range(row))?;
-        let path = self.root.join(&self.data_files[file as usize]);
+        let path = inside_root(&self.root, &self.data_files[file as usize])?;
         let bytes = crate::columns::read_image_cell(&path, camera, pos as usize)?;
         let img = RgbImage::from_png(&bytes)
             .map_err(|m| DataError::inconsistent(&path, format!("`{camera}` row {pos}: {m}")))?;
@@ -329,6 +329,27 @@ impl LeRobotDataset {
             None => img,
         })
     }
+}
+
+/// The file the episode table of this dataset's layout is in (named by errors about it).
+fn episode_table_path(root: &Path, info: &Info) -> PathBuf {
+    if info.version.per_episode_files() { root.join("meta/episodes.jsonl") } else { root.join("meta/episodes") }
+}
+
+/// `root/rel`, refused when a symbolic link takes it outside the dataset folder (`rel` itself was
+/// checked for `..` and absolute paths when the tables were read). A missing file passes: the
+/// reader names it as missing.
+pub(crate) fn inside_root(root: &Path, rel: &Path) -> Result<PathBuf> {
+    let path = root.join(rel);
+    if let (Ok(real), Ok(real_root)) = (path.canonicalize(), root.canonicalize()) {
+        if !real.starts_with(&real_root) {
+            return Err(DataError::inconsistent(
+                &path,
+                format!("a symbolic link leads outside the dataset folder (to {}); refused", real.display()),
+            ));
+        }
+    }
+    Ok(path)
 }
 
 fn template_error(root: &Path, key: &str, t: &str) -> DataError {
@@ -354,6 +375,7 @@ fn read_v2_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
     let tasks = dense_tasks(&tasks_path, tasks_rows)?;
 
     let ep_path = root.join("meta/episodes.jsonl");
+    let info_path = root.join("meta/info.json");
     let mut episodes = Vec::new();
     let mut from = 0;
     let mut rows = read_jsonl(&ep_path)?;
@@ -364,6 +386,9 @@ fn read_v2_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
         let (Some(index), Some(length)) = (index, length) else {
             return Err(DataError::json(&ep_path, "every line needs `episode_index` and `length`"));
         };
+        if length > MAX_ROWS as u64 {
+            return Err(DataError::json(&ep_path, format!("episode {index}: `length` {length} is above the largest supported {MAX_ROWS}")));
+        }
         let (index, length) = (index as usize, length as usize);
         let ep_tasks = row
             .get("tasks")
@@ -373,23 +398,24 @@ fn read_v2_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
         let chunk = index / info.chunks_size;
         let data_file = fill_template(&info.data_path, &[("episode_chunk", chunk), ("episode_index", index)], &[])
             .ok_or_else(|| template_error(root, "data_path", &info.data_path))?;
+        let data_file = relative_inside(&info_path, "data_path", &data_file)?;
         let mut videos = BTreeMap::new();
         for cam in info.cameras().filter(|c| c.dtype == Dtype::Video) {
             let t = info.video_path.as_deref().unwrap_or_default();
             let file = fill_template(t, &[("episode_chunk", chunk), ("episode_index", index)], &[("video_key", &cam.key)])
                 .ok_or_else(|| template_error(root, "video_path", t))?;
-            videos.insert(cam.key.clone(), VideoSpan { file: file.into(), from_timestamp: 0.0 });
+            let file = relative_inside(&info_path, "video_path", &file)?;
+            videos.insert(cam.key.clone(), VideoSpan { file, from_timestamp: 0.0 });
         }
-        episodes.push(Episode {
-            index,
-            length,
-            tasks: ep_tasks,
-            from,
-            to: from + length,
-            data_file: data_file.into(),
-            videos,
-        });
-        from += length;
+        let to = from + length;
+        if to > MAX_ROWS {
+            return Err(DataError::json(
+                &ep_path,
+                format!("episode {index}: `length` {length} takes the dataset past the largest supported {MAX_ROWS} frames"),
+            ));
+        }
+        episodes.push(Episode { index, length, tasks: ep_tasks, from, to, data_file, videos });
+        from = to;
     }
     Ok((episodes, tasks))
 }
@@ -416,6 +442,7 @@ fn read_v3_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
     let tasks = dense_tasks(&tasks_path, idx.into_iter().map(|i| i.max(0) as usize).zip(names).collect())?;
 
     let ep_dir = root.join("meta/episodes");
+    let info_path = root.join("meta/info.json");
     let mut files = Vec::new();
     let chunks = std::fs::read_dir(&ep_dir).map_err(|e| {
         if e.kind() == std::io::ErrorKind::NotFound {
@@ -492,6 +519,10 @@ fn read_v3_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
                 &[],
             )
             .ok_or_else(|| template_error(root, "data_path", &info.data_path))?;
+            let data_file = relative_inside(&info_path, "data_path", &data_file)?;
+            if tt > MAX_ROWS {
+                return Err(DataError::inconsistent(&f, format!("episode {}: `dataset_to_index` {tt} is above the largest supported {MAX_ROWS}", ep_index[i])));
+            }
             let mut videos = BTreeMap::new();
             for (c, vc, vf, vt) in &vids {
                 let t = info.video_path.as_deref().unwrap_or_default();
@@ -501,7 +532,8 @@ fn read_v3_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
                     &[("video_key", c)],
                 )
                 .ok_or_else(|| template_error(root, "video_path", t))?;
-                videos.insert((*c).clone(), VideoSpan { file: p.into(), from_timestamp: vt[i] });
+                let file = relative_inside(&info_path, "video_path", &p)?;
+                videos.insert((*c).clone(), VideoSpan { file, from_timestamp: vt[i] });
             }
             episodes.push(Episode {
                 index: nonneg(ep_index[i], "episode_index")?,
@@ -509,7 +541,7 @@ fn read_v3_tables(root: &Path, info: &Info) -> Result<(Vec<Episode>, Vec<String>
                 tasks: ep_tasks[i].clone(),
                 from: fr,
                 to: tt,
-                data_file: data_file.into(),
+                data_file,
                 videos,
             });
         }
@@ -529,18 +561,31 @@ fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<RowLoca
     let mut cols: Vec<&str> = crate::meta::DEFAULT_COLUMNS.to_vec();
     cols.extend(vector_features.iter().map(|(k, _)| k.as_str()));
     let total = episodes.iter().map(|e| e.to).max().unwrap_or(0);
+    // The episode table sizes the frame table: check it against the rows the files hold (their
+    // parquet footers) before allocating anything by it.
+    let mut held = 0usize;
+    for rel in &files {
+        held = held.saturating_add(crate::columns::row_count(&inside_root(root, rel)?)?);
+    }
+    if total > held {
+        let last = episodes.iter().max_by_key(|e| e.to).expect("total > 0 has an episode");
+        return Err(DataError::inconsistent(
+            episode_table_path(root, info),
+            format!("episode {} ends at row {total}, but the data files hold {held} rows", last.index),
+        ));
+    }
     let mut t = FrameTable {
         timestamp: vec![0.0; total],
         frame_index: vec![-1; total],
         episode_index: vec![-1; total],
         task_index: vec![0; total],
-        vectors: vector_features.iter().map(|(k, w)| (k.clone(), (*w, vec![0.0; total * w]))).collect(),
+        vectors: BTreeMap::new(),
     };
     let mut filled = vec![false; total];
     let mut locations = vec![(0u32, 0u32); total];
     let file_list: Vec<PathBuf> = files.iter().map(|f| (*f).clone()).collect();
     for (file_no, rel) in files.into_iter().enumerate() {
-        let path = root.join(rel);
+        let path = inside_root(root, rel)?;
         let c = read_columns(&path, Some(&cols))?;
         let index = c.ints("index")?;
         let ts = c.floats64("timestamp")?;
@@ -549,7 +594,9 @@ fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<RowLoca
         let ti = c.ints("task_index")?;
         let mut vecs = Vec::with_capacity(vector_features.len());
         for (k, w) in &vector_features {
+            // Read (and so checked against info.json's width) before it sizes the table.
             vecs.push(c.vectors(k, *w)?);
+            t.vectors.entry(k.clone()).or_insert_with(|| (*w, vec![0.0; total * w]));
         }
         for r in 0..c.rows() {
             let g = usize::try_from(index[r])
@@ -570,6 +617,9 @@ fn read_frames(root: &Path, info: &Info, episodes: &[Episode]) -> Result<RowLoca
                 dst[g * w..(g + 1) * w].copy_from_slice(&v[r * w..(r + 1) * w]);
             }
         }
+    }
+    for (k, w) in &vector_features {
+        t.vectors.entry(k.clone()).or_insert_with(|| (*w, Vec::new()));
     }
     for ep in episodes {
         for g in ep.from..ep.to {

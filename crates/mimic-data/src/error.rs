@@ -6,12 +6,12 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
     /// A file could not be opened, read or written.
-    #[error("{path}: {source}")]
+    #[error("{}: {}", path.display(), mimic_core::text::io_reason(cause))]
     Io {
-        /// The file.
+        /// The file (the destination's name, never a temporary one).
         path: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
+        /// The I/O error (its reason is in the message).
+        cause: std::io::Error,
     },
     /// A file that the dataset's metadata implies is not there.
     #[error("{path}: missing ({what})")]
@@ -69,14 +69,14 @@ pub enum DataError {
 impl DataError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Io {
-            path: path.into(),
-            source,
+            path: mimic_core::fsutil::public_path(&path.into()),
+            cause: source,
         }
     }
 
     pub(crate) fn inconsistent(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
         Self::Inconsistent {
-            path: path.into(),
+            path: mimic_core::fsutil::public_path(&path.into()),
             message: message.into(),
         }
     }

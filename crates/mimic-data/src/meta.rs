@@ -117,6 +117,14 @@ impl Feature {
     }
 }
 
+/// The most numbers one row of a vector feature may hold. A stated bound, far above any robot's
+/// state or action (ALOHA's are 14); a shape past it is refused before it sizes anything.
+pub const MAX_FEATURE_WIDTH: usize = 1 << 16;
+/// The largest camera height or width.
+pub const MAX_IMAGE_SIDE: usize = 8192;
+/// The most frames or episodes a dataset may declare (row locations are kept as 32-bit numbers).
+pub const MAX_ROWS: usize = u32::MAX as usize;
+
 /// Columns every LeRobot data file has besides the features users define.
 pub const DEFAULT_COLUMNS: [&str; 5] =
     ["timestamp", "frame_index", "episode_index", "index", "task_index"];
@@ -229,6 +237,11 @@ impl Info {
                     format!("features.{key}: a camera's shape must be [height, width, 3] (got {shape:?})"),
                 ));
             }
+            check_shape(path, key, dtype, &shape)?;
+            if dtype == Dtype::Video && (key.contains(['/', '\\']) || key == "." || key == "..") {
+                // The key is a folder name in video paths (`{video_key}`): it must be one.
+                return Err(DataError::json(path, format!("features.{key}: a camera key cannot hold a path separator or be `.`/`..`")));
+            }
             features.push(Feature {
                 key: key.clone(),
                 dtype,
@@ -247,13 +260,20 @@ impl Info {
             Some(Value::String(s)) => Some(s.clone()),
             Some(_) => return Err(DataError::json(path, "`video_path` must be a string or null")),
         };
+        let bounded = |k: &str| -> Result<usize> {
+            let v = uint(k)?;
+            if v > MAX_ROWS {
+                return Err(DataError::json(path, format!("`{k}` is {v}, above the largest supported {MAX_ROWS}")));
+            }
+            Ok(v)
+        };
         let info = Info {
             version,
             robot_type: obj.get("robot_type").and_then(Value::as_str).map(str::to_string),
             fps: fps as u32,
-            total_episodes: uint("total_episodes")?,
-            total_frames: uint("total_frames")?,
-            total_tasks: uint("total_tasks")?,
+            total_episodes: bounded("total_episodes")?,
+            total_frames: bounded("total_frames")?,
+            total_tasks: bounded("total_tasks")?,
             chunks_size: uint("chunks_size")?.max(1),
             data_path: string("data_path")?,
             video_path,
@@ -284,6 +304,41 @@ impl Info {
                 && !DEFAULT_COLUMNS.contains(&f.key.as_str())
         })
     }
+}
+
+/// Refuses a feature shape that no real dataset has before it sizes a buffer: an empty dimension,
+/// a camera side past [`MAX_IMAGE_SIDE`], a vector wider than [`MAX_FEATURE_WIDTH`].
+fn check_shape(path: &Path, key: &str, dtype: Dtype, shape: &[usize]) -> Result<()> {
+    let bad = |why: String| Err(DataError::json(path, format!("features.{key}.shape: {shape:?}: {why}")));
+    if shape.contains(&0) {
+        return bad("a dimension of 0".into());
+    }
+    if dtype.is_visual() {
+        if let Some(side) = shape.iter().find(|s| **s > MAX_IMAGE_SIDE) {
+            return bad(format!("a side of {side}, above the largest supported {MAX_IMAGE_SIDE}"));
+        }
+        return Ok(());
+    }
+    let width = shape.iter().try_fold(1usize, |acc, s| acc.checked_mul(*s));
+    match width {
+        Some(w) if w <= MAX_FEATURE_WIDTH => Ok(()),
+        _ => bad(format!("more than the largest supported {MAX_FEATURE_WIDTH} values per row")),
+    }
+}
+
+/// A path that a dataset's metadata names, relative to the dataset root: refused when it is
+/// absolute or climbs out with `..`. `key` names the template or column it came from.
+pub fn relative_inside(info_path: &Path, key: &str, rel: &str) -> Result<PathBuf> {
+    use std::path::Component;
+    let p = Path::new(rel);
+    let escapes = p.components().any(|c| !matches!(c, Component::Normal(_) | Component::CurDir));
+    if escapes || rel.is_empty() {
+        return Err(DataError::json(
+            info_path,
+            format!("`{key}`: `{rel}` is not a path inside the dataset (absolute paths and `..` are refused)"),
+        ));
+    }
+    Ok(p.to_path_buf())
 }
 
 /// Fills a Python-style path template (`{name}` and `{name:03d}`) with integer and string values.

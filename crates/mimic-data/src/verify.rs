@@ -193,7 +193,9 @@ fn check_videos(ds: &LeRobotDataset, decode: bool, report: &mut VerifyReport) {
     let tol = DEFAULT_TOLERANCE_S;
     let mut decoded_total = 0usize;
     for (path, eps) in &by_file {
-        let mut reader = match VideoReader::open(path) {
+        let opened = crate::dataset::inside_root(ds.root(), path.strip_prefix(ds.root()).unwrap_or(path))
+            .and_then(|p| VideoReader::open(&p));
+        let mut reader = match opened {
             Ok(r) => r,
             Err(e) => {
                 report.problems.push(problem_of(path, &e));

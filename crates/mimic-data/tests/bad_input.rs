@@ -216,3 +216,113 @@ fn verify_reports_each_problem_with_its_file() {
     assert!(ep3.message.contains("episode 3"), "{ep3}");
     assert_eq!(r.problems.len(), 2, "{:?}", r.problems);
 }
+
+// Hostile metadata of the kind a dataset downloaded from a hub can carry: sizes that would size
+// a buffer of hundreds of gigabytes, and paths that lead out of the dataset folder.
+
+#[test]
+fn an_absurd_shape_is_refused_before_it_sizes_anything() {
+    for name in ["tiny_v30_a", "tiny_v21_a"] {
+        let (_t, e) = broken(name, |r| edit_info(r, |v| v["features"]["observation.state"]["shape"] = serde_json::json!([1_000_000_000])));
+        assert_names(&e, "meta/info.json", "features.observation.state.shape");
+        assert!(e.contains("1000000000") && e.contains("65536"), "{e}");
+        // A product that overflows usize.
+        let (_t, e) = broken(name, |r| {
+            edit_info(r, |v| v["features"]["action"]["shape"] = serde_json::json!([u64::MAX / 2, 4, 4]))
+        });
+        assert_names(&e, "meta/info.json", "features.action.shape");
+        let (_t, e) = broken(name, |r| edit_info(r, |v| v["features"]["observation.images.top"]["shape"] = serde_json::json!([100000, 64, 3])));
+        assert_names(&e, "meta/info.json", "8192");
+        let (_t, e) = broken(name, |r| edit_info(r, |v| v["features"]["action"]["shape"] = serde_json::json!([0])));
+        assert_names(&e, "meta/info.json", "a dimension of 0");
+    }
+}
+
+#[test]
+fn a_width_under_the_bound_is_checked_against_the_parquet_column() {
+    // 60000 values per row is allowed by info.json's bound; the column holds 14.
+    let (_t, e) = broken("tiny_v30_a", |r| edit_info(r, |v| v["features"]["observation.state"]["shape"] = serde_json::json!([60000])));
+    assert_names(&e, "file-000.parquet", "info.json says 60000");
+}
+
+#[test]
+fn counts_past_the_bound_or_the_data_are_refused() {
+    let (_t, e) = broken("tiny_v30_a", |r| edit_info(r, |v| v["total_frames"] = serde_json::json!(1u64 << 40)));
+    assert_names(&e, "meta/info.json", "`total_frames`");
+    // An episode table that claims more rows than the data files hold.
+    let (_t, e) = broken("tiny_v21_a", |r| {
+        let p = r.join("meta/episodes.jsonl");
+        let text = std::fs::read_to_string(&p).expect("read");
+        std::fs::write(&p, text.replacen("\"length\": 30", "\"length\": 5000000000", 1)).expect("write");
+    });
+    assert_names(&e, "episodes.jsonl", "5000000000");
+    let (_t, e) = broken("tiny_v21_a", |r| {
+        let p = r.join("meta/episodes.jsonl");
+        let text = std::fs::read_to_string(&p).expect("read");
+        std::fs::write(&p, text.replacen("\"length\": 30", "\"length\": 300000000", 1)).expect("write");
+    });
+    assert_names(&e, "episodes.jsonl", "the data files hold");
+    let (_t, e) = broken("tiny_v21_a", |r| {
+        let p = r.join("meta/episodes.jsonl");
+        let text = std::fs::read_to_string(&p).expect("read");
+        std::fs::write(&p, text.replacen("\"length\": 30", &format!("\"length\": {}", u64::MAX), 1)).expect("write");
+    });
+    assert_names(&e, "episodes.jsonl", "largest supported");
+}
+
+/// A dataset whose own data is gone, next to a folder `outside/` holding a good copy of it.
+fn with_outside_copy(name: &str, damage: impl FnOnce(&Path, &Path)) -> (tempfile::TempDir, String) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let outside = tmp.path().join("outside");
+    copy_dir(&fixture(name), &outside);
+    let (t, e) = broken(name, |r| damage(r, &outside));
+    drop(tmp);
+    (t, e)
+}
+
+#[test]
+fn templates_that_lead_out_of_the_dataset_are_refused() {
+    for (name, key) in [("tiny_v30_a", "data_path"), ("tiny_v30_a", "video_path"), ("tiny_v21_a", "data_path"), ("tiny_v21_a", "video_path")] {
+        let (_t, e) = broken(name, |r| {
+            edit_info(r, |v| {
+                let t = v[key].as_str().expect("template").to_string();
+                v[key] = format!("../outside/{t}").into();
+            })
+        });
+        assert_names(&e, "meta/info.json", &format!("`{key}`"));
+        assert!(e.contains("not a path inside the dataset"), "{e}");
+        let (_t, e) = broken(name, |r| {
+            edit_info(r, |v| {
+                let t = v[key].as_str().expect("template").to_string();
+                v[key] = format!("/tmp/{t}").into();
+            })
+        });
+        assert_names(&e, "meta/info.json", &format!("`{key}`"));
+    }
+    // A camera key is a folder name of the video paths.
+    let (_t, e) = broken("tiny_v30_a", |r| {
+        edit_info(r, |v| {
+            let f = v["features"].as_object_mut().expect("features");
+            let cam = f.remove("observation.images.top").expect("camera");
+            f.insert("../../escape".into(), cam);
+        })
+    });
+    assert_names(&e, "meta/info.json", "path separator");
+}
+
+#[test]
+fn a_symbolic_link_out_of_the_dataset_is_refused() {
+    for name in ["tiny_v30_a", "tiny_v21_a"] {
+        let (_t, e) = with_outside_copy(name, |r, outside| {
+            std::fs::remove_dir_all(r.join("data")).expect("rm data");
+            std::os::unix::fs::symlink(outside.join("data"), r.join("data")).expect("symlink");
+        });
+        assert!(e.contains("symbolic link leads outside the dataset folder"), "{e}");
+        assert!(e.contains(".parquet"), "the error names the file: {e}");
+    }
+    let (_t, e) = with_outside_copy("tiny_v30_a", |r, outside| {
+        std::fs::remove_dir_all(r.join("videos")).expect("rm videos");
+        std::os::unix::fs::symlink(outside.join("videos"), r.join("videos")).expect("symlink");
+    });
+    assert!(e.contains("symbolic link leads outside the dataset folder") && e.contains(".mp4"), "{e}");
+}

@@ -1,4 +1,4 @@
-//! Inputs that crashed the `lerobot_meta` and `parquet_data` fuzz targets (`scripts/fuzz.sh`),
+//! Inputs that crashed the `lerobot_meta` and `parquet_data` fuzz targets (`scripts/check/fuzz.sh`),
 //! kept in `tests/fixtures/fuzz/`, replayed as the targets run them: opening the dataset (and
 //! sampling it) must be a result, never a panic, and an error names its file.
 

@@ -6,6 +6,7 @@
 //! [`Experiment`]. Every failure is a [`ConfigError`] that names the file (or the override), the
 //! key path and the reason.
 
+pub mod limits;
 pub mod raw;
 mod validate;
 

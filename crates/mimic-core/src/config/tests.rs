@@ -343,3 +343,32 @@ fn differences_name_each_changed_key() {
     let explicit = format!("{MINIMAL}\n[train]\nsteps = {}\n", a.train.steps);
     assert!(differences(&a, &ok(&explicit, &[])).is_empty());
 }
+
+/// Every size that allocates has a stated bound (`limits`), checked before any model exists.
+#[test]
+fn model_sizes_have_bounds() {
+    let cases: &[(&str, &str, &str)] = &[
+        ("policy.hidden=[64, 1048576]", "policy.hidden", "layer 1: 1048576 is above the largest supported 65536"),
+        ("policy.hidden=[65536, 65536, 65536]", "policy.hidden", "above the largest supported 1073741824"),
+        ("policy.chunk_size=100000", "policy.chunk_size", "100000 is above the largest supported 16384"),
+    ];
+    for (set, key, needle) in cases {
+        let (_, k, reason) = invalid_parts(err(MINIMAL, &[set]));
+        assert_eq!(&k, key, "for --set {set}");
+        assert!(reason.contains(needle), "--set {set}: {reason}");
+    }
+    let act = MINIMAL.replace("type = \"bc\"", "type = \"act\"\ncameras = [\"top\"]");
+    for (set, key, needle) in [
+        ("policy.dim_model=1048576", "policy.dim_model", "1048576 is above the largest supported 65536"),
+        ("policy.n_encoder_layers=100000", "policy.n_encoder_layers", "above the largest supported 256"),
+        ("policy.dim_feedforward=65536", "policy.dim_model", "weights, above the largest supported"),
+    ] {
+        let text = if set.contains("dim_feedforward") { format!("{act}\ndim_model = 65536\nn_heads = 8\n") } else { act.clone() };
+        let (_, k, reason) = invalid_parts(err(&text, &[set]));
+        assert_eq!(k, key, "for --set {set}: {reason}");
+        assert!(reason.contains(needle), "--set {set}: {reason}");
+    }
+    let ibc = MINIMAL.replace("type = \"bc\"", "type = \"ibc\"");
+    let (_, k, reason) = invalid_parts(err(&ibc, &["policy.width=70000"]));
+    assert_eq!((k.as_str(), reason.as_str()), ("policy.width", "70000 is above the largest supported 65536"));
+}

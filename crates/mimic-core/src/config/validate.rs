@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::limits::{self, MAX_BASES, MAX_CAMERAS, MAX_CHUNK_SIZE, MAX_COMPONENTS, MAX_LAYERS, MAX_SAMPLES, MAX_WIDTH};
 use super::raw::{RawExperiment, RawOptimizer, RawPolicy, RawSchedule};
 
 /// A validation failure: the dotted key path and the reason.
@@ -464,6 +465,25 @@ fn positive(key: &str, v: i64) -> Result<u64, Invalid> {
     }
 }
 
+/// A size that allocates: greater than 0 and at most `max` (a bound of [`limits`]).
+fn size(key: &str, v: i64, max: usize) -> Result<usize, Invalid> {
+    let v = positive(key, v)?;
+    let v = usize::try_from(v).map_err(|_| invalid(key, format!("{v} is above the largest supported {max}")))?;
+    limits::at_most(v, max).map_err(|reason| invalid(key, reason))
+}
+
+/// A count that may be 0 and is at most `max`.
+fn count(key: &str, v: i64, max: usize) -> Result<usize, Invalid> {
+    let v = non_negative(key, v)?;
+    let v = usize::try_from(v).map_err(|_| invalid(key, format!("{v} is above the largest supported {max}")))?;
+    limits::at_most(v, max).map_err(|reason| invalid(key, reason))
+}
+
+fn cameras(key: &str, cameras: &[String]) -> Result<Vec<String>, Invalid> {
+    limits::at_most(cameras.len(), MAX_CAMERAS).map_err(|r| invalid(key, format!("{r} cameras")))?;
+    Ok(cameras.to_vec())
+}
+
 fn non_negative(key: &str, v: i64) -> Result<u64, Invalid> {
     u64::try_from(v).map_err(|_| invalid(key, format!("must not be negative (got {v})")))
 }
@@ -643,12 +663,15 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
 
     let policy = match &raw.policy {
         RawPolicy::Bc(p) => {
+            limits::at_most(p.hidden.len(), MAX_LAYERS).map_err(|r| invalid("policy.hidden", format!("{r} hidden layers")))?;
             let hidden = p
                 .hidden
                 .iter()
-                .map(|&h| positive("policy.hidden", h).map(|h| h as usize))
+                .enumerate()
+                .map(|(i, &h)| size("policy.hidden", h, MAX_WIDTH).map_err(|(k, r)| (k, format!("layer {i}: {r}"))))
                 .collect::<Result<Vec<_>, _>>()?;
-            let chunk_size = positive("policy.chunk_size", p.chunk_size)? as usize;
+            limits::parameters_at_most(limits::mlp_weights(&hidden)).map_err(|r| invalid("policy.hidden", r))?;
+            let chunk_size = size("policy.chunk_size", p.chunk_size, MAX_CHUNK_SIZE)?;
             let n_action_steps = chunk_execution(chunk_size, p.n_action_steps, p.temporal_ensemble_coeff)?;
             PolicyConfig::Bc(BcPolicy {
                 hidden,
@@ -678,13 +701,13 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                     ],
                 )
                 .and_then(|h| match h {
-                    BcHead::Mixture(_) => Ok(BcHead::Mixture(positive("policy.n_components", p.n_components)? as usize)),
+                    BcHead::Mixture(_) => Ok(BcHead::Mixture(size("policy.n_components", p.n_components, MAX_COMPONENTS)?)),
                     h => Ok(h),
                 })?,
                 n_action_steps,
                 temporal_ensemble_coeff: p.temporal_ensemble_coeff,
                 dropout: probability("policy.dropout", p.dropout)?,
-                cameras: p.cameras.clone(),
+                cameras: cameras("policy.cameras", &p.cameras)?,
                 trunk: one_of(
                     "policy.trunk",
                     &p.trunk,
@@ -694,18 +717,25 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
             })
         }
         RawPolicy::Act(p) => {
-            let chunk_size = positive("policy.chunk_size", p.chunk_size)? as usize;
+            let chunk_size = size("policy.chunk_size", p.chunk_size, MAX_CHUNK_SIZE)?;
             let n_action_steps = chunk_execution(chunk_size, p.n_action_steps, p.temporal_ensemble_coeff)?;
-            let dim_model = positive("policy.dim_model", p.dim_model)? as usize;
-            let n_heads = positive("policy.n_heads", p.n_heads)? as usize;
+            let dim_model = size("policy.dim_model", p.dim_model, MAX_WIDTH)?;
+            let n_heads = size("policy.n_heads", p.n_heads, MAX_WIDTH)?;
             if dim_model % n_heads != 0 {
                 return Err(invalid("policy.n_heads", format!("must divide policy.dim_model ({dim_model} % {n_heads} != 0)")));
             }
             if p.cameras.is_empty() && !p.use_environment_state {
                 return Err(invalid("policy.cameras", "ACT needs at least one camera or use_environment_state = true"));
             }
+            let dim_feedforward = size("policy.dim_feedforward", p.dim_feedforward, MAX_WIDTH)?;
+            let n_encoder_layers = size("policy.n_encoder_layers", p.n_encoder_layers, MAX_LAYERS)?;
+            let n_decoder_layers = size("policy.n_decoder_layers", p.n_decoder_layers, MAX_LAYERS)?;
+            let n_vae_encoder_layers = size("policy.n_vae_encoder_layers", p.n_vae_encoder_layers, MAX_LAYERS)?;
+            let vae_layers = if p.use_vae { n_vae_encoder_layers } else { 0 };
+            limits::parameters_at_most(limits::transformer_weights(dim_model, dim_feedforward, n_encoder_layers, n_decoder_layers, vae_layers))
+                .map_err(|r| invalid("policy.dim_model", format!("{dim_model} with dim_feedforward {dim_feedforward}: {r}")))?;
             PolicyConfig::Act(ActPolicy {
-                cameras: p.cameras.clone(),
+                cameras: cameras("policy.cameras", &p.cameras)?,
                 use_environment_state: p.use_environment_state,
                 chunk_size,
                 n_action_steps,
@@ -713,11 +743,11 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 backbone: one_of("policy.backbone", &p.backbone, &[("resnet18", "resnet18"), ("resnet34", "resnet34"), ("resnet10", "resnet10"), ("small", "small")])?.to_string(),
                 dim_model,
                 n_heads,
-                dim_feedforward: positive("policy.dim_feedforward", p.dim_feedforward)? as usize,
-                n_encoder_layers: positive("policy.n_encoder_layers", p.n_encoder_layers)? as usize,
-                n_decoder_layers: positive("policy.n_decoder_layers", p.n_decoder_layers)? as usize,
-                n_vae_encoder_layers: positive("policy.n_vae_encoder_layers", p.n_vae_encoder_layers)? as usize,
-                latent_dim: positive("policy.latent_dim", p.latent_dim)? as usize,
+                dim_feedforward,
+                n_encoder_layers,
+                n_decoder_layers,
+                n_vae_encoder_layers,
+                latent_dim: size("policy.latent_dim", p.latent_dim, MAX_WIDTH)?,
                 use_vae: p.use_vae,
                 dropout: probability("policy.dropout", p.dropout)?,
                 kl_weight: finite_non_negative("policy.kl_weight", p.kl_weight)?,
@@ -727,35 +757,39 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
         RawPolicy::Ibc(p) => {
             let inference = match one_of("policy.inference", &p.inference, &[("dfo", 0), ("langevin", 1)])? {
                 0 => IbcInference::Dfo {
-                    samples: positive("policy.dfo_samples", p.dfo_samples)? as usize,
-                    iterations: non_negative("policy.dfo_iterations", p.dfo_iterations)? as usize,
+                    samples: size("policy.dfo_samples", p.dfo_samples, MAX_SAMPLES)?,
+                    iterations: count("policy.dfo_iterations", p.dfo_iterations, MAX_SAMPLES)?,
                     noise: finite_positive("policy.dfo_noise", p.dfo_noise)?,
                     shrink: finite_positive("policy.dfo_shrink", p.dfo_shrink)?,
                 },
                 _ => IbcInference::Langevin {
-                    steps: positive("policy.langevin_steps", p.langevin_steps)? as usize,
-                    samples: positive("policy.langevin_samples", p.langevin_samples)? as usize,
+                    steps: size("policy.langevin_steps", p.langevin_steps, MAX_SAMPLES)?,
+                    samples: size("policy.langevin_samples", p.langevin_samples, MAX_SAMPLES)?,
                     step_start: finite_positive("policy.langevin_step_start", p.langevin_step_start)?,
                     step_end: finite_positive("policy.langevin_step_end", p.langevin_step_end)?,
                     noise: finite_non_negative("policy.langevin_noise", p.langevin_noise)?,
                     delta_clip: finite_positive("policy.langevin_delta_clip", p.langevin_delta_clip)?,
                 },
             };
+            let width = size("policy.width", p.width, MAX_WIDTH)?;
+            let blocks = count("policy.blocks", p.blocks, MAX_LAYERS)?;
+            let block_weights = limits::mlp_weights(&[width, width]).and_then(|w| w.checked_mul(2 * blocks as u64));
+            limits::parameters_at_most(block_weights).map_err(|r| invalid("policy.width", format!("{width} with {blocks} blocks: {r}")))?;
             PolicyConfig::Ibc(IbcPolicy {
-                width: positive("policy.width", p.width)? as usize,
-                blocks: non_negative("policy.blocks", p.blocks)? as usize,
+                width,
+                blocks,
                 dropout: probability("policy.dropout", p.dropout)?,
                 use_environment_state: p.use_environment_state,
-                counter_examples: positive("policy.counter_examples", p.counter_examples)? as usize,
+                counter_examples: size("policy.counter_examples", p.counter_examples, MAX_SAMPLES)?,
                 temperature: finite_positive("policy.temperature", p.temperature)?,
                 local_fraction: probability("policy.local_fraction", p.local_fraction)?,
                 local_noise: finite_positive("policy.local_noise", p.local_noise)?,
                 bounds_margin: finite_non_negative("policy.bounds_margin", p.bounds_margin)?,
                 inference,
-                train_langevin: match non_negative("policy.train_langevin_steps", p.train_langevin_steps)? {
+                train_langevin: match count("policy.train_langevin_steps", p.train_langevin_steps, MAX_SAMPLES)? {
                     0 => None,
                     steps => Some(LangevinSchedule {
-                        steps: steps as usize,
+                        steps,
                         step_start: finite_positive("policy.langevin_step_start", p.langevin_step_start)?,
                         step_end: finite_positive("policy.langevin_step_end", p.langevin_step_end)?,
                         noise: finite_non_negative("policy.langevin_noise", p.langevin_noise)?,
@@ -769,12 +803,12 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
         }
 
         RawPolicy::Promp(p) => PolicyConfig::Promp(PrompPolicy {
-            n_basis: positive("policy.n_basis", p.n_basis)? as usize,
+            n_basis: size("policy.n_basis", p.n_basis, MAX_BASES)?,
             ridge: finite_positive("policy.ridge", p.ridge)?,
             object_context: p.object_context,
         }),
         RawPolicy::Dmp(p) => PolicyConfig::Dmp(DmpPolicy {
-            n_weights: positive("policy.n_weights", p.n_weights)? as usize,
+            n_weights: size("policy.n_weights", p.n_weights, MAX_BASES)?,
             adapt_goal: p.adapt_goal,
         }),
     };
