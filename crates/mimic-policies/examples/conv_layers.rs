@@ -1,7 +1,7 @@
 //! The convolutions of ACT's ResNet18 at 120x160, one at a time: a training pass (forward and
 //! every gradient, batch 8; the stem without the input's gradient, as in training) and a
 //! single-image forward, each the median of `REPS` runs, on a worker of the thread pool as the
-//! trainer and the policy run them. `scripts/bench_conv_layers.sh` runs it beside PyTorch.
+//! trainer and the policy run them. `scripts/bench/conv_layers.sh` runs it beside PyTorch.
 //!   cargo run --example conv_layers -- [LAYER] [REPS]
 use std::time::Instant;
 

@@ -68,6 +68,27 @@ pub fn init_on_cpu<M: burn::module::Module>(seed: u64, make: impl FnOnce(&Device
     if mimic_kernels::is_flex(&target) { model } else { model.fork(&target) }
 }
 
+/// [`init_on_cpu`] for a model sized by files (a config, a checkpoint's `policy.json`): before
+/// any parameter is drawn, the parameters' (lazy) shapes are counted, and a model of more than
+/// [`mimic_core::config::limits::MAX_PARAMETERS`] weights is an error instead of an allocation;
+/// with `weights` (resuming from that file), every parameter's shape must also be the one the
+/// file's header holds, an error naming the tensor otherwise. Eager buffers a model's `make`
+/// builds are its config's to bound (as [`act::ActConfig::check`] does).
+pub fn try_init_on_cpu<M: burn::module::Module>(seed: u64, weights: Option<&std::path::Path>, make: impl FnOnce(&Device) -> M) -> Result<M> {
+    let cpu = Device::flex().autodiff();
+    cpu.seed(seed);
+    let model = make(&cpu);
+    let shapes = weights::lazy_shapes(&model);
+    let total = shapes.iter().try_fold(0u64, |n, (_, s)| n.checked_add(s.iter().try_fold(1u64, |p, &d| p.checked_mul(d as u64))?));
+    mimic_core::config::limits::parameters_at_most(total).map_err(|r| PoliciesError::Config(format!("the model is too large: {r}")))?;
+    if let Some(path) = weights {
+        weights::TensorHeader::open(path)?.check_shapes(&shapes)?;
+    }
+    trainer::materialize(&model);
+    let target = training_device();
+    Ok(if mimic_kernels::is_flex(&target) { model } else { model.fork(&target) })
+}
+
 /// The generator dropout and other training draws come from: the device's own on flex, the
 /// CPU's elsewhere (seeded by the training loop on every step), so that they are the same draws
 /// on every device.

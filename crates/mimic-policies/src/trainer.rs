@@ -363,7 +363,7 @@ pub fn resolve_checkpoint(path: &Path, prefer_best: bool) -> Result<PathBuf> {
 pub fn save_weights<M: Module>(model: &M, path: &Path) -> Result<()> {
     let tmp = path.with_extension("partial");
     let mut store = SafetensorsStore::from_file(&tmp);
-    model.save_into(&mut store).map_err(|e| PoliciesError::file(&tmp, format!("cannot write weights: {e}")))?;
+    model.save_into(&mut store).map_err(|e| PoliciesError::file(path, format!("cannot write weights: {e}")))?;
     std::fs::rename(&tmp, path).map_err(|e| PoliciesError::file(path, e))
 }
 
@@ -390,9 +390,37 @@ pub fn load_optimizer(optim: ModuleOptimizer, path: &Path) -> Result<ModuleOptim
     }
     match mimic_core::panic_guard::catch(|| optim.load(path)) {
         Ok(Ok(o)) => Ok(o),
-        Ok(Err(e)) => Err(PoliciesError::file(path, format!("cannot read the optimizer state: {e:?}"))),
+        Ok(Err(e)) => Err(PoliciesError::file(path, format!("cannot read the optimizer state: {}", record_error(&e)))),
         Err(panic) => Err(PoliciesError::file(path, format!("cannot read the optimizer state: the file is damaged ({panic})"))),
     }
+}
+
+/// burn's record error in words, without its wrapper ("Record I/O error: ...").
+fn record_error(e: &burn::store::RecordError) -> &str {
+    match e {
+        burn::store::RecordError::Io(m) | burn::store::RecordError::Validation(m) => m,
+    }
+}
+
+/// A failed checkpoint write as the user reads it: what was written, the file and the reason in
+/// words (no temporary names), the last checkpoint that is intact, and how to go on.
+fn checkpoint_write_error(e: PoliciesError, what: &str, run_dir: &Path) -> PoliciesError {
+    let reason = match &e {
+        PoliciesError::File { path, message } => {
+            let file = path.strip_prefix(run_dir).unwrap_or(path);
+            format!("{}: {message}", file.display())
+        }
+        other => other.to_string(),
+    };
+    let resume = format!("mimic train --resume {}", run_dir.display());
+    let intact = match latest_checkpoint(run_dir) {
+        Some(last) => {
+            let step = last.file_name().map(|n| n.to_string_lossy().trim_start_matches("step_").trim_start_matches('0').to_string()).unwrap_or_default();
+            format!("step {} is intact; free space and resume with `{resume}`", if step.is_empty() { "0".into() } else { step })
+        }
+        None => format!("no checkpoint of this run is written yet; free space and start again, or resume with `{resume}`"),
+    };
+    PoliciesError::CheckpointWrite { what: what.to_string(), run: run_dir.to_path_buf(), reason, intact }
 }
 
 /// Writes a complete checkpoint folder at `dir` (replacing one that is there).
@@ -407,7 +435,7 @@ fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, s
         save_weights(model, &tmp.join(WEIGHTS))?;
         // Tests stop or fail a checkpoint half-written here (see mimic_core::fsutil).
         mimic_core::fsutil::fault("checkpoint.write").map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), e))?;
-        optim.save(tmp.join(OPTIMIZER)).map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), format!("{e:?}")))?;
+        optim.save(tmp.join(OPTIMIZER)).map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), format!("cannot write the optimizer state: {}", record_error(&e))))?;
         let text = serde_json::to_string_pretty(state).map_err(|e| PoliciesError::file(&tmp, e))?;
         write_atomic(&tmp.join(TRAIN_STATE), text.as_bytes())?;
         for f in ["config.toml", "stats.json", POLICY_META, "metrics.jsonl"] {
@@ -717,13 +745,15 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
                 append_metrics(&metrics_path, &json!({"step": state.step, "held_out_loss": h}))?;
                 if state.best_held_out_loss.is_none_or(|b| h < b) {
                     state.best_held_out_loss = Some(h);
-                    write_checkpoint(&run_dir.join("best"), &model, &optim, &state, run_dir)?;
+                    write_checkpoint(&run_dir.join("best"), &model, &optim, &state, run_dir)
+                        .map_err(|e| checkpoint_write_error(e, &format!("the best checkpoint (step {})", state.step), run_dir))?;
                 }
             }
         }
         if root && (state.step % t.checkpoint_every == 0 || done || interrupt) {
             last_ckpt = run_dir.join("checkpoints").join(format!("step_{:08}", state.step));
-            write_checkpoint(&last_ckpt, &model, &optim, &state, run_dir)?;
+            write_checkpoint(&last_ckpt, &model, &optim, &state, run_dir)
+                .map_err(|e| checkpoint_write_error(e, &format!("checkpoint step {}", state.step), run_dir))?;
             prune(&run_dir.join("checkpoints"), t.keep_last);
             crate::plot::loss_plot(&metrics_path, &run_dir.join("loss.svg"));
         }
@@ -768,6 +798,27 @@ mod tests {
     use super::*;
     use burn::nn::LinearConfig;
     use burn::tensor::TensorData;
+
+    /// A damaged optimizer state is an error in words naming the file, without burn's Debug
+    /// wrappers (`Io("...")`) or its "Record I/O error" prefix.
+    #[test]
+    fn damaged_optimizer_state_is_an_error_in_words() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join(OPTIMIZER);
+        let optim = || crate::optim::FusedAdamW::new(0.9, 0.999, 1e-8, 0.01).init();
+        for bytes in [&b"not an optimizer state at all"[..], &[0xFF; 64][..]] {
+            std::fs::write(&path, bytes).expect("write");
+            let e = load_optimizer(optim(), &path).map(|_| ()).unwrap_err().to_string();
+            let prefix = format!("{}: cannot read the optimizer state: ", path.display());
+            assert!(e.starts_with(&prefix), "{e}");
+            for wrapper in ["Io(", "Validation(", "Record I/O error", "\\\""] {
+                assert!(!e.contains(wrapper), "a Debug wrapper `{wrapper}` in: {e}");
+            }
+            assert!(e.len() > prefix.len(), "a reason follows: {e}");
+        }
+        std::fs::write(&path, b"").expect("write");
+        assert_eq!(load_optimizer(optim(), &path).map(|_| ()).unwrap_err().to_string(), format!("{}: empty optimizer state", path.display()));
+    }
 
     /// The global norm runs over every parameter's gradient; the factor clips it to the limit
     /// and is 1 within it or without one.

@@ -1,7 +1,7 @@
 //! Reading and writing named f32 tensors in safetensors files, with errors that name the file
 //! and the tensor.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use safetensors::{Dtype, SafeTensors};
@@ -55,6 +55,20 @@ pub enum PolicyLoadError {
         /// Its dtype.
         dtype: String,
     },
+    /// A size a config gives is not the one its weights file holds.
+    #[error("{origin}: `{key}` is {value}, but {weights} holds {holds}")]
+    SizeMismatch {
+        /// The config file the size was read from.
+        origin: PathBuf,
+        /// Its key there.
+        key: String,
+        /// The size the config gives.
+        value: usize,
+        /// The weights file.
+        weights: PathBuf,
+        /// What the weights file holds instead, in words.
+        holds: String,
+    },
     /// A config value is missing, of the wrong type or unsupported.
     #[error("{path}: `{key}`: {reason}")]
     Config {
@@ -72,6 +86,169 @@ impl PolicyLoadError {
     pub fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io { path: path.to_path_buf(), source }
     }
+}
+
+/// The largest safetensors header read, in bytes (the safetensors crate's own bound).
+const MAX_HEADER_BYTES: u64 = 100_000_000;
+
+/// The header of a safetensors file: every tensor's name and shape, read without the tensors'
+/// data (the header alone, at most [`MAX_HEADER_BYTES`]) and checked as the safetensors crate
+/// checks a whole file: the tensors' byte ranges follow each other, each is as long as its shape
+/// and dtype make it, and together they fill the file. So every shape it reports is backed by
+/// the file's bytes, and a model sized from these shapes is no bigger than the file.
+#[derive(Debug, Clone)]
+pub struct TensorHeader {
+    path: PathBuf,
+    shapes: BTreeMap<String, Vec<usize>>,
+}
+
+impl TensorHeader {
+    /// Reads the header of the safetensors file at `path`.
+    pub fn open(path: &Path) -> Result<Self, PolicyLoadError> {
+        use std::io::Read;
+        let format = |reason: String| PolicyLoadError::Format { path: path.to_path_buf(), reason: format!("not a safetensors file: {reason}") };
+        let mut file = std::fs::File::open(path).map_err(|e| PolicyLoadError::io(path, e))?;
+        let len = file.metadata().map_err(|e| PolicyLoadError::io(path, e))?.len();
+        let mut n = [0u8; 8];
+        file.read_exact(&mut n).map_err(|_| format(format!("{len} bytes, shorter than the 8-byte header length")))?;
+        let n = u64::from_le_bytes(n);
+        if n > MAX_HEADER_BYTES || n > len - 8 {
+            return Err(format(format!("it gives a header of {n} bytes, in a file of {len} bytes")));
+        }
+        let mut header = vec![0u8; n as usize];
+        file.read_exact(&mut header).map_err(|e| PolicyLoadError::io(path, e))?;
+        let text = std::str::from_utf8(&header).map_err(|_| format("the header is not UTF-8".into()))?;
+        let meta: safetensors::tensor::Metadata = serde_json::from_str(text).map_err(|e| format(e.to_string()))?;
+        let data = len - 8 - n;
+        if meta.data_len() as u64 != data {
+            return Err(format(format!("the header describes {} bytes of tensors, the file holds {data}", meta.data_len())));
+        }
+        let shapes = meta.tensors().into_iter().map(|(name, info)| (name, info.shape.clone())).collect();
+        Ok(Self { path: path.to_path_buf(), shapes })
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The shape of `key`, if the file holds it.
+    pub fn shape(&self, key: &str) -> Option<&[usize]> {
+        self.shapes.get(key).map(Vec::as_slice)
+    }
+
+    /// Every tensor name, sorted.
+    pub fn keys(&self) -> impl Iterator<Item = &str> {
+        self.shapes.keys().map(String::as_str)
+    }
+
+    /// How many layers the file holds under `prefix`: the distinct `i` of its `{prefix}.{i}.*`
+    /// tensors.
+    pub fn layers(&self, prefix: &str) -> usize {
+        let start = format!("{prefix}.");
+        let indices: BTreeSet<&str> = self
+            .shapes
+            .keys()
+            .filter_map(|k| k.strip_prefix(&start)?.split('.').next().filter(|i| i.parse::<usize>().is_ok()))
+            .collect();
+        indices.len()
+    }
+
+    /// Checks every size against what the file holds: the first that differs is a
+    /// [`PolicyLoadError::SizeMismatch`] naming the config file, key and value and this file, a
+    /// tensor the check needs and the file lacks a [`PolicyLoadError::MissingKey`].
+    pub fn check(&self, checks: &[SizeCheck]) -> Result<(), PolicyLoadError> {
+        for c in checks {
+            let holds = match &c.holds {
+                Holds::Axis { tensor, axis } => {
+                    let shape = self.shape(tensor).ok_or_else(|| PolicyLoadError::MissingKey { path: self.path.clone(), key: tensor.clone() })?;
+                    match shape.get(*axis) {
+                        Some(&found) if found == c.value => continue,
+                        Some(&found) => format!("tensor `{tensor}` of shape {shape:?} ({found} along axis {axis})"),
+                        None => format!("tensor `{tensor}` of shape {shape:?} (no axis {axis})"),
+                    }
+                }
+                Holds::Layers { prefix } => match self.layers(prefix) {
+                    found if found == c.value => continue,
+                    found => format!("{found} layer{} `{prefix}.N`", if found == 1 { "" } else { "s" }),
+                },
+            };
+            return Err(PolicyLoadError::SizeMismatch { origin: c.origin.clone(), key: c.key.clone(), value: c.value, weights: self.path.clone(), holds });
+        }
+        Ok(())
+    }
+}
+
+impl TensorHeader {
+    /// Checks that the file holds every tensor of `shapes` (burn module paths, as
+    /// [`lazy_shapes`] gives them) with that shape.
+    pub fn check_shapes(&self, shapes: &[(String, Vec<usize>)]) -> Result<(), PolicyLoadError> {
+        for (key, expected) in shapes {
+            match self.shape(key) {
+                None => return Err(PolicyLoadError::MissingKey { path: self.path.clone(), key: key.clone() }),
+                Some(got) if got != expected.as_slice() => {
+                    return Err(PolicyLoadError::Shape { path: self.path.clone(), key: key.clone(), got: got.to_vec(), expected: expected.clone() });
+                }
+                Some(_) => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Every float parameter of `model` by its module path (as burn's safetensors store names it)
+/// with its shape, read without initializing any parameter (`lazy_shape`).
+pub fn lazy_shapes<M: burn::module::Module>(model: &M) -> Vec<(String, Vec<usize>)> {
+    use burn::module::{ModuleVisitor, Param};
+    use burn::tensor::Tensor;
+    struct Shapes {
+        path: Vec<String>,
+        out: Vec<(String, Vec<usize>)>,
+    }
+    impl ModuleVisitor for Shapes {
+        fn enter_module(&mut self, name: &str, _container: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _name: &str, _container: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.out.push((self.path.join("."), param.lazy_shape().to_vec()));
+        }
+    }
+    let mut v = Shapes { path: Vec::new(), out: Vec::new() };
+    model.visit(&mut v);
+    v.out
+}
+
+/// Where a weights file shows a size.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Holds {
+    /// The size of `tensor` along `axis`.
+    Axis {
+        /// The tensor's name.
+        tensor: String,
+        /// The axis.
+        axis: usize,
+    },
+    /// The number of layers `{prefix}.N.*`.
+    Layers {
+        /// The layers' common prefix, e.g. `model.encoder.layers`.
+        prefix: String,
+    },
+}
+
+/// A size a config gives (`key` = `value` in `origin`), and where its weights file shows it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SizeCheck {
+    /// The config file.
+    pub origin: PathBuf,
+    /// The key there.
+    pub key: String,
+    /// The size it gives.
+    pub value: usize,
+    /// Where the weights file shows it.
+    pub holds: Holds,
 }
 
 struct RawTensor {
@@ -201,4 +378,51 @@ pub fn write_safetensors(path: &Path, tensors: &TensorMap, metadata: Option<Hash
 /// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), PolicyLoadError> {
     mimic_core::fsutil::write_file(path, bytes).map_err(|e| PolicyLoadError::io(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file_with_header(dir: &Path, header: &str, data: usize) -> PathBuf {
+        let path = dir.join("model.safetensors");
+        let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+        bytes.extend_from_slice(header.as_bytes());
+        bytes.resize(bytes.len() + data, 0);
+        std::fs::write(&path, bytes).expect("write");
+        path
+    }
+
+    /// A header's shapes are believed only when the file's bytes back them.
+    #[test]
+    fn header_shapes_must_be_backed_by_the_file() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut t = TensorMap::new();
+        t.insert("a.weight".into(), (vec![2, 3], vec![0.0; 6]));
+        t.insert("b.0.x".into(), (vec![1], vec![0.0]));
+        t.insert("b.1.x".into(), (vec![1], vec![0.0]));
+        let path = dir.path().join("ok.safetensors");
+        write_safetensors(&path, &t, None).expect("write");
+        let h = TensorHeader::open(&path).expect("header");
+        assert_eq!(h.shape("a.weight"), Some(&[2, 3][..]));
+        assert_eq!(h.layers("b"), 2);
+        let check = |value, axis| SizeCheck { origin: "c.json".into(), key: "width".into(), value, holds: Holds::Axis { tensor: "a.weight".into(), axis } };
+        assert!(h.check(&[check(3, 1)]).is_ok());
+        let e = h.check(&[check(4, 1)]).unwrap_err().to_string();
+        assert_eq!(e, format!("c.json: `width` is 4, but {} holds tensor `a.weight` of shape [2, 3] (3 along axis 1)", path.display()));
+
+        // 2^20 x 2^22 f32 values claimed, none present: an error, nothing allocated for them.
+        let huge = r#"{"w":{"dtype":"F32","shape":[1048576,4194304],"data_offsets":[0,17592186044416]}}"#;
+        let e = TensorHeader::open(&file_with_header(dir.path(), huge, 16)).unwrap_err().to_string();
+        assert!(e.contains("not a safetensors file") && e.contains("17592186044416"), "{e}");
+        // A shape its byte range does not fit.
+        let lying = r#"{"w":{"dtype":"F32","shape":[1048576,4194304],"data_offsets":[0,16]}}"#;
+        let e = TensorHeader::open(&file_with_header(dir.path(), lying, 16)).unwrap_err().to_string();
+        assert!(e.contains("not a safetensors file"), "{e}");
+        // A header length past the file's end.
+        let path = dir.path().join("short.safetensors");
+        std::fs::write(&path, u64::MAX.to_le_bytes()).expect("write");
+        let e = TensorHeader::open(&path).unwrap_err().to_string();
+        assert!(e.contains("a header of 18446744073709551615 bytes, in a file of 8 bytes"), "{e}");
+    }
 }

@@ -1,4 +1,4 @@
-//! Inputs that crashed the `checkpoint` fuzz target (`scripts/fuzz.sh`), kept in
+//! Inputs that crashed the `checkpoint` fuzz target (`scripts/check/fuzz.sh`), kept in
 //! `tests/fixtures/fuzz/checkpoint/`. The first byte picks the checkpoint file the rest is, as in
 //! the target; each must load as an error naming the file, never a panic.
 

@@ -13,32 +13,20 @@
 //! them in the weights (`normalize_inputs.buffer_observation_state.mean`, ...). Either is read
 //! when present; a folder with neither (inputs normalized elsewhere) gives no stats.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use burn::module::Param;
 use burn::nn::conv::Conv2d;
 use burn::nn::{LayerNorm, Linear};
 use burn::tensor::{Device, Tensor, TensorData};
-use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value, json};
 
 use super::backbone::{FrozenBatchNorm2d, ResNet};
-use super::config::{ActConfig, Activation, ResNetConfig};
+use super::config::{ActConfig, ActNaming, Activation, ResNetConfig};
 use super::model::{Act, Attention, Decoder, Encoder, VaeEncoder};
-use crate::weights::{PolicyLoadError, TensorFile, TensorMap, write_safetensors};
-
-/// Mean and standard deviation of one feature.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FeatureStats {
-    /// Per-dimension mean.
-    pub mean: Vec<f32>,
-    /// Per-dimension standard deviation.
-    pub std: Vec<f32>,
-}
-
-/// Mean/std statistics by feature name (`observation.state`, `action`, ...).
-pub type NormStats = BTreeMap<String, FeatureStats>;
+use super::stats::{FeatureStats, IMAGENET_MEAN, IMAGENET_STD, NormStats};
+use crate::weights::{PolicyLoadError, TensorFile, TensorHeader, TensorMap, write_safetensors};
 
 /// An imported LeRobot ACT policy.
 #[derive(Debug)]
@@ -77,26 +65,30 @@ fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) ->
     Tensor::from_data(TensorData::new(data, shape), device)
 }
 
+// The shapes and devices below are the parameters' lazy ones: an import replaces every
+// parameter without drawing its initial values first (`val()` would), an export reads the values
+// only in `current`.
+
 /// A tensor stored with the same layout in both frameworks (optionally with a leading 1).
 fn plain<const D: usize>(v: &mut impl WeightVisitor, key: &str, p: &mut Param<Tensor<D>>, lead_one: bool, optional: bool) -> Result<(), PolicyLoadError> {
-    let t = p.val();
-    let dims = t.dims();
-    let device = t.device();
+    let dims: [usize; D] = p.lazy_shape().dims();
+    let device = p.lazy_device();
     let mut shape = dims.to_vec();
     if lead_one {
         shape.insert(0, 1);
     }
-    if let Some(data) = v.visit(key, &shape, optional, &|| values(t.clone()))? {
+    let data = v.visit(key, &shape, optional, &|| values(p.val()))?;
+    if let Some(data) = data {
         replace(p, tensor(data, dims, &device));
     }
     Ok(())
 }
 
 fn linear(v: &mut impl WeightVisitor, prefix: &str, l: &mut Linear) -> Result<(), PolicyLoadError> {
-    let w = l.weight.val();
-    let [d_in, d_out] = w.dims();
-    let device = w.device();
-    if let Some(data) = v.visit(&format!("{prefix}.weight"), &[d_out, d_in], false, &|| values(w.clone().transpose()))? {
+    let [d_in, d_out]: [usize; 2] = l.weight.lazy_shape().dims();
+    let device = l.weight.lazy_device();
+    let data = v.visit(&format!("{prefix}.weight"), &[d_out, d_in], false, &|| values(l.weight.val().transpose()))?;
+    if let Some(data) = data {
         replace(&mut l.weight, tensor(data, [d_out, d_in], &device).transpose());
     }
     if let Some(b) = l.bias.as_mut() {
@@ -129,20 +121,20 @@ fn batch_norm(v: &mut impl WeightVisitor, prefix: &str, bn: &mut FrozenBatchNorm
 }
 
 fn attention(v: &mut impl WeightVisitor, prefix: &str, a: &mut Attention) -> Result<(), PolicyLoadError> {
-    let (q, k, val) = (a.query.weight.val(), a.key.weight.val(), a.value.weight.val());
-    let [d, _] = q.dims();
-    let device = q.device();
-    let fused = || values(Tensor::cat(vec![q.clone().transpose(), k.clone().transpose(), val.clone().transpose()], 0));
-    if let Some(data) = v.visit(&format!("{prefix}.in_proj_weight"), &[3 * d, d], false, &fused)? {
+    let [d, _]: [usize; 2] = a.query.weight.lazy_shape().dims();
+    let device = a.query.weight.lazy_device();
+    let fused = || values(Tensor::cat(vec![a.query.weight.val().transpose(), a.key.weight.val().transpose(), a.value.weight.val().transpose()], 0));
+    let data = v.visit(&format!("{prefix}.in_proj_weight"), &[3 * d, d], false, &fused)?;
+    if let Some(data) = data {
         let w = tensor(data, [3 * d, d], &device);
         for (i, l) in [&mut a.query, &mut a.key, &mut a.value].into_iter().enumerate() {
             replace(&mut l.weight, w.clone().narrow(0, i * d, d).transpose());
         }
     }
-    let biases = [&a.query, &a.key, &a.value].map(|l| l.bias.as_ref().map(|b| b.val()));
-    if let [Some(bq), Some(bk), Some(bv)] = biases {
-        let fused = || values(Tensor::cat(vec![bq.clone(), bk.clone(), bv.clone()], 0));
-        if let Some(data) = v.visit(&format!("{prefix}.in_proj_bias"), &[3 * d], false, &fused)? {
+    if a.query.bias.is_some() && a.key.bias.is_some() && a.value.bias.is_some() {
+        let fused = || values(Tensor::cat([&a.query, &a.key, &a.value].iter().filter_map(|l| l.bias.as_ref().map(|b| b.val())).collect(), 0));
+        let data = v.visit(&format!("{prefix}.in_proj_bias"), &[3 * d], false, &fused)?;
+        if let Some(data) = data {
             let b = tensor(data, [3 * d], &device);
             for (i, l) in [&mut a.query, &mut a.key, &mut a.value].into_iter().enumerate() {
                 if let Some(p) = l.bias.as_mut() {
@@ -303,8 +295,32 @@ fn shape_of(path: &Path, key: &str, feature: &Value) -> Result<Vec<usize>, Polic
     feature
         .get("shape")
         .and_then(Value::as_array)
-        .and_then(|a| a.iter().map(|x| x.as_u64().map(|x| x as usize)).collect::<Option<Vec<_>>>())
+        .and_then(|a| a.iter().map(|x| x.as_u64().and_then(|x| usize::try_from(x).ok())).collect::<Option<Vec<_>>>())
         .ok_or_else(|| config_error(path, &format!("{key}.shape"), "expected a list of sizes"))
+}
+
+/// The number of values of a feature of shape `feature.shape` (checked: a product past `usize`
+/// is an error, not a wrap).
+fn size_of(path: &Path, key: &str, feature: &Value) -> Result<usize, PolicyLoadError> {
+    let shape = shape_of(path, key, feature)?;
+    shape
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .ok_or_else(|| config_error(path, &format!("{key}.shape"), format!("{shape:?} has more values than can be counted")))
+}
+
+/// The file and key of `config.json` an [`ActConfig`] field is read from.
+fn lerobot_key(path: &Path, field: &str, camera: Option<&str>) -> (PathBuf, String) {
+    let key = match field {
+        "state_dim" => "input_features.observation.state.shape".to_string(),
+        "env_state_dim" => "input_features.observation.environment_state.shape".to_string(),
+        "action_dim" => "output_features.action.shape".to_string(),
+        "cameras" => "input_features".to_string(),
+        "image_shape" => format!("input_features.{}.shape", camera.unwrap_or("observation.images")),
+        f if f.starts_with("backbone.") => "vision_backbone".to_string(),
+        f => f.to_string(),
+    };
+    (path.to_path_buf(), key)
 }
 
 /// Reads a LeRobot ACT `config.json` into an [`ActConfig`]; absent keys take LeRobot's defaults.
@@ -323,8 +339,8 @@ pub fn read_lerobot_config(path: &Path) -> Result<ActConfig, PolicyLoadError> {
     for (name, f) in inputs {
         let key = format!("input_features.{name}");
         match f.get("type").and_then(Value::as_str) {
-            Some("STATE") => state_dim = shape_of(path, &key, f)?.iter().product(),
-            Some("ENV") => env_state_dim = shape_of(path, &key, f)?.iter().product(),
+            Some("STATE") => state_dim = size_of(path, &key, f)?,
+            Some("ENV") => env_state_dim = size_of(path, &key, f)?,
             Some("VISUAL") => {
                 let s = shape_of(path, &key, f)?;
                 let s: [usize; 3] = s.try_into().map_err(|_| config_error(path, &format!("{key}.shape"), "expected [C, H, W]"))?;
@@ -335,7 +351,7 @@ pub fn read_lerobot_config(path: &Path) -> Result<ActConfig, PolicyLoadError> {
         }
     }
     let action_dim: usize = match outputs.get("action") {
-        Some(f) => shape_of(path, "output_features.action", f)?.iter().product(),
+        Some(f) => size_of(path, "output_features.action", f)?,
         None => return Err(config_error(path, "output_features.action", "missing")),
     };
     let mut c = ActConfig::new(state_dim, action_dim).with_env_state_dim(env_state_dim).with_cameras(cameras);
@@ -345,7 +361,7 @@ pub fn read_lerobot_config(path: &Path) -> Result<ActConfig, PolicyLoadError> {
     let usize_key = |key: &str, default: usize| -> Result<usize, PolicyLoadError> {
         match obj.get(key) {
             None | Some(Value::Null) => Ok(default),
-            Some(v) => v.as_u64().map(|x| x as usize).ok_or_else(|| config_error(path, key, "expected a non-negative integer")),
+            Some(v) => v.as_u64().and_then(|x| usize::try_from(x).ok()).ok_or_else(|| config_error(path, key, "expected a non-negative integer")),
         }
     };
     let f64_key = |key: &str, default: f64| -> Result<f64, PolicyLoadError> {
@@ -390,8 +406,22 @@ pub fn read_lerobot_config(path: &Path) -> Result<ActConfig, PolicyLoadError> {
     if bool_key("replace_final_stride_with_dilation", false)? {
         return Err(config_error(path, "replace_final_stride_with_dilation", "dilation is not supported"));
     }
-    c.validate().map_err(|reason| config_error(path, "", reason))?;
+    // Every size against its bound before anything is built from it.
+    c.check().map_err(|p| {
+        let (path, key) = lerobot_key(path, p.key, c.cameras.first().map(String::as_str));
+        config_error(&path, &key, p.reason)
+    })?;
     Ok(c)
+}
+
+/// Checks `config` (read from `config_path`) against the header of the weights file at
+/// `weights`: each size the config gives that the file shows (the width in `action_head`, the
+/// feed-forward width in the first encoder layer, the chunk in `decoder_pos_embed`, the layer
+/// counts, ...) must be the file's. Reads the header alone, before any model is built.
+pub fn check_lerobot_weights(config: &ActConfig, config_path: &Path, weights: &Path) -> Result<(), PolicyLoadError> {
+    let header = TensorHeader::open(weights)?;
+    let camera = config.cameras.first().map(String::as_str);
+    header.check(&config.size_checks(ActNaming::LeRobot, &|field| lerobot_key(config_path, field, camera)))
 }
 
 /// torchvision's name of the trunk, if it is one LeRobot can build.
@@ -474,6 +504,13 @@ pub fn read_lerobot_stats(dir: &Path, config: &ActConfig) -> Result<Option<NormS
         })
         .collect();
     files.sort();
+    // The values each feature's statistics have: one per dimension, 3 per camera (channels).
+    let width = |feature: &str| match feature {
+        "observation.state" => config.state_dim,
+        "observation.environment_state" => config.env_state_dim,
+        "action" => config.action_dim,
+        _ => 3,
+    };
     let mut stats = NormStats::new();
     let mut take = |file: &TensorFile, feature: &str, mean_key: &str, std_key: &str| -> Result<(), PolicyLoadError> {
         if stats.contains_key(feature) || !file.contains(mean_key) || !file.contains(std_key) {
@@ -481,8 +518,11 @@ pub fn read_lerobot_stats(dir: &Path, config: &ActConfig) -> Result<Option<NormS
         }
         let (mean, _) = file.get(mean_key)?;
         let (std, _) = file.get(std_key)?;
-        if mean.len() != std.len() {
-            return Err(PolicyLoadError::Shape { path: file.path().to_path_buf(), key: std_key.into(), got: vec![std.len()], expected: vec![mean.len()] });
+        let want = width(feature);
+        for (key, v) in [(mean_key, &mean), (std_key, &std)] {
+            if v.len() != want {
+                return Err(PolicyLoadError::Shape { path: file.path().to_path_buf(), key: key.into(), got: vec![v.len()], expected: vec![want] });
+            }
         }
         stats.insert(feature.to_string(), FeatureStats { mean, std });
         Ok(())
@@ -508,9 +548,15 @@ pub fn read_lerobot_stats(dir: &Path, config: &ActConfig) -> Result<Option<NormS
 
 /// Imports a LeRobot ACT `save_pretrained` folder: `config.json`, `model.safetensors` and the
 /// normalization statistics where present.
+///
+/// The config's sizes are checked against their bounds and against the weights file's header
+/// ([`check_lerobot_weights`]) before the model is built.
 pub fn load_lerobot(dir: &Path, device: &Device) -> Result<LeRobotAct, PolicyLoadError> {
-    let config = read_lerobot_config(&dir.join("config.json"))?;
-    let model = load_lerobot_weights(config.init(device), &dir.join("model.safetensors"))?;
+    let config_path = dir.join("config.json");
+    let config = read_lerobot_config(&config_path)?;
+    let weights = dir.join("model.safetensors");
+    check_lerobot_weights(&config, &config_path, &weights)?;
+    let model = load_lerobot_weights(config.init(device), &weights)?;
     let stats = read_lerobot_stats(dir, &config)?;
     Ok(LeRobotAct { config, model, stats })
 }
@@ -557,7 +603,7 @@ fn processor_stats(c: &ActConfig, stats: Option<&NormStats>) -> TensorMap {
     for cam in &c.cameras {
         let (mean, std) = match stats.and_then(|s| s.get(cam)).filter(|f| f.mean.len() == 3 && f.std.len() == 3) {
             Some(f) => (f.mean.clone(), f.std.clone()),
-            None => (super::policy::IMAGENET_MEAN.to_vec(), super::policy::IMAGENET_STD.to_vec()),
+            None => (IMAGENET_MEAN.to_vec(), IMAGENET_STD.to_vec()),
         };
         out.insert(format!("{cam}.mean"), (vec![3, 1, 1], mean));
         out.insert(format!("{cam}.std"), (vec![3, 1, 1], std));
@@ -717,6 +763,87 @@ mod tests {
         assert!(t.contains("model.encoder_env_state_input_proj.weight"));
         let e = load_lerobot(&dir, &device).unwrap_err().to_string();
         assert!(e.contains("model.encoder_env_state_input_proj"), "{e}");
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
+    /// `dir`'s `config.json` with `edit` applied.
+    fn edit_config(dir: &Path, edit: impl FnOnce(&mut Value)) {
+        let path = dir.join("config.json");
+        let mut json: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("config")).expect("json");
+        edit(&mut json);
+        std::fs::write(&path, json.to_string()).expect("write");
+    }
+
+    /// The reproduced abort: a real export whose config.json asks for a 1048576-wide model
+    /// (a 4 TiB allocation) is an error naming the file and the key, before anything is built.
+    #[test]
+    fn huge_config_sizes_are_errors_before_any_allocation() {
+        let device = inference_device();
+        let c = tiny_variant();
+        let dir = temp("huge");
+        save_lerobot(&dir, &c, &c.init(&device)).expect("save");
+        edit_config(&dir, |j| {
+            j["dim_model"] = json!(1_048_576);
+            j["dim_feedforward"] = json!(4_194_304);
+        });
+        let e = load_lerobot(&dir, &device).unwrap_err().to_string();
+        let config = dir.join("config.json");
+        assert_eq!(e, format!("{}: `dim_model`: 1048576 is above the largest supported 65536", config.display()));
+        // Within the bounds, a width the weights do not have is named against the weights file.
+        for (key, value, needle) in [
+            ("dim_model", 32, "`model.action_head.weight` of shape [2, 16] (16 along axis 1)"),
+            ("dim_feedforward", 48, "`model.encoder.layers.0.linear1.weight` of shape [24, 16] (24 along axis 0)"),
+            ("n_encoder_layers", 3, "2 layers `model.encoder.layers.N`"),
+            ("chunk_size", 8, "`model.decoder_pos_embed.weight` of shape [4, 16]"),
+            ("latent_dim", 30, "`model.encoder_latent_input_proj.weight`"),
+        ] {
+            save_lerobot(&dir, &c, &c.init(&device)).expect("save");
+            edit_config(&dir, |j| j[key] = json!(value));
+            let e = load_lerobot(&dir, &device).unwrap_err().to_string();
+            let weights = dir.join("model.safetensors");
+            let want = format!("{}: `{key}` is {value}, but {} holds ", config.display(), weights.display());
+            assert!(e.starts_with(&want) && e.contains(needle), "{key} = {value}: {e}");
+        }
+        // The state size comes from input_features, and is named so.
+        save_lerobot(&dir, &c, &c.init(&device)).expect("save");
+        edit_config(&dir, |j| j["input_features"]["observation.state"]["shape"] = json!([70_000]));
+        let e = load_lerobot(&dir, &device).unwrap_err().to_string();
+        assert!(e.contains("`input_features.observation.state.shape`: 70000 is above the largest supported 65536"), "{e}");
+        edit_config(&dir, |j| j["input_features"]["observation.state"]["shape"] = json!([1u64 << 40, 1u64 << 40]));
+        let e = load_lerobot(&dir, &device).unwrap_err().to_string();
+        assert!(e.contains("`input_features.observation.state.shape`") && e.contains("more values than can be counted"), "{e}");
+        edit_config(&dir, |j| j["input_features"]["observation.state"]["shape"] = json!([4]));
+        let e = load_lerobot(&dir, &device).unwrap_err().to_string();
+        assert!(e.contains("`input_features.observation.state.shape` is 4") && e.contains("encoder_robot_state_input_proj"), "{e}");
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
+    /// The import replaces every parameter without drawing initial values first.
+    #[test]
+    fn import_leaves_no_parameter_initialized_twice() {
+        let device = inference_device();
+        let c = tiny_variant();
+        let dir = temp("lazy");
+        save_lerobot(&dir, &c, &c.init(&device)).expect("save");
+        let fresh = c.init(&device);
+        assert!(!fresh.action_head.weight.is_initialized(), "a fresh model is lazy");
+        let loaded = load_lerobot_weights(fresh, &dir.join("model.safetensors")).expect("load");
+        assert!(loaded.action_head.weight.is_initialized(), "loaded from the file");
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
+    #[test]
+    fn stats_of_the_wrong_size_are_errors() {
+        let c = ActConfig::new(2, 1);
+        let dir = temp("stats-size");
+        std::fs::create_dir_all(&dir).expect("dir");
+        let mut t = TensorMap::new();
+        t.insert("observation.state.mean".into(), (vec![3], vec![1.0, 2.0, 3.0]));
+        t.insert("observation.state.std".into(), (vec![3], vec![3.0, 4.0, 5.0]));
+        let file = dir.join("policy_preprocessor_step_3_normalizer_processor.safetensors");
+        write_safetensors(&file, &t, None).expect("write");
+        let e = read_lerobot_stats(&dir, &c).unwrap_err().to_string();
+        assert_eq!(e, format!("{}: tensor `observation.state.mean` has shape [3], the model expects [2]", file.display()));
         std::fs::remove_dir_all(&dir).expect("cleanup");
     }
 

@@ -16,15 +16,11 @@ use burn::tensor::{Device, Tensor, TensorData};
 use mimic_core::chunking::{ActionQueue, TemporalEnsembler};
 use mimic_core::policy::{Observation, Policy, PolicyError};
 
-use super::config::ActConfig;
-use super::lerobot::{FeatureStats, NormStats};
+use super::config::{ActConfig, ActNaming};
+use super::stats::{FeatureStats, IMAGENET_MEAN, IMAGENET_STD, NormStats};
 use super::model::{Act, ActInput};
-use crate::weights::{PolicyLoadError, write_atomic};
+use crate::weights::{PolicyLoadError, TensorHeader, write_atomic};
 
-/// ImageNet channel means (torchvision's pretrained ResNets).
-pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-/// ImageNet channel standard deviations.
-pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Added to standard deviations before dividing (LeRobot's normalizer).
 const STD_EPS: f32 = 1e-8;
 
@@ -59,16 +55,31 @@ pub fn save_checkpoint(dir: &Path, config: &ActConfig, model: &Act, stats: Optio
 
 /// Reads a checkpoint written by [`save_checkpoint`]: the config, the model on `device` and the
 /// stats (`None` without `stats.json`).
+///
+/// Before the model is built, `act.json`'s sizes are checked against their bounds and against the
+/// shapes `model.safetensors`'s header holds; the stats must have the config's sizes.
 pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<(ActConfig, Act, Option<NormStats>), PolicyLoadError> {
     let config_path = dir.join(files::CONFIG);
     let config = ActConfig::load(&config_path)
         .map_err(|e| PolicyLoadError::Format { path: config_path.clone(), reason: e.to_string() })?;
     config
-        .validate()
-        .map_err(|reason| PolicyLoadError::Config { path: config_path.clone(), key: String::new(), reason })?;
+        .check()
+        .map_err(|p| PolicyLoadError::Config { path: config_path.clone(), key: p.key.to_string(), reason: p.reason })?;
     let path = dir.join(files::MODEL);
     if !path.exists() {
         return Err(PolicyLoadError::io(&path, std::io::Error::from(std::io::ErrorKind::NotFound)));
+    }
+    let origin = |field: &'static str| (config_path.clone(), field.to_string());
+    TensorHeader::open(&path)?.check(&config.size_checks(ActNaming::Burn { prefix: "" }, &origin))?;
+    let stats_path = dir.join(files::STATS);
+    let stats: Option<NormStats> = if stats_path.exists() {
+        let text = std::fs::read_to_string(&stats_path).map_err(|e| PolicyLoadError::io(&stats_path, e))?;
+        Some(serde_json::from_str(&text).map_err(|e| PolicyLoadError::Format { path: stats_path.clone(), reason: e.to_string() })?)
+    } else {
+        None
+    };
+    if let Some(stats) = &stats {
+        check_stats(&config, stats, &stats_path)?;
     }
     let mut model = config.init(device);
     let result = model
@@ -77,17 +88,32 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<(ActConfig, Act, O
     if let Some((key, _)) = result.missing.first() {
         return Err(PolicyLoadError::MissingKey { path, key: key.clone() });
     }
-    if !result.errors.is_empty() {
-        return Err(PolicyLoadError::Format { path, reason: format!("{:?}", result.errors[0]) });
+    if let Some(e) = result.errors.first() {
+        return Err(PolicyLoadError::Format { path, reason: e.to_string() });
     }
-    let stats_path = dir.join(files::STATS);
-    let stats = if stats_path.exists() {
-        let text = std::fs::read_to_string(&stats_path).map_err(|e| PolicyLoadError::io(&stats_path, e))?;
-        Some(serde_json::from_str(&text).map_err(|e| PolicyLoadError::Format { path: stats_path.clone(), reason: e.to_string() })?)
-    } else {
-        None
-    };
     Ok((config, model, stats))
+}
+
+/// Checks that every feature of `stats` (read from `path`) has the values `config` reads: as
+/// many as the state, environment state or action has, 3 (channels) for a camera.
+pub fn check_stats(config: &ActConfig, stats: &NormStats, path: &Path) -> Result<(), PolicyLoadError> {
+    for (key, s) in stats {
+        let want = match key.as_str() {
+            "observation.state" => config.state_dim,
+            "observation.environment_state" => config.env_state_dim,
+            "action" => config.action_dim,
+            k if config.cameras.iter().any(|c| c == k) => 3,
+            _ => continue,
+        };
+        if s.mean.len() != want || s.std.len() != want {
+            return Err(PolicyLoadError::Config {
+                path: path.to_path_buf(),
+                key: key.clone(),
+                reason: format!("{} means and {} standard deviations; the policy's config gives {want} values", s.mean.len(), s.std.len()),
+            });
+        }
+    }
+    Ok(())
 }
 
 enum Executor {
@@ -360,6 +386,25 @@ mod tests {
         assert_eq!(stats2, Some(stats()));
         let (a, b) = (ActPolicy::new(c, model, None), ActPolicy::new(c2, model2, None));
         assert_eq!(a.predict_chunk(&obs(2)).expect("chunk"), b.predict_chunk(&obs(2)).expect("chunk"));
+        // An edited act.json: a width past its bound, then one the weights do not have.
+        let config_path = dir.join(files::CONFIG);
+        let text = std::fs::read_to_string(&config_path).expect("act.json");
+        let mut json: serde_json::Value = serde_json::from_str(&text).expect("json");
+        json["dim_feedforward"] = serde_json::json!(4_194_304);
+        std::fs::write(&config_path, json.to_string()).expect("write");
+        let e = load_checkpoint(&dir, &crate::inference_device()).unwrap_err().to_string();
+        assert_eq!(e, format!("{}: `dim_feedforward`: 4194304 is above the largest supported 65536", config_path.display()));
+        json["dim_feedforward"] = serde_json::json!(64);
+        std::fs::write(&config_path, json.to_string()).expect("write");
+        let e = load_checkpoint(&dir, &crate::inference_device()).unwrap_err().to_string();
+        assert!(e.starts_with(&format!("{}: `dim_feedforward` is 64, but", config_path.display())) && e.contains("`encoder.layers.0.ff.linear1.weight` of shape [16, 32]"), "{e}");
+        std::fs::write(&config_path, &text).expect("write");
+        // Stats of another size than the config's.
+        let mut bad = stats();
+        bad.get_mut("action").expect("action").mean.push(0.0);
+        std::fs::write(dir.join(files::STATS), serde_json::to_string(&bad).expect("json")).expect("write");
+        let e = load_checkpoint(&dir, &crate::inference_device()).unwrap_err().to_string();
+        assert!(e.contains("stats.json: `action`: 3 means and 2 standard deviations; the policy's config gives 2 values"), "{e}");
         std::fs::remove_file(dir.join(files::MODEL)).expect("remove");
         let e = load_checkpoint(&dir, &crate::inference_device()).unwrap_err().to_string();
         assert!(e.contains("model.safetensors"), "{e}");

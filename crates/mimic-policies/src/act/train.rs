@@ -10,13 +10,12 @@ use mimic_core::config::ActPolicy as ActSettings;
 use mimic_core::normalize::Normalizer;
 use mimic_core::rng::SplitMix64;
 
+use super::config::ActNaming;
+use super::stats::{IMAGENET_MEAN, IMAGENET_STD};
 use super::{Act, ActConfig, ActInput, ActPolicy, FeatureStats, NormStats, ResNetConfig, act_loss};
 use crate::data::{ACTION, ENV_STATE, Features, STATE, TensorBatch};
 use crate::error::{PoliciesError, Result};
 use crate::trainer::{LossTerms, TrainableModel};
-
-const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// The backbone a config name stands for.
 pub fn backbone(name: &str) -> ResNetConfig {
@@ -106,11 +105,32 @@ pub fn norm_stats(norm: &Normalizer) -> NormStats {
         .collect()
 }
 
-/// Loads a checkpoint folder written by training as a policy.
+/// Loads a checkpoint folder written by training as a policy (its settings `p` read from the
+/// checkpoint's `config.toml`).
 pub fn load_trained(dir: &Path, p: &ActSettings) -> Result<ActPolicy> {
+    let (config, model, stats) = load_trained_model(dir, &dir.join("config.toml"), p)?;
+    Ok(ActPolicy::new(config, model, Some(stats)))
+}
+
+/// The model config, the model (on the inference device) and the statistics of a checkpoint
+/// folder written by training, its settings `p` read from `config_file` (named in errors).
+///
+/// Before the model is built, the sizes `p` and `policy.json` give are checked against the
+/// shapes the checkpoint's `model.safetensors` holds (its header alone is read): a config that
+/// does not describe the weights is an error naming the key, never an allocation it sizes.
+pub fn load_trained_model(dir: &Path, config_file: &Path, p: &ActSettings) -> Result<(ActConfig, Act, NormStats)> {
     let (norm, features) = crate::checkpoint::read_common(dir)?;
     let config = act_config(p, &features)?;
+    let weights = dir.join(crate::trainer::WEIGHTS);
+    let meta = dir.join(crate::trainer::POLICY_META);
+    let origin = |field: &'static str| match field {
+        "state_dim" => (meta.clone(), "features.state_dim".to_string()),
+        "env_state_dim" => (meta.clone(), "features.env_dim".to_string()),
+        "action_dim" => (meta.clone(), "features.action_dim".to_string()),
+        f => (config_file.to_path_buf(), format!("policy.{f}")),
+    };
+    crate::weights::TensorHeader::open(&weights)?.check(&config.size_checks(ActNaming::Burn { prefix: "model." }, &origin))?;
     let trainer = ActTrainer { model: config.init(&crate::inference_device()), kl_weight: p.kl_weight };
-    let trainer = crate::trainer::load_weights(trainer, &dir.join(crate::trainer::WEIGHTS))?;
-    Ok(ActPolicy::new(config, trainer.model, Some(norm_stats(&norm))))
+    let trainer = crate::trainer::load_weights(trainer, &weights)?;
+    Ok((config, trainer.model, norm_stats(&norm)))
 }

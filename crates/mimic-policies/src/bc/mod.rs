@@ -12,6 +12,7 @@ use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 
 use crate::data::{ACTION, Features, observation_vector, values};
 use crate::error::Result;
+use crate::weights::{Holds, SizeCheck, TensorHeader};
 pub use model::BcModel;
 
 /// An explicit BC policy ready to act.
@@ -49,11 +50,15 @@ impl BcPolicy {
         Self { model: burn::module::Module::valid(model), norm, features, executor, name: format!("bc-{kind}") }
     }
 
-    /// Loads a checkpoint folder written by training.
+    /// Loads a checkpoint folder written by training (`cfg` read from its `config.toml`). The
+    /// hidden widths are checked against the shapes the weights file holds before the model is
+    /// built.
     pub fn load(dir: &Path, cfg: &BcConfig) -> Result<Self> {
         let (norm, features) = crate::checkpoint::read_common(dir)?;
+        let weights = dir.join(crate::trainer::WEIGHTS);
+        TensorHeader::open(&weights)?.check(&size_checks(cfg, &dir.join("config.toml")))?;
         let model = BcModel::new(cfg, &features, &crate::inference_device());
-        let model = crate::trainer::load_weights(model, &dir.join(crate::trainer::WEIGHTS))?;
+        let model = crate::trainer::load_weights(model, &weights)?;
         Ok(Self::new(&model, cfg, norm, features))
     }
 
@@ -82,6 +87,16 @@ impl BcPolicy {
         self.norm.get(ACTION)?.unnormalize(&mut out);
         Ok(out.chunks(self.features.action_dim).map(<[f32]>::to_vec).collect())
     }
+}
+
+/// The sizes of `cfg` (read from `origin`) that a BC weights file shows: each hidden width is
+/// the output width of its layer `mlp.layers.{i}` (burn layout `[in, out]`).
+pub fn size_checks(cfg: &BcConfig, origin: &Path) -> Vec<SizeCheck> {
+    cfg.hidden
+        .iter()
+        .enumerate()
+        .map(|(i, &h)| SizeCheck { origin: origin.to_path_buf(), key: format!("policy.hidden[{i}]"), value: h, holds: Holds::Axis { tensor: format!("mlp.layers.{i}.weight"), axis: 1 } })
+        .collect()
 }
 
 impl Policy for BcPolicy {

@@ -14,6 +14,7 @@ use mimic_core::rng::SplitMix64;
 
 use crate::data::{ACTION, Features, observation_vector, values};
 use crate::error::Result;
+use crate::weights::{Holds, SizeCheck, TensorHeader};
 pub use model::EnergyModel;
 
 /// The widened action bounds, in normalized units, of a normalizer's action range.
@@ -54,12 +55,16 @@ impl IbcPolicy {
         Self { model, inference: cfg.inference, norm, features, rng: SplitMix64::new(seed), seed }
     }
 
-    /// Loads a checkpoint folder written by training.
+    /// Loads a checkpoint folder written by training (`cfg` read from its `config.toml`). The
+    /// width and block count are checked against the shapes the weights file holds before the
+    /// model is built.
     pub fn load(dir: &Path, cfg: &IbcConfig, seed: u64) -> Result<Self> {
         let (norm, features) = crate::checkpoint::read_common(dir)?;
+        let weights = dir.join(crate::trainer::WEIGHTS);
+        TensorHeader::open(&weights)?.check(&size_checks(cfg, &dir.join("config.toml")))?;
         let (low, high) = action_bounds(&norm, features.chunk, cfg.bounds_margin)?;
         let model = EnergyModel::new(cfg, &features, low, high, &crate::inference_device());
-        let model = crate::trainer::load_weights(model, &dir.join(crate::trainer::WEIGHTS))?;
+        let model = crate::trainer::load_weights(model, &weights)?;
         Ok(Self::new(&model, cfg, norm, features, seed))
     }
 
@@ -121,6 +126,15 @@ impl IbcPolicy {
             }
         }
     }
+}
+
+/// The sizes of `cfg` (read from `origin`) that an IBC weights file shows: the width is the
+/// output width of `input` (burn layout `[in, out]`), the blocks are `blocks.{i}`.
+pub fn size_checks(cfg: &IbcConfig, origin: &Path) -> Vec<SizeCheck> {
+    vec![
+        SizeCheck { origin: origin.to_path_buf(), key: "policy.width".into(), value: cfg.width, holds: Holds::Axis { tensor: "input.weight".into(), axis: 1 } },
+        SizeCheck { origin: origin.to_path_buf(), key: "policy.blocks".into(), value: cfg.blocks, holds: Holds::Layers { prefix: "blocks".into() } },
+    ]
 }
 
 impl Policy for IbcPolicy {
