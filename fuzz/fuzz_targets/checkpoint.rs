@@ -16,7 +16,7 @@ use mimic_policies::data::Features;
 #[path = "common.rs"]
 mod common;
 
-/// The run the seed checkpoint comes from (`scripts/fuzz.sh`): BC, hidden [16], on 2-D particle
+/// The run the seed checkpoint comes from (`scripts/check/fuzz.sh`): BC, hidden [16], on 2-D particle
 /// demos.
 const CONFIG: &str = "[run]\nname = \"fuzz\"\n[dataset]\npath = \"d\"\n[policy]\ntype = \"bc\"\nhidden = [16]\n";
 

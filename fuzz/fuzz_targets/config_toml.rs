@@ -6,6 +6,9 @@
 use libfuzzer_sys::fuzz_target;
 use mimic_core::config::{differences, parse};
 
+#[path = "common.rs"]
+mod common;
+
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };
     let (body, sets) = match text.split_once("\n--set\n") {

@@ -1,4 +1,4 @@
-//! Inputs that crashed the `lasa_mat` fuzz target (`scripts/fuzz.sh`), kept in
+//! Inputs that crashed the `lasa_mat` fuzz target (`scripts/check/fuzz.sh`), kept in
 //! `tests/fixtures/fuzz/lasa_mat/`: each must now be a clean error, from the bytes and from a file.
 
 use std::path::Path;
