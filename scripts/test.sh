@@ -26,7 +26,7 @@ echo "test.sh: Python tests took $(( $(date +%s) - start )) s" >&2
 # One MPI job across two network namespaces (TCP between them) against one process: needs root
 # to make the namespaces.
 if [ "$(id -u)" = 0 ]; then
-  MIMIC_BIN="${CARGO_TARGET_DIR:-target}/debug/mimic" bash scripts/two_hosts.sh
+  MIMIC_BIN="${CARGO_TARGET_DIR:-target}/debug/mimic" bash scripts/check/two_hosts.sh
 else
-  echo "test.sh: scripts/two_hosts.sh not run (it needs root for its network namespaces)" >&2
+  echo "test.sh: scripts/check/two_hosts.sh not run (it needs root for its network namespaces)" >&2
 fi

@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod aloha;
+pub mod env;
 pub mod eval;
 pub mod expert;
 pub mod particle;

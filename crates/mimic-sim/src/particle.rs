@@ -13,7 +13,7 @@ use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 use mimic_core::rng::SplitMix64;
 
 use crate::aloha::Step;
-use crate::eval::ClosedLoopEnv;
+use crate::env::ClosedLoopEnv;
 use crate::SimError;
 
 /// Control period in seconds.

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""One side of scripts/bench_python_env.sh; prints one JSON line.
+"""One side of scripts/bench/python_env.sh; prints one JSON line.
 
-  bench_python.py env mimic|gym_aloha TASK_ID STEPS [NUM_ENVS]   gymnasium steps/s, pixels_agent_pos at 480x640
-  bench_python.py loader mimic|lerobot DATASET SAMPLES           loader samples/s: batches of 8, action chunk 100, 2 workers
+  scripts/bench/python.py env mimic|gym_aloha TASK_ID STEPS [NUM_ENVS]   gymnasium steps/s, pixels_agent_pos at 480x640
+  scripts/bench/python.py loader mimic|lerobot DATASET SAMPLES           loader samples/s: batches of 8, action chunk 100, 2 workers
 
 The env loop: reset(seed=0), then STEPS steps holding the arms near their current joint targets
 (agent_pos plus small noise, the same on both sides), resetting at the end of an episode. gym-aloha

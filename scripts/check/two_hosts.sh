@@ -3,11 +3,11 @@
 # that link only), OpenMPI launching one rank into each through a launcher that enters the
 # namespace, its byte transfer layer held to TCP on that link. Trains a BC policy a few steps
 # and evaluates a few episodes across the two "hosts", then checks both against one process.
-#   scripts/two_hosts.sh [STEPS EPISODES]   (default 60 6; needs root and iproute2)
+#   scripts/check/two_hosts.sh [STEPS EPISODES]   (default 60 6; needs root and iproute2)
 # Prints PASS and exits 0 when the 2-host loss curve is within 1e-5 of the 1-process curve and
 # the per-episode results are identical. The namespaces and the veth pair are removed on exit.
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 steps="${1:-60}" episodes="${2:-6}"
 bin="$(realpath "${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}")"
 [ -x "$bin" ] || { echo "two_hosts: no mimic binary at $bin (cargo build first, or set MIMIC_BIN)" >&2; exit 1; }

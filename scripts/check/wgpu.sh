@@ -4,9 +4,9 @@
 # and a tiny camera ACT a few steps with run.device = "wgpu" and on the CPU, and checks that the
 # two loss curves agree (relative gap below TOL, default 1e-3: the GPU kernels sum in another
 # order). Prints each curve's largest gap and PASS, or what failed.
-#   scripts/check_wgpu.sh [STEPS]   (default 5)
+#   scripts/check/wgpu.sh [STEPS]   (default 5)
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 steps="${1:-5}" tol="${TOL:-1e-3}"
 if ! dpkg-query -W -f='${Status}' mesa-vulkan-drivers 2>/dev/null | grep -q "install ok installed"; then
   sudo_cmd=(); [ "$(id -u)" != 0 ] && sudo_cmd=(sudo)

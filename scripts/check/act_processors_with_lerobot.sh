@@ -5,12 +5,12 @@
 # (weights, config and the normalization processors), computes `chunk` for 8 unnormalized
 # observations with the Python package, and LeRobot's predict_action_chunk through its
 # processors must give the same actions within 1e-4.
-#   scripts/check_act_processors_with_lerobot.sh [OUT]       (default OUT: target/act_processors)
+#   scripts/check/act_processors_with_lerobot.sh [OUT]       (default OUT: target/act_processors)
 # LeRobot runs from LEROBOT_VENV (default third_party/venv-lerobot, made with
 # `pip install lerobot==0.4.4` when missing: a few GB); mimic's package from the test venv
 # (third_party/venv, with `pip install .` done by scripts/test.sh).
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 out="${1:-target/act_processors}"
 bash scripts/bootstrap.sh
 cargo build --locked -q --workspace --all-targets
@@ -80,7 +80,7 @@ for i in range(8):
     states.append(state); images.append(image)
 np.savez(dest, state=np.array(states, np.float32), image=np.array(images), mimic_chunk=np.array(chunks))
 PY
-result=$("$lerobot/bin/python" scripts/check_act_processors_with_lerobot.py "$out/exported" "$out/cases.npz" 2>/dev/null | tail -n 1)
+result=$("$lerobot/bin/python" scripts/check/act_processors_with_lerobot.py "$out/exported" "$out/cases.npz" 2>/dev/null | tail -n 1)
 echo "$result"
 python3 - "$result" <<'PY'
 import json, sys

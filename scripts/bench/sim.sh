@@ -2,12 +2,12 @@
 # Simulation speed, mimic beside gym-aloha 0.1.5 on this machine in the same run: control steps
 # per second without rendering, and top-camera frames per second at 640x480 and 160x120 (ours
 # also at --render-quality fast).
-#   scripts/bench_sim.sh [STEPS] [FRAMES]
+#   scripts/bench/sim.sh [STEPS] [FRAMES]
 # gym-aloha runs from the venv named by GYM_ALOHA_VENV (default third_party/venv-gym-aloha,
 # created with `pip install gym-aloha==0.1.5` when missing). Rendering on both sides goes
 # through EGL (MUJOCO_GL=egl for dm_control).
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 steps="${1:-2000}"
 frames="${2:-50}"
 bash scripts/bootstrap.sh
@@ -20,7 +20,7 @@ if [ ! -x "$venv/bin/python" ]; then
   "$venv/bin/pip" install -q gym-aloha==0.1.5
 fi
 ours=$("$bin" bench sim --steps "$steps" --frames "$frames" --json)
-theirs=$(MUJOCO_GL=egl "$venv/bin/python" scripts/bench_sim_gym_aloha.py "$steps" "$frames" 2>/dev/null | tail -n 1)
+theirs=$(MUJOCO_GL=egl "$venv/bin/python" scripts/bench/sim_gym_aloha.py "$steps" "$frames" 2>/dev/null | tail -n 1)
 echo "mimic:     $ours"
 echo "gym-aloha: $theirs"
 python3 - "$ours" "$theirs" <<'PY'

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # MSE BC against implicit BC on the N-D particle task (IBC paper, sec. 5): the same expert
 # demonstrations for both, closed-loop success over 100 episodes with seeds disjoint from the
-# demos. Usage: scripts/particle_benchmark.sh [DIMS...]   (default: 2 8)
+# demos. Usage: scripts/bench/particle.sh [DIMS...]   (default: 2 8)
 # Policies: MSE BC, IBC with uniform counter-examples and DFO, IBC trained and run with Langevin
 # MCMC (configs/ibc_langevin_particle.toml).
 # Environment: EPISODES (demos, 500), STEPS_BC (5000), STEPS_IBC (3000), STEPS_IBC_LANGEVIN (6000),
 # OUT (target/particle).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 DIMS=("${@:-2 8}")
 read -r -a DIMS <<< "${DIMS[*]}"
 EPISODES=${EPISODES:-500}

@@ -5,11 +5,11 @@
 #     `scripts/reproduce.sh act_transfer_cube`'s seed-0 run), fast quality, EVAL_EPISODES (12);
 #   - `mimic record` of the scripted transfer-cube expert at 96x128 fast (REC_EPISODES, 4), and at
 #     480x640 fast and reference (BIG_EPISODES, 2).
-#   scripts/bench_workers.sh [WORKERS] [ROUNDS]      (defaults 2 3)
+#   scripts/bench/workers.sh [WORKERS] [ROUNDS]      (defaults 2 3)
 # The results of N workers must equal one worker's (the script checks the evaluations' episodes
 # and the datasets' bytes). Run it on a quiet machine: every episode is CPU-bound.
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 workers="${1:-2}"; rounds="${2:-3}"
 ckpt="${CHECKPOINT:-checkpoints/reproduce/runs/act_transfer_cube_s0/best}"
 eval_eps="${EVAL_EPISODES:-12}"; rec_eps="${REC_EPISODES:-4}"; big_eps="${BIG_EPISODES:-2}"

@@ -6,12 +6,12 @@
 #   - loader samples/s from Python: mimic.Loader against LeRobot 0.4.4's LeRobotDataset in a torch
 #     DataLoader with 2 workers, batches of 8 with a 100-step action chunk, on a 480x640 AV1 dataset
 #     (datasets/bench_480x640, written by `mimic bench data --synthesize` when missing).
-#   scripts/bench_python_env.sh [STEPS] [SAMPLES] [ROUNDS]      (defaults 100 200 3)
+#   scripts/bench/python_env.sh [STEPS] [SAMPLES] [ROUNDS]      (defaults 100 200 3)
 # mimic runs from the test venv (third_party/venv, package installed from this checkout), the
 # peers from PEER_VENV (default third_party/venv-lerobot, `pip install lerobot==0.4.4
 # gym-aloha==0.1.5` when missing).
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 steps="${1:-100}"; samples="${2:-200}"; rounds="${3:-3}"
 bash scripts/bootstrap.sh
 cargo build --locked -q --workspace --all-targets
@@ -29,13 +29,13 @@ export MUJOCO_GL=egl SVT_LOG=1
 log=$(mktemp)
 for r in $(seq "$rounds"); do
   echo "round $r of $rounds" >&2
-  "$venv/bin/python" scripts/bench_python.py env mimic AlohaInsertion-v0 "$steps" >>"$log"
-  "$peer/bin/python" scripts/bench_python.py env gym_aloha AlohaInsertion-v0 "$steps" 2>/dev/null | tail -n 1 >>"$log"
-  "$venv/bin/python" scripts/bench_python.py env mimic AlohaInsertion-v0 "$steps" 2 >>"$log"
+  "$venv/bin/python" scripts/bench/python.py env mimic AlohaInsertion-v0 "$steps" >>"$log"
+  "$peer/bin/python" scripts/bench/python.py env gym_aloha AlohaInsertion-v0 "$steps" 2>/dev/null | tail -n 1 >>"$log"
+  "$venv/bin/python" scripts/bench/python.py env mimic AlohaInsertion-v0 "$steps" 2 >>"$log"
   # Peak memory of each loader: PSS of the process tree (the DataLoader's workers are processes).
-  python3 scripts/peak_mem.py "$log.mem" -- "$venv/bin/python" scripts/bench_python.py loader mimic "$data" "$samples" >>"$log"
+  python3 scripts/bench/peak_mem.py "$log.mem" -- "$venv/bin/python" scripts/bench/python.py loader mimic "$data" "$samples" >>"$log"
   echo "{\"loader_mem\": \"mimic\", $(cut -c2- "$log.mem")" >>"$log"
-  python3 scripts/peak_mem.py "$log.mem" -- "$peer/bin/python" scripts/bench_python.py loader lerobot "$data" "$samples" 2>/dev/null | tail -n 1 >>"$log"
+  python3 scripts/bench/peak_mem.py "$log.mem" -- "$peer/bin/python" scripts/bench/python.py loader lerobot "$data" "$samples" 2>/dev/null | tail -n 1 >>"$log"
   echo "{\"loader_mem\": \"lerobot\", $(cut -c2- "$log.mem")" >>"$log"
 done
 python3 - "$log" <<'PY'

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Loader throughput, mimic beside LeRobot 0.4.4 on the same 480x640 AV1 files in the same run.
-#   scripts/bench_data.sh [SAMPLES] [HEIGHTxWIDTH]
+#   scripts/bench/data.sh [SAMPLES] [HEIGHTxWIDTH]
 # The dataset (synthetic, written by mimic's v3.0 writer, AV1 with a keyframe every 2 frames as
 # LeRobot writes them) goes to datasets/bench_480x640. LeRobot runs from the venv named by
 # LEROBOT_VENV (default third_party/venv-lerobot, created with `pip install lerobot==0.4.4` when
 # missing: a few GB).
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 samples="${1:-200}"
 size="${2:-}"
 bash scripts/bootstrap.sh
@@ -31,8 +31,8 @@ args=(bench data "$data" --synthesize --samples "$samples" --chunk 100 --batch 8
 [ -f "$data/meta/info.json" ] || "$bin" bench data "$data" --synthesize --samples 8 --json >/dev/null
 # Peak memory: the proportional set size of each side's whole process tree (LeRobot's DataLoader
 # workers are processes), so pages its workers share are counted once.
-ours=$(python3 scripts/peak_mem.py "$mem/ours" -- "$bin" "${args[@]}")
-theirs=$(python3 scripts/peak_mem.py "$mem/theirs" -- "$venv/bin/python" scripts/bench_data_lerobot.py "$data" "$samples" 100 $size 2>/dev/null | tail -n 1)
+ours=$(python3 scripts/bench/peak_mem.py "$mem/ours" -- "$bin" "${args[@]}")
+theirs=$(python3 scripts/bench/peak_mem.py "$mem/theirs" -- "$venv/bin/python" scripts/bench/data_lerobot.py "$data" "$samples" 100 $size 2>/dev/null | tail -n 1)
 echo "mimic:   $ours"
 echo "lerobot: $theirs"
 python3 - "$ours" "$theirs" "$mem/ours" "$mem/theirs" <<'PY'

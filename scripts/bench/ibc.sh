@@ -3,19 +3,19 @@
 # on the same energy MLP, InfoNCE loss, optimizer, clipping and batch (configs/ibc_particle.toml's
 # shape by default: 8 observation and 2 action values, width 128, 2 residual blocks, 256 uniform
 # counter-examples, batch 64), then DFO and Langevin inference on one observation.
-#   scripts/bench_ibc.sh [OBS ACT WIDTH BLOCKS COUNTER_EXAMPLES BATCH STEPS CALLS]
+#   scripts/bench/ibc.sh [OBS ACT WIDTH BLOCKS COUNTER_EXAMPLES BATCH STEPS CALLS]
 #                        (default 8 2 128 2 256 64 30 20)
 # PyTorch runs from TORCH_VENV (default third_party/venv-torch, created with `pip install torch`
 # from the CPU index when missing), with 2 threads; mimic with --threads ${MIMIC_THREADS:-2}. The
 # two alternate ROUNDS times (default 3) and the medians are compared.
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 obs="${1:-8}" act="${2:-2}" width="${3:-128}" blocks="${4:-2}" k="${5:-256}" batch="${6:-64}" steps="${7:-30}" calls="${8:-20}" rounds="${ROUNDS:-3}"
-source scripts/bench_torch_setup.sh
+source scripts/bench/torch_setup.sh
 ours=() theirs=()
 for _ in $(seq "$rounds"); do
   ours+=("$("$bin" --threads "${MIMIC_THREADS:-2}" bench ibc --obs "$obs" --act "$act" --width "$width" --blocks "$blocks" --counter-examples "$k" --batch "$batch" --steps "$steps" --calls "$calls" --json)")
-  theirs+=("$("$venv/bin/python" scripts/bench_ibc_torch.py "$obs" "$act" "$width" "$blocks" "$k" "$batch" "$steps" "$calls" | tail -n 1)")
+  theirs+=("$("$venv/bin/python" scripts/bench/ibc_torch.py "$obs" "$act" "$width" "$blocks" "$k" "$batch" "$steps" "$calls" | tail -n 1)")
   echo "mimic:   ${ours[-1]}"
   echo "pytorch: ${theirs[-1]}"
 done

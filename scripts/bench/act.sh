@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # ACT speed, mimic (burn flex) beside LeRobot 0.4.4 (PyTorch) on this machine in the same run:
 # training step (batch, AdamW, clip 10) and single-observation inference, same config.
-#   scripts/bench_act.sh [H W DIM FF CHUNK BATCH STEPS CALLS]   (default 120 160 256 1024 100 8 3 5)
+#   scripts/bench/act.sh [H W DIM FF CHUNK BATCH STEPS CALLS]   (default 120 160 256 1024 100 8 3 5)
 # LeRobot runs from the venv named by LEROBOT_VENV (default third_party/venv-lerobot, created
 # with `pip install lerobot==0.4.4` when missing). The two alternate ROUNDS times (default 3) and
 # the medians are compared: on a shared VM one run can be 30% off another.
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 h="${1:-120}" w="${2:-160}" dim="${3:-256}" ff="${4:-1024}" chunk="${5:-100}" batch="${6:-8}" steps="${7:-3}" calls="${8:-5}" rounds="${ROUNDS:-3}"
 # The same build as scripts/test.sh (one feature set: burn compiles once for both); MIMIC_BIN runs a
 # built `mimic` instead.
@@ -27,9 +27,9 @@ with_mem() {  # JSON-line MEMFILE
 }
 ours=() theirs=()
 for r in $(seq "$rounds"); do
-  line=$(python3 scripts/peak_mem.py "$mem/ours_$r" -- "$bin" bench act --size "${h}x${w}" --dim "$dim" --ff "$ff" --chunk "$chunk" --batch "$batch" --steps "$steps" --calls "$calls")
+  line=$(python3 scripts/bench/peak_mem.py "$mem/ours_$r" -- "$bin" bench act --size "${h}x${w}" --dim "$dim" --ff "$ff" --chunk "$chunk" --batch "$batch" --steps "$steps" --calls "$calls")
   ours+=("$(with_mem "$line" "$mem/ours_$r")")
-  line=$(python3 scripts/peak_mem.py "$mem/theirs_$r" -- "$venv/bin/python" scripts/bench_act_lerobot.py "$h" "$w" "$dim" "$ff" "$chunk" "$batch" "$steps" "$calls" 2>/dev/null | tail -n 1)
+  line=$(python3 scripts/bench/peak_mem.py "$mem/theirs_$r" -- "$venv/bin/python" scripts/bench/act_lerobot.py "$h" "$w" "$dim" "$ff" "$chunk" "$batch" "$steps" "$calls" 2>/dev/null | tail -n 1)
   theirs+=("$(with_mem "$line" "$mem/theirs_$r")")
   echo "mimic:   ${ours[-1]}"
   echo "lerobot: ${theirs[-1]}"

@@ -1,4 +1,4 @@
-# Sourced by the benchmarks beside PyTorch (bench_bc.sh, bench_ibc.sh): sets `bin`, the `mimic`
+# Sourced by the benchmarks beside PyTorch (bench/bc.sh, bench/ibc.sh): sets `bin`, the `mimic`
 # to run (MIMIC_BIN, else the build scripts/test.sh makes, with its one feature set so burn
 # compiles once for both), and `venv`, PyTorch's venv (TORCH_VENV, default
 # third_party/venv-torch, created with `pip install torch` from the CPU index when missing).

@@ -3,13 +3,13 @@
 # episodes/s for 1 process x 2 threads against `mpirun -n 2` (2 ranks x 1 thread), both against
 # 1 process x 1 thread (the scaling efficiency: speed-up over one core / 2), the time per step in
 # the gradient all-reduce, and a projection on paper to 16 and 64 ranks.
-#   scripts/bench_mpi.sh [ACT_STEPS BC_STEPS EPISODES]   (default 300 300 4)
+#   scripts/bench/mpi.sh [ACT_STEPS BC_STEPS EPISODES]   (default 300 300 4)
 # ACT has configs/act_transfer_cube.toml's shape (96x128 top camera, small ResNet, width 128,
-# chunk 50, batch 8) on a few freshly recorded demos; BC has scripts/bench_bc.sh's shape (21
+# chunk 50, batch 8) on a few freshly recorded demos; BC has scripts/bench/bc.sh's shape (21
 # inputs, 14 actions, 256x256, batch 256) on the same demos. ROUNDS (default 2) alternates the
 # two set-ups and reports medians. Needs OpenMPI (scripts/bootstrap.sh installs it).
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 act_steps="${1:-300}" bc_steps="${2:-300}" episodes="${3:-4}" rounds="${ROUNDS:-2}"
 cargo build --locked -q --workspace --all-targets
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"

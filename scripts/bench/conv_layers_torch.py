@@ -1,4 +1,4 @@
-"""The PyTorch side of scripts/bench_conv_layers.sh: the same ResNet18 convolutions as
+"""The PyTorch side of scripts/bench/conv_layers.sh: the same ResNet18 convolutions as
 crates/mimic-policies/examples/conv_layers.rs (training pass at batch 8, single-image forward,
 medians), on 2 threads. Usage: bench_conv_layers_torch.py [REPS]"""
 import sys

@@ -1,4 +1,4 @@
-"""LeRobot's side of scripts/check_act_processors_with_lerobot.sh (run in a venv with
+"""LeRobot's side of scripts/check/act_processors_with_lerobot.sh (run in a venv with
 `pip install lerobot==0.4.4`): loads EXPORTED (a `mimic export lerobot-act` folder) with
 ACTPolicy.from_pretrained and its processors with make_pre_post_processors, runs
 predict_action_chunk on the unnormalized observations of CASES.npz through the processors, and

@@ -6,7 +6,7 @@
 # The peer runs from the venv named by DFKI_VENV (default third_party/venv-dfki, created with
 # `pip install movement-primitives==0.9.1 pytransform3d scipy` when missing).
 set -euo pipefail
-cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 bash scripts/bootstrap.sh
 # The same build as scripts/test.sh (one feature set: burn compiles once for both).
 cargo build --locked -q --workspace --all-targets
@@ -19,7 +19,7 @@ fi
 for w in 10 50; do
   ours=$("$bin" primitives lasa --method dmp --weights "$w" --json)
   cold=$("$bin" primitives lasa --method dmp --weights "$w" --no-cache --json)
-  theirs=$("$venv/bin/python" scripts/bench_lasa_dfki.py third_party/lasa "$w" | tail -n 1)
+  theirs=$("$venv/bin/python" scripts/bench/lasa_dfki.py third_party/lasa "$w" | tail -n 1)
   python3 - "$ours" "$cold" "$theirs" <<'PY'
 import json, sys
 a, c, b = (json.loads(x) for x in sys.argv[1:4])
