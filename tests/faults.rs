@@ -212,7 +212,16 @@ fn a_kill_or_a_full_disk_during_a_checkpoint_write_keeps_the_last_good_one() {
     let cfg = bc_config(tmp.path(), &data, "full", 6, 2);
     let run = tmp.path().join("runs/full");
     let stderr = clean_failure(&mimic_with_fault("checkpoint.write:enospc@2", &["train", &cfg, no_eval[0], no_eval[1]]));
-    assert!(stderr.contains("No space left on device") && stderr.contains(s(&run.join("checkpoints"))), "{stderr}");
+    // The message says what was being written, the reason in words, what is intact and how to
+    // go on; no temporary names, no Debug wrappers.
+    for want in ["checkpoint step 4 of run", "no space left on device", "step 2 is intact", &format!("mimic train --resume {}", s(&run))] {
+        assert!(stderr.contains(want), "`{want}` in: {stderr}");
+    }
+    // (The test's own folder is a `.tmpXXXX`: it is taken out before looking.)
+    let said = stderr.replace(s(tmp.path()), "TMP");
+    for bad in [".partial", ".tmp", "Io(", "os error"] {
+        assert!(!said.contains(bad), "`{bad}` in: {stderr}");
+    }
     assert_eq!(names(&run.join("checkpoints")), ["step_00000002"], "no partial folder left, the good one kept");
     let ev = mimic(&["eval", "offline", "--checkpoint", s(&run.join("checkpoints/step_00000002")), "--json"]);
     assert!(ev.status.success(), "the last good checkpoint loads: {}", text(&ev.stderr));
@@ -258,7 +267,10 @@ fn record_and_convert_leave_their_destination_complete_or_absent() {
     // A full disk: a clear error naming the file, nothing written.
     let full = tmp.path().join("full");
     let stderr = clean_failure(&mimic_with_fault("dataset.write:enospc", &["record", "--task", "particle", "--dims", "2", "--episodes", "2", "--out", s(&full)]));
-    assert!(stderr.contains("No space left on device") && stderr.contains(".full.partial-"), "{stderr}");
+    for want in [&format!("cannot write the dataset {}", s(&full)), "no space left on device", "nothing was written there"] {
+        assert!(stderr.contains(want), "`{want}` in: {stderr}");
+    }
+    assert!(!stderr.contains(".partial") && !stderr.contains("os error"), "no temporary names: {stderr}");
     assert!(!full.exists());
     assert_eq!(names(tmp.path()), ["demos"], "the partial folder removed");
 

@@ -75,19 +75,19 @@ fn verify(dir: &PathBuf, decode: bool, as_json: bool) -> anyhow::Result<ExitCode
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!(
-            "{}: {} ({} episodes, {} frames, {} video files{}) in {:.1} s",
+            "{}: {} ({}, {}, {}{}) in {:.1} s",
             dir.display(),
             report.codebase_version.as_deref().unwrap_or("unreadable"),
-            report.episodes,
-            report.frames,
-            report.video_files,
+            mimic_core::text::count(report.episodes, "episode"),
+            mimic_core::text::count(report.frames, "frame"),
+            mimic_core::text::count(report.video_files, "video file"),
             report.decoded_frames.map(|n| format!(", {n} frames decoded")).unwrap_or_default(),
             start.elapsed().as_secs_f64()
         );
         for p in &report.problems {
             println!("problem: {p}");
         }
-        println!("{}", if report.ok() { "ok".to_string() } else { format!("{} problem(s)", report.problems.len()) });
+        println!("{}", if report.ok() { "ok".to_string() } else { mimic_core::text::count(report.problems.len(), "problem") });
     }
     Ok(if report.ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
@@ -231,7 +231,7 @@ fn convert(src: &PathBuf, dst: &PathBuf) -> anyhow::Result<ExitCode> {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })
-    .with_context(|| format!("cannot convert {} to {}", src.display(), dst.display()))?;
+    .with_context(|| format!("cannot convert {} to {} (nothing was written there)", src.display(), dst.display()))?;
     bar.finish_and_clear();
     let ds = open(&out)?;
     let codec = ds.info().cameras().filter_map(|c| c.video_codec()).next().unwrap_or("none");
