@@ -1,4 +1,5 @@
-//! `mimic import lerobot-act` and `mimic predict`: LeRobot ACT checkpoints in, chunks out.
+//! `mimic import lerobot-act`, `mimic export lerobot-act` ([`mimic::lerobot`]) and
+//! `mimic predict`: LeRobot ACT checkpoints in and out, chunks out.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -9,7 +10,7 @@ use burn::tensor::{Tensor, TensorData};
 use clap::{Args, Subcommand};
 use serde_json::json;
 
-use mimic_policies::act::{ActInput, act_loss, load_checkpoint, load_lerobot, save_checkpoint};
+use mimic_policies::act::{ActInput, act_loss, load_checkpoint};
 use mimic_policies::inference_device;
 use mimic_policies::weights::{TensorFile, TensorMap, write_safetensors};
 
@@ -46,38 +47,9 @@ pub enum ExportCommand {
     },
 }
 
-/// The ACT config, model and normalization statistics of an imported checkpoint (`act.json`)
-/// or a trained run.
-type AnyAct = (mimic_policies::act::ActConfig, mimic_policies::act::Act, Option<mimic_policies::act::NormStats>);
-
-fn load_any_act(dir: &std::path::Path) -> anyhow::Result<AnyAct> {
-    if dir.join("act.json").is_file() {
-        return Ok(load_checkpoint(dir, &inference_device())?);
-    }
-    let exp = mimic_core::config::load(&dir.join("config.toml"), &[]).with_context(|| format!("{} is not a mimic checkpoint", dir.display()))?;
-    let mimic_core::config::PolicyConfig::Act(p) = &exp.policy else { bail!("{}: not an ACT checkpoint (policy `{}`)", dir.display(), exp.policy.type_name()) };
-    let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
-    let (norm, features) = mimic_policies::checkpoint::read_common(&ckpt)?;
-    let config = mimic_policies::act::train::act_config(p, &features)?;
-    let trainer = mimic_policies::act::train::ActTrainer { model: config.init(&inference_device()), kl_weight: p.kl_weight };
-    let trainer = mimic_policies::trainer::load_weights(trainer, &ckpt.join(mimic_policies::trainer::WEIGHTS))?;
-    Ok((config, trainer.model, Some(mimic_policies::act::train::norm_stats(&norm))))
-}
-
 pub fn export(cmd: &ExportCommand) -> anyhow::Result<ExitCode> {
     let ExportCommand::LerobotAct { checkpoint, out, no_resize } = cmd;
-    if mimic_core::occupied(out) {
-        bail!("{}: exists and is not empty", out.display());
-    }
-    let (config, model, stats) = load_any_act(checkpoint)?;
-    // Written whole into a partial sibling, then renamed: a killed export leaves no half folder.
-    mimic_core::fsutil::write_dir(out, |tmp| {
-        mimic_policies::act::save_lerobot(tmp, &config, &model)?;
-        mimic_policies::act::lerobot::save_lerobot_processors(tmp, &config, stats.as_ref(), !no_resize)
-    })
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let resize = (!no_resize && !config.cameras.is_empty()).then(|| [config.image_shape[1], config.image_shape[2]]);
-    println!("{}", json!({"out": out, "params": burn::module::Module::num_params(&model), "processors": true, "resize_images_to": resize}));
+    println!("{}", serde_json::to_string(&mimic::lerobot::export_lerobot_act(checkpoint, out, !no_resize)?)?);
     Ok(ExitCode::SUCCESS)
 }
 
@@ -105,20 +77,9 @@ pub struct PredictArgs {
 }
 
 pub fn import(cmd: &ImportCommand) -> anyhow::Result<ExitCode> {
-    match cmd {
-        ImportCommand::LerobotAct { dir, out } => {
-            let policy = load_lerobot(dir, &inference_device())?;
-            mimic_core::fsutil::write_dir(out, |tmp| save_checkpoint(tmp, &policy.config, &policy.model, policy.stats.as_ref()))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let summary = json!({
-                "checkpoint": out,
-                "params": burn::module::Module::num_params(&policy.model),
-                "stats": policy.stats.as_ref().map(|s| s.keys().cloned().collect::<Vec<_>>()),
-            });
-            println!("{summary}");
-            Ok(ExitCode::SUCCESS)
-        }
-    }
+    let ImportCommand::LerobotAct { dir, out } = cmd;
+    println!("{}", serde_json::to_string(&mimic::lerobot::import_lerobot_act(dir, out)?)?);
+    Ok(ExitCode::SUCCESS)
 }
 
 fn tensor<const D: usize>(file: &TensorFile, key: &str) -> anyhow::Result<Tensor<D>> {

@@ -1,29 +1,28 @@
-//! The `mimic` command line as a library: the `mimic` binary's [`main`], and [`run_embedded`]
-//! for running a command inside another program (the Python package's `mimic.train` and
-//! `mimic.eval_sim`).
+//! The `mimic` command line: clap's flags turned into the specs of the application library
+//! ([`mimic`]), its reports into text or JSON. [`Cli`] is public so that a test can parse every
+//! command line the docs show.
 
 pub mod act_cmds;
 pub mod bench_cmd;
 pub mod config_cmd;
+pub mod console;
 pub mod dataset_cmd;
-pub mod devices;
 pub mod doctor;
-pub mod mpi_job;
 pub mod offline_cmd;
 pub mod primitives_cmd;
 pub mod serve_cmd;
 pub mod sim_cmd;
 pub mod train_cmd;
-pub mod workers;
+
+pub use mimic::{devices, error_chain, mpi_job};
 
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
 #[command(name = "mimic", version, about = "Imitation learning on the CPU: BC, IBC, ACT, DMP/ProMP on LeRobot ALOHA data")]
-struct Cli {
+pub struct Cli {
     /// More log output on stderr (-v info, -vv debug, -vvv trace).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
@@ -70,6 +69,12 @@ enum Command {
     Export(act_cmds::ExportCommand),
     /// Run a checkpoint's model on a SafeTensors batch of (normalized) inputs.
     Predict(act_cmds::PredictArgs),
+    /// A worker process of a parent `record` or `eval sim --workers N` (its job on stdin).
+    #[command(hide = true)]
+    Worker {
+        /// `record` or `eval-sim`.
+        kind: String,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -97,32 +102,6 @@ fn init_logging(verbose: u8) {
         .try_init();
 }
 
-/// An error and its causes on one line, each separated by ": ", leaving out a cause whose text
-/// the message before it already carries (many errors quote their source in their own text).
-pub fn error_chain(e: &anyhow::Error) -> String {
-    let mut text = String::new();
-    for cause in e.chain() {
-        let part = cause.to_string();
-        if text.contains(&part) {
-            continue;
-        }
-        if !text.is_empty() {
-            text.push_str(": ");
-        }
-        text.push_str(&part);
-    }
-    text
-}
-
-/// Set while a command runs inside another program ([`run_embedded`]): nothing installs signal
-/// handlers or exits the process then.
-pub static EMBEDDED: AtomicBool = AtomicBool::new(false);
-
-/// Whether this command runs inside another program.
-pub fn embedded() -> bool {
-    EMBEDDED.load(Ordering::Relaxed)
-}
-
 fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
     match command {
         Command::Doctor(args) => doctor::run(&args),
@@ -138,6 +117,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         Command::Primitives(cmd) => primitives_cmd::run(&cmd),
         Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),
         Command::Eval(EvalCommand::Offline(args)) => offline_cmd::run(&args),
+        Command::Worker { kind } => mimic::workers::main(&kind).map(|()| ExitCode::SUCCESS),
     }
 }
 
@@ -179,7 +159,7 @@ pub fn main() -> ExitCode {
     }
     // Training, closed-loop evaluation and recording share their work across the ranks of an
     // MPI job; any other command runs on rank 0 alone (the others would only repeat it).
-    let shared = matches!(cli.command, Command::Train(_) | Command::Record(_) | Command::Eval(EvalCommand::Sim(_)));
+    let shared = matches!(cli.command, Command::Train(_) | Command::Record(_) | Command::Eval(EvalCommand::Sim(_)) | Command::Worker { .. });
     if !shared && !mimic_core::dist::is_root() {
         return ExitCode::SUCCESS;
     }
@@ -191,49 +171,6 @@ pub fn main() -> ExitCode {
             let line = format!("{}error: {}\n", mpi_job::rank_prefix(), error_chain(&e));
             let _ = std::io::Write::write_all(&mut std::io::stderr().lock(), line.as_bytes());
             mpi_job::fail(1)
-        }
-    }
-}
-
-/// Runs one `mimic` command (`args` without the program name) inside this process and returns
-/// its exit status: 0 on success, 2 for a usage error, 1 for a failure (its message on stderr),
-/// 130 for a training stopped by an interrupt. No MPI, no signal handler; `--threads N` runs the
-/// command on a pool of its own.
-pub fn run_embedded(args: Vec<String>) -> i32 {
-    EMBEDDED.store(true, Ordering::Relaxed);
-    let cli = match Cli::try_parse_from(std::iter::once("mimic".to_string()).chain(args)) {
-        Ok(cli) => cli,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() { 2 } else { 0 };
-        }
-    };
-    init_logging(cli.verbose);
-    if let Err(e) = mimic_kernels::from_env() {
-        eprintln!("error: {e}");
-        return 2;
-    }
-    let result = match cli.threads {
-        Some(0) => {
-            eprintln!("error: --threads must be at least 1");
-            return 2;
-        }
-        Some(n) => match rayon::ThreadPoolBuilder::new().num_threads(n).build() {
-            Ok(pool) => pool.install(|| dispatch(cli.command)),
-            Err(e) => {
-                eprintln!("error: cannot set up {n} worker threads: {e}");
-                return 1;
-            }
-        },
-        None => dispatch(cli.command),
-    };
-    match result {
-        Ok(code) if code == ExitCode::SUCCESS => 0,
-        Ok(code) if code == ExitCode::from(130) => 130,
-        Ok(_) => 1,
-        Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
-            1
         }
     }
 }

@@ -84,7 +84,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<ExitCode> {
     crate::devices::select(args.device)?;
     let task = AlohaTask::parse(&args.task).with_context(|| format!("unknown task `{}`", args.task))?;
     let mut policy: Box<dyn Policy> = match (&args.checkpoint, args.policy.as_deref()) {
-        (Some(dir), _) => crate::train_cmd::load_policy(dir, &args.set)?,
+        (Some(dir), _) => mimic::load_policy(dir, &args.set)?,
         (None, Some("scripted")) => Box::new(ScriptedPolicy::new(task)),
         (None, Some(other)) => bail!("unknown --policy `{other}` (known: scripted)"),
         (None, None) => bail!("give --policy scripted or --checkpoint DIR"),

@@ -6,8 +6,10 @@
 //! - [`Dataset`]: a LeRobot dataset (v2.0/v2.1/v3.0) read as LeRobot's `LeRobotDataset` reads it,
 //!   `delta_timestamps` included, batches decoded on Rust threads.
 //! - [`Policy`]: a trained or imported mimic checkpoint acting on observations.
-//! - [`run_cli`], [`eval_sim_json`]: the `mimic` command line in-process (`mimic.train`,
-//!   `mimic.eval_sim`).
+//! - [`job`]: the application library's jobs (`mimic.train`, `mimic.record`,
+//!   `mimic.eval_offline`, `mimic.eval_sim`): a spec as JSON in, the report as JSON out, progress
+//!   to a Python callback, Ctrl-C stopping a training run at its next step; errors raise
+//!   [`MimicError`] with the text the command line prints.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -23,6 +25,8 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArra
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+
+pyo3::create_exception!(_native, MimicError, PyValueError, "A mimic job refused its input or failed; the message names the file, the key and the reason.");
 
 fn value_err(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -619,7 +623,7 @@ impl Policy {
     #[new]
     #[pyo3(signature = (checkpoint, overrides=Vec::new()))]
     fn new(py: Python<'_>, checkpoint: PathBuf, overrides: Vec<String>) -> PyResult<Self> {
-        let p = py.detach(|| mimic_cli::train_cmd::load_policy(&checkpoint, &overrides)).map_err(|e| value_err(mimic_cli::error_chain(&e)))?;
+        let p = py.detach(|| mimic::load_policy(&checkpoint, &overrides)).map_err(|e| MimicError::new_err(mimic::error_chain(&e)))?;
         Ok(Self { inner: Mutex::new(p) })
     }
 
@@ -678,26 +682,140 @@ impl Policy {
     }
 }
 
-// --------------------------------------------------------------------------- the command line
+// --------------------------------------------------------------------------- the jobs
 
-/// Runs the `mimic` command line in this process with `args` (without the program name), the
-/// GIL released; returns its exit status. Output goes to this process's stdout and stderr.
-#[pyfunction]
-fn run_cli(py: Python<'_>, args: Vec<String>) -> i32 {
-    py.detach(|| mimic_cli::run_embedded(args))
+/// A job's progress, handed to the Python callable `callback(kind, text, done, total)`: kind
+/// `message` (text), `begin` (text = what, total), `set` (done, text = note) or `end`.
+struct PyProgress(Py<PyAny>);
+
+impl PyProgress {
+    fn call(&self, kind: &str, text: &str, done: u64, total: u64) {
+        Python::attach(|py| {
+            if let Err(e) = self.0.call1(py, (kind, text, done, total)) {
+                e.print(py);
+            }
+        });
+    }
 }
 
-/// `mimic eval sim ARGS --json` in this process: the report as a JSON string.
-#[pyfunction]
-fn eval_sim_json(py: Python<'_>, args: Vec<String>) -> PyResult<String> {
-    py.detach(|| mimic_cli::sim_cmd::eval_sim_json(&args)).map_err(|e| value_err(mimic_cli::error_chain(&e)))
+impl mimic::Progress for PyProgress {
+    fn message(&self, text: &str) {
+        self.call("message", text, 0, 0);
+    }
+    fn begin(&self, what: &str, len: u64) {
+        self.call("begin", what, 0, len);
+    }
+    fn set(&self, done: u64, note: &str) {
+        self.call("set", note, done, 0);
+    }
+    fn end(&self) {
+        self.call("end", "", 0, 0);
+    }
 }
 
-/// The run folder a training config (with `--set` overrides) writes.
+fn run_job(kind: &str, spec: &str, ctx: &mimic::Ctx<'_>) -> anyhow::Result<String> {
+    use anyhow::Context;
+    let what = match kind {
+        "train" => "training",
+        "record" => "recording",
+        "eval_offline" => "offline evaluation",
+        "import_lerobot_act" => "import",
+        "export_lerobot_act" => "export",
+        _ => "evaluation",
+    };
+    let bad = || format!("the {what} settings");
+    Ok(match kind {
+        "train" => serde_json::to_string(&mimic::train(&serde_json::from_str(spec).with_context(bad)?, ctx)?)?,
+        "record" => serde_json::to_string(&mimic::record(&serde_json::from_str(spec).with_context(bad)?, ctx)?)?,
+        "eval_offline" => {
+            let r = mimic::eval_offline(&serde_json::from_str(spec).with_context(bad)?)?;
+            let mut v = serde_json::to_value(&r)?;
+            v["plot"] = serde_json::json!(r.plot);
+            v.to_string()
+        }
+        "eval_sim" => serde_json::to_string(&mimic::eval_sim(&serde_json::from_str(spec).with_context(bad)?, ctx)?)?,
+        "import_lerobot_act" | "export_lerobot_act" => {
+            #[derive(serde::Deserialize)]
+            #[serde(deny_unknown_fields)]
+            struct Folders {
+                source: PathBuf,
+                out: PathBuf,
+                #[serde(default = "yes")]
+                resize: bool,
+            }
+            fn yes() -> bool {
+                true
+            }
+            let f: Folders = serde_json::from_str(spec).with_context(bad)?;
+            if kind == "import_lerobot_act" {
+                serde_json::to_string(&mimic::lerobot::import_lerobot_act(&f.source, &f.out)?)?
+            } else {
+                serde_json::to_string(&mimic::lerobot::export_lerobot_act(&f.source, &f.out, f.resize)?)?
+            }
+        }
+        other => anyhow::bail!("unknown job `{other}`"),
+    })
+}
+
+/// Runs the job `kind` (`train`, `record`, `eval_offline`, `eval_sim`) on `spec` (its settings
+/// as JSON) on a thread of its own, the GIL released, and returns the report as JSON. Ctrl-C
+/// (a pending KeyboardInterrupt) asks the job to stop: a training run saves a checkpoint at
+/// its next step, then KeyboardInterrupt is raised.
 #[pyfunction]
-fn run_dir(config: PathBuf, overrides: Vec<String>) -> PyResult<PathBuf> {
-    let exp = mimic_core::config::load(&config, &overrides).map_err(|e| value_err(mimic_cli::error_chain(&anyhow::Error::from(e))))?;
-    Ok(exp.run.output_dir.join(&exp.run.name))
+#[pyo3(signature = (kind, spec, progress=None, threads=None))]
+fn job(py: Python<'_>, kind: String, spec: String, progress: Option<Py<PyAny>>, threads: Option<usize>) -> PyResult<String> {
+    if threads == Some(0) {
+        return Err(MimicError::new_err("threads must be at least 1"));
+    }
+    let pool = match threads {
+        Some(n) => Some(rayon::ThreadPoolBuilder::new().num_threads(n).build().map_err(|e| MimicError::new_err(format!("cannot set up {n} worker threads: {e}")))?),
+        None => None,
+    };
+    let sink: Box<dyn mimic::Progress + Send> = match progress {
+        Some(cb) => Box::new(PyProgress(cb)),
+        None => Box::new(mimic::Silent),
+    };
+    let interrupt = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = interrupt.clone();
+    let (tx, rx) = mpsc::channel();
+    // Behind a lock only so that the wait can leave the GIL (the closure must be shareable).
+    let rx = Mutex::new(rx);
+    let worker = std::thread::spawn(move || {
+        let mut ctx = mimic::Ctx::new(sink.as_ref());
+        ctx.interrupt = flag;
+        let run = || run_job(&kind, &spec, &ctx).map_err(|e| mimic::error_chain(&e));
+        let _ = tx.send(match &pool {
+            Some(pool) => pool.install(run),
+            None => run(),
+        });
+    });
+    let mut stopped: Option<PyErr> = None;
+    let result = loop {
+        match py.detach(|| rx.lock().unwrap_or_else(std::sync::PoisonError::into_inner).recv_timeout(std::time::Duration::from_millis(100))) {
+            Ok(r) => break r,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break Err("the job's thread ended without a report".to_string()),
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                if stopped.is_none() {
+                    if let Err(e) = py.check_signals() {
+                        interrupt.store(true, std::sync::atomic::Ordering::SeqCst);
+                        stopped = Some(e);
+                    }
+                }
+            }
+        }
+    };
+    let _ = py.detach(|| worker.join());
+    if let Some(e) = stopped {
+        return Err(e);
+    }
+    result.map_err(MimicError::new_err)
+}
+
+/// The run folder a training spec (JSON) writes, without training.
+#[pyfunction]
+fn run_dir(spec: String) -> PyResult<PathBuf> {
+    let spec: mimic::TrainSpec = serde_json::from_str(&spec).map_err(|e| MimicError::new_err(format!("the training settings: {e}")))?;
+    mimic::train::run_dir(&spec).map_err(|e| MimicError::new_err(mimic::error_chain(&e)))
 }
 
 #[pymodule]
@@ -706,9 +824,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Dataset>()?;
     m.add_class::<Policy>()?;
     m.add_function(wrap_pyfunction!(sample_objects, m)?)?;
-    m.add_function(wrap_pyfunction!(run_cli, m)?)?;
-    m.add_function(wrap_pyfunction!(eval_sim_json, m)?)?;
+    m.add_function(wrap_pyfunction!(job, m)?)?;
     m.add_function(wrap_pyfunction!(run_dir, m)?)?;
+    m.add("MimicError", m.py().get_type::<MimicError>())?;
     m.add("MUJOCO_VERSION", mimic_sim::mujoco_version())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

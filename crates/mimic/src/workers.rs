@@ -1,15 +1,17 @@
-//! Worker processes for `eval sim --workers N` and `record --workers N` where cameras render.
+//! Worker processes for closed-loop evaluation and recording with several workers where cameras
+//! render.
 //!
 //! One process cannot render on several threads at once: its renderers take turns under one lock
 //! (see `mimic_sim::scene`), so threads gain nothing where rendering dominates. A worker process
-//! has its own MuJoCo, EGL and Mesa state and renders beside the others. The parent starts the
-//! same `mimic` program with the command's arguments and `--serve`; the worker opens its
-//! simulation (and policy) once, sends a first message when it is ready, then runs the episodes
-//! the parent names, one per line on its stdin, answering each with one message on its stdout.
-//! A message is a little-endian u64 length and that many bytes. A worker ends when its stdin
-//! closes, so one whose parent died stops at its next episode.
+//! has its own MuJoCo, EGL and Mesa state and renders beside the others. The parent starts
+//! [`Ctx::worker_program`](crate::Ctx) as `PROGRAM --threads T worker KIND` (the `mimic` binary
+//! hands that command to [`main`]) and writes the job's spec as one JSON line on its stdin; the
+//! worker opens its simulation (and policy) once, sends a first message when it is ready, then
+//! runs the episodes the parent names, one per line on its stdin, answering each with one
+//! message on its stdout. A message is a little-endian u64 length and that many bytes. A worker
+//! ends when its stdin closes, so one whose parent died stops at its next episode.
 
-use std::ffi::OsString;
+use std::path::Path;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
@@ -34,17 +36,21 @@ pub struct Worker {
 }
 
 impl Worker {
-    /// Starts `mimic --threads T ARGS` and waits for its ready message, which it returns.
-    /// `label` names the worker in errors ("worker 2 of 4").
-    pub fn spawn(label: String, args: &[OsString], threads: usize) -> anyhow::Result<(Self, Vec<u8>)> {
-        let exe = std::env::current_exe().context("cannot find this program to start worker processes")?;
-        let mut cmd = Command::new(&exe);
-        cmd.arg("--threads").arg(threads.to_string()).args(args);
+    /// Starts `PROGRAM --threads T worker KIND`, sends it `spec` (one JSON line) and waits for
+    /// its ready message, which it returns. `label` names the worker in errors ("worker 2 of 4").
+    pub fn spawn(program: &Path, label: String, kind: &str, spec: &str, threads: usize) -> anyhow::Result<(Self, Vec<u8>)> {
+        let exe = program;
+        let mut cmd = Command::new(exe);
+        cmd.arg("--threads").arg(threads.to_string()).arg("worker").arg(kind);
         cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
         let mut child = cmd.spawn().with_context(|| format!("{label}: cannot start {}", exe.display()))?;
         let stdin = child.stdin.take().context("the worker has no stdin")?;
         let stdout = BufReader::new(child.stdout.take().context("the worker has no stdout")?);
         let mut w = Self { label, child, stdin: Some(stdin), stdout };
+        let sent = w.stdin.as_mut().map(|s| writeln!(s, "{spec}").and_then(|()| s.flush()));
+        if !matches!(sent, Some(Ok(()))) {
+            return Err(w.ended()).context("it stopped before it was given its job");
+        }
         let hello = w.read_message().context("it stopped before it was ready")?;
         Ok((w, hello))
     }
@@ -88,6 +94,18 @@ impl Drop for Worker {
         // Closing stdin ends the worker's loop.
         self.stdin = None;
         let _ = self.child.wait();
+    }
+}
+
+/// A worker process: reads its spec (the first line on stdin) and serves the job `kind` names
+/// (`record` or `eval-sim`).
+pub fn main(kind: &str) -> anyhow::Result<()> {
+    let mut line = String::new();
+    std::io::stdin().lock().read_line(&mut line).context("cannot read the job from the parent process")?;
+    match kind {
+        "record" => crate::record::serve(&serde_json::from_str(&line).context("the parent process sent an unreadable recording job")?),
+        "eval-sim" => crate::eval_sim::serve(&serde_json::from_str(&line).context("the parent process sent an unreadable evaluation job")?),
+        other => bail!("unknown worker job `{other}` (known: record, eval-sim)"),
     }
 }
 

@@ -1,0 +1,366 @@
+//! Closed-loop evaluation in the ALOHA scenes and the N-D particle task: success rate with its
+//! Wilson interval, reward stages, per-episode results; videos; every checkpoint of a run.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use mimic_core::policy::{CameraImage, Policy};
+use mimic_core::text::count;
+use mimic_data::RgbImage;
+use mimic_sim::aloha::FPS;
+use mimic_sim::eval::{EpisodeResult, EpisodeRunner, EpisodeWorker, EvalConfig, EvalReport, EvalTask, evaluate, evaluate_on};
+use mimic_sim::expert::ScriptedPolicy;
+use mimic_sim::particle::ParticleExpert;
+
+use crate::wire::{decode_results, encode_results};
+use crate::{Ctx, TaskSpec};
+
+/// A closed-loop evaluation. The defaults are `mimic eval sim`'s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalSimSpec {
+    /// The task.
+    #[serde(flatten)]
+    pub task: TaskSpec,
+    /// Compute device: cpu, cuda, cuda:N, wgpu or vulkan.
+    pub device: String,
+    /// Episodes.
+    pub episodes: usize,
+    /// Base seed; evaluation episodes use seeds disjoint from any recording seed.
+    pub seed: u64,
+    /// `scripted`: the task's scripted expert (instead of a checkpoint).
+    pub policy: Option<String>,
+    /// A trained checkpoint folder.
+    pub checkpoint: Option<PathBuf>,
+    /// `policy.KEY=VALUE` overrides of how the policy acts.
+    pub set: Vec<String>,
+    /// Parallel episodes; the episodes and results are the same for any number.
+    pub workers: usize,
+    /// Control steps per episode (default: the task's limit).
+    pub max_steps: Option<usize>,
+    /// Write an mp4 of the first episodes (top camera) here.
+    pub video: Option<PathBuf>,
+    /// Episodes in the video.
+    pub video_episodes: usize,
+    /// Camera image width (for the video).
+    pub width: u32,
+    /// Camera image height.
+    pub height: u32,
+}
+
+impl Default for EvalSimSpec {
+    fn default() -> Self {
+        Self {
+            task: TaskSpec::default(),
+            device: "cpu".into(),
+            episodes: 50,
+            seed: 0,
+            policy: None,
+            checkpoint: None,
+            set: Vec::new(),
+            workers: 1,
+            max_steps: None,
+            video: None,
+            video_episodes: 2,
+            width: 320,
+            height: 240,
+        }
+    }
+}
+
+/// What a worker process of an evaluation is given: the evaluation, the checkpoint it runs
+/// (one of a run's, for every-checkpoint evaluations) and its video episodes.
+#[derive(Debug, Serialize, Deserialize)]
+pub(crate) struct WorkerJob {
+    spec: EvalSimSpec,
+    checkpoint: Option<PathBuf>,
+    video: usize,
+}
+
+fn open_device(spec: &EvalSimSpec) -> anyhow::Result<()> {
+    let device = mimic_core::config::Device::parse(&spec.device).map_err(|e| anyhow::anyhow!("--device: {e}"))?;
+    crate::devices::select(device)
+}
+
+/// Evaluates `spec.checkpoint` (or the scripted policy): the report on rank 0 (`None` on the
+/// other ranks of an MPI job, each of which runs its share of the episodes), the video written.
+pub fn eval_sim(spec: &EvalSimSpec, ctx: &Ctx<'_>) -> anyhow::Result<Option<EvalReport>> {
+    open_device(spec)?;
+    let video = if spec.video.is_some() { spec.video_episodes } else { 0 };
+    eval_one(spec, spec.checkpoint.as_deref(), video, ctx)
+}
+
+/// The evaluation settings and the policy maker for `checkpoint` (or the scripted policy).
+fn prepare(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize) -> anyhow::Result<EvalConfig> {
+    let task = spec.task.parse()?;
+    let quality = spec.task.quality()?;
+    if let Some(dir) = checkpoint {
+        crate::policy::load_policy(dir, &spec.set)?;
+    } else {
+        if !spec.set.is_empty() {
+            bail!("--set applies to a trained policy: give --checkpoint DIR");
+        }
+        match spec.policy.as_deref() {
+            Some("scripted") => {}
+            Some(other) => bail!("unknown --policy `{other}` (known: scripted)"),
+            None => bail!("give --policy scripted or --checkpoint DIR"),
+        }
+    }
+    if spec.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut cfg = EvalConfig::new(task);
+    cfg.render_quality = quality;
+    cfg.episodes = spec.episodes;
+    cfg.seed = spec.seed;
+    cfg.workers = spec.workers.max(1);
+    if let Some(n) = spec.max_steps {
+        cfg.max_steps = n.max(1);
+    }
+    // Image policies see the cameras they were trained on, at the training size.
+    if let Some(dir) = checkpoint.filter(|d| d.join("act.json").is_file()) {
+        let (c, _, _) = mimic_policies::act::load_checkpoint(dir, &mimic_policies::inference_device())?;
+        cfg.cameras = c.cameras.iter().map(|k| k.strip_prefix("observation.images.").unwrap_or(k).to_string()).collect();
+        cfg.height = c.image_shape[1] as u32;
+        cfg.width = c.image_shape[2] as u32;
+        cfg.policy_uses_images = !cfg.cameras.is_empty();
+    } else if let Some(dir) = checkpoint {
+        if let Ok(ckpt) = mimic_policies::trainer::resolve_checkpoint(dir, true) {
+            if let Ok((_, f)) = mimic_policies::checkpoint::read_common(&ckpt) {
+                if let (false, Some([h, w])) = (f.cameras.is_empty(), f.image_size) {
+                    cfg.cameras = f.cameras.iter().map(|c| c.strip_prefix("observation.images.").unwrap_or(c).to_string()).collect();
+                    cfg.height = h as u32;
+                    cfg.width = w as u32;
+                    cfg.policy_uses_images = true;
+                }
+            }
+        }
+    }
+    if video_episodes > 0 && cfg.policy_uses_images {
+        cfg.record_video = video_episodes;
+    } else if video_episodes > 0 {
+        if matches!(task, EvalTask::Particle(_)) {
+            bail!("--video needs an ALOHA task (the particle task has no camera)");
+        }
+        cfg.cameras = vec!["top".into()];
+        cfg.width = spec.width;
+        cfg.height = spec.height;
+        cfg.record_video = video_episodes;
+    }
+    Ok(cfg)
+}
+
+/// The policy of `checkpoint` with `set`, or the task's scripted expert.
+fn make_policy(task: EvalTask, checkpoint: Option<&Path>, set: &[String]) -> Result<Box<dyn Policy>, String> {
+    match checkpoint {
+        Some(dir) => crate::policy::load_policy(dir, set).map_err(|e| format!("{e:#}")),
+        None => Ok(match task {
+            EvalTask::Aloha(t) => Box::new(ScriptedPolicy::new(t)),
+            EvalTask::Particle(p) => Box::new(ParticleExpert::new(p)),
+        }),
+    }
+}
+
+fn eval_one(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize, ctx: &Ctx<'_>) -> anyhow::Result<Option<EvalReport>> {
+    let mut cfg = prepare(spec, checkpoint, video_episodes)?;
+    let task = cfg.task;
+    // An MPI job: each rank runs its share of the episodes (own simulator, renderer, policy);
+    // rank 0 gathers them and reports as one process would.
+    let world = mimic_core::dist::world();
+    if world.size() > 1 {
+        cfg.only = Some(mimic_core::dist::shard(cfg.episodes, world.rank(), world.size()));
+    }
+    let what = if world.size() > 1 { format!("evaluating {} (rank 0's share of {} ranks)", task.name(), world.size()) } else { format!("evaluating {}", task.name()) };
+    let start = std::time::Instant::now();
+    let mine = cfg.only.clone().map_or(spec.episodes, |r| r.len());
+    let root = world.rank() == 0;
+    if root {
+        ctx.progress.begin(&what, mine as u64);
+    }
+    let make = || make_policy(task, checkpoint, &spec.set);
+    let shown = |done: usize, _total: usize| {
+        if root {
+            ctx.progress.set(done as u64, "");
+        }
+    };
+    // Where cameras render, workers are processes (one renderer each, rendering at once);
+    // otherwise threads of this process. Under MPI or without a worker program: threads.
+    let program = ctx.worker_program.as_deref().filter(|_| cfg.workers > 1 && (cfg.policy_uses_images || cfg.record_video > 0) && world.size() == 1);
+    let report = if let Some(program) = program {
+        let threads = crate::workers::threads_each();
+        let job = serde_json::to_string(&WorkerJob { spec: spec.clone(), checkpoint: checkpoint.map(Path::to_path_buf), video: cfg.record_video })?;
+        let workers = cfg.workers.min(cfg.episodes);
+        evaluate_on(&cfg, |k| Ok(Box::new(ProcessEpisodes::spawn(program, k, workers, &job, threads)?) as Box<dyn EpisodeWorker>), shown)
+    } else {
+        evaluate(&cfg, make, shown)
+    }
+    .context("the evaluation could not start")?;
+    if root {
+        ctx.progress.end();
+    }
+    let report = if world.size() > 1 {
+        let parts = world.gather(&encode_results(&report.per_episode, &report.video)?);
+        if !root {
+            return Ok(None);
+        }
+        let (mut episodes, mut video) = (Vec::new(), Vec::new());
+        for (rank, bytes) in parts.iter().enumerate() {
+            let (e, v) = decode_results(bytes).with_context(|| format!("rank {rank} sent an unreadable evaluation result"))?;
+            episodes.extend(e);
+            video.extend(v);
+        }
+        let mut merged = EvalReport::from_episodes(report.task.clone(), report.policy.clone(), episodes, Vec::new(), start.elapsed().as_secs_f64());
+        merged.video = video;
+        ctx.progress.message(&format!("{} on {} ranks ({})", count(merged.episodes, "episode"), world.size(), world.library()));
+        merged
+    } else {
+        report
+    };
+    if report.errors == report.episodes {
+        let first = report.per_episode.iter().find_map(|e| e.error.clone()).unwrap_or_default();
+        bail!("every episode failed; the first: {first}");
+    }
+    if let (Some(path), true) = (&spec.video, video_episodes > 0) {
+        write_video(path, &report.video, spec.width, spec.height)?;
+        ctx.progress.message(&format!("wrote {} ({})", path.display(), count(report.video.len(), "episode")));
+    }
+    Ok(Some(report))
+}
+
+/// A worker process's episodes, as the evaluator sees them.
+struct ProcessEpisodes {
+    worker: crate::workers::Worker,
+    policy: String,
+}
+
+impl ProcessEpisodes {
+    fn spawn(program: &Path, k: usize, n: usize, job: &str, threads: usize) -> Result<Self, mimic_sim::SimError> {
+        let label = format!("evaluation worker process {} of {n}", k + 1);
+        let broken = |e: anyhow::Error| mimic_sim::SimError::Worker(crate::error_chain(&e));
+        let (worker, ready) = crate::workers::Worker::spawn(program, label, "eval-sim", job, threads).map_err(broken)?;
+        let policy = String::from_utf8(ready).map_err(|e| broken(anyhow::anyhow!("its ready message is not text: {e}")))?;
+        Ok(Self { worker, policy })
+    }
+}
+
+impl EpisodeWorker for ProcessEpisodes {
+    fn policy_name(&self) -> String {
+        self.policy.clone()
+    }
+
+    fn run(&mut self, episode: usize) -> Result<(EpisodeResult, Vec<CameraImage>), mimic_sim::SimError> {
+        let broken = |e: anyhow::Error| mimic_sim::SimError::Worker(crate::error_chain(&e));
+        let bytes = self.worker.request(episode).map_err(broken)?;
+        let (mut results, video) = decode_results(&bytes).context("an unreadable answer").map_err(broken)?;
+        let (Some(result), true) = (results.pop(), results.is_empty()) else {
+            return Err(broken(anyhow::anyhow!("episode {episode}: the worker answered with other than one episode")));
+        };
+        if result.episode != episode {
+            return Err(broken(anyhow::anyhow!("asked for episode {episode}, the worker ran {}", result.episode)));
+        }
+        Ok((result, video.into_iter().next().unwrap_or_default()))
+    }
+}
+
+/// A worker process of an evaluation: one simulation and policy, the episodes its parent asks
+/// for.
+pub(crate) fn serve(job: &WorkerJob) -> anyhow::Result<()> {
+    open_device(&job.spec)?;
+    let cfg = prepare(&job.spec, job.checkpoint.as_deref(), job.video)?;
+    let policy = make_policy(cfg.task, job.checkpoint.as_deref(), &job.spec.set).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut runner = EpisodeRunner::new(&cfg, policy).context("cannot open the simulation")?;
+    crate::workers::serve(runner.policy_name().as_bytes(), cfg.episodes, |i| {
+        let (result, frames) = runner.run(i)?;
+        let video: Vec<Vec<CameraImage>> = if frames.is_empty() { Vec::new() } else { vec![frames] };
+        encode_results(std::slice::from_ref(&result), &video)
+    })
+}
+
+/// One checkpoint's row of a success curve.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointCurve {
+    /// The curve as `RUN/success_curve.json` holds it.
+    pub curve: Value,
+    /// Where the JSON and the SVG were written.
+    pub files: [PathBuf; 2],
+}
+
+/// Every `checkpoints/step_*/` of the run `spec.checkpoint` in step order, then `best/`, each
+/// on the same episodes; the success curve beside the held-out loss, written to
+/// `RUN/success_curve.json` and `RUN/success_curve.svg` (`None` on ranks other than 0).
+/// `each(name, step, report)` sees every checkpoint's report as it is made.
+pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl FnMut(&str, u64, &EvalReport)) -> anyhow::Result<Option<CheckpointCurve>> {
+    open_device(spec)?;
+    let Some(run) = &spec.checkpoint else { bail!("--all-checkpoints needs --checkpoint RUN") };
+    let mut ckpts = mimic_policies::trainer::step_checkpoints(run);
+    let best = run.join("best");
+    if best.join(mimic_policies::trainer::WEIGHTS).is_file() {
+        ckpts.push(best.clone());
+    }
+    if ckpts.is_empty() {
+        bail!("{}: no checkpoints/step_*/ or best/ to evaluate (is this a run folder?)", run.display());
+    }
+    let root = mimic_core::dist::is_root();
+    let mut rows = Vec::new();
+    for (i, dir) in ckpts.iter().enumerate() {
+        let step = mimic_policies::trainer::checkpoint_step(dir)?;
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if root {
+            ctx.progress.message(&format!("checkpoint {}/{}: {name} (step {step})", i + 1, ckpts.len()));
+        }
+        let Some(report) = eval_one(spec, Some(dir), 0, ctx)? else { continue };
+        each(&name, step, &report);
+        rows.push(json!({
+            "checkpoint": name,
+            "step": step,
+            "best": *dir == best,
+            "episodes": report.episodes,
+            "success_rate": report.success_rate,
+            "success_ci95": report.success_ci95,
+            "mean_max_reward": report.mean_max_reward,
+            "reached_stage": report.reached_stage,
+            "errors": report.errors,
+        }));
+    }
+    if !root {
+        return Ok(None);
+    }
+    let task = spec.task.parse()?.name();
+    let curve = json!({"run": run, "task": task, "episodes": spec.episodes, "seed": spec.seed, "checkpoints": rows});
+    let json_path = run.join("success_curve.json");
+    mimic_core::fsutil::write_file(&json_path, format!("{curve:#}\n").as_bytes()).with_context(|| format!("cannot write {}", json_path.display()))?;
+    let svg_path = run.join("success_curve.svg");
+    mimic_core::fsutil::write_file(&svg_path, success_svg(run, &task, &rows).as_bytes()).with_context(|| format!("cannot write {}", svg_path.display()))?;
+    Ok(Some(CheckpointCurve { curve, files: [json_path, svg_path] }))
+}
+
+/// Two panels over the step: the success rate of each step checkpoint (with its Wilson
+/// interval, `best/` as its own point), and the run's training and held-out loss.
+fn success_svg(run: &Path, task: &str, rows: &[Value]) -> String {
+    use mimic_policies::plot::{Series, svg};
+    let point = |r: &Value, k: &str| Some((r["step"].as_f64()?, k.split('.').try_fold(r, |v, part| part.parse::<usize>().map_or(v.get(part), |i| v.get(i)))?.as_f64()?));
+    let steps: Vec<&Value> = rows.iter().filter(|r| r["best"] != true).collect();
+    let series = |name: &str, key: &str, dashed: bool| Series { name: name.into(), points: steps.iter().filter_map(|r| point(r, key)).collect(), dashed };
+    let mut success = vec![series("success rate", "success_rate", false), series("95% CI low", "success_ci95.0", true), series("95% CI high", "success_ci95.1", true)];
+    if let Some(b) = rows.iter().find(|r| r["best"] == true).and_then(|r| point(r, "success_rate")) {
+        success.push(Series { name: "best/".into(), points: vec![b], dashed: false });
+    }
+    let losses = mimic_policies::plot::loss_series(&run.join("metrics.jsonl"));
+    svg(&format!("closed-loop success on {task} by checkpoint, beside the loss"), &[("step: success rate".into(), success), ("step: loss".into(), losses)], false)
+}
+
+fn write_video(path: &Path, episodes: &[Vec<CameraImage>], width: u32, height: u32) -> anyhow::Result<()> {
+    let tmp = path.with_extension("partial.mp4");
+    let mut enc = mimic_data::encode::VideoEncoder::create(&tmp, width, height, FPS)?;
+    for frames in episodes {
+        for f in frames {
+            enc.push(&RgbImage { width: f.width, height: f.height, pixels: f.pixels.clone() })?;
+        }
+    }
+    enc.finish()?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot move the video to {}", path.display()))?;
+    Ok(())
+}

@@ -1,0 +1,420 @@
+//! Recording: the scripted experts' demonstrations in simulation into a LeRobot v3.0 dataset.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use mimic_core::text::count;
+use mimic_data::meta::Feature;
+use mimic_data::{DatasetWriter, Dtype, FrameData, RgbImage};
+use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, EndEffectorTwin, FPS};
+use mimic_core::policy::Policy as _;
+use mimic_sim::eval::{ClosedLoopEnv as _, EVAL_SEED_OFFSET, EvalTask};
+use mimic_sim::expert::scripted_actions_with;
+use mimic_sim::particle::{ParticleEnv, ParticleExpert, ParticleTask};
+
+use crate::wire::{EpisodeOutcome, decode_episode, encode_episode};
+use crate::{Ctx, TaskSpec};
+
+const MOTORS: [&str; 14] = [
+    "left_waist", "left_shoulder", "left_elbow", "left_forearm_roll", "left_wrist_angle", "left_wrist_rotate",
+    "left_gripper", "right_waist", "right_shoulder", "right_elbow", "right_forearm_roll", "right_wrist_angle",
+    "right_wrist_rotate", "right_gripper",
+];
+
+/// A recording. The defaults are `mimic record`'s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordSpec {
+    /// The task.
+    #[serde(flatten)]
+    pub task: TaskSpec,
+    /// Episodes to run.
+    pub episodes: usize,
+    /// First seed (episode i uses seed + i; evaluation seeds never overlap these).
+    pub seed: u64,
+    /// Dataset folder to create (must not exist, or be empty).
+    pub out: PathBuf,
+    /// Cameras to record.
+    pub cameras: Vec<String>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Record no camera at all (state-only datasets, much faster).
+    pub no_images: bool,
+    /// Keep unsuccessful episodes too.
+    pub keep_failed: bool,
+    /// Episodes simulated and rendered at once (worker processes where the context has a worker
+    /// program, else one at a time); the dataset has the same bytes for any number.
+    pub workers: usize,
+}
+
+impl Default for RecordSpec {
+    fn default() -> Self {
+        Self {
+            task: TaskSpec::default(),
+            episodes: 50,
+            seed: 0,
+            out: PathBuf::new(),
+            cameras: vec!["top".into()],
+            width: 640,
+            height: 480,
+            no_images: false,
+            keep_failed: false,
+            workers: 1,
+        }
+    }
+}
+
+/// What a recording did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordReport {
+    /// The dataset written (`None` on the ranks of an MPI job other than 0).
+    pub dataset: Option<PathBuf>,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Episodes the expert finished successfully.
+    pub successes: usize,
+    /// Episodes written.
+    pub kept: usize,
+    /// Frames written.
+    pub frames: usize,
+    /// Wall time.
+    pub seconds: f64,
+}
+
+/// Runs the scripted expert for episode `i` from `seed`, handing each frame to `sink`.
+fn record_episode(
+    env: &mut AlohaEnv,
+    twin: &mut EndEffectorTwin,
+    task: AlohaTask,
+    i: usize,
+    seed: u64,
+    sink: &mut dyn FnMut(FrameData) -> anyhow::Result<()>,
+) -> anyhow::Result<EpisodeOutcome> {
+    let objects = task.sample_objects(seed);
+    let actions = scripted_actions_with(twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?;
+    let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
+    let mut outcome = EpisodeOutcome { max_reward: 0, failed: None };
+    for (t, action) in actions.iter().enumerate() {
+        let mut vectors = BTreeMap::new();
+        vectors.insert("observation.state".to_string(), obs.state.clone());
+        vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
+        vectors.insert("action".to_string(), action.clone());
+        vectors.insert("next.done".to_string(), vec![if t + 1 == EPISODE_STEPS { 1.0 } else { 0.0 }]);
+        let images = obs
+            .images
+            .iter()
+            .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
+            .collect();
+        sink(FrameData { vectors, images, task: task.instruction().into() })?;
+        match env.step(action) {
+            Ok(step) => {
+                outcome.max_reward = outcome.max_reward.max(step.reward);
+                obs = step.obs;
+            }
+            Err(e) => {
+                outcome.failed = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    Ok(outcome)
+}
+
+/// The task and checks shared by [`record`] and a worker's [`serve`].
+fn checked(spec: &RecordSpec) -> anyhow::Result<EvalTask> {
+    let task = spec.task.parse()?;
+    spec.task.quality()?;
+    if spec.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if spec.seed.checked_add(spec.episodes as u64).is_none_or(|end| end > EVAL_SEED_OFFSET) {
+        bail!("--seed {} + --episodes {} reaches the evaluation seeds (from {EVAL_SEED_OFFSET})", spec.seed, spec.episodes);
+    }
+    Ok(task)
+}
+
+fn cameras(spec: &RecordSpec) -> Vec<String> {
+    if spec.no_images { Vec::new() } else { spec.cameras.clone() }
+}
+
+fn open_sim(spec: &RecordSpec, task: AlohaTask) -> anyhow::Result<(AlohaEnv, EndEffectorTwin)> {
+    let cams = cameras(spec);
+    let cam_refs: Vec<&str> = cams.iter().map(String::as_str).collect();
+    let env = AlohaEnv::with_quality(task, &cam_refs, spec.width, spec.height, spec.task.quality()?).context("cannot start the simulation")?;
+    let twin = EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
+    Ok((env, twin))
+}
+
+/// A worker process of a recording: one simulation, the episodes its parent asks for.
+pub(crate) fn serve(spec: &RecordSpec) -> anyhow::Result<()> {
+    let EvalTask::Aloha(task) = checked(spec)? else { bail!("the particle task records in one process") };
+    let (mut env, mut twin) = open_sim(spec, task)?;
+    crate::workers::serve(&[], spec.episodes, |i| {
+        let mut frames = Vec::new();
+        let outcome = record_episode(&mut env, &mut twin, task, i, spec.seed + i as u64, &mut |f| {
+            frames.push(f);
+            Ok(())
+        })?;
+        encode_episode(&outcome, &frames)
+    })
+}
+
+/// Records `spec.episodes` scripted demonstrations into `spec.out`. In an MPI job rank r
+/// simulates and renders episodes r, r + N, r + 2N, ... and sends each to rank 0, which writes
+/// every episode in order into the one dataset (the same bytes as one process recording the
+/// same seeds). A failed write leaves nothing at `spec.out`.
+pub fn record(spec: &RecordSpec, ctx: &Ctx<'_>) -> anyhow::Result<RecordReport> {
+    let task = match checked(spec)? {
+        EvalTask::Particle(p) => return record_particle(spec, p, ctx),
+        EvalTask::Aloha(t) => t,
+    };
+    let motors = json!({ "motors": MOTORS });
+    let mut features = vec![
+        Feature { key: "observation.state".into(), dtype: Dtype::Float32, shape: vec![14], names: motors.clone(), info: None },
+        Feature {
+            key: "observation.environment_state".into(),
+            dtype: Dtype::Float32,
+            shape: vec![task.object_dof()],
+            names: Value::Null,
+            info: None,
+        },
+        Feature { key: "action".into(), dtype: Dtype::Float32, shape: vec![14], names: motors, info: None },
+        Feature { key: "next.done".into(), dtype: Dtype::Bool, shape: vec![1], names: Value::Null, info: None },
+    ];
+    for cam in &cameras(spec) {
+        features.push(Feature {
+            key: format!("observation.images.{cam}"),
+            dtype: Dtype::Video,
+            shape: vec![spec.height as usize, spec.width as usize, 3],
+            names: json!(["height", "width", "channel"]),
+            info: None,
+        });
+    }
+    let world = mimic_core::dist::world();
+    let (rank, ranks) = (world.rank(), world.size());
+    let program = ctx.worker_program.as_deref().filter(|_| spec.workers > 1 && spec.episodes > 1 && ranks == 1);
+    let mut sim = if program.is_some() { None } else { Some(open_sim(spec, task)?) };
+    let mut writer = if rank == 0 {
+        Some(DatasetWriter::create(&spec.out, FPS, Some("aloha"), features).with_context(|| format!("cannot create the dataset {}", spec.out.display()))?)
+    } else {
+        None
+    };
+    let what = format!("recording {}", task.name());
+    if rank == 0 {
+        ctx.progress.begin(&what, spec.episodes as u64);
+    }
+    let start = std::time::Instant::now();
+    let (mut successes, mut kept) = (0usize, 0usize);
+    // Rank 0's bookkeeping once episode i's frames are in the writer.
+    let mut tally = |writer: &mut DatasetWriter, i: usize, outcome: EpisodeOutcome| -> anyhow::Result<()> {
+        let seed = spec.seed + i as u64;
+        let success = outcome.failed.is_none() && outcome.max_reward == 4;
+        successes += usize::from(success);
+        if let Some(why) = &outcome.failed {
+            ctx.progress.message(&format!("episode {i} (seed {seed}): {why}; dropped"));
+            writer.discard_episode();
+        } else if success || spec.keep_failed {
+            writer.save_episode().map_err(unwritten(&spec.out))?;
+            kept += 1;
+        } else {
+            writer.discard_episode();
+        }
+        ctx.progress.set(i as u64 + 1, &format!("{successes}/{} successful", i + 1));
+        Ok(())
+    };
+    if let Some((env, twin)) = sim.as_mut() {
+        for i in 0..spec.episodes {
+            let seed = spec.seed + i as u64;
+            let owner = i % ranks;
+            let outcome = match (&mut writer, owner == rank) {
+                (Some(w), true) => record_episode(env, twin, task, i, seed, &mut |f| Ok(w.add_frame(f)?))?,
+                (None, true) => {
+                    let mut frames = Vec::new();
+                    let outcome = record_episode(env, twin, task, i, seed, &mut |f| {
+                        frames.push(f);
+                        Ok(())
+                    })?;
+                    world.send_to_root(&encode_episode(&outcome, &frames)?);
+                    continue;
+                }
+                (Some(w), false) => {
+                    let (outcome, frames) = decode_episode(&world.receive_from(owner)).with_context(|| format!("episode {i}: rank {owner} sent an unreadable episode"))?;
+                    for f in frames {
+                        w.add_frame(f)?;
+                    }
+                    outcome
+                }
+                (None, false) => continue,
+            };
+            if let Some(w) = writer.as_mut() {
+                tally(w, i, outcome)?;
+            }
+        }
+    } else {
+        let w = writer.as_mut().context("no dataset writer")?;
+        let program = program.context("no worker program")?;
+        record_in_processes(spec, program, |i, outcome, frames| {
+            for f in frames {
+                w.add_frame(f)?;
+            }
+            tally(w, i, outcome)
+        })?;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let Some(writer) = writer else {
+        return Ok(RecordReport { dataset: None, episodes: spec.episodes, successes, kept, frames: 0, seconds });
+    };
+    ctx.progress.end();
+    let rate = successes as f64 / spec.episodes as f64;
+    ctx.progress.message(&format!("expert success: {successes}/{} = {:.1}% ({} in {seconds:.1} s)", spec.episodes, 100.0 * rate, task.name()));
+    if kept == 0 {
+        bail!("no episode to write: the expert failed every episode (pass --keep-failed to keep them)");
+    }
+    let root = writer.finish().map_err(unwritten(&spec.out))?;
+    ctx.progress.message(&format!("wrote {} ({} of {EPISODE_STEPS} frames, LeRobot v3.0)", root.display(), count(kept, "episode")));
+    Ok(RecordReport { dataset: Some(root), episodes: spec.episodes, successes, kept, frames: kept * EPISODE_STEPS, seconds })
+}
+
+/// Recording with worker processes: N workers simulate and render the episodes, each taking the
+/// next one as it finishes; `each(i, outcome, frames)` gets them in episode order. At most `2N`
+/// episodes are in flight or waiting, so memory stays bounded whatever the episode count.
+fn record_in_processes(spec: &RecordSpec, program: &Path, mut each: impl FnMut(usize, EpisodeOutcome, Vec<FrameData>) -> anyhow::Result<()>) -> anyhow::Result<()> {
+    use std::sync::{Condvar, Mutex, mpsc};
+    let n = spec.workers.min(spec.episodes);
+    let window = 2 * n;
+    let job = serde_json::to_string(spec)?;
+    let threads = crate::workers::threads_each();
+    // (next episode to hand out, episodes written, stop)
+    let state = Mutex::new((0usize, 0usize, false));
+    let moved = Condvar::new();
+    let stop = || {
+        state.lock().expect("lock").2 = true;
+        moved.notify_all();
+    };
+    let (tx, rx) = mpsc::channel::<anyhow::Result<(usize, Vec<u8>)>>();
+    std::thread::scope(|s| {
+        for k in 0..n {
+            let (tx, state, moved, job) = (tx.clone(), &state, &moved, &job);
+            s.spawn(move || {
+                let label = format!("recording worker process {} of {n}", k + 1);
+                let mut worker = match crate::workers::Worker::spawn(program, label, "record", job, threads) {
+                    Ok((w, _)) => w,
+                    Err(e) => return drop(tx.send(Err(e))),
+                };
+                loop {
+                    let i = {
+                        let mut st = state.lock().expect("lock");
+                        while !st.2 && st.0 < spec.episodes && st.0 >= st.1 + window {
+                            st = moved.wait(st).expect("lock");
+                        }
+                        if st.2 || st.0 >= spec.episodes {
+                            return;
+                        }
+                        st.0 += 1;
+                        st.0 - 1
+                    };
+                    let answer = worker.request(i).map(|bytes| (i, bytes));
+                    let failed = answer.is_err();
+                    if tx.send(answer).is_err() || failed {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut waiting = BTreeMap::new();
+        let mut written = 0usize;
+        let result = (|| -> anyhow::Result<()> {
+            for answer in &rx {
+                let (i, bytes) = answer?;
+                waiting.insert(i, bytes);
+                while let Some(bytes) = waiting.remove(&written) {
+                    let (outcome, frames) = decode_episode(&bytes).with_context(|| format!("episode {written}: a worker sent an unreadable episode"))?;
+                    each(written, outcome, frames)?;
+                    written += 1;
+                    state.lock().expect("lock").1 = written;
+                    moved.notify_all();
+                }
+            }
+            if written < spec.episodes {
+                bail!("the worker processes stopped after {written} of {} episodes", spec.episodes);
+            }
+            Ok(())
+        })();
+        if result.is_err() {
+            stop();
+        }
+        result
+    })
+}
+
+/// Records the particle expert: state = position and velocity, environment state = both goals.
+/// Milliseconds of work: rank 0 of a job records it alone.
+fn record_particle(spec: &RecordSpec, task: ParticleTask, ctx: &Ctx<'_>) -> anyhow::Result<RecordReport> {
+    let start = std::time::Instant::now();
+    if !mimic_core::dist::is_root() {
+        return Ok(RecordReport { dataset: None, episodes: spec.episodes, successes: 0, kept: 0, frames: 0, seconds: 0.0 });
+    }
+    let n = task.dims;
+    let f = |key: &str, dim: usize| Feature { key: key.into(), dtype: Dtype::Float32, shape: vec![dim], names: Value::Null, info: None };
+    let features = vec![
+        f("observation.state", 2 * n),
+        f("observation.environment_state", 2 * n),
+        f("action", n),
+        Feature { key: "next.done".into(), dtype: Dtype::Bool, shape: vec![1], names: Value::Null, info: None },
+    ];
+    let fps = (1.0 / mimic_sim::particle::DT).round() as u32;
+    let mut writer = DatasetWriter::create(&spec.out, fps, Some("particle"), features).with_context(|| format!("cannot create the dataset {}", spec.out.display()))?;
+    let mut env = ParticleEnv::new(task);
+    let mut expert = ParticleExpert::new(task);
+    let instruction = format!("visit the two goals of the {n}-D particle task in order");
+    let (mut successes, mut kept, mut frames) = (0usize, 0usize, 0usize);
+    for i in 0..spec.episodes {
+        let mut obs = env.reset(spec.seed + i as u64)?;
+        expert.reset();
+        let mut t = 0usize;
+        loop {
+            t += 1;
+            let action = expert.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}: {e}"))?;
+            let step = env.step(&action)?;
+            let mut vectors = BTreeMap::new();
+            vectors.insert("observation.state".to_string(), obs.state.clone());
+            vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
+            vectors.insert("action".to_string(), action);
+            let end = step.terminated || step.truncated;
+            vectors.insert("next.done".to_string(), vec![if end { 1.0 } else { 0.0 }]);
+            writer.add_frame(FrameData { vectors, images: BTreeMap::new(), task: instruction.clone() })?;
+            obs = step.obs;
+            if end {
+                successes += usize::from(step.terminated);
+                if step.terminated || spec.keep_failed {
+                    frames += t;
+                    writer.save_episode().map_err(unwritten(&spec.out))?;
+                    kept += 1;
+                } else {
+                    writer.discard_episode();
+                }
+                break;
+            }
+        }
+    }
+    ctx.progress.message(&format!("expert success: {successes}/{} on {}", spec.episodes, task.name()));
+    if kept == 0 {
+        bail!("no episode to write: the expert failed every episode (pass --keep-failed to keep them)");
+    }
+    let root = writer.finish().map_err(unwritten(&spec.out))?;
+    ctx.progress.message(&format!("wrote {} ({}, {}, LeRobot v3.0)", root.display(), count(kept, "episode"), count(frames, "frame")));
+    Ok(RecordReport { dataset: Some(root), episodes: spec.episodes, successes, kept, frames, seconds: start.elapsed().as_secs_f64() })
+}
+
+/// A dataset write that failed, as the user reads it: the destination, the reason, and that the
+/// destination was left absent (the writer removes its partial folder).
+fn unwritten(out: &Path) -> impl Fn(mimic_data::DataError) -> anyhow::Error + '_ {
+    move |e| anyhow::anyhow!("cannot write the dataset {}: {e}; nothing was written there", out.display())
+}
