@@ -146,9 +146,11 @@ if ! stamp_ok "$pkg" "$(cat "$tp/mujoco/.from") $(cat "$tp/aloha/.from")"; then
   echo "$(cat "$tp/mujoco/.from") $(cat "$tp/aloha/.from")" >"$pkg.tmp/.from"
   rm -rf "$pkg"; mv "$pkg.tmp" "$pkg"
 fi
-# A virtual environment with the Python packages the package's tests use, pinned (PyPI).
+# A virtual environment with the Python packages the package's tests use, pinned (PyPI); mujoco
+# 3.8.1 is the one LeRobot 0.4.4 and gym-aloha users have beside mimic (a test shares a process
+# with it).
 venv="$tp/venv"
-py_pins=(maturin==1.16.0 numpy==2.4.6 gymnasium==1.4.0 pytest==9.2.0)
+py_pins=(maturin==1.16.0 numpy==2.4.6 gymnasium==1.4.0 pytest==9.2.0 mujoco==3.8.1)
 if [ ! -x "$venv/bin/python" ] || [ "$(cat "$venv/.pins" 2>/dev/null)" != "${py_pins[*]}" ]; then
   log "making the Python test environment $venv (${py_pins[*]})"
   rm -rf "$venv"

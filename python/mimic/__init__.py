@@ -20,15 +20,19 @@ _tp = _here / "_third_party"
 if (_tp / "aloha").is_dir() and "MIMIC_THIRD_PARTY" not in _os.environ:
     _os.environ["MIMIC_THIRD_PARTY"] = str(_tp)
 for _lib in sorted((_tp / "mujoco" / "lib").glob("libmujoco.so.*")):
-    _ctypes.CDLL(str(_lib), mode=_ctypes.RTLD_GLOBAL)
+    # RTLD_LOCAL: MuJoCo's symbols stay out of the process's global namespace, so the `mujoco`
+    # package (its own libmujoco, plugins that register decoders) shares the process with mimic.
+    _ctypes.CDLL(str(_lib), mode=_os.RTLD_LOCAL)
     break
 
 from . import _native  # noqa: E402
 from ._native import MUJOCO_VERSION, __version__  # noqa: E402,F401
 from .data import LeRobotDataset, Loader  # noqa: E402,F401
-from .policy import Policy, eval_sim, load_policy, train  # noqa: E402,F401
+from ._native import MimicError  # noqa: E402,F401
+from .policy import Policy, load_policy  # noqa: E402,F401
+from .jobs import eval_offline, eval_sim, export_lerobot_act, import_lerobot_act, record, train  # noqa: E402,F401
 from . import envs as _envs  # noqa: E402
 
 _envs.register_all()
 
-__all__ = ["LeRobotDataset", "Loader", "Policy", "load_policy", "train", "eval_sim", "MUJOCO_VERSION", "__version__"]
+__all__ = ["LeRobotDataset", "Loader", "Policy", "MimicError", "load_policy", "train", "record", "eval_offline", "eval_sim", "import_lerobot_act", "export_lerobot_act", "MUJOCO_VERSION", "__version__"]

@@ -5,13 +5,10 @@
   settings of how it acts, as `mimic eval sim --set` takes them.
   `policy.act(obs)` and `policy.chunk(obs)` take gymnasium observations of the mimic/gym-aloha
   envs ("pixels_agent_pos" or "state"; "pixels" alone has no robot state).
-- `train(config, overrides=())`: `mimic train CONFIG --set ...` in this process; returns the
-  run's summary (the `train_summary.json` of neural policies, `metrics.json` of primitives) with
-  `run_dir` added.
-- `eval_sim(...)`: `mimic eval sim ... --json` in this process; returns its report.
+
+Training, recording and evaluation are in `mimic.jobs`.
 """
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -69,49 +66,3 @@ class Policy:
 
 def load_policy(checkpoint, overrides=()):
     return Policy(checkpoint, overrides)
-
-
-def _sets(overrides):
-    args = []
-    for o in overrides:
-        args += ["--set", str(o)]
-    return args
-
-
-def train(config, overrides=(), threads=None):
-    """Trains `config` (a TOML path) with `--set` overrides; returns the run's summary dict."""
-    args = ["train", str(config)] + _sets(overrides)
-    if threads is not None:
-        args += ["--threads", str(int(threads))]
-    run_dir = Path(_native.run_dir(str(config), [str(o) for o in overrides]))
-    code = _native.run_cli(args)
-    if code != 0:
-        raise RuntimeError(f"mimic train {config} failed (exit {code}); its error is on stderr")
-    for name in ("train_summary.json", "metrics.json"):
-        f = run_dir / name
-        if f.is_file():
-            summary = json.loads(f.read_text())
-            summary["run_dir"] = str(run_dir)
-            return summary
-    return {"run_dir": str(run_dir)}
-
-
-def eval_sim(checkpoint=None, task="transfer_cube", episodes=50, seed=0, workers=1, policy=None,
-             render_quality="reference", overrides=(), max_steps=None, width=None, height=None, dims=None):
-    """Closed-loop evaluation as `mimic eval sim`: a checkpoint folder, or `policy="scripted"`."""
-    if (checkpoint is None) == (policy is None):
-        raise ValueError("give a checkpoint or policy='scripted'")
-    args = ["--task", str(task), "--episodes", str(int(episodes)), "--seed", str(int(seed)), "--workers", str(int(workers))]
-    args += ["--checkpoint", str(checkpoint)] if checkpoint is not None else ["--policy", str(policy)]
-    if task != "particle":
-        args += ["--render-quality", str(render_quality)]
-    if max_steps is not None:
-        args += ["--max-steps", str(int(max_steps))]
-    if width is not None:
-        args += ["--width", str(int(width))]
-    if height is not None:
-        args += ["--height", str(int(height))]
-    if dims is not None:
-        args += ["--dims", str(int(dims))]
-    args += _sets(overrides)
-    return json.loads(_native.eval_sim_json(args))

@@ -10,17 +10,12 @@ REPO = Path(__file__).resolve().parents[2]
 FIXTURES = REPO / "tests" / "fixtures"
 
 
-def cli(*args):
-    """Runs a `mimic` command in-process; fails the test on a non-zero exit."""
-    code = mimic._native.run_cli([str(a) for a in args])
-    assert code == 0, f"mimic {' '.join(map(str, args))} exited {code}"
-
-
 @pytest.fixture(scope="session")
 def state_demos(tmp_path_factory):
     """Four scripted transfer-cube episodes without cameras (a few seconds to record)."""
     out = tmp_path_factory.mktemp("data") / "tc_state"
-    cli("record", "--task", "transfer_cube", "--episodes", "4", "--no-images", "--seed", "7", "--out", out)
+    report = mimic.record("transfer_cube", out, episodes=4, no_images=True, seed=7)
+    assert report["kept"] == 4 and report["dataset"] == str(out)
     return out
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import mimic
-from conftest import FIXTURES, cli
+from conftest import FIXTURES
 
 
 def test_train_returns_the_summary(bc_run):
@@ -43,7 +43,8 @@ def test_a_trained_bc_acts_on_gymnasium_observations(bc_run):
 
 def test_the_imported_lerobot_act(tmp_path):
     ckpt = tmp_path / "act_tiny_a"
-    cli("import", "lerobot-act", FIXTURES / "act" / "act_tiny_a" / "policy", "--out", ckpt)
+    imported = mimic.import_lerobot_act(FIXTURES / "act" / "act_tiny_a" / "policy", ckpt)
+    assert imported["checkpoint"] == str(ckpt) and imported["params"] > 0
     policy = mimic.load_policy(ckpt)
     rng = np.random.default_rng(0)
     obs = {"agent_pos": rng.normal(0, 0.3, 14), "pixels": {"top": rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)}}
@@ -85,4 +86,50 @@ type = "{kind}"
     # A primitive replays a trajectory in time: the targets move along it, step by step.
     later = [policy.act(env.step(first)[0]) for _ in range(30)][-1]
     assert np.abs(later - first).max() > 1e-3
+    env.close()
+
+
+def _bc_table(tmp_path, state_demos, **policy):
+    return {
+        "run": {"name": "bc_dict", "seed": 3, "output_dir": str(tmp_path)},
+        "dataset": {"path": str(state_demos), "held_out_fraction": 0.25},
+        "policy": {"type": "bc", "hidden": [32, 32], **policy},
+        "train": {"steps": 20, "batch_size": 32, "log_every": 10, "checkpoint_every": 20, "eval_every": 20},
+    }
+
+
+def test_train_takes_a_dict_and_eval_offline_reads_its_run(tmp_path, state_demos):
+    summary = mimic.train(_bc_table(tmp_path, state_demos))
+    assert summary["steps"] == 20 and summary["run_dir"] == str(tmp_path / "bc_dict")
+    report = mimic.eval_offline(summary["run_dir"], plot=str(tmp_path / "offline.svg"))
+    assert report["frames"] > 0 and np.isfinite(report["mse"]) and len(report["per_joint_mse"]) == 14
+    assert (tmp_path / "offline.svg").is_file()
+
+
+def test_a_bad_key_raises_mimic_error_naming_it(tmp_path, state_demos):
+    with pytest.raises(mimic.MimicError, match=r"policy\.hiden") as caught:
+        mimic.train(_bc_table(tmp_path, state_demos, hiden=[8]))
+    assert isinstance(caught.value, ValueError)
+    assert not (tmp_path / "bc_dict").exists()
+    with pytest.raises(mimic.MimicError, match="episodes"):
+        mimic.record("transfer_cube", tmp_path / "none", episodes=0)
+    assert not (tmp_path / "none").exists()
+    with pytest.raises(mimic.MimicError, match="unknown field `episode`"):
+        mimic.eval_sim(policy="scripted", episode=3)
+
+
+def test_mimic_and_the_mujoco_package_share_a_process():
+    # mimic is imported (its MuJoCo loaded) first; the `mujoco` package then loads its own
+    # library and plugins, and both step their models in this one process.
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body pos='0 0 1'><freejoint/><geom size='0.1'/></body></worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    for _ in range(10):
+        mujoco.mj_step(model, data)
+    assert data.qpos[2] < 1.0
+    env = gymnasium.make("mimic/AlohaInsertion-v0", obs_type="state")
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(np.zeros(14))
+    assert obs["agent_pos"].shape == (14,)
     env.close()
