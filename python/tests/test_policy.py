@@ -133,3 +133,35 @@ def test_mimic_and_the_mujoco_package_share_a_process():
     obs, *_ = env.step(np.zeros(14))
     assert obs["agent_pos"].shape == (14,)
     env.close()
+
+
+def test_ctrl_c_stops_training_at_its_next_step_and_the_run_resumes(tmp_path, state_demos):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    table = _bc_table(tmp_path, state_demos)
+    table["train"].update({"steps": 1_000_000, "log_every": 1, "eval_every": 1_000_000, "checkpoint_every": 1_000_000})
+    script = tmp_path / "long.py"
+    script.write_text(
+        "import json, sys, mimic\n"
+        f"table = json.loads({json.dumps(json.dumps(table))})\n"
+        "try:\n    mimic.train(table)\nexcept KeyboardInterrupt:\n    print('interrupted', flush=True)\n    sys.exit(3)\n"
+    )
+    run = tmp_path / "bc_dict"
+    child = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (run / "metrics.jsonl").is_file() and time.monotonic() < deadline and child.poll() is None:
+        time.sleep(0.1)
+    assert child.poll() is None, child.communicate()
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=120)
+    assert child.returncode == 3 and "interrupted" in out, (child.returncode, out, err)
+    steps = sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert steps, "a checkpoint was saved at the step it stopped"
+    stopped = int(steps[-1].split("_")[1])
+    assert 0 < stopped < 1_000_000
+    resumed = mimic.train(resume=run, overrides=[f"train.steps={stopped + 3}"])
+    assert resumed["steps"] == stopped + 3 and not resumed["interrupted"]
