@@ -117,7 +117,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         Command::Primitives(cmd) => primitives_cmd::run(&cmd),
         Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),
         Command::Eval(EvalCommand::Offline(args)) => offline_cmd::run(&args),
-        Command::Worker { kind } => mimic::workers::main(&kind).map(|()| ExitCode::SUCCESS),
+        Command::Worker { kind } => mimic::worker_main(&kind).map(|()| ExitCode::SUCCESS),
     }
 }
 

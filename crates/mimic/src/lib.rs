@@ -64,6 +64,20 @@ impl<'a> Ctx<'a> {
     }
 }
 
+/// A worker process (`mimic worker KIND`): reads its spec (the first line on stdin) and serves
+/// the job `kind` names (`record` or `eval-sim`) until its parent closes stdin (see [`workers`]).
+pub fn worker_main(kind: &str) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use std::io::BufRead;
+    let mut line = String::new();
+    std::io::stdin().lock().read_line(&mut line).context("cannot read the job from the parent process")?;
+    match kind {
+        "record" => record::serve(&serde_json::from_str(&line).context("the parent process sent an unreadable recording job")?),
+        "eval-sim" => eval_sim::serve(&serde_json::from_str(&line).context("the parent process sent an unreadable evaluation job")?),
+        other => anyhow::bail!("unknown worker job `{other}` (known: record, eval-sim)"),
+    }
+}
+
 /// An error and its causes on one line, each separated by ": ", leaving out a cause whose text
 /// the message before it already carries (many errors quote their source in their own text).
 pub fn error_chain(e: &anyhow::Error) -> String {

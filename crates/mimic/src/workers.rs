@@ -5,7 +5,7 @@
 //! (see `mimic_sim::scene`), so threads gain nothing where rendering dominates. A worker process
 //! has its own MuJoCo, EGL and Mesa state and renders beside the others. The parent starts
 //! [`Ctx::worker_program`](crate::Ctx) as `PROGRAM --threads T worker KIND` (the `mimic` binary
-//! hands that command to [`main`]) and writes the job's spec as one JSON line on its stdin; the
+//! hands that command to [`crate::worker_main`]) and writes the job's spec as one JSON line on its stdin; the
 //! worker opens its simulation (and policy) once, sends a first message when it is ready, then
 //! runs the episodes the parent names, one per line on its stdin, answering each with one
 //! message on its stdout. A message is a little-endian u64 length and that many bytes. A worker
@@ -94,18 +94,6 @@ impl Drop for Worker {
         // Closing stdin ends the worker's loop.
         self.stdin = None;
         let _ = self.child.wait();
-    }
-}
-
-/// A worker process: reads its spec (the first line on stdin) and serves the job `kind` names
-/// (`record` or `eval-sim`).
-pub fn main(kind: &str) -> anyhow::Result<()> {
-    let mut line = String::new();
-    std::io::stdin().lock().read_line(&mut line).context("cannot read the job from the parent process")?;
-    match kind {
-        "record" => crate::record::serve(&serde_json::from_str(&line).context("the parent process sent an unreadable recording job")?),
-        "eval-sim" => crate::eval_sim::serve(&serde_json::from_str(&line).context("the parent process sent an unreadable evaluation job")?),
-        other => bail!("unknown worker job `{other}` (known: record, eval-sim)"),
     }
 }
 
