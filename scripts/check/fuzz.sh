@@ -5,7 +5,7 @@
 #
 # usage: scripts/check/fuzz.sh [SECONDS] [TARGET...]   (default 600 s for each of the seven targets)
 #
-# Targets run two at a time (one per core here), in libFuzzer's fork mode, without a sanitizer: the project has no unsafe
+# Targets run FUZZ_JOBS at a time (default 2, one per core here), in libFuzzer's fork mode, without a sanitizer: the project has no unsafe
 # code of its own, and panics, hangs (-timeout) and memory blow-ups are what is looked for. A
 # single allocation over 2 GB is a finding (-malloc_limit_mb=2048): without it libFuzzer's
 # malloc limit equals its RSS limit and an allocation bomb (a 620 GB request sized by a file) is
@@ -93,7 +93,7 @@ pids=()
 for t in "${targets[@]}"; do
   run_one "$t" &
   pids+=($!)
-  if ((${#pids[@]} >= 2)); then wait "${pids[0]}"; pids=("${pids[@]:1}"); fi
+  if ((${#pids[@]} >= ${FUZZ_JOBS:-2})); then wait "${pids[0]}"; pids=("${pids[@]:1}"); fi
 done
 wait
 python3 - "$secs" "${targets[@]}" <<'PY'
