@@ -148,9 +148,9 @@ if ! stamp_ok "$pkg" "$(cat "$tp/mujoco/.from") $(cat "$tp/aloha/.from")"; then
 fi
 # A virtual environment with the Python packages the package's tests use, pinned (PyPI); mujoco
 # 3.8.1 is the one LeRobot 0.4.4 and gym-aloha users have beside mimic (a test shares a process
-# with it).
+# with it); tensorboard 2.20.0 reads the event files of a run in a test with its own reader.
 venv="$tp/venv"
-py_pins=(maturin==1.16.0 numpy==2.4.6 gymnasium==1.4.0 pytest==9.2.0 mujoco==3.8.1)
+py_pins=(maturin==1.16.0 numpy==2.4.6 gymnasium==1.4.0 pytest==9.2.0 mujoco==3.8.1 tensorboard==2.20.0)
 if [ ! -x "$venv/bin/python" ] || [ "$(cat "$venv/.pins" 2>/dev/null)" != "${py_pins[*]}" ]; then
   log "making the Python test environment $venv (${py_pins[*]})"
   rm -rf "$venv"

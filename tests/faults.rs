@@ -437,3 +437,19 @@ fn small_things_help_names_act_and_a_missing_config_says_its_cause_once() {
     let stderr = clean_failure(&mimic(&["train", "--resume", "/nonexistent/run"]));
     assert!(stderr.contains("/nonexistent/run") && stderr.contains("no config.toml"), "{stderr}");
 }
+
+#[test]
+fn a_full_disk_under_the_tensorboard_log_is_a_warning_not_a_failed_run() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = particle_demos(tmp.path());
+    let cfg = bc_config(tmp.path(), &data, "tb", 4, 2);
+    let out = mimic_with_fault("tensorboard.write:enospc@3", &["train", &cfg]);
+    let stderr = text(&out.stderr);
+    assert!(out.status.success(), "the run goes on: {stderr}");
+    assert!(stderr.contains("TensorBoard log off") && stderr.contains("no space left on device"), "one warning: {stderr}");
+    assert_eq!(stderr.matches("TensorBoard log off").count(), 1, "{stderr}");
+    let run = tmp.path().join("runs/tb");
+    assert!(run.join("checkpoints/step_00000004").is_dir(), "the run finished");
+    let rows = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
+    assert!(rows.lines().count() >= 4, "metrics.jsonl is complete: {rows}");
+}

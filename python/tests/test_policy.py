@@ -165,3 +165,66 @@ def test_ctrl_c_stops_training_at_its_next_step_and_the_run_resumes(tmp_path, st
     assert 0 < stopped < 1_000_000
     resumed = mimic.train(resume=run, overrides=[f"train.steps={stopped + 3}"])
     assert resumed["steps"] == stopped + 3 and not resumed["interrupted"]
+
+
+def _scalars(tb_dir):
+    """Every scalar of a run's TensorBoard folder, read by TensorBoard's own reader: {tag: {step: value}}."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(tb_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    out = {}
+    for tag in acc.Tags()["scalars"]:
+        points = acc.Scalars(tag)
+        steps = [p.step for p in points]
+        assert len(steps) == len(set(steps)), f"{tag}: a step twice: {steps}"
+        out[tag] = {p.step: p.value for p in points}
+    return out
+
+
+def _jsonl_scalars(path):
+    import json
+
+    out = {}
+    for line in path.read_text().splitlines():
+        row = json.loads(line)
+        for k, v in row.items():
+            if k != "step" and isinstance(v, (int, float)) and not isinstance(v, bool):
+                out.setdefault(k, {})[row["step"]] = float(np.float32(v))
+    return out
+
+
+def test_tensorboard_shows_one_curve_across_a_kill_and_a_resume(tmp_path, state_demos):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    table = _bc_table(tmp_path, state_demos)
+    table["train"].update({"steps": 40, "log_every": 5, "checkpoint_every": 20, "eval_every": 10})
+    run = tmp_path / "bc_dict"
+    # The first try dies at step 27 (after its checkpoint at 20, its rows up to 25 logged).
+    script = f"import json, mimic\nmimic.train(json.loads({json.dumps(json.dumps(table))}))\n"
+    killed = subprocess.run([sys.executable, "-c", script], env={**os.environ, "MIMIC_FAULT": "train.step:kill@27"}, capture_output=True, text=True, timeout=300)
+    assert killed.returncode != 0, killed.stderr
+    before = _scalars(run / "tb")
+    assert max(before["loss"]) == 25, before["loss"]
+    summary = mimic.train(resume=run)
+    assert summary["steps"] == 40
+    seen, logged = _scalars(run / "tb"), _jsonl_scalars(run / "metrics.jsonl")
+    for tag in ("loss", "lr", "grad_norm", "steps_per_s", "held_out_loss"):
+        assert tag in seen, sorted(seen)
+    # Every number of metrics.jsonl at its step, once: the killed try's steps after its
+    # checkpoint (25) are replaced by the resumed run's.
+    assert seen.keys() == logged.keys(), (sorted(seen), sorted(logged))
+    for tag, points in logged.items():
+        assert seen[tag] == points, tag
+    assert sorted(seen["loss"]) == list(range(5, 45, 5))
+    assert sorted(seen["held_out_loss"]) == [10, 20, 30, 40]
+
+
+def test_tensorboard_off(tmp_path, state_demos):
+    table = _bc_table(tmp_path, state_demos)
+    table["train"]["tensorboard"] = False
+    mimic.train(table)
+    assert not (tmp_path / "bc_dict" / "tb").exists()

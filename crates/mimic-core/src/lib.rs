@@ -14,6 +14,7 @@ pub mod panic_guard;
 pub mod policy;
 pub mod rng;
 pub mod text;
+pub mod tfevents;
 pub mod third_party;
 
 /// Whether `path` is there and is not an empty folder (an unreadable folder counts as taken):

@@ -583,6 +583,9 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         resumed = Some(json!({"from_step": state.step, "changed": changed}));
     }
 
+    // TensorBoard: rank 0 logs every metrics.jsonl row into RUN/tb/ as the run goes; a resumed
+    // run's file tells TensorBoard to drop what the interrupted one logged past the checkpoint.
+    let mut events = (root && t.tensorboard).then(|| mimic_core::tfevents::EventLog::create(&run_dir.join("tb"), resumed.as_ref().map(|_| state.step)));
     materialize(&model);
     let bs = t.batch_size.min(train_rows.len()).max(1);
     if ranks > bs {
@@ -734,6 +737,9 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             }
             reduce_s = 0.0;
             append_metrics(&metrics_path, &row)?;
+            if let Some(events) = events.as_mut() {
+                events.row(&row);
+            }
             bar.set_message(format!("loss {value:.4}  lr {lr:.2e}  {sps:.1} steps/s"));
             if !opts.progress {
                 tracing::info!("step {}/{}: loss {value:.5}, lr {lr:.3e}, {sps:.1} steps/s", state.step, t.steps);
@@ -742,7 +748,11 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let interrupt = stop || opts.stop_after.is_some_and(|s| state.step >= s);
         if root && (t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some())) {
             if let Some(h) = held_out_loss(&model, &ds, held_rows, &cfg, norm, f)? {
-                append_metrics(&metrics_path, &json!({"step": state.step, "held_out_loss": h}))?;
+                let row = json!({"step": state.step, "held_out_loss": h});
+                append_metrics(&metrics_path, &row)?;
+                if let Some(events) = events.as_mut() {
+                    events.row(&row);
+                }
                 if state.best_held_out_loss.is_none_or(|b| h < b) {
                     state.best_held_out_loss = Some(h);
                     write_checkpoint(&run_dir.join("best"), &model, &optim, &state, run_dir)

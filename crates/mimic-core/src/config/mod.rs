@@ -105,7 +105,7 @@ pub fn parse(text: &str, origin: &str, overrides: &[String]) -> Result<Experimen
 
 /// Keys a resumed run may change: the run's length and the cadence of logging, held-out
 /// evaluation and checkpoints, none of which changes what a step computes.
-pub const RESUMABLE_KEYS: &[&str] = &["train.steps", "train.log_every", "train.eval_every", "train.checkpoint_every", "train.keep_last", "run.device"];
+pub const RESUMABLE_KEYS: &[&str] = &["train.steps", "train.log_every", "train.eval_every", "train.checkpoint_every", "train.keep_last", "train.tensorboard", "run.device"];
 
 /// One key whose resolved value differs between two configs.
 #[derive(Debug, Clone, PartialEq)]

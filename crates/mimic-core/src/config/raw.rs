@@ -455,6 +455,9 @@ pub struct RawTrain {
     /// pixels on each axis, its border repeated (0, the default, turns it off).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub augment_shift: i64,
+    /// TensorBoard event files in `RUN/tb/` as the run goes (on unless `false`).
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub tensorboard: bool,
     /// `[train.optimizer]`
     #[serde(default)]
     pub optimizer: RawOptimizer,
@@ -495,6 +498,12 @@ fn default_keep_last() -> i64 {
 fn is_zero(v: &i64) -> bool {
     *v == 0
 }
+fn yes() -> bool {
+    true
+}
+fn is_true(v: &bool) -> bool {
+    *v
+}
 
 impl Default for RawTrain {
     fn default() -> Self {
@@ -507,6 +516,7 @@ impl Default for RawTrain {
             eval_every: default_checkpoint_every(),
             keep_last: default_keep_last(),
             augment_shift: 0,
+            tensorboard: true,
             optimizer: RawOptimizer::default(),
             schedule: RawSchedule::default(),
             lr_groups: Vec::new(),

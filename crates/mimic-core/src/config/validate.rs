@@ -379,6 +379,8 @@ pub struct Train {
     pub keep_last: usize,
     /// Random-shift augmentation of camera images, in pixels (0: off).
     pub augment_shift: usize,
+    /// TensorBoard event files in `RUN/tb/`.
+    pub tensorboard: bool,
     /// The optimizer.
     pub optimizer: Optimizer,
     /// Parameter groups with their own peak learning rate: `(path part, lr)`.
@@ -875,6 +877,7 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
             s if s > 64 => return Err(invalid("train.augment_shift", &format!("{s} pixels is more than 64; a shift moves the image by at most a few pixels"))),
             s => s as usize,
         },
+        tensorboard: t.tensorboard,
         optimizer,
         schedule,
         lr_groups: t
