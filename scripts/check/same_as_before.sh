@@ -4,7 +4,8 @@
 # recorded dataset file, every logged loss (metrics.jsonl without its timings) and every tensor
 # of every checkpoint's weights must be byte-identical. (A safetensors header's metadata map and
 # optimizer.bin's records come out in a different order in each process, even of one binary:
-# the weights are compared tensor by tensor, optimizer.bin not at all.) Prints the comparison
+# the weights are compared tensor by tensor, optimizer.bin not at all; TensorBoard files hold
+# wall times and are left out.) Prints the comparison
 # as JSON (and writes it to OUT when given).
 #
 # usage: scripts/check/same_as_before.sh OLD_MIMIC NEW_MIMIC [OUT.json]
@@ -17,16 +18,9 @@ run() {  # side binary
   local side="$1" bin="$2" d="$work/$1"
   mkdir -p "$d"
   "$bin" record --task transfer_cube --episodes 3 --width 64 --height 48 --render-quality fast --seed 5 --out "$d/tc" 2>/dev/null
-  cat >"$d/bc.toml" <<TOML
-[run]
-name = "bc"
-seed = 4
-output_dir = "$d/runs"
-[dataset]
-path = "$d/tc"
-held_out_episodes = [2]
-[policy]
-type = "bc"
+  # The run, the data and the held-out episode every config shares: `toml_head NAME`.
+  toml_head() { printf '[run]\nname = "%s"\nseed = 4\noutput_dir = "%s/runs"\n[dataset]\npath = "%s/tc"\nheld_out_episodes = [2]\n[policy]\ntype = "%s"\n' "$1" "$d" "$d" "$1"; }
+  { toml_head bc; cat <<TOML
 hidden = [64, 64]
 [train]
 steps = 40
@@ -35,16 +29,8 @@ log_every = 10
 checkpoint_every = 40
 eval_every = 20
 TOML
-  cat >"$d/act.toml" <<TOML
-[run]
-name = "act"
-seed = 4
-output_dir = "$d/runs"
-[dataset]
-path = "$d/tc"
-held_out_episodes = [2]
-[policy]
-type = "act"
+} >"$d/bc.toml"
+  { toml_head act; cat <<TOML
 chunk_size = 8
 n_action_steps = 4
 backbone = "small"
@@ -61,6 +47,7 @@ log_every = 1
 checkpoint_every = 6
 eval_every = 3
 TOML
+} >"$d/act.toml"
   "$bin" --threads 1 train "$d/bc.toml" 2>/dev/null
   "$bin" --threads 1 train "$d/act.toml" 2>/dev/null
 }
@@ -74,7 +61,7 @@ def files(side):
     keep = {}
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root).as_posix()
-        if not p.is_file() or rel.endswith(".toml") and "/" not in rel:
+        if not p.is_file() or rel.endswith(".toml") and "/" not in rel or "/tb/" in rel:
             continue
         # Run records that hold wall times or the side's own paths are compared by their numbers.
         if rel.endswith(("train_summary.json", "config.toml", "policy.json", "meta/info.json", ".lock", "optimizer.bin")):
