@@ -53,10 +53,36 @@ pub enum PrimitivesCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Two-way demonstrations (above or below an obstacle): one ProMP against a mixture of
+    /// ProMPs, how often each one's mean and samples hit the obstacle, the EM log-likelihood.
+    Obstacle {
+        /// Demonstrations, half above, half below.
+        #[arg(long, default_value_t = 20)]
+        demos: usize,
+        /// Mixture components (0: chosen by BIC).
+        #[arg(long, default_value_t = 2)]
+        components: usize,
+        /// Trajectories sampled from each model.
+        #[arg(long, default_value_t = 500)]
+        samples: usize,
+        /// Seed of the demos, EM and samples.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write an SVG of the demos and the models' means.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
 }
 
 pub fn run(cmd: &PrimitivesCommand) -> anyhow::Result<ExitCode> {
-    let PrimitivesCommand::Lasa { method, weights, integrator, goal_scaled, no_cache, plot, json } = cmd;
+    let (method, weights, integrator, goal_scaled, no_cache, plot, json) = match cmd {
+        PrimitivesCommand::Lasa { method, weights, integrator, goal_scaled, no_cache, plot, json } => (method, weights, integrator, goal_scaled, no_cache, plot, json),
+        PrimitivesCommand::Obstacle { demos, components, samples, seed, plot } => {
+            let spec = mimic::obstacle::ObstacleSpec { demos: *demos, components: *components, samples: *samples, seed: *seed, plot: plot.clone(), ..Default::default() };
+            println!("{:#}", mimic::obstacle::obstacle(&spec, &crate::console::Console::default())?);
+            return Ok(ExitCode::SUCCESS);
+        }
+    };
     let integrator = match integrator {
         IntegratorArg::Euler => Integrator::Euler,
         IntegratorArg::Rk4 => Integrator::Rk4,

@@ -139,6 +139,42 @@ pub fn demo_weights(bases: &Bases, s: &[f64], y: &[Vec<f64>], ridge: f64) -> Res
     Ok((w, sq / (m * dims) as f64))
 }
 
+/// Each demo's `[w; context]` (ridge weights at its phases, then its context values) and the
+/// mean squared residual of the fits.
+fn demo_vectors(
+    bases: &Bases,
+    dims: usize,
+    nc: usize,
+    demos: &[(Vec<f64>, Vec<Vec<f64>>)],
+    contexts: Option<&[Vec<f64>]>,
+    ridge: f64,
+) -> Result<(Vec<DVector<f64>>, f64), ProMpError> {
+    let mut ws = Vec::with_capacity(demos.len());
+    let mut noise = 0.0;
+    for (i, (t, y)) in demos.iter().enumerate() {
+        if t.len() < 2 || y.iter().any(|v| v.len() != dims) {
+            return Err(ProMpError::Bad(format!("demo {i}: needs 2+ samples of {dims} DoFs")));
+        }
+        let (t0, t1) = (t[0], t[t.len() - 1]);
+        let s: Vec<f64> = t.iter().map(|x| (x - t0) / (t1 - t0).max(1e-12)).collect();
+        let (w, r) = demo_weights(bases, &s, y, ridge)?;
+        noise += r / demos.len() as f64;
+        let mut full = DVector::zeros(w.len() + nc);
+        full.rows_mut(0, w.len()).copy_from(&w);
+        if let Some(c) = contexts {
+            let ci = c.get(i).ok_or_else(|| ProMpError::Bad(format!("demo {i} has no context")))?;
+            if ci.len() != nc {
+                return Err(ProMpError::Bad(format!("demo {i}: context of {} values, expected {nc}", ci.len())));
+            }
+            for (k, v) in ci.iter().enumerate() {
+                full[w.len() + k] = *v;
+            }
+        }
+        ws.push(full);
+    }
+    Ok((ws, noise))
+}
+
 impl ProMp {
     /// Learns from demos (each `(times, samples)`; times are mapped to phase [0, 1] per demo) with
     /// optional per-demo context vectors, by maximum likelihood or, given a prior, MAP.
@@ -155,31 +191,54 @@ impl ProMp {
         let bases = Bases::new(n_basis);
         let dims = demos[0].1.first().map(Vec::len).unwrap_or(0);
         let nc = contexts.and_then(|c| c.first()).map(Vec::len).unwrap_or(0);
-        let mut ws = Vec::with_capacity(demos.len());
-        let mut noise = 0.0;
-        for (i, (t, y)) in demos.iter().enumerate() {
-            if t.len() < 2 || y.iter().any(|v| v.len() != dims) {
-                return Err(ProMpError::Bad(format!("demo {i}: needs 2+ samples of {dims} DoFs")));
-            }
-            let (t0, t1) = (t[0], t[t.len() - 1]);
-            let s: Vec<f64> = t.iter().map(|x| (x - t0) / (t1 - t0).max(1e-12)).collect();
-            let (w, r) = demo_weights(&bases, &s, y, ridge)?;
-            noise += r / demos.len() as f64;
-            let mut full = DVector::zeros(w.len() + nc);
-            full.rows_mut(0, w.len()).copy_from(&w);
-            if let Some(c) = contexts {
-                let ci = c.get(i).ok_or_else(|| ProMpError::Bad(format!("demo {i} has no context")))?;
-                if ci.len() != nc {
-                    return Err(ProMpError::Bad(format!("demo {i}: context of {} values, expected {nc}", ci.len())));
-                }
-                for (k, v) in ci.iter().enumerate() {
-                    full[w.len() + k] = *v;
-                }
-            }
-            ws.push(full);
-        }
+        let (ws, noise) = demo_vectors(&bases, dims, nc, demos, contexts, ridge)?;
         let (mean, cov) = estimate(&ws, prior)?;
         Ok(Self { dims, contexts: nc, bases, mean, cov, noise: noise.max(1e-12) })
+    }
+
+    /// The `[w; context]` vector of each demo, as [`ProMp::learn`] fits them with this ProMP's
+    /// bases.
+    pub fn weight_vectors(&self, demos: &[(Vec<f64>, Vec<Vec<f64>>)], contexts: Option<&[Vec<f64>]>, ridge: f64) -> Result<Vec<DVector<f64>>, ProMpError> {
+        Ok(demo_vectors(&self.bases, self.dims, self.contexts, demos, contexts, ridge)?.0)
+    }
+
+    /// `log p(observations)` under this ProMP: the via-points' values against its predicted
+    /// mean and covariance (plus their variances).
+    pub fn log_evidence(&self, points: &[ViaPoint]) -> Result<f64, ProMpError> {
+        let mut ys = Vec::new();
+        let mut mean = Vec::new();
+        let mut blocks = Vec::new();
+        for p in points {
+            if p.dofs.len() != p.values.len() || p.dofs.iter().any(|&d| d >= self.dims) || p.derivative > 1 {
+                return Err(ProMpError::Bad(format!("bad via-point at phase {}", p.phase)));
+            }
+            let h = self.rows(p.phase, &p.dofs, p.derivative);
+            mean.extend((&h * &self.mean).iter().copied());
+            ys.extend(p.values.iter().copied());
+            blocks.push((h, p.variance.max(1e-12)));
+        }
+        let rows: usize = blocks.iter().map(|(h, _)| h.nrows()).sum();
+        let mut h = DMatrix::zeros(rows, self.mean.len());
+        let mut noise = DVector::zeros(rows);
+        let mut r0 = 0;
+        for (part, var) in blocks {
+            h.rows_mut(r0, part.nrows()).copy_from(&part);
+            noise.rows_mut(r0, part.nrows()).fill(var);
+            r0 += part.nrows();
+        }
+        let s = &h * &self.cov * h.transpose() + DMatrix::from_diagonal(&noise);
+        gaussian_log_density(&DVector::from_vec(ys), &DVector::from_vec(mean), &s)
+    }
+
+    /// `log p(context)` under this ProMP's context marginal (plus `variance`).
+    pub fn log_context_evidence(&self, context: &[f64], variance: f64) -> Result<f64, ProMpError> {
+        if context.len() != self.contexts {
+            return Err(ProMpError::Bad(format!("{} context values, the ProMP has {}", context.len(), self.contexts)));
+        }
+        let w = self.weight_len();
+        let mean = self.mean.rows(w, self.contexts).into_owned();
+        let cov = self.cov.view((w, w), (self.contexts, self.contexts)).into_owned() + DMatrix::identity(self.contexts, self.contexts) * variance.max(1e-12);
+        gaussian_log_density(&DVector::from_column_slice(context), &mean, &cov)
     }
 
     fn weight_len(&self) -> usize {
@@ -303,6 +362,14 @@ pub fn estimate(ws: &[DVector<f64>], prior: Option<&NiwPrior>) -> Result<(DVecto
             Ok((mean, (&p.s0 * p.v0 + scatter) / (n + p.v0 + 1.0)))
         }
     }
+}
+
+/// `log N(x; mean, cov)`.
+pub(crate) fn gaussian_log_density(x: &DVector<f64>, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Result<f64, ProMpError> {
+    let chol = cov.clone().cholesky().ok_or_else(|| ProMpError::Bad("the predicted covariance is not positive definite".into()))?;
+    let z = chol.l().solve_lower_triangular(&(x - mean)).ok_or_else(|| ProMpError::Bad("singular predicted covariance".into()))?;
+    let log_det: f64 = 2.0 * chol.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
+    Ok(-0.5 * (x.len() as f64 * (2.0 * std::f64::consts::PI).ln() + log_det + z.norm_squared()))
 }
 
 /// `p(x | H x + e = y)`, `x ~ N(mu, sigma)`, `e ~ N(0, r)`.

@@ -9,6 +9,7 @@
 //! - [`eval_sim`]: closed-loop evaluation in the ALOHA scenes and the particle task;
 //! - [`policy`]: loading the policy of any checkpoint kind;
 //! - [`lerobot`]: LeRobot ACT policies imported and exported; [`lasa`]: primitives on LASA;
+//!   [`obstacle`]: one ProMP against a mixture on two-way demonstrations;
 //! - [`bench`]: throughput measurements; [`doctor`]: the native dependencies checked;
 //! - [`devices`], [`mpi_job`], [`workers`]: compute devices, the MPI job, worker processes.
 //!
@@ -22,6 +23,7 @@ pub mod eval_sim;
 pub mod lasa;
 pub mod lerobot;
 pub mod mpi_job;
+pub mod obstacle;
 pub mod policy;
 pub mod progress;
 pub mod record;
