@@ -56,6 +56,27 @@ fn log_normal(x: &DVector<f64>, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Opti
     crate::promp::gaussian_log_density(x, mean, cov).ok()
 }
 
+/// A covariance's Cholesky factor and log-determinant, for many densities under it.
+struct Factor {
+    l: DMatrix<f64>,
+    log_det: f64,
+}
+
+impl Factor {
+    fn of(cov: &DMatrix<f64>) -> Option<Self> {
+        let l = cov.clone().cholesky()?.l();
+        let log_det = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+        Some(Self { l, log_det })
+    }
+
+    fn log_density(&self, x: &DVector<f64>, mean: &DVector<f64>) -> f64 {
+        match self.l.solve_lower_triangular(&(x - mean)) {
+            Some(z) => -0.5 * (x.len() as f64 * (2.0 * std::f64::consts::PI).ln() + self.log_det + z.norm_squared()),
+            None => f64::NEG_INFINITY,
+        }
+    }
+}
+
 fn log_sum_exp(v: &[f64]) -> f64 {
     let m = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if !m.is_finite() {
@@ -154,10 +175,12 @@ impl ProMpMixture {
             let n = ws.len() as f64;
             // E-step: the posterior of each component for each demo.
             let mut ll = 0.0;
+            let factors: Vec<Option<Factor>> = params.iter().map(|(_, cov, _)| Factor::of(cov)).collect();
             for (w, row) in ws.iter().zip(resp.iter_mut()) {
                 let logs: Vec<f64> = params
                     .iter()
-                    .map(|(mean, cov, nk)| (nk / n).ln() + log_normal(w, mean, cov).unwrap_or(f64::NEG_INFINITY))
+                    .zip(&factors)
+                    .map(|((mean, _, nk), f)| (nk / n).ln() + f.as_ref().map_or(f64::NEG_INFINITY, |f| f.log_density(w, mean)))
                     .collect();
                 let total = log_sum_exp(&logs);
                 ll += total;

@@ -3,7 +3,9 @@
 //!
 //! [`ProMpPolicy`]: a ProMP over the 14 joint targets of whole demonstrations, learned jointly
 //! with the objects' initial positions as context; at the first step of an episode it conditions
-//! on the observed object positions and then plays the conditioned mean trajectory.
+//! on the observed object positions and then plays the conditioned mean trajectory. With several
+//! components (a mixture of ProMPs, [`crate::mixture`]) it first picks the component the
+//! observed objects make most probable, then conditions that one.
 
 use std::path::Path;
 
@@ -12,6 +14,7 @@ use serde_json::{Value, json};
 
 use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 
+use crate::mixture::{MixtureOptions, ProMpMixture};
 use crate::promp::{Bases, ProMp, ProMpError};
 
 /// The context a ProMP policy conditions on: the (x, y) of each object's free joint in the
@@ -41,6 +44,8 @@ fn read_json(path: &Path) -> Result<Value, String> {
 #[derive(Debug, Clone)]
 pub struct ProMpPolicy {
     promp: ProMp,
+    /// A mixture's `(prior, component)`s (empty: the one ProMP `promp`).
+    mixture: Vec<(f64, ProMp)>,
     steps: usize,
     context_variance: f64,
     plan: Vec<Action>,
@@ -49,8 +54,9 @@ pub struct ProMpPolicy {
 
 impl ProMpPolicy {
     /// Learns from episodes: each `(actions, initial environment state)`, all `steps` long or
-    /// aligned by phase. `object_context` learns the objects' positions as context.
-    pub fn learn(episodes: &[(Vec<Vec<f32>>, Vec<f32>)], n_basis: usize, ridge: f64, object_context_on: bool) -> Result<Self, ProMpError> {
+    /// aligned by phase. `object_context` learns the objects' positions as context;
+    /// `components` > 1 learns a mixture of that many ProMPs (0: as many as BIC prefers).
+    pub fn learn(episodes: &[(Vec<Vec<f32>>, Vec<f32>)], n_basis: usize, ridge: f64, object_context_on: bool, components: usize) -> Result<Self, ProMpError> {
         let steps = episodes.iter().map(|e| e.0.len()).max().unwrap_or(0);
         let demos: Vec<(Vec<f64>, Vec<Vec<f64>>)> = episodes
             .iter()
@@ -61,8 +67,36 @@ impl ProMpPolicy {
             })
             .collect();
         let contexts: Vec<Vec<f64>> = episodes.iter().map(|(_, env)| object_context(env)).collect();
-        let promp = ProMp::learn(n_basis, &demos, object_context_on.then_some(contexts.as_slice()), ridge, None)?;
-        Ok(Self { promp, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
+        let contexts = object_context_on.then_some(contexts.as_slice());
+        if components == 1 {
+            let promp = ProMp::learn(n_basis, &demos, contexts, ridge, None)?;
+            return Ok(Self { promp, mixture: Vec::new(), steps, context_variance: 1e-6, plan: Vec::new(), t: 0 });
+        }
+        let m = ProMpMixture::learn(n_basis, &demos, contexts, ridge, None, &MixtureOptions { components, ..MixtureOptions::default() })?;
+        let mixture: Vec<(f64, ProMp)> = m.priors.iter().copied().zip(m.components).collect();
+        let promp = mixture[0].1.clone();
+        let mixture = if mixture.len() > 1 { mixture } else { Vec::new() };
+        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
+    }
+
+    /// The mixture's components (empty for one ProMP).
+    pub fn components(&self) -> usize {
+        self.mixture.len().max(1)
+    }
+
+    /// The component the objects at `environment_state` make most probable (0 for one ProMP).
+    pub fn component_for(&self, environment_state: Option<&[f32]>) -> Result<usize, ProMpError> {
+        if self.mixture.is_empty() {
+            return Ok(0);
+        }
+        let logs = match environment_state.filter(|_| self.promp.contexts > 0) {
+            Some(env) => {
+                let c = object_context(env);
+                self.mixture.iter().map(|(p, m)| Ok(p.ln() + m.log_context_evidence(&c, self.context_variance)?)).collect::<Result<Vec<f64>, ProMpError>>()?
+            }
+            None => self.mixture.iter().map(|(p, _)| p.ln()).collect(),
+        };
+        Ok((0..logs.len()).max_by(|&a, &b| logs[a].total_cmp(&logs[b])).unwrap_or(0))
     }
 
     /// The learned primitive.
@@ -72,12 +106,16 @@ impl ProMpPolicy {
 
     /// The action trajectory for an episode whose objects start at `environment_state`.
     pub fn plan_for(&self, environment_state: Option<&[f32]>) -> Result<Vec<Action>, ProMpError> {
-        let p = if self.promp.contexts > 0 {
+        let promp = match self.mixture.get(self.component_for(environment_state)?) {
+            Some((_, m)) => m,
+            None => &self.promp,
+        };
+        let p = if promp.contexts > 0 {
             let env = environment_state.ok_or_else(|| ProMpError::Bad("the ProMP needs the environment state".into()))?;
             let c = object_context(env);
-            self.promp.condition_on_context(&c, self.context_variance)?
+            promp.condition_on_context(&c, self.context_variance)?
         } else {
-            self.promp.clone()
+            promp.clone()
         };
         let last = (self.steps.max(2) - 1) as f64;
         let phases: Vec<f64> = (0..self.steps).map(|i| i as f64 / last).collect();
@@ -87,7 +125,7 @@ impl ProMpPolicy {
     /// Writes the model as JSON (atomically: temp file + rename).
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
         let p = &self.promp;
-        let v = json!({
+        let mut v = json!({
             "kind": "promp",
             "dims": p.dims,
             "contexts": p.contexts,
@@ -97,6 +135,9 @@ impl ProMpPolicy {
             "mean": p.mean.as_slice(),
             "cov_row_major": p.cov.transpose().as_slice(),
         });
+        if !self.mixture.is_empty() {
+            v["components"] = self.mixture.iter().map(|(prior, m)| json!({"prior": prior, "mean": m.mean.as_slice(), "cov_row_major": m.cov.transpose().as_slice()})).collect();
+        }
         write_json_atomically(path, &v)
     }
 
@@ -105,31 +146,38 @@ impl ProMpPolicy {
         let v = read_json(path)?;
         let err = |k: &str| format!("{}: missing or bad `{k}`", path.display());
         let num = |k: &str| v.get(k).and_then(Value::as_u64).map(|x| x as usize).ok_or_else(|| err(k));
-        let floats = |k: &str| -> Result<Vec<f64>, String> {
-            v.get(k).and_then(Value::as_array).ok_or_else(|| err(k))?.iter().map(|x| x.as_f64().ok_or_else(|| err(k))).collect()
-        };
         let (dims, contexts, n_basis, steps) = (num("dims")?, num("contexts")?, num("n_basis")?, num("steps")?);
-        let mean = floats("mean")?;
-        let cov = floats("cov_row_major")?;
-        let k = dims * n_basis + contexts;
-        if mean.len() != k || cov.len() != k * k {
-            return Err(format!("{}: sizes disagree ({} mean values, {} covariance values for {k})", path.display(), mean.len(), cov.len()));
-        }
-        let promp = ProMp {
-            dims,
-            contexts,
-            bases: Bases::new(n_basis),
-            mean: DVector::from_vec(mean),
-            cov: DMatrix::from_row_slice(k, k, &cov),
-            noise: v.get("noise").and_then(Value::as_f64).unwrap_or(1e-12),
+        let noise = v.get("noise").and_then(Value::as_f64).unwrap_or(1e-12);
+        let k = dims.checked_mul(n_basis).and_then(|w| w.checked_add(contexts)).ok_or_else(|| format!("{}: sizes too large", path.display()))?;
+        let gaussian = |at: &Value, what: &str| -> Result<ProMp, String> {
+            let floats = |key: &str| -> Result<Vec<f64>, String> {
+                let bad = || format!("{}: {what}missing or bad `{key}`", path.display());
+                at.get(key).and_then(Value::as_array).ok_or_else(bad)?.iter().map(|x| x.as_f64().ok_or_else(bad)).collect()
+            };
+            let (mean, cov) = (floats("mean")?, floats("cov_row_major")?);
+            if mean.len() != k || Some(cov.len()) != k.checked_mul(k) {
+                return Err(format!("{}: {what}sizes disagree ({} mean values, {} covariance values for {k})", path.display(), mean.len(), cov.len()));
+            }
+            Ok(ProMp { dims, contexts, bases: Bases::new(n_basis), mean: DVector::from_vec(mean), cov: DMatrix::from_row_slice(k, k, &cov), noise })
         };
-        Ok(Self { promp, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
+        let promp = gaussian(&v, "")?;
+        let mut mixture = Vec::new();
+        if let Some(list) = v.get("components") {
+            for (i, c) in list.as_array().ok_or_else(|| err("components"))?.iter().enumerate() {
+                let prior = c.get("prior").and_then(Value::as_f64).filter(|p| *p > 0.0 && *p <= 1.0).ok_or_else(|| err(&format!("components[{i}].prior")))?;
+                mixture.push((prior, gaussian(c, &format!("components[{i}]: "))?));
+            }
+        }
+        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
     }
 }
 
 impl Policy for ProMpPolicy {
     fn name(&self) -> String {
-        format!("promp ({} bases, {} context values)", self.promp.bases.len(), self.promp.contexts)
+        match self.mixture.len() {
+            0 => format!("promp ({} bases, {} context values)", self.promp.bases.len(), self.promp.contexts),
+            k => format!("promp mixture ({k} components, {} bases, {} context values)", self.promp.bases.len(), self.promp.contexts),
+        }
     }
 
     fn reset(&mut self) {
@@ -168,7 +216,7 @@ mod tests {
                 (acts, env)
             })
             .collect();
-        let p = ProMpPolicy::learn(&episodes, 12, 1e-8, true).expect("learns");
+        let p = ProMpPolicy::learn(&episodes, 12, 1e-8, true, 1).expect("learns");
         let plan = p.plan_for(Some(&[0.11, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0])).expect("plans");
         assert_eq!(plan.len(), 50);
         assert!((plan[49][0] - 0.11).abs() < 5e-3, "{:?}", plan[49]);
@@ -183,6 +231,36 @@ mod tests {
         assert!(ProMpPolicy::load(&f).expect_err("bad").contains("model.json"));
         std::fs::remove_dir_all(&dir).ok();
         assert_eq!(object_context(&[1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 4.0, 5.0, 6.0, 1.0, 0.0, 0.0, 0.0]), vec![1.0, 2.0, 4.0, 5.0]);
+    }
+
+    /// Two ways, by where the object is (near the centre: over the top; far out: underneath), a
+    /// rule no linear map of the context holds: the mixture picks the way, one ProMP averages.
+    #[test]
+    fn a_mixture_picks_the_way_the_object_calls_for_and_round_trips() {
+        let episodes: Vec<(Vec<Vec<f32>>, Vec<f32>)> = (0..16)
+            .map(|i| {
+                let x = -0.2 + 0.4 * i as f32 / 15.0;
+                let side = if x.abs() < 0.1 { 1.0 } else { -1.0 };
+                let env = vec![x, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0];
+                let acts = (0..40).map(|t| vec![side * (std::f32::consts::PI * t as f32 / 39.0).sin(), x]).collect();
+                (acts, env)
+            })
+            .collect();
+        let at = |x: f32| [x, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0];
+        let single = ProMpPolicy::learn(&episodes, 8, 1e-8, true, 1).expect("learns");
+        let mixture = ProMpPolicy::learn(&episodes, 8, 1e-8, true, 2).expect("learns");
+        assert_eq!(mixture.components(), 2);
+        let mid = |p: &ProMpPolicy, x: f32| p.plan_for(Some(&at(x))).expect("plans")[20][0];
+        assert!(mid(&mixture, 0.0) > 0.9 && mid(&mixture, 0.19) < -0.9, "{} {}", mid(&mixture, 0.0), mid(&mixture, 0.19));
+        assert!(mid(&single, 0.0).abs() < 0.9 || mid(&single, 0.19).abs() < 0.9, "one ProMP cannot hold both ways");
+        let dir = std::env::temp_dir().join(format!("mimic-promp-mix-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let f = dir.join("model.json");
+        mixture.save(&f).expect("save");
+        let back = ProMpPolicy::load(&f).expect("load");
+        assert_eq!(back.plan_for(Some(&at(0.19))).expect("plans"), mixture.plan_for(Some(&at(0.19))).expect("plans"));
+        assert!(back.name().contains("2 components"), "{}", back.name());
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
 

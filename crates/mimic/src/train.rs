@@ -362,9 +362,9 @@ pub fn train(spec: &TrainSpec, ctx: &Ctx<'_>) -> anyhow::Result<TrainReport> {
     if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
         return train_neural(spec, &exp, None, ctx);
     }
-    let (n_basis, ridge, object_context, dmp) = match &exp.policy {
-        PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None),
-        PolicyConfig::Dmp(c) => (c.n_weights, 0.0, true, Some(c.adapt_goal)),
+    let (n_basis, ridge, object_context, dmp, components) = match &exp.policy {
+        PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None, c.components),
+        PolicyConfig::Dmp(c) => (c.n_weights, 0.0, true, Some(c.adapt_goal), 1),
         other => bail!(
             "{}: training `{}` policies needs the training loop, which mimic does not have yet (today: type = \"promp\" or \"dmp\")",
             config.origin(),
@@ -396,8 +396,13 @@ pub fn train(spec: &TrainSpec, ctx: &Ctx<'_>) -> anyhow::Result<TrainReport> {
             (p.name(), Box::new(move |f: &Path| p.save(f)), fit_s, None, held_rmse)
         }
         None => {
-            ctx.progress.message(&format!("fitting a ProMP ({n_basis} bases) on {} ({} held out)", count(train.len(), "episode"), held.len()));
-            let p = ProMpPolicy::learn(&train, n_basis, ridge, object_context).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let what = match components {
+                1 => "a ProMP".to_string(),
+                0 => "a mixture of ProMPs (components by BIC)".to_string(),
+                k => format!("a mixture of {k} ProMPs"),
+            };
+            ctx.progress.message(&format!("fitting {what} ({n_basis} bases) on {} ({} held out)", count(train.len(), "episode"), held.len()));
+            let p = ProMpPolicy::learn(&train, n_basis, ridge, object_context, components).map_err(|e| anyhow::anyhow!("{e}"))?;
             let fit_s = start.elapsed().as_secs_f64();
             let plan = |(_, env): &Episode| p.plan_for(Some(env)).map_err(|e| e.to_string());
             let (train_rmse, held_rmse) = (action_rmse(&train, plan)?, action_rmse(&held, plan)?);

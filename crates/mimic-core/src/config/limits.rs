@@ -26,6 +26,9 @@ pub const MAX_IMAGE_SIDE: usize = 8_192;
 /// Most cameras one policy reads.
 pub const MAX_CAMERAS: usize = 64;
 
+/// Most components of a mixture of ProMPs (each holds a full weight covariance).
+pub const MAX_PROMP_COMPONENTS: usize = 16;
+
 /// Most mixture components of a mixture-density head.
 pub const MAX_COMPONENTS: usize = 1_024;
 

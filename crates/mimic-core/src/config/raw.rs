@@ -116,6 +116,16 @@ pub struct RawPrompPolicy {
     /// Learn the objects' initial positions as context and condition on them at reset.
     #[serde(default = "default_true")]
     pub object_context: bool,
+    /// Mixture components (EM over the demos' weights; 1: one ProMP; 0: chosen by BIC).
+    #[serde(default = "one_component", skip_serializing_if = "is_one")]
+    pub components: i64,
+}
+
+fn one_component() -> i64 {
+    1
+}
+fn is_one(v: &i64) -> bool {
+    *v == 1
 }
 
 fn default_promp_bases() -> i64 {

@@ -167,6 +167,8 @@ pub struct PrompPolicy {
     pub ridge: f64,
     /// Condition on the objects' initial positions.
     pub object_context: bool,
+    /// Mixture components (1: one ProMP; 0: chosen by BIC).
+    pub components: usize,
 }
 
 impl PolicyConfig {
@@ -808,6 +810,7 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
             n_basis: size("policy.n_basis", p.n_basis, MAX_BASES)?,
             ridge: finite_positive("policy.ridge", p.ridge)?,
             object_context: p.object_context,
+            components: count("policy.components", p.components, limits::MAX_PROMP_COMPONENTS)?,
         }),
         RawPolicy::Dmp(p) => PolicyConfig::Dmp(DmpPolicy {
             n_weights: size("policy.n_weights", p.n_weights, MAX_BASES)?,
