@@ -167,6 +167,7 @@ mod tests {
                 worst.1 = worst.1.max((sigma[(0, 0)] - var).abs() / var);
             }
         }
+        eprintln!("closed loop against the ProMP, worst over the movement: mean {:.1e} standard deviations, variance {:.3}%", worst.0, 100.0 * worst.1);
         assert!(worst.0 < 0.01, "mean off by {} standard deviations", worst.0);
         assert!(worst.1 < 0.01, "variance off by {:.1}%", 100.0 * worst.1);
     }
