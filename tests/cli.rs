@@ -692,3 +692,22 @@ fn eval_sim_all_checkpoints_writes_the_success_curve_beside_the_loss() {
     let stderr = assert_clean_failure(&none);
     assert!(stderr.contains("no checkpoints/step_*/ or best/ to evaluate"), "{stderr}");
 }
+
+#[test]
+fn primitives_obstacle_shows_the_single_promp_through_the_obstacle_and_the_mixture_around_it() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let plot = tmp.path().join("obstacle.svg");
+    let out = mimic(&["primitives", "obstacle", "--samples", "200", "--plot", plot.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(r["demos_hitting"], 0, "the demos go round the obstacle");
+    assert_eq!(r["single"]["mean_hits"], true, "one ProMP averages the two ways: {r}");
+    assert_eq!(r["mixture"]["mean_hits"], serde_json::json!([false, false]), "{r}");
+    assert!(r["single"]["sample_hits"].as_u64().expect("count") > 20, "{r}");
+    assert_eq!(r["mixture"]["sample_hits"], 0, "{r}");
+    let svg = std::fs::read_to_string(&plot).expect("the plot");
+    assert!(svg.starts_with("<svg") && svg.matches("<polyline").count() == 20 + 1 + 2, "20 demos, one mean, two components");
+    let bad = mimic(&["primitives", "obstacle", "--demos", "1", "--components", "2"]);
+    let stderr = assert_clean_failure(&bad);
+    assert!(stderr.contains("2 components from 1 demos"), "{stderr}");
+}
