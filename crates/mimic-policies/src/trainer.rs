@@ -505,6 +505,15 @@ fn append_metrics(path: &Path, row: &Value) -> Result<()> {
     writeln!(f, "{row}").map_err(|e| PoliciesError::file(path, e))
 }
 
+/// A row of the run's history: into `metrics.jsonl`, and its numbers into the TensorBoard log.
+fn log_row(path: &Path, events: Option<&mut mimic_core::tfevents::EventLog>, row: &Value) -> Result<()> {
+    append_metrics(path, row)?;
+    if let Some(events) = events {
+        events.row(row);
+    }
+    Ok(())
+}
+
 /// Keeps only the rows of `metrics.jsonl` up to `step` (a resumed run rewrites what follows).
 fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
     let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
@@ -736,10 +745,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
                 row["allreduce_share"] = json!(reduce_s / dt);
             }
             reduce_s = 0.0;
-            append_metrics(&metrics_path, &row)?;
-            if let Some(events) = events.as_mut() {
-                events.row(&row);
-            }
+            log_row(&metrics_path, events.as_mut(), &row)?;
             bar.set_message(format!("loss {value:.4}  lr {lr:.2e}  {sps:.1} steps/s"));
             if !opts.progress {
                 tracing::info!("step {}/{}: loss {value:.5}, lr {lr:.3e}, {sps:.1} steps/s", state.step, t.steps);
@@ -748,11 +754,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let interrupt = stop || opts.stop_after.is_some_and(|s| state.step >= s);
         if root && (t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some())) {
             if let Some(h) = held_out_loss(&model, &ds, held_rows, &cfg, norm, f)? {
-                let row = json!({"step": state.step, "held_out_loss": h});
-                append_metrics(&metrics_path, &row)?;
-                if let Some(events) = events.as_mut() {
-                    events.row(&row);
-                }
+                log_row(&metrics_path, events.as_mut(), &json!({"step": state.step, "held_out_loss": h}))?;
                 if state.best_held_out_loss.is_none_or(|b| h < b) {
                     state.best_held_out_loss = Some(h);
                     write_checkpoint(&run_dir.join("best"), &model, &optim, &state, run_dir)

@@ -13,7 +13,7 @@ use nalgebra::{DMatrix, DVector};
 
 use mimic_core::rng::SplitMix64;
 
-use crate::promp::{NiwPrior, ProMp, ProMpError, ViaPoint};
+use crate::promp::{GaussianFactor, NiwPrior, ProMp, ProMpError, ViaPoint};
 
 /// How a mixture is learned.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,32 +49,6 @@ pub struct ProMpMixture {
     pub log_likelihood: Vec<f64>,
     /// Each demo's most probable component.
     pub assignment: Vec<usize>,
-}
-
-/// `log N(x; mean, cov)`, or `None` when `cov` is not positive definite.
-fn log_normal(x: &DVector<f64>, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Option<f64> {
-    crate::promp::gaussian_log_density(x, mean, cov).ok()
-}
-
-/// A covariance's Cholesky factor and log-determinant, for many densities under it.
-struct Factor {
-    l: DMatrix<f64>,
-    log_det: f64,
-}
-
-impl Factor {
-    fn of(cov: &DMatrix<f64>) -> Option<Self> {
-        let l = cov.clone().cholesky()?.l();
-        let log_det = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
-        Some(Self { l, log_det })
-    }
-
-    fn log_density(&self, x: &DVector<f64>, mean: &DVector<f64>) -> f64 {
-        match self.l.solve_lower_triangular(&(x - mean)) {
-            Some(z) => -0.5 * (x.len() as f64 * (2.0 * std::f64::consts::PI).ln() + self.log_det + z.norm_squared()),
-            None => f64::NEG_INFINITY,
-        }
-    }
 }
 
 fn log_sum_exp(v: &[f64]) -> f64 {
@@ -150,10 +124,10 @@ impl ProMpMixture {
             }
             return best.map(|(_, m)| m).ok_or_else(|| ProMpError::Bad("no demos".into()));
         }
-        let single = ProMp::learn(n_basis, demos, contexts, ridge, prior)?;
-        let ws = single.weight_vectors(demos, contexts, ridge)?;
+        let (single, ws) = ProMp::learn_with_weights(n_basis, demos, contexts, ridge, prior)?;
         if opts.components == 1 {
-            let ll = ws.iter().filter_map(|w| log_normal(w, &single.mean, &single.cov)).sum();
+            let factor = GaussianFactor::of(&single.cov);
+            let ll = ws.iter().filter_map(|w| factor.as_ref()?.log_density(w, &single.mean)).sum();
             return Ok(Self { components: vec![single], priors: vec![1.0], log_likelihood: vec![ll], assignment: vec![0; ws.len()] });
         }
         let k = opts.components;
@@ -175,12 +149,12 @@ impl ProMpMixture {
             let n = ws.len() as f64;
             // E-step: the posterior of each component for each demo.
             let mut ll = 0.0;
-            let factors: Vec<Option<Factor>> = params.iter().map(|(_, cov, _)| Factor::of(cov)).collect();
+            let factors: Vec<Option<GaussianFactor>> = params.iter().map(|(_, cov, _)| GaussianFactor::of(cov)).collect();
             for (w, row) in ws.iter().zip(resp.iter_mut()) {
                 let logs: Vec<f64> = params
                     .iter()
                     .zip(&factors)
-                    .map(|((mean, _, nk), f)| (nk / n).ln() + f.as_ref().map_or(f64::NEG_INFINITY, |f| f.log_density(w, mean)))
+                    .map(|((mean, _, nk), f)| (nk / n).ln() + f.as_ref().and_then(|f| f.log_density(w, mean)).unwrap_or(f64::NEG_INFINITY))
                     .collect();
                 let total = log_sum_exp(&logs);
                 ll += total;

@@ -44,8 +44,8 @@ fn read_json(path: &Path) -> Result<Value, String> {
 #[derive(Debug, Clone)]
 pub struct ProMpPolicy {
     promp: ProMp,
-    /// A mixture's `(prior, component)`s (empty: the one ProMP `promp`).
-    mixture: Vec<(f64, ProMp)>,
+    /// A mixture of two or more ProMPs (`None`: the one ProMP `promp`).
+    mixture: Option<ProMpMixture>,
     steps: usize,
     context_variance: f64,
     plan: Vec<Action>,
@@ -70,44 +70,34 @@ impl ProMpPolicy {
         let contexts = object_context_on.then_some(contexts.as_slice());
         if components == 1 {
             let promp = ProMp::learn(n_basis, &demos, contexts, ridge, None)?;
-            return Ok(Self { promp, mixture: Vec::new(), steps, context_variance: 1e-6, plan: Vec::new(), t: 0 });
+            return Ok(Self { promp, mixture: None, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 });
         }
         let m = ProMpMixture::learn(n_basis, &demos, contexts, ridge, None, &MixtureOptions { components, ..MixtureOptions::default() })?;
-        let mixture: Vec<(f64, ProMp)> = m.priors.iter().copied().zip(m.components).collect();
-        let promp = mixture[0].1.clone();
-        let mixture = if mixture.len() > 1 { mixture } else { Vec::new() };
+        let promp = m.components[0].clone();
+        let mixture = (m.components.len() > 1).then_some(m);
         Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
     }
 
-    /// The mixture's components (empty for one ProMP).
+    /// The number of components (1 for one ProMP).
     pub fn components(&self) -> usize {
-        self.mixture.len().max(1)
+        self.mixture.as_ref().map_or(1, |m| m.components.len())
     }
 
-    /// The component the objects at `environment_state` make most probable (0 for one ProMP).
+    /// The component the objects at `environment_state` make most probable (by the priors
+    /// alone without a context; 0 for one ProMP).
     pub fn component_for(&self, environment_state: Option<&[f32]>) -> Result<usize, ProMpError> {
-        if self.mixture.is_empty() {
-            return Ok(0);
-        }
-        let logs = match environment_state.filter(|_| self.promp.contexts > 0) {
-            Some(env) => {
-                let c = object_context(env);
-                self.mixture.iter().map(|(p, m)| Ok(p.ln() + m.log_context_evidence(&c, self.context_variance)?)).collect::<Result<Vec<f64>, ProMpError>>()?
-            }
-            None => self.mixture.iter().map(|(p, _)| p.ln()).collect(),
+        let Some(m) = &self.mixture else { return Ok(0) };
+        let post = match environment_state.filter(|_| self.promp.contexts > 0) {
+            Some(env) => m.posterior_given_context(&object_context(env), self.context_variance)?,
+            None => m.priors.clone(),
         };
-        Ok((0..logs.len()).max_by(|&a, &b| logs[a].total_cmp(&logs[b])).unwrap_or(0))
-    }
-
-    /// The learned primitive.
-    pub fn promp(&self) -> &ProMp {
-        &self.promp
+        Ok((0..post.len()).max_by(|&a, &b| post[a].total_cmp(&post[b])).unwrap_or(0))
     }
 
     /// The action trajectory for an episode whose objects start at `environment_state`.
     pub fn plan_for(&self, environment_state: Option<&[f32]>) -> Result<Vec<Action>, ProMpError> {
-        let promp = match self.mixture.get(self.component_for(environment_state)?) {
-            Some((_, m)) => m,
+        let promp = match &self.mixture {
+            Some(m) => &m.components[self.component_for(environment_state)?],
             None => &self.promp,
         };
         let p = if promp.contexts > 0 {
@@ -135,8 +125,8 @@ impl ProMpPolicy {
             "mean": p.mean.as_slice(),
             "cov_row_major": p.cov.transpose().as_slice(),
         });
-        if !self.mixture.is_empty() {
-            v["components"] = self.mixture.iter().map(|(prior, m)| json!({"prior": prior, "mean": m.mean.as_slice(), "cov_row_major": m.cov.transpose().as_slice()})).collect();
+        if let Some(m) = &self.mixture {
+            v["components"] = m.priors.iter().zip(&m.components).map(|(prior, c)| json!({"prior": prior, "mean": c.mean.as_slice(), "cov_row_major": c.cov.transpose().as_slice()})).collect();
         }
         write_json_atomically(path, &v)
     }
@@ -161,12 +151,16 @@ impl ProMpPolicy {
             Ok(ProMp { dims, contexts, bases: Bases::new(n_basis), mean: DVector::from_vec(mean), cov: DMatrix::from_row_slice(k, k, &cov), noise })
         };
         let promp = gaussian(&v, "")?;
-        let mut mixture = Vec::new();
+        let mut mixture = None;
         if let Some(list) = v.get("components") {
+            let (mut priors, mut components) = (Vec::new(), Vec::new());
             for (i, c) in list.as_array().ok_or_else(|| err("components"))?.iter().enumerate() {
-                let prior = c.get("prior").and_then(Value::as_f64).filter(|p| *p > 0.0 && *p <= 1.0).ok_or_else(|| err(&format!("components[{i}].prior")))?;
-                mixture.push((prior, gaussian(c, &format!("components[{i}]: "))?));
+                priors.push(c.get("prior").and_then(Value::as_f64).filter(|p| *p > 0.0 && *p <= 1.0).ok_or_else(|| err(&format!("components[{i}].prior")))?);
+                components.push(gaussian(c, &format!("components[{i}]: "))?);
             }
+            // What EM recorded while learning (the likelihood trace, the demos' components) is
+            // not kept in the model file.
+            mixture = (components.len() > 1).then_some(ProMpMixture { components, priors, log_likelihood: Vec::new(), assignment: Vec::new() });
         }
         Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
     }
@@ -174,8 +168,8 @@ impl ProMpPolicy {
 
 impl Policy for ProMpPolicy {
     fn name(&self) -> String {
-        match self.mixture.len() {
-            0 => format!("promp ({} bases, {} context values)", self.promp.bases.len(), self.promp.contexts),
+        match self.components() {
+            1 => format!("promp ({} bases, {} context values)", self.promp.bases.len(), self.promp.contexts),
             k => format!("promp mixture ({k} components, {} bases, {} context values)", self.promp.bases.len(), self.promp.contexts),
         }
     }

@@ -185,6 +185,17 @@ impl ProMp {
         ridge: f64,
         prior: Option<&NiwPrior>,
     ) -> Result<Self, ProMpError> {
+        Ok(Self::learn_with_weights(n_basis, demos, contexts, ridge, prior)?.0)
+    }
+
+    /// [`ProMp::learn`], and the `[w; context]` vector it fitted for each demo.
+    pub fn learn_with_weights(
+        n_basis: usize,
+        demos: &[(Vec<f64>, Vec<Vec<f64>>)],
+        contexts: Option<&[Vec<f64>]>,
+        ridge: f64,
+        prior: Option<&NiwPrior>,
+    ) -> Result<(Self, Vec<DVector<f64>>), ProMpError> {
         if demos.is_empty() {
             return Err(ProMpError::Bad("no demos".into()));
         }
@@ -193,13 +204,7 @@ impl ProMp {
         let nc = contexts.and_then(|c| c.first()).map(Vec::len).unwrap_or(0);
         let (ws, noise) = demo_vectors(&bases, dims, nc, demos, contexts, ridge)?;
         let (mean, cov) = estimate(&ws, prior)?;
-        Ok(Self { dims, contexts: nc, bases, mean, cov, noise: noise.max(1e-12) })
-    }
-
-    /// The `[w; context]` vector of each demo, as [`ProMp::learn`] fits them with this ProMP's
-    /// bases.
-    pub fn weight_vectors(&self, demos: &[(Vec<f64>, Vec<Vec<f64>>)], contexts: Option<&[Vec<f64>]>, ridge: f64) -> Result<Vec<DVector<f64>>, ProMpError> {
-        Ok(demo_vectors(&self.bases, self.dims, self.contexts, demos, contexts, ridge)?.0)
+        Ok((Self { dims, contexts: nc, bases, mean, cov, noise: noise.max(1e-12) }, ws))
     }
 
     /// `log p(observations)` under this ProMP: the via-points' values against its predicted
@@ -364,12 +369,31 @@ pub fn estimate(ws: &[DVector<f64>], prior: Option<&NiwPrior>) -> Result<(DVecto
     }
 }
 
+/// A covariance's Cholesky factor and log-determinant, for many Gaussian densities under it.
+pub(crate) struct GaussianFactor {
+    l: DMatrix<f64>,
+    log_det: f64,
+}
+
+impl GaussianFactor {
+    /// `None` when `cov` is not positive definite.
+    pub(crate) fn of(cov: &DMatrix<f64>) -> Option<Self> {
+        let l = cov.clone().cholesky()?.l();
+        let log_det = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+        Some(Self { l, log_det })
+    }
+
+    /// `log N(x; mean, cov)`, `None` when the factor cannot be solved against.
+    pub(crate) fn log_density(&self, x: &DVector<f64>, mean: &DVector<f64>) -> Option<f64> {
+        let z = self.l.solve_lower_triangular(&(x - mean))?;
+        Some(-0.5 * (x.len() as f64 * (2.0 * std::f64::consts::PI).ln() + self.log_det + z.norm_squared()))
+    }
+}
+
 /// `log N(x; mean, cov)`.
-pub(crate) fn gaussian_log_density(x: &DVector<f64>, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Result<f64, ProMpError> {
-    let chol = cov.clone().cholesky().ok_or_else(|| ProMpError::Bad("the predicted covariance is not positive definite".into()))?;
-    let z = chol.l().solve_lower_triangular(&(x - mean)).ok_or_else(|| ProMpError::Bad("singular predicted covariance".into()))?;
-    let log_det: f64 = 2.0 * chol.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
-    Ok(-0.5 * (x.len() as f64 * (2.0 * std::f64::consts::PI).ln() + log_det + z.norm_squared()))
+fn gaussian_log_density(x: &DVector<f64>, mean: &DVector<f64>, cov: &DMatrix<f64>) -> Result<f64, ProMpError> {
+    let factor = GaussianFactor::of(cov).ok_or_else(|| ProMpError::Bad("the predicted covariance is not positive definite".into()))?;
+    factor.log_density(x, mean).ok_or_else(|| ProMpError::Bad("singular predicted covariance".into()))
 }
 
 /// `p(x | H x + e = y)`, `x ~ N(mu, sigma)`, `e ~ N(0, r)`.

@@ -39,11 +39,10 @@ impl Worker {
     /// Starts `PROGRAM --threads T worker KIND`, sends it `spec` (one JSON line) and waits for
     /// its ready message, which it returns. `label` names the worker in errors ("worker 2 of 4").
     pub fn spawn(program: &Path, label: String, kind: &str, spec: &str, threads: usize) -> anyhow::Result<(Self, Vec<u8>)> {
-        let exe = program;
-        let mut cmd = Command::new(exe);
+        let mut cmd = Command::new(program);
         cmd.arg("--threads").arg(threads.to_string()).arg("worker").arg(kind);
         cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        let mut child = cmd.spawn().with_context(|| format!("{label}: cannot start {}", exe.display()))?;
+        let mut child = cmd.spawn().with_context(|| format!("{label}: cannot start {}", program.display()))?;
         let stdin = child.stdin.take().context("the worker has no stdin")?;
         let stdout = BufReader::new(child.stdout.take().context("the worker has no stdout")?);
         let mut w = Self { label, child, stdin: Some(stdin), stdout };
