@@ -30,9 +30,9 @@ from ._native import MUJOCO_VERSION, __version__  # noqa: E402,F401
 from .data import LeRobotDataset, Loader  # noqa: E402,F401
 from ._native import MimicError  # noqa: E402,F401
 from .policy import Policy, load_policy  # noqa: E402,F401
-from .jobs import eval_offline, eval_sim, export_lerobot_act, import_lerobot_act, record, train  # noqa: E402,F401
+from .jobs import eval_offline, eval_sim, export_lerobot_act, import_lerobot_act, record, report, train  # noqa: E402,F401
 from . import envs as _envs  # noqa: E402
 
 _envs.register_all()
 
-__all__ = ["LeRobotDataset", "Loader", "Policy", "MimicError", "load_policy", "train", "record", "eval_offline", "eval_sim", "import_lerobot_act", "export_lerobot_act", "MUJOCO_VERSION", "__version__"]
+__all__ = ["LeRobotDataset", "Loader", "Policy", "MimicError", "load_policy", "train", "record", "eval_offline", "eval_sim", "import_lerobot_act", "export_lerobot_act", "report", "MUJOCO_VERSION", "__version__"]

@@ -107,13 +107,19 @@ def eval_offline(checkpoint, *, threads=None, **settings):
     return _run("eval_offline", {"checkpoint": os.fspath(checkpoint), **settings}, threads)
 
 
-def eval_sim(checkpoint=None, task="transfer_cube", *, policy=None, overrides=(), threads=None, **settings):
+def eval_sim(checkpoint=None, task="transfer_cube", *, policy=None, overrides=(), all_checkpoints=False, threads=None, **settings):
     """Closed-loop evaluation of `checkpoint` (or `policy="scripted"`) on `task`; settings:
     episodes, seed, workers, max_steps, render_quality, width, height, dims, video,
-    video_episodes, device. `overrides` are `policy.KEY=VALUE` strings. Returns the report."""
+    video_episodes, device. `overrides` are `policy.KEY=VALUE` strings. Returns the report.
+    `all_checkpoints=True` evaluates every kept checkpoint of the run `checkpoint` and its
+    `best/` on the same episodes and returns the success curve (RUN/success_curve.json)."""
     if (checkpoint is None) == (policy is None):
         raise MimicError("give a checkpoint or policy='scripted'")
     spec = {"task": task, "policy": policy, "checkpoint": None if checkpoint is None else os.fspath(checkpoint), "set": _strings(overrides), **settings}
+    if all_checkpoints:
+        if checkpoint is None:
+            raise MimicError("all_checkpoints needs the run folder as checkpoint")
+        return _run("eval_all_checkpoints", spec, threads)
     return _run("eval_sim", spec, threads)
 
 
@@ -126,3 +132,12 @@ def import_lerobot_act(source, out):
 def export_lerobot_act(checkpoint, out, resize=True):
     """Exports a mimic ACT checkpoint into the new LeRobot folder `out`, with its processors."""
     return _run("export_lerobot_act", {"source": os.fspath(checkpoint), "out": os.fspath(out), "resize": bool(resize)})
+
+
+def report(*runs, out=None):
+    """Writes the HTML report page of one run folder (`RUN/report.html`), or one page laying
+    several runs over each other (`report.html` in their common parent, or `out`). Returns
+    (path, runs, plots, beside)."""
+    if not runs:
+        raise MimicError("give at least one run folder")
+    return _run("report", {"runs": [os.fspath(r) for r in runs], "out": None if out is None else os.fspath(out)})

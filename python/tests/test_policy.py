@@ -228,3 +228,27 @@ def test_tensorboard_off(tmp_path, state_demos):
     table["train"]["tensorboard"] = False
     mimic.train(table)
     assert not (tmp_path / "bc_dict" / "tb").exists()
+
+
+def test_the_success_curve_goes_to_tensorboard_and_the_report_page(tmp_path, state_demos):
+    import json
+
+    table = _bc_table(tmp_path, state_demos)
+    table["train"].update({"checkpoint_every": 10, "keep_last": 5})
+    run = tmp_path / "bc_dict"
+    mimic.train(table)
+    curve = mimic.eval_sim(run, all_checkpoints=True, episodes=2, max_steps=30, seed=3)
+    assert [r["step"] for r in curve["checkpoints"]] == [10, 20, 20]
+    assert curve == json.loads((run / "success_curve.json").read_text())
+    for _ in range(2):  # a second evaluation replaces the curve in TensorBoard, not adds to it
+        mimic.eval_sim(run, all_checkpoints=True, episodes=2, max_steps=30, seed=3)
+    seen = _scalars(run / "tb" / "eval")
+    expected = {r["step"]: r["success_rate"] for r in curve["checkpoints"] if not r["best"]}
+    assert seen["success_rate"] == pytest.approx(expected), seen
+    assert sorted(seen["reached_stage_1"]) == [10, 20]
+    page = mimic.report(run)
+    assert page["path"] == str(run / "report.html") and page["runs"] == 1 and page["plots"] >= 1
+    html = (run / "report.html").read_text()
+    assert "closed-loop success by checkpoint" in html and "<script" not in html
+    with pytest.raises(mimic.MimicError, match="not a run folder"):
+        mimic.report(tmp_path)

@@ -10,6 +10,7 @@ pub mod dataset_cmd;
 pub mod doctor;
 pub mod offline_cmd;
 pub mod primitives_cmd;
+pub mod report_cmd;
 pub mod serve_cmd;
 pub mod sim_cmd;
 pub mod train_cmd;
@@ -53,6 +54,8 @@ enum Command {
     /// Evaluate policies.
     #[command(subcommand)]
     Eval(EvalCommand),
+    /// Write a run's HTML report page (config, curves, evaluations, video), or one page over several runs.
+    Report(report_cmd::ReportArgs),
     /// Serve a policy over stdin/stdout (JSON lines) for Python evaluators such as gym-aloha.
     Serve(serve_cmd::ServeArgs),
     /// Movement primitives (DMP) on the LASA handwriting dataset.
@@ -114,6 +117,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         Command::Record(args) => sim_cmd::record(&args),
         Command::Train(args) => train_cmd::run(&args),
         Command::Serve(args) => serve_cmd::run(&args),
+        Command::Report(args) => report_cmd::run(&args),
         Command::Primitives(cmd) => primitives_cmd::run(&cmd),
         Command::Eval(EvalCommand::Sim(args)) => sim_cmd::eval_sim(&args),
         Command::Eval(EvalCommand::Offline(args)) => offline_cmd::run(&args),

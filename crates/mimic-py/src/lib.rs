@@ -721,6 +721,7 @@ fn run_job(kind: &str, spec: &str, ctx: &mimic::Ctx<'_>) -> anyhow::Result<Strin
         "eval_offline" => "offline evaluation",
         "import_lerobot_act" => "import",
         "export_lerobot_act" => "export",
+        "report" => "report",
         _ => "evaluation",
     };
     let bad = || format!("the {what} settings");
@@ -734,6 +735,8 @@ fn run_job(kind: &str, spec: &str, ctx: &mimic::Ctx<'_>) -> anyhow::Result<Strin
             v.to_string()
         }
         "eval_sim" => serde_json::to_string(&mimic::eval_sim(&serde_json::from_str(spec).with_context(bad)?, ctx)?)?,
+        "eval_all_checkpoints" => serde_json::to_string(&mimic::eval_all_checkpoints(&serde_json::from_str(spec).with_context(bad)?, ctx, |_, _, _| {})?.map(|c| c.curve))?,
+        "report" => serde_json::to_string(&mimic::report(&serde_json::from_str(spec).with_context(bad)?)?)?,
         "import_lerobot_act" | "export_lerobot_act" => {
             #[derive(serde::Deserialize)]
             #[serde(deny_unknown_fields)]

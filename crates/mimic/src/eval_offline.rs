@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use mimic_core::policy::Observation;
 use mimic_data::LeRobotDataset;
-use mimic_policies::plot::{Series, svg};
+use mimic_policies::plot::{Panel, Series, figure};
 
 /// An offline evaluation. The defaults are `mimic eval offline`'s.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -86,7 +86,7 @@ pub fn eval_offline(spec: &OfflineSpec) -> anyhow::Result<OfflineReport> {
     let mut ab = vec![0f64; a_dim];
     let mut n = 0usize;
     let mut horizon: Vec<(f64, usize)> = Vec::new();
-    let mut panels = Vec::new();
+    let mut plotted = Vec::new();
     let features: Option<mimic_policies::data::Features> = serde_json::from_value(meta["features"].clone()).ok();
     let (cameras, size) = features.map(|f| (f.cameras, f.image_size)).unwrap_or_default();
     let mut cache = mimic_data::VideoCache::default();
@@ -144,17 +144,23 @@ pub fn eval_offline(spec: &OfflineSpec) -> anyhow::Result<OfflineReport> {
             }
         }
         if pi < exp.eval.plot_episodes {
-            for j in 0..pred_series.len() {
-                panels.push((
-                    format!("episode {} action[{j}] over steps", ep.index),
-                    vec![
-                        Series { name: "demonstrated".into(), points: std::mem::take(&mut demo_series[j]), dashed: false },
-                        Series { name: "predicted".into(), points: std::mem::take(&mut pred_series[j]), dashed: true },
-                    ],
-                ));
-            }
+            plotted.push((ep.index, std::mem::take(&mut demo_series), std::mem::take(&mut pred_series)));
         }
     }
+    // A grid: one column per episode, one row per joint.
+    let mut panels = Vec::new();
+    for j in 0..a_dim.min(4) {
+        for (index, demo, pred) in &mut plotted {
+            panels.push(Panel {
+                title: format!("episode {index}, action[{j}]"),
+                x_label: "step in the episode (50 Hz)".into(),
+                y_label: format!("action[{j}]"),
+                series: vec![Series::line("demonstrated", std::mem::take(&mut demo[j])), Series::dashed("predicted", std::mem::take(&mut pred[j]))],
+                ..Panel::default()
+            });
+        }
+    }
+    let columns = plotted.len().max(1);
     let nf = n.max(1) as f64;
     let mse: Vec<f64> = sq.iter().map(|s| s / nf).collect();
     let l1: Vec<f64> = ab.iter().map(|s| s / nf).collect();
@@ -162,8 +168,8 @@ pub fn eval_offline(spec: &OfflineSpec) -> anyhow::Result<OfflineReport> {
     let gripper_l1 = (!grippers.is_empty()).then(|| grippers.iter().map(|&j| l1[j]).sum::<f64>() / grippers.len() as f64);
     let by_h: Vec<f64> = horizon.iter().map(|(s, c)| s / (*c).max(1) as f64).collect();
     let plot = spec.plot.clone().unwrap_or_else(|| spec.checkpoint.join("offline_eval.svg"));
-    mimic_core::fsutil::write_file(&plot, svg(&format!("{}: held-out episodes", policy.name()), &panels, false).as_bytes()).with_context(|| format!("cannot write {}", plot.display()))?;
-    Ok(OfflineReport {
+    mimic_core::fsutil::write_file(&plot, figure(&format!("{}: predicted against demonstrated actions on held-out episodes", policy.name()), &panels, columns).as_bytes()).with_context(|| format!("cannot write {}", plot.display()))?;
+    let report = OfflineReport {
         checkpoint: spec.checkpoint.clone(),
         dataset: root,
         policy: policy.name(),
@@ -176,5 +182,12 @@ pub fn eval_offline(spec: &OfflineSpec) -> anyhow::Result<OfflineReport> {
         gripper_l1,
         mse_by_horizon: by_h,
         plot,
-    })
+    };
+    // Beside the plot, for `mimic report`.
+    let json_path = report.plot.with_extension("json");
+    let _ = mimic_core::fsutil::write_file(&json_path, format!("{:#}\n", serde_json::to_value(&report)?).as_bytes());
+    if report.plot.parent() == Some(spec.checkpoint.as_path()) {
+        crate::report::refresh(&spec.checkpoint);
+    }
+    Ok(report)
 }

@@ -90,7 +90,27 @@ fn open_device(spec: &EvalSimSpec) -> anyhow::Result<()> {
 pub fn eval_sim(spec: &EvalSimSpec, ctx: &Ctx<'_>) -> anyhow::Result<Option<EvalReport>> {
     open_device(spec)?;
     let video = if spec.video.is_some() { spec.video_episodes } else { 0 };
-    eval_one(spec, spec.checkpoint.as_deref(), video, ctx)
+    let report = eval_one(spec, spec.checkpoint.as_deref(), video, ctx)?;
+    if let (Some(r), Some(dir)) = (&report, &spec.checkpoint) {
+        record_in_checkpoint(spec, dir, r);
+    }
+    Ok(report)
+}
+
+/// Keeps the evaluation in the checkpoint's folder (`eval_sim.json`, with the settings and the
+/// video's path) and refreshes its run's report page; best effort (a checkpoint folder may be
+/// read-only, a LeRobot folder no run's): a warning, never a failed evaluation.
+fn record_in_checkpoint(spec: &EvalSimSpec, dir: &Path, report: &EvalReport) {
+    let Ok(mut v) = serde_json::to_value(report) else { return };
+    v["seed"] = json!(spec.seed);
+    v["set"] = json!(spec.set);
+    v["video"] = json!(spec.video.as_ref().filter(|p| p.is_file()).and_then(|p| p.canonicalize().ok()));
+    let path = dir.join("eval_sim.json");
+    if let Err(e) = mimic_core::fsutil::write_file(&path, format!("{v:#}\n").as_bytes()) {
+        tracing::warn!("the evaluation was not kept in {}: {}", path.display(), mimic_core::text::io_reason(&e));
+        return;
+    }
+    crate::report::refresh(dir);
 }
 
 /// The evaluation settings and the policy maker for `checkpoint` (or the scripted policy).
@@ -334,22 +354,75 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
     mimic_core::fsutil::write_file(&json_path, format!("{curve:#}\n").as_bytes()).with_context(|| format!("cannot write {}", json_path.display()))?;
     let svg_path = run.join("success_curve.svg");
     mimic_core::fsutil::write_file(&svg_path, success_svg(run, &task, &rows).as_bytes()).with_context(|| format!("cannot write {}", svg_path.display()))?;
+    success_events(run, &rows);
+    crate::report::refresh(run);
     Ok(Some(CheckpointCurve { curve, files: [json_path, svg_path] }))
+}
+
+/// The success curve as TensorBoard scalars in `RUN/tb/eval/` (its own run there, beside the
+/// training's), replaced by each every-checkpoint evaluation so that a second one does not
+/// double the points.
+fn success_events(run: &Path, rows: &[Value]) {
+    let off = std::fs::read_to_string(run.join("config.toml")).ok().and_then(|t| toml::from_str::<toml::Value>(&t).ok()).and_then(|c| c.get("train")?.get("tensorboard")?.as_bool()) == Some(false);
+    if off {
+        return;
+    }
+    let dir = run.join("tb").join("eval");
+    for old in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+        if old.file_name().to_string_lossy().starts_with("events.out.tfevents.") {
+            let _ = std::fs::remove_file(old.path());
+        }
+    }
+    let mut log = mimic_core::tfevents::EventLog::create(&dir, None);
+    for r in rows.iter().filter(|r| r["best"] != true) {
+        let stage = |i: usize| r["reached_stage"][i].clone();
+        log.row(&json!({
+            "step": r["step"],
+            "success_rate": r["success_rate"],
+            "success_ci95_low": r["success_ci95"][0],
+            "success_ci95_high": r["success_ci95"][1],
+            "mean_max_reward": r["mean_max_reward"],
+            "reached_stage_1": stage(0), "reached_stage_2": stage(1), "reached_stage_3": stage(2), "reached_stage_4": stage(3),
+        }));
+    }
 }
 
 /// Two panels over the step: the success rate of each step checkpoint (with its Wilson
 /// interval, `best/` as its own point), and the run's training and held-out loss.
 fn success_svg(run: &Path, task: &str, rows: &[Value]) -> String {
-    use mimic_policies::plot::{Series, svg};
-    let point = |r: &Value, k: &str| Some((r["step"].as_f64()?, k.split('.').try_fold(r, |v, part| part.parse::<usize>().map_or(v.get(part), |i| v.get(i)))?.as_f64()?));
+    use mimic_policies::plot::{figure, loss_panel};
+    let losses = loss_panel(&run.join("metrics.jsonl"));
+    figure(&format!("closed-loop success on {task} by checkpoint, beside the loss"), &[success_panel(rows, ""), losses], 1)
+}
+
+/// The success rate by checkpoint step of a `success_curve.json`'s rows, with its 95% interval
+/// (and `best/` as a point); `prefix` goes before each series name (a run's, in an overlay).
+pub(crate) fn success_series(rows: &[Value], prefix: &str, with_ci: bool) -> Vec<mimic_policies::plot::Series> {
+    use mimic_policies::plot::Series;
+    let point = |r: &Value, k: &str| Some((r["step"].as_f64()?, 100.0 * k.split('.').try_fold(r, |v, part| part.parse::<usize>().map_or(v.get(part), |i| v.get(i)))?.as_f64()?));
     let steps: Vec<&Value> = rows.iter().filter(|r| r["best"] != true).collect();
-    let series = |name: &str, key: &str, dashed: bool| Series { name: name.into(), points: steps.iter().filter_map(|r| point(r, key)).collect(), dashed };
-    let mut success = vec![series("success rate", "success_rate", false), series("95% CI low", "success_ci95.0", true), series("95% CI high", "success_ci95.1", true)];
-    if let Some(b) = rows.iter().find(|r| r["best"] == true).and_then(|r| point(r, "success_rate")) {
-        success.push(Series { name: "best/".into(), points: vec![b], dashed: false });
+    let pts = |key: &str| steps.iter().filter_map(|r| point(r, key)).collect::<Vec<_>>();
+    let mut out = vec![Series::dotted(format!("{prefix}success rate"), pts("success_rate"))];
+    if with_ci {
+        out.push(Series::dashed(format!("{prefix}95% CI low"), pts("success_ci95.0")));
+        out.push(Series::dashed(format!("{prefix}95% CI high"), pts("success_ci95.1")));
     }
-    let losses = mimic_policies::plot::loss_series(&run.join("metrics.jsonl"));
-    svg(&format!("closed-loop success on {task} by checkpoint, beside the loss"), &[("step: success rate".into(), success), ("step: loss".into(), losses)], false)
+    if let Some(b) = rows.iter().find(|r| r["best"] == true).and_then(|r| point(r, "success_rate")) {
+        out.push(Series::dotted(format!("{prefix}best/"), vec![b]));
+    }
+    out
+}
+
+/// The success panel of one run's curve.
+pub(crate) fn success_panel(rows: &[Value], title: &str) -> mimic_policies::plot::Panel {
+    mimic_policies::plot::Panel {
+        title: if title.is_empty() { "closed-loop success by checkpoint".into() } else { title.into() },
+        x_label: "training step of the checkpoint".into(),
+        y_label: "success rate (%)".into(),
+        series: success_series(rows, "", true),
+        log_y: false,
+        y_range: Some((0.0, 100.0)),
+    }
 }
 
 fn write_video(path: &Path, episodes: &[Vec<CameraImage>], width: u32, height: u32) -> anyhow::Result<()> {

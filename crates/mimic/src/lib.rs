@@ -10,6 +10,7 @@
 //! - [`policy`]: loading the policy of any checkpoint kind;
 //! - [`lerobot`]: LeRobot ACT policies imported and exported; [`lasa`]: primitives on LASA;
 //!   [`obstacle`]: one ProMP against a mixture on two-way demonstrations;
+//! - [`report`]: a run's HTML page, or several runs laid over each other;
 //! - [`bench`]: throughput measurements; [`doctor`]: the native dependencies checked;
 //! - [`devices`], [`mpi_job`], [`workers`]: compute devices, the MPI job, worker processes.
 //!
@@ -27,6 +28,7 @@ pub mod obstacle;
 pub mod policy;
 pub mod progress;
 pub mod record;
+pub mod report;
 pub mod task;
 pub mod train;
 mod wire;
@@ -41,6 +43,7 @@ pub use eval_sim::{CheckpointCurve, EvalSimSpec, eval_all_checkpoints, eval_sim}
 pub use policy::load_policy;
 pub use progress::{Progress, Silent};
 pub use record::{RecordReport, RecordSpec, record};
+pub use report::{ReportOut, ReportSpec, report};
 pub use task::TaskSpec;
 pub use train::{ConfigSource, TrainReport, TrainSpec, train};
 

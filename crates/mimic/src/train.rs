@@ -255,6 +255,9 @@ fn train_neural(spec: &TrainSpec, exp: &Experiment, resume_changes: Option<serde
         outcome.best_held_out_loss.map(|l| format!("{l:.5}")).unwrap_or_else(|| "-".into()),
         outcome.last_checkpoint.display()
     ));
+    if let Some(page) = crate::report::refresh(&run_dir) {
+        ctx.progress.message(&format!("report: {}", page.display()));
+    }
     Ok(TrainReport { run_dir, interrupted: outcome.interrupted, summary })
 }
 
@@ -429,6 +432,7 @@ pub fn train(spec: &TrainSpec, ctx: &Ctx<'_>) -> anyhow::Result<TrainReport> {
         metrics["train_action_rmse"],
         metrics["held_out_action_rmse"]
     ));
+    crate::report::refresh(&run_dir);
     Ok(TrainReport { run_dir, interrupted: false, summary: metrics })
 }
 
