@@ -194,15 +194,37 @@ def _jsonl_scalars(path):
     return out
 
 
-def test_tensorboard_shows_one_curve_across_a_kill_and_a_resume(tmp_path, state_demos):
+@pytest.fixture(scope="session")
+def camera_demos(tmp_path_factory):
+    """Two scripted transfer-cube episodes with the top camera at 48x64."""
+    out = tmp_path_factory.mktemp("data") / "tc_camera"
+    report = mimic.record("transfer_cube", out, episodes=2, width=64, height=48, render_quality="fast", seed=5)
+    assert report["kept"] == 2
+    return out
+
+
+def _camera_act_table(tmp_path, camera_demos):
+    return {
+        "run": {"name": "act_camera", "output_dir": str(tmp_path)},
+        "dataset": {"path": str(camera_demos), "held_out_episodes": [1]},
+        "policy": {"type": "act", "chunk_size": 8, "n_action_steps": 4, "backbone": "small", "dim_model": 32, "n_heads": 4,
+                   "dim_feedforward": 64, "n_encoder_layers": 1, "n_vae_encoder_layers": 1, "latent_dim": 4},
+        "train": {"batch_size": 4},
+    }
+
+
+@pytest.mark.parametrize("policy", ["state_bc", "camera_act"])
+def test_tensorboard_shows_one_curve_across_a_kill_and_a_resume(tmp_path, request, policy):
     import json
     import os
     import subprocess
     import sys
 
-    table = _bc_table(tmp_path, state_demos)
+    if policy == "state_bc":
+        table, run = _bc_table(tmp_path, request.getfixturevalue("state_demos")), tmp_path / "bc_dict"
+    else:
+        table, run = _camera_act_table(tmp_path, request.getfixturevalue("camera_demos")), tmp_path / "act_camera"
     table["train"].update({"steps": 40, "log_every": 5, "checkpoint_every": 20, "eval_every": 10})
-    run = tmp_path / "bc_dict"
     # The first try dies at step 27 (after its checkpoint at 20, its rows up to 25 logged).
     script = f"import json, mimic\nmimic.train(json.loads({json.dumps(json.dumps(table))}))\n"
     killed = subprocess.run([sys.executable, "-c", script], env={**os.environ, "MIMIC_FAULT": "train.step:kill@27"}, capture_output=True, text=True, timeout=300)
@@ -212,7 +234,7 @@ def test_tensorboard_shows_one_curve_across_a_kill_and_a_resume(tmp_path, state_
     summary = mimic.train(resume=run)
     assert summary["steps"] == 40
     seen, logged = _scalars(run / "tb"), _jsonl_scalars(run / "metrics.jsonl")
-    for tag in ("loss", "lr", "grad_norm", "steps_per_s", "held_out_loss"):
+    for tag in ("loss", "lr", "grad_norm", "steps_per_s", "held_out_loss") + (("l1", "kld") if policy == "camera_act" else ()):
         assert tag in seen, sorted(seen)
     # Every number of metrics.jsonl at its step, once: the killed try's steps after its
     # checkpoint (25) are replaced by the resumed run's.
