@@ -472,6 +472,15 @@ fn train_a_promp_checkpoint_and_evaluate_it() {
     assert_eq!(r["episodes"], 3);
     assert_eq!(r["errors"], 0);
     assert!(r["policy"].as_str().expect("name").starts_with("promp"));
+    assert!(r["per_episode"].as_array().expect("episodes").iter().all(|e| e.get("mode").is_none()), "one ProMP chooses no component: {r}");
+    // A mixture names the component each episode's plan came from.
+    let mix = mimic(&["train", &cfg, "--set", "run.name=p2", "--set", "policy.components=2"]);
+    assert!(mix.status.success(), "{}", text(&mix.stderr));
+    let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "2", "--max-steps", "5", "--checkpoint", tmp.path().join("runs/p2").to_str().expect("utf-8"), "--json"]);
+    assert!(ev.status.success(), "{}", text(&ev.stderr));
+    let m: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
+    assert!(m["policy"].as_str().expect("name").contains("2 components"), "{m}");
+    assert!(m["per_episode"].as_array().expect("episodes").iter().all(|e| e["mode"].as_u64().is_some_and(|k| k < 2)), "{m}");
     // A closed-form fit has nothing to resume.
     let stderr = assert_clean_failure(&mimic(&["train", &cfg, "--resume", ckpt.to_str().expect("utf-8")]));
     assert!(stderr.contains("--resume applies to the neural policies"), "{stderr}");

@@ -188,7 +188,8 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
     println!("  reached reward >=1 {s1:.0}%, >=2 {s2:.0}%, >=3 {s3:.0}%, 4 {s4:.0}%");
     for e in &report.per_episode {
         let err = e.error.as_deref().map(|m| format!(" ({m})")).unwrap_or_default();
-        println!("  episode {:>3} seed {} max reward {} steps {}{}", e.episode, e.seed, e.max_reward, e.steps, err);
+        let mode = e.mode.map(|m| format!(" component {m}")).unwrap_or_default();
+        println!("  episode {:>3} seed {} max reward {} steps {}{mode}{}", e.episode, e.seed, e.max_reward, e.steps, err);
     }
     Ok(ExitCode::SUCCESS)
 }

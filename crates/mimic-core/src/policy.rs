@@ -53,4 +53,10 @@ pub trait Policy: Send {
         let _ = obs;
         Ok(None)
     }
+
+    /// The mode the episode in progress took, for policies that choose one (a mixture of
+    /// ProMPs: the component its plan came from); `None` otherwise or before the first action.
+    fn episode_mode(&self) -> Option<usize> {
+        None
+    }
 }

@@ -50,6 +50,8 @@ pub struct ProMpPolicy {
     context_variance: f64,
     plan: Vec<Action>,
     t: usize,
+    /// The component this episode's plan came from (a mixture only).
+    chosen: Option<usize>,
 }
 
 impl ProMpPolicy {
@@ -70,12 +72,12 @@ impl ProMpPolicy {
         let contexts = object_context_on.then_some(contexts.as_slice());
         if components == 1 {
             let promp = ProMp::learn(n_basis, &demos, contexts, ridge, None)?;
-            return Ok(Self { promp, mixture: None, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 });
+            return Ok(Self { promp, mixture: None, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None });
         }
         let m = ProMpMixture::learn(n_basis, &demos, contexts, ridge, None, &MixtureOptions { components, ..MixtureOptions::default() })?;
         let promp = m.components[0].clone();
         let mixture = (m.components.len() > 1).then_some(m);
-        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
+        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None })
     }
 
     /// The number of components (1 for one ProMP).
@@ -162,7 +164,7 @@ impl ProMpPolicy {
             // not kept in the model file.
             mixture = (components.len() > 1).then_some(ProMpMixture { components, priors, log_likelihood: Vec::new(), assignment: Vec::new() });
         }
-        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0 })
+        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None })
     }
 }
 
@@ -177,10 +179,18 @@ impl Policy for ProMpPolicy {
     fn reset(&mut self) {
         self.plan.clear();
         self.t = 0;
+        self.chosen = None;
+    }
+
+    fn episode_mode(&self) -> Option<usize> {
+        self.chosen
     }
 
     fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError> {
         if self.plan.is_empty() {
+            if self.mixture.is_some() {
+                self.chosen = Some(self.component_for(obs.environment_state.as_deref()).map_err(|e| PolicyError(e.to_string()))?);
+            }
             self.plan = self.plan_for(obs.environment_state.as_deref()).map_err(|e| PolicyError(e.to_string()))?;
             if self.plan.is_empty() {
                 return Err(PolicyError("the ProMP plans no steps".into()));

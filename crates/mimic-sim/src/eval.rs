@@ -135,6 +135,9 @@ pub struct EpisodeResult {
     /// Why the episode failed early (unstable simulation, policy error).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// The mode the policy took (a mixture of ProMPs: the component it chose), where it chooses.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<usize>,
 }
 
 /// A whole evaluation.
@@ -181,7 +184,7 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
 /// Runs one episode.
 fn run_episode(env: &mut dyn ClosedLoopEnv, policy: &mut dyn Policy, episode: usize, seed: u64, keep_video: Option<&str>) -> (EpisodeResult, Vec<CameraImage>) {
     let mut frames = Vec::new();
-    let mut result = EpisodeResult { episode, seed, success: false, max_reward: 0, steps: 0, error: None };
+    let mut result = EpisodeResult { episode, seed, success: false, max_reward: 0, steps: 0, error: None, mode: None };
     policy.reset();
     let mut obs = match env.reset(seed) {
         Ok(o) => o,
@@ -226,6 +229,7 @@ fn run_episode(env: &mut dyn ClosedLoopEnv, policy: &mut dyn Policy, episode: us
             }
         }
     }
+    result.mode = policy.episode_mode();
     (result, frames)
 }
 
