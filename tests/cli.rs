@@ -481,6 +481,18 @@ fn train_a_promp_checkpoint_and_evaluate_it() {
     let m: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");
     assert!(m["policy"].as_str().expect("name").contains("2 components"), "{m}");
     assert!(m["per_episode"].as_array().expect("episodes").iter().all(|e| e["mode"].as_u64().is_some_and(|k| k < 2)), "{m}");
+    // The ProMP's feedback controller acts on the same checkpoint; a mixture or a bad value is
+    // refused by name.
+    let p = ckpt.to_str().expect("utf-8");
+    let fb = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "2", "--max-steps", "30", "--checkpoint", p, "--json", "--set", "policy.control=stochastic_feedback", "--set", "policy.feedback_horizon=5"]);
+    assert!(fb.status.success(), "{}", text(&fb.stderr));
+    let f: serde_json::Value = serde_json::from_str(text(&fb.stdout).trim()).expect("report");
+    assert!(f["policy"].as_str().expect("name").contains("stochastic feedback on 12 joints"), "{f}");
+    assert_eq!(f["errors"], 0, "{f}");
+    let stderr = assert_clean_failure(&mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--checkpoint", p, "--set", "policy.control=pid"]));
+    assert!(stderr.contains("policy.control") && stderr.contains("stochastic_feedback"), "{stderr}");
+    let stderr = assert_clean_failure(&mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--checkpoint", tmp.path().join("runs/p2").to_str().expect("utf-8"), "--set", "policy.control=stochastic_feedback"]));
+    assert!(stderr.contains("components = 1"), "{stderr}");
     // A closed-form fit has nothing to resume.
     let stderr = assert_clean_failure(&mimic(&["train", &cfg, "--resume", ckpt.to_str().expect("utf-8")]));
     assert!(stderr.contains("--resume applies to the neural policies"), "{stderr}");

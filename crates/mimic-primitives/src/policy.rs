@@ -14,6 +14,7 @@ use serde_json::{Value, json};
 
 use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 
+use crate::control::{DiscreteSystem, gains_discrete, identify_servos};
 use crate::mixture::{MixtureOptions, ProMpMixture};
 use crate::promp::{Bases, ProMp, ProMpError};
 
@@ -52,7 +53,58 @@ pub struct ProMpPolicy {
     t: usize,
     /// The component this episode's plan came from (a mixture only).
     chosen: Option<usize>,
+    /// The ProMP over the arm joints' measured positions and the joints' identified dynamics,
+    /// for `control = StochasticFeedback`.
+    feedback: Option<Feedback>,
+    control: Control,
+    /// This episode's feedback law, one `(K, k)` per step.
+    law: Vec<(DMatrix<f64>, DVector<f64>)>,
+    /// Steps ahead the feedback law aims the ProMP's distribution at, and its covariance loading.
+    horizon: usize,
+    reg: f64,
 }
+
+/// How a ProMP policy acts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Control {
+    /// Play the (conditioned) mean trajectory of the actions.
+    #[default]
+    Mean,
+    /// The ProMP's feedback controller on the arm joints: at each step the command
+    /// `u = K_t q + k_t` from the measured positions (its noise term left out) whose closed
+    /// loop on the joints' identified servos keeps the ProMP's distribution over measured
+    /// positions ([`crate::control`]); the grippers play the mean.
+    StochasticFeedback,
+}
+
+impl Control {
+    /// Parses `mean` or `stochastic_feedback`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "mean" => Ok(Self::Mean),
+            "stochastic_feedback" => Ok(Self::StochasticFeedback),
+            other => Err(format!("unknown control `{other}` (known: mean, stochastic_feedback)")),
+        }
+    }
+}
+
+/// What the feedback controller needs: which joints it drives, the ProMP over their measured
+/// positions (with the same context as the actions'), and their dynamics over one step.
+#[derive(Debug, Clone)]
+pub struct Feedback {
+    /// Indices into the state and the action.
+    pub joints: Vec<usize>,
+    /// The ProMP over `q` of those joints.
+    pub promp: ProMp,
+    /// `q_{t+1} = Phi q_t + Gamma u_t + c` of those joints (first-order servos).
+    pub system: DiscreteSystem,
+    /// Seconds per control step.
+    pub dt: f64,
+}
+
+/// The feedback law's default diagonal loading of the state covariance (rad^2), as
+/// `policy.feedback_reg`.
+const FEEDBACK_REG: f64 = 1e-2;
 
 impl ProMpPolicy {
     /// Learns from episodes: each `(actions, initial environment state)`, all `steps` long or
@@ -72,12 +124,83 @@ impl ProMpPolicy {
         let contexts = object_context_on.then_some(contexts.as_slice());
         if components == 1 {
             let promp = ProMp::learn(n_basis, &demos, contexts, ridge, None)?;
-            return Ok(Self { promp, mixture: None, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None });
+            return Ok(Self { promp, mixture: None, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None, feedback: None, control: Control::Mean, law: Vec::new(), horizon: 10, reg: FEEDBACK_REG });
         }
         let m = ProMpMixture::learn(n_basis, &demos, contexts, ridge, None, &MixtureOptions { components, ..MixtureOptions::default() })?;
         let promp = m.components[0].clone();
         let mixture = (m.components.len() > 1).then_some(m);
-        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None })
+        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None, feedback: None, control: Control::Mean, law: Vec::new(), horizon: 10, reg: FEEDBACK_REG })
+    }
+
+    /// Learns what the feedback controller needs from the same episodes: each
+    /// `(measured states, actions, initial environment state)`; `joints` are the state/action
+    /// indices it drives (the arms: every joint but the grippers), `dt` the control step.
+    pub fn learn_feedback(&mut self, episodes: &[(Vec<Vec<f32>>, Vec<Vec<f32>>, Vec<f32>)], joints: &[usize], dt: f64, ridge: f64) -> Result<(), ProMpError> {
+        let pick = |rows: &[Vec<f32>]| -> Result<Vec<Vec<f64>>, ProMpError> {
+            rows.iter().map(|r| joints.iter().map(|&j| r.get(j).map(|&x| f64::from(x)).ok_or_else(|| ProMpError::Bad(format!("joint {j} is not in a row of {} values", r.len())))).collect()).collect()
+        };
+        let mut demos = Vec::new();
+        let mut trajectories = Vec::new();
+        for (states, actions, _) in episodes {
+            let q = pick(states)?;
+            demos.push(((0..q.len()).map(|i| i as f64).collect::<Vec<f64>>(), q.clone()));
+            trajectories.push((q, pick(actions)?));
+        }
+        let contexts: Vec<Vec<f64>> = episodes.iter().map(|(_, _, env)| object_context(env)).collect();
+        let contexts = (self.promp.contexts > 0).then_some(contexts.as_slice());
+        let promp = ProMp::learn(self.promp.bases.len(), &demos, contexts, ridge, None)?;
+        let system = identify_servos(&trajectories)?;
+        self.feedback = Some(Feedback { joints: joints.to_vec(), promp, system, dt });
+        Ok(())
+    }
+
+    /// The feedback controller's settings: the steps ahead its law aims the ProMP's
+    /// distribution at (at least 1; one step is the deadbeat law), and the diagonal loading of
+    /// the state covariance before the law inverts it (rad^2; the ProMP's own covariance
+    /// alone is far narrower than the servo's tracking error, see docs/primitives.md).
+    pub fn set_feedback(&mut self, horizon: usize, reg: f64) {
+        self.horizon = horizon.max(1);
+        self.reg = reg;
+    }
+
+    /// Chooses how the policy acts; the feedback controller needs a model learned with it and
+    /// one component.
+    pub fn set_control(&mut self, control: Control) -> Result<(), String> {
+        if control == Control::StochasticFeedback {
+            if self.mixture.is_some() {
+                return Err("control = \"stochastic_feedback\" drives one ProMP (components = 1), not a mixture".into());
+            }
+            if self.feedback.is_none() {
+                return Err("this ProMP was learned without the feedback controller's model (retrain it: `mimic train` learns it)".into());
+            }
+        }
+        self.control = control;
+        Ok(())
+    }
+
+    /// The feedback law of an episode whose objects start at `environment_state`: one `(K, k)`
+    /// per step.
+    fn feedback_law(&self, environment_state: Option<&[f32]>) -> Result<Vec<(DMatrix<f64>, DVector<f64>)>, ProMpError> {
+        let f = self.feedback.as_ref().ok_or_else(|| ProMpError::Bad("no feedback model".into()))?;
+        let p = if f.promp.contexts > 0 {
+            let env = environment_state.ok_or_else(|| ProMpError::Bad("the ProMP needs the environment state".into()))?;
+            f.promp.condition_on_context(&object_context(env), self.context_variance)?
+        } else {
+            f.promp.clone()
+        };
+        let last = (self.steps.max(2) - 1) as f64;
+        let duration = last * f.dt;
+        // Each step's law is the one that brings the ProMP's distribution `horizon` steps ahead
+        // under the command held that long (one step ahead would be a deadbeat law, whose gains
+        // a servo with inertia cannot follow); the command is re-computed every step.
+        let held: Vec<DiscreteSystem> = (0..=self.horizon).map(|h| f.system.held_for(h)).collect();
+        (0..self.steps)
+            .map(|t| {
+                let h = self.horizon.min(self.steps - 1 - t.min(self.steps - 1)).max(1);
+                let g = gains_discrete(&p, &held[h], t as f64 / last, (t + h) as f64 / last, duration, self.reg)?;
+                Ok((g.k, g.feedforward))
+            })
+            .collect()
     }
 
     /// The number of components (1 for one ProMP).
@@ -130,6 +253,18 @@ impl ProMpPolicy {
         if let Some(m) = &self.mixture {
             v["components"] = m.priors.iter().zip(&m.components).map(|(prior, c)| json!({"prior": prior, "mean": c.mean.as_slice(), "cov_row_major": c.cov.transpose().as_slice()})).collect();
         }
+        if let Some(f) = &self.feedback {
+            v["feedback"] = json!({
+                "joints": f.joints,
+                "dt": f.dt,
+                "mean": f.promp.mean.as_slice(),
+                "cov_row_major": f.promp.cov.transpose().as_slice(),
+                "noise": f.promp.noise,
+                "phi_row_major": f.system.phi.transpose().as_slice(),
+                "gamma_row_major": f.system.gamma.transpose().as_slice(),
+                "c": f.system.c.as_slice(),
+            });
+        }
         write_json_atomically(path, &v)
     }
 
@@ -164,13 +299,40 @@ impl ProMpPolicy {
             // not kept in the model file.
             mixture = (components.len() > 1).then_some(ProMpMixture { components, priors, log_likelihood: Vec::new(), assignment: Vec::new() });
         }
-        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None })
+        let mut feedback = None;
+        if let Some(f) = v.get("feedback") {
+            let joints: Vec<usize> = f.get("joints").and_then(Value::as_array).ok_or_else(|| err("feedback.joints"))?.iter().map(|j| j.as_u64().map(|j| j as usize).filter(|&j| j < dims).ok_or_else(|| err("feedback.joints"))).collect::<Result<_, _>>()?;
+            let n = joints.len();
+            let floats = |key: &str, len: usize| -> Result<Vec<f64>, String> {
+                let bad = || err(&format!("feedback.{key}"));
+                let xs: Vec<f64> = f.get(key).and_then(Value::as_array).ok_or_else(bad)?.iter().map(|x| x.as_f64().ok_or_else(bad)).collect::<Result<_, _>>()?;
+                if xs.len() == len { Ok(xs) } else { Err(format!("{}: feedback.{key} holds {} values, not {len}", path.display(), xs.len())) }
+            };
+            let kf = n * n_basis + contexts;
+            let promp = ProMp {
+                dims: n,
+                contexts,
+                bases: Bases::new(n_basis),
+                mean: DVector::from_vec(floats("mean", kf)?),
+                cov: DMatrix::from_row_slice(kf, kf, &floats("cov_row_major", kf * kf)?),
+                noise: f.get("noise").and_then(Value::as_f64).unwrap_or(1e-12),
+            };
+            let system = DiscreteSystem {
+                phi: DMatrix::from_row_slice(n, n, &floats("phi_row_major", n * n)?),
+                gamma: DMatrix::from_row_slice(n, n, &floats("gamma_row_major", n * n)?),
+                c: DVector::from_vec(floats("c", n)?),
+            };
+            let dt = f.get("dt").and_then(Value::as_f64).filter(|d| *d > 0.0).ok_or_else(|| err("feedback.dt"))?;
+            feedback = Some(Feedback { joints, promp, system, dt });
+        }
+        Ok(Self { promp, mixture, steps, context_variance: 1e-6, plan: Vec::new(), t: 0, chosen: None, feedback, control: Control::Mean, law: Vec::new(), horizon: 10, reg: FEEDBACK_REG })
     }
 }
 
 impl Policy for ProMpPolicy {
     fn name(&self) -> String {
         match self.components() {
+            1 if self.control == Control::StochasticFeedback => format!("promp ({} bases, {} context values, stochastic feedback on {} joints)", self.promp.bases.len(), self.promp.contexts, self.feedback.as_ref().map_or(0, |f| f.joints.len())),
             1 => format!("promp ({} bases, {} context values)", self.promp.bases.len(), self.promp.contexts),
             k => format!("promp mixture ({k} components, {} bases, {} context values)", self.promp.bases.len(), self.promp.contexts),
         }
@@ -180,6 +342,7 @@ impl Policy for ProMpPolicy {
         self.plan.clear();
         self.t = 0;
         self.chosen = None;
+        self.law.clear();
     }
 
     fn episode_mode(&self) -> Option<usize> {
@@ -196,7 +359,23 @@ impl Policy for ProMpPolicy {
                 return Err(PolicyError("the ProMP plans no steps".into()));
             }
         }
-        let a = self.plan[self.t.min(self.plan.len() - 1)].clone();
+        let t = self.t.min(self.plan.len() - 1);
+        let mut a = self.plan[t].clone();
+        if self.control == Control::StochasticFeedback {
+            if self.law.is_empty() {
+                self.law = self.feedback_law(obs.environment_state.as_deref()).map_err(|e| PolicyError(e.to_string()))?;
+            }
+            let f = self.feedback.as_ref().ok_or_else(|| PolicyError("no feedback model".into()))?;
+            let q = DVector::from_iterator(f.joints.len(), f.joints.iter().map(|&j| obs.state.get(j).map_or(f64::NAN, |&x| f64::from(x))));
+            if q.iter().any(|x| !x.is_finite()) {
+                return Err(PolicyError(format!("the state has {} values; the feedback controller reads joints {:?}", obs.state.len(), f.joints)));
+            }
+            let (k, ff) = &self.law[t.min(self.law.len() - 1)];
+            let u = k * &q + ff;
+            for (i, &j) in f.joints.iter().enumerate() {
+                a[j] = u[i] as f32;
+            }
+        }
         self.t += 1;
         Ok(a)
     }
@@ -406,3 +585,4 @@ impl Policy for DmpPolicy {
         Ok(a)
     }
 }
+

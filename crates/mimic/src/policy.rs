@@ -57,8 +57,12 @@ pub fn load_policy(dir: &Path, set: &[String]) -> anyhow::Result<Box<dyn Policy>
             let ckpt = mimic_policies::trainer::resolve_checkpoint(dir, true)?;
             Ok(Box::new(mimic_policies::ibc::IbcPolicy::load(&ckpt, c, exp.run.seed)?))
         }
-        PolicyConfig::Promp(_) => {
-            let p = ProMpPolicy::load(&dir.join("model.json")).map_err(|e| anyhow::anyhow!("{e}"))?;
+        PolicyConfig::Promp(c) => {
+            let model = dir.join("model.json");
+            let mut p = ProMpPolicy::load(&model).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let control = mimic_primitives::policy::Control::parse(&c.control).map_err(|e| anyhow::anyhow!("policy.control: {e}"))?;
+            p.set_feedback(c.feedback_horizon, c.feedback_reg);
+            p.set_control(control).map_err(|e| anyhow::anyhow!("{}: policy.control = \"{}\": {e}", model.display(), c.control))?;
             Ok(Box::new(p))
         }
         PolicyConfig::Dmp(_) => {

@@ -283,6 +283,24 @@ fn episodes(ds: &LeRobotDataset, which: &[usize], need_env: bool) -> anyhow::Res
     Ok(out)
 }
 
+/// The episodes with their measured states (`observation.state`, as wide as the actions), for
+/// the ProMP's feedback controller; `None` when the dataset has no such states.
+fn with_states(ds: &LeRobotDataset, which: &[usize], eps: &[Episode]) -> anyhow::Result<Option<Vec<(Vec<Vec<f32>>, Vec<Vec<f32>>, Vec<f32>)>>> {
+    let frames = ds.frames();
+    let mut out = Vec::new();
+    for (e, (actions, env)) in ds.episodes().iter().filter(|e| which.contains(&e.index)).zip(eps) {
+        let mut states = Vec::with_capacity(actions.len());
+        for r in e.from..e.to {
+            match frames.vector("observation.state", r) {
+                Some(s) if s.len() == actions[0].len() => states.push(s.to_vec()),
+                _ => return Ok(None),
+            }
+        }
+        out.push((states, actions.clone(), env.clone()));
+    }
+    Ok((!out.is_empty()).then_some(out))
+}
+
 /// RMSE between each episode's planned and demonstrated actions (`None` without episodes).
 fn action_rmse(eps: &[Episode], plan: impl Fn(&Episode) -> Result<Vec<Vec<f32>>, String>) -> anyhow::Result<Option<f64>> {
     if eps.is_empty() {
@@ -365,9 +383,9 @@ pub fn train(spec: &TrainSpec, ctx: &Ctx<'_>) -> anyhow::Result<TrainReport> {
     if matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
         return train_neural(spec, &exp, None, ctx);
     }
-    let (n_basis, ridge, object_context, dmp, components) = match &exp.policy {
-        PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None, c.components),
-        PolicyConfig::Dmp(c) => (c.n_weights, 0.0, true, Some(c.adapt_goal), 1),
+    let (n_basis, ridge, object_context, dmp, components, control) = match &exp.policy {
+        PolicyConfig::Promp(c) => (c.n_basis, c.ridge, c.object_context, None, c.components, c.control.clone()),
+        PolicyConfig::Dmp(c) => (c.n_weights, 0.0, true, Some(c.adapt_goal), 1, String::new()),
         other => bail!(
             "{}: training `{}` policies needs the training loop, which mimic does not have yet (today: type = \"promp\" or \"dmp\")",
             config.origin(),
@@ -405,7 +423,23 @@ pub fn train(spec: &TrainSpec, ctx: &Ctx<'_>) -> anyhow::Result<TrainReport> {
                 k => format!("a mixture of {k} ProMPs"),
             };
             ctx.progress.message(&format!("fitting {what} ({n_basis} bases) on {} ({} held out)", count(train.len(), "episode"), held.len()));
-            let p = ProMpPolicy::learn(&train, n_basis, ridge, object_context, components).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut p = ProMpPolicy::learn(&train, n_basis, ridge, object_context, components).map_err(|e| anyhow::anyhow!("{e}"))?;
+            // The feedback controller's model (a ProMP over the measured arm joints and their
+            // identified dynamics), learned beside the actions' so that `--set
+            // policy.control=stochastic_feedback` can act with it at evaluation.
+            if p.components() == 1 {
+                if let Some(with_states) = with_states(&ds, &split.train, &train)? {
+                    let width = with_states[0].1[0].len();
+                    let joints: Vec<usize> = (0..width).filter(|j| width != 14 || (*j != 6 && *j != 13)).collect();
+                    let dt = 1.0 / f64::from(ds.info().fps.max(1));
+                    if let Err(e) = p.learn_feedback(&with_states, &joints, dt, ridge) {
+                        ctx.progress.message(&format!("note: no feedback controller for this ProMP: {e}"));
+                    }
+                }
+            }
+            if control != "mean" {
+                p.set_control(mimic_primitives::policy::Control::parse(&control).map_err(|e| anyhow::anyhow!("policy.control: {e}"))?).map_err(|e| anyhow::anyhow!("policy.control: {e}"))?;
+            }
             let fit_s = start.elapsed().as_secs_f64();
             let plan = |(_, env): &Episode| p.plan_for(Some(env)).map_err(|e| e.to_string());
             let (train_rmse, held_rmse) = (action_rmse(&train, plan)?, action_rmse(&held, plan)?);

@@ -119,6 +119,36 @@ pub struct RawPrompPolicy {
     /// Mixture components (EM over the demos' weights; 1: one ProMP; 0: chosen by BIC).
     #[serde(default = "one_component", skip_serializing_if = "is_one")]
     pub components: i64,
+    /// How the policy acts: `mean` (play the conditioned mean) or `stochastic_feedback` (the
+    /// ProMP's feedback controller on the arm joints).
+    #[serde(default = "mean_control", skip_serializing_if = "is_mean_control")]
+    pub control: String,
+    /// The feedback controller's steps ahead.
+    #[serde(default = "default_feedback_horizon", skip_serializing_if = "is_default_feedback_horizon")]
+    pub feedback_horizon: i64,
+    /// The feedback controller's diagonal loading of the state covariance (rad^2).
+    #[serde(default = "default_feedback_reg", skip_serializing_if = "is_default_feedback_reg")]
+    pub feedback_reg: f64,
+}
+
+fn default_feedback_horizon() -> i64 {
+    10
+}
+fn is_default_feedback_horizon(v: &i64) -> bool {
+    *v == 10
+}
+fn default_feedback_reg() -> f64 {
+    1e-2
+}
+fn is_default_feedback_reg(v: &f64) -> bool {
+    *v == 1e-2
+}
+
+fn mean_control() -> String {
+    "mean".into()
+}
+fn is_mean_control(v: &String) -> bool {
+    v == "mean"
 }
 
 fn one_component() -> i64 {

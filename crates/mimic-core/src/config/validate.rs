@@ -169,6 +169,12 @@ pub struct PrompPolicy {
     pub object_context: bool,
     /// Mixture components (1: one ProMP; 0: chosen by BIC).
     pub components: usize,
+    /// `mean` or `stochastic_feedback`.
+    pub control: String,
+    /// Steps ahead the feedback law aims at.
+    pub feedback_horizon: usize,
+    /// Diagonal loading of the state covariance before the feedback law inverts it.
+    pub feedback_reg: f64,
 }
 
 impl PolicyConfig {
@@ -811,6 +817,12 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
             ridge: finite_positive("policy.ridge", p.ridge)?,
             object_context: p.object_context,
             components: count("policy.components", p.components, limits::MAX_PROMP_COMPONENTS)?,
+            control: match p.control.as_str() {
+                "mean" | "stochastic_feedback" => p.control.clone(),
+                other => return Err(invalid("policy.control", format!("unknown control `{other}` (known: mean, stochastic_feedback)"))),
+            },
+            feedback_horizon: size("policy.feedback_horizon", p.feedback_horizon, limits::MAX_CHUNK_SIZE)?,
+            feedback_reg: finite_positive("policy.feedback_reg", p.feedback_reg)?,
         }),
         RawPolicy::Dmp(p) => PolicyConfig::Dmp(DmpPolicy {
             n_weights: size("policy.n_weights", p.n_weights, MAX_BASES)?,

@@ -1,0 +1,99 @@
+#!/usr/bin/env bash
+# Time to result: from an empty folder, record scripted camera demonstrations of the transfer
+# cube, train the camera ACT, evaluate it in closed loop; wall minutes of each part and the
+# success, per training seed. Seed S records its demos with `--seed 1000*S` (as
+# scripts/reproduce.sh does) and is evaluated on episodes disjoint from every demo.
+#
+#   scripts/bench/time_to_result.sh                 # seeds 0 1 2, configs/act_transfer_cube_fast.toml
+#   SEEDS=0 CURVE=1 scripts/bench/time_to_result.sh # also the success of every kept checkpoint (not timed)
+#
+# Environment: CONFIG (configs/act_transfer_cube_fast.toml), SEEDS ("0 1 2"), DEMOS (30),
+# WIDTH x HEIGHT (128 x 96: the camera images recorded; the config's dataset.image_size must
+# match), EPISODES (50 evaluation episodes), WORKERS (2: record and eval worker processes),
+# SET (extra `train --set` arguments, space-separated KEY=VALUE), NAME (the record's name),
+# OUT (checkpoints/time_to_result), CURVE (1: eval sim --all-checkpoints after the timed run),
+# MIMIC_BIN (a built binary; default: build one). Writes one JSON record per seed to
+# results/time_to_result/NAME_sS.json (committed: figures, part times, the machine).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
+
+CONFIG=${CONFIG:-configs/act_transfer_cube_fast.toml}
+SEEDS=${SEEDS:-0 1 2}
+DEMOS=${DEMOS:-30}
+WIDTH=${WIDTH:-128}
+HEIGHT=${HEIGHT:-96}
+EPISODES=${EPISODES:-50}
+WORKERS=${WORKERS:-2}
+SET=${SET:-}
+NAME=${NAME:-$(basename "$CONFIG" .toml)}
+OUT=${OUT:-checkpoints/time_to_result}
+CURVE=${CURVE:-0}
+RESULTS=${RESULTS:-results/time_to_result}
+if [ -z "${MIMIC_BIN:-}" ]; then
+  cargo build --locked --workspace --all-targets >&2
+  MIMIC_BIN="${CARGO_TARGET_DIR:-target}/debug/mimic"
+fi
+bin=$MIMIC_BIN
+export SVT_LOG=1
+mkdir -p "$OUT" "$RESULTS"
+
+now() { date +%s.%N; }
+minutes() { python3 -c "print(f'{($2 - $1) / 60:.2f}')"; }
+
+for seed in $SEEDS; do
+  dir="$OUT/${NAME}_s$seed"
+  rm -rf "$dir"
+  mkdir -p "$dir"
+  sets=(--set "dataset.path=$dir/demos" --set "run.output_dir=$dir" --set "run.name=run" --set "run.seed=$seed")
+  for kv in $SET; do sets+=(--set "$kv"); done
+  t0=$(now)
+  "$bin" record --task transfer_cube --episodes "$DEMOS" --seed $((1000 * seed)) --width "$WIDTH" --height "$HEIGHT" \
+    --render-quality fast --workers "$WORKERS" --out "$dir/demos" > "$dir/record.txt" 2> "$dir/record.log"
+  t1=$(now)
+  "$bin" train "$CONFIG" "${sets[@]}" > "$dir/train.txt" 2> "$dir/train.log"
+  t2=$(now)
+  "$bin" eval sim --task transfer_cube --episodes "$EPISODES" --render-quality fast --workers "$WORKERS" \
+    --checkpoint "$dir/run" --json > "$dir/eval.json" 2> "$dir/eval.log"
+  t3=$(now)
+  if [ "$CURVE" = 1 ]; then
+    "$bin" eval sim --task transfer_cube --episodes "$EPISODES" --render-quality fast --workers "$WORKERS" \
+      --checkpoint "$dir/run" --all-checkpoints --json > "$dir/curve.json" 2> "$dir/curve.log"
+  fi
+  python3 - "$dir" "$seed" "$t0" "$t1" "$t2" "$t3" "$NAME" "$CONFIG" "$DEMOS" "$WIDTH" "$HEIGHT" "$SET" "$RESULTS" <<'PY'
+import json, os, platform, subprocess, sys
+d, seed, t0, t1, t2, t3, name, config, demos, w, h, sets, results = sys.argv[1:]
+t0, t1, t2, t3 = map(float, (t0, t1, t2, t3))
+ev = json.load(open(os.path.join(d, "eval.json")))
+summary = json.load(open(os.path.join(d, "run", "train_summary.json")))
+cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), platform.processor())
+flags = open("/proc/cpuinfo").read()
+rec = {
+    "name": name, "config": config, "set": sets.split(), "train_seed": int(seed), "demo_seed": 1000 * int(seed),
+    "demos": int(demos), "image": [int(h), int(w)],
+    "minutes": {"record": round((t1 - t0) / 60, 2), "train": round((t2 - t1) / 60, 2), "evaluate": round((t3 - t2) / 60, 2), "total": round((t3 - t0) / 60, 2)},
+    "train_steps": summary["steps"], "steps_per_second": round(summary["steps_per_second"], 2),
+    "episodes": ev["episodes"], "successes": sum(e["success"] for e in ev["per_episode"]), "success_rate": ev["success_rate"],
+    "success_ci95": ev["success_ci95"], "reached_stage": ev["reached_stage"],
+    "per_episode": [[e["seed"], e["success"], e["max_reward"]] for e in ev["per_episode"]],
+    "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+              + ("+changes" if subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip() else ""),
+    "machine": {"cpu": cpu, "cores": os.cpu_count(), "avx512": "avx512f" in flags},
+}
+curve = os.path.join(d, "curve.json")
+if os.path.exists(curve):
+    rec["success_by_checkpoint"] = [[r["checkpoint"], r["step"], r["success_rate"]] for r in json.load(open(curve))["checkpoints"]]
+json.dump(rec, open(os.path.join(results, f"{name}_s{seed}.json"), "w"), indent=1)
+m = rec["minutes"]
+print(f"{name} seed {seed}: {rec['successes']}/{rec['episodes']} ({100 * rec['success_rate']:.0f}%) in {m['total']:.1f} min "
+      f"(record {m['record']:.1f}, train {m['train']:.1f} at {rec['steps_per_second']} steps/s, evaluate {m['evaluate']:.1f})", flush=True)
+PY
+done
+python3 - "$RESULTS" "$NAME" $SEEDS <<'PY'
+import json, os, sys
+results, name, *seeds = sys.argv[1:]
+recs = [json.load(open(os.path.join(results, f"{name}_s{s}.json"))) for s in seeds]
+rates = [r["success_rate"] for r in recs]
+mins = [r["minutes"]["total"] for r in recs]
+print(f"{name}: mean {100 * sum(rates) / len(rates):.0f}% (range {100 * min(rates):.0f}-{100 * max(rates):.0f}%) over seeds {' '.join(seeds)}, "
+      f"{min(mins):.1f}-{max(mins):.1f} min each from an empty folder")
+PY
