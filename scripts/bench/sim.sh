@@ -28,7 +28,7 @@ import json, sys
 a, b = json.loads(sys.argv[1]), json.loads(sys.argv[2])
 print(f"steps/s without rendering: mimic {a['steps_per_s']:.0f}, gym-aloha physics {b['steps_per_s']:.0f}, ratio {a['steps_per_s'] / b['steps_per_s']:.1f}x")
 print(f"gym-aloha env.step as users run it (480x640 image every step): {b['env_steps_per_s_as_users_run_it']:.1f} steps/s")
-for ra, rf, rb in zip(a["render"], a["render_fast"], b["render"]):
-    print(f"top camera {ra['width']}x{ra['height']}: mimic {ra['render_fps']:.1f} fps (--render-quality fast: {rf['render_fps']:.1f}), gym-aloha {rb['render_fps']:.1f} fps")
-    print(f"  steps/s with that image every step: mimic {ra['steps_per_s_with_render']:.1f} (fast: {rf['steps_per_s_with_render']:.1f})")
+for ra, rf, rd, rb in zip(a["render"], a["render_fast"], a["render_draft"], b["render"]):
+    print(f"top camera {ra['width']}x{ra['height']}: mimic {ra['render_fps']:.1f} fps (--render-quality fast: {rf['render_fps']:.1f}, draft: {rd['render_fps']:.1f}), gym-aloha {rb['render_fps']:.1f} fps")
+    print(f"  steps/s with that image every step: mimic {ra['steps_per_s_with_render']:.1f} (fast: {rf['steps_per_s_with_render']:.1f}, draft: {rd['steps_per_s_with_render']:.1f})")
 PY

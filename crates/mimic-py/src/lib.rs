@@ -152,7 +152,7 @@ impl AlohaWorkers {
     fn new(py: Python<'_>, task: &str, n: usize, camera: Option<String>, width: u32, height: u32, render_quality: &str) -> PyResult<Self> {
         let t = AlohaTask::parse(task).ok_or_else(|| value_err(format!("unknown task `{task}` (transfer_cube, insertion)")))?;
         let quality = RenderQuality::parse(render_quality)
-            .ok_or_else(|| value_err(format!("unknown render_quality `{render_quality}` (reference, fast)")))?;
+            .ok_or_else(|| value_err(format!("unknown render_quality `{render_quality}` (reference, fast, draft)")))?;
         if n == 0 {
             return Err(value_err("at least one environment is needed"));
         }

@@ -81,6 +81,10 @@ pub enum RenderQuality {
     /// with blockier shadows and aliased edges. Train and evaluate image policies with the same
     /// quality.
     Fast,
+    /// No shadows and no multisampling: the shadow map's pass over the scene is most of a
+    /// CPU renderer's frame, so recording and evaluating camera policies take about half the
+    /// time of `fast` (the same lights and materials; flat where the shadows were).
+    Draft,
 }
 
 impl RenderQuality {
@@ -89,6 +93,7 @@ impl RenderQuality {
         match name {
             "reference" => Some(Self::Reference),
             "fast" => Some(Self::Fast),
+            "draft" => Some(Self::Draft),
             _ => None,
         }
     }
@@ -98,6 +103,7 @@ impl RenderQuality {
         match self {
             Self::Reference => "reference",
             Self::Fast => "fast",
+            Self::Draft => "draft",
         }
     }
 }
@@ -147,8 +153,8 @@ impl Scene {
     }
 
     /// Loads an MJCF file that includes the ALOHA `scene.xml`, with that file's render quality
-    /// replaced by `quality` (the files on disk are not touched: the edited `scene.xml` is
-    /// served from memory).
+    /// replaced by `quality` (and, for `draft`, its lights' shadows off; the files on disk are
+    /// not touched: the edited `scene.xml` is served from memory).
     pub fn load_with_quality(path: &Path, quality: RenderQuality) -> Result<Self, SimError> {
         if quality == RenderQuality::Reference || !path.is_file() {
             // `load` reports a missing file with the fix.
@@ -163,17 +169,32 @@ impl Scene {
         let tag = "<quality ";
         let start = text.find(tag).ok_or_else(|| load_err(format!("{} has no <quality> element to change", shared.display())))?;
         let end = start + text[start..].find("/>").ok_or_else(|| load_err(format!("{}: unterminated <quality> element", shared.display())))? + 2;
-        let fast = format!(
+        let mut fast = format!(
             "{}<quality shadowsize=\"{FAST_SHADOW_SIZE}\" offsamples=\"0\"/>{}",
             &text[..start],
             &text[end..]
         );
+        if quality == RenderQuality::Draft {
+            // Every light casts none (an element that says already is left as it is).
+            let mut out = String::with_capacity(fast.len() + 64);
+            let mut rest = fast.as_str();
+            while let Some(i) = rest.find("<light ") {
+                let close = rest[i..].find('>').map_or(rest.len(), |e| i + e);
+                out.push_str(&rest[..i + 7]);
+                if !rest[i..close].contains("castshadow") {
+                    out.push_str("castshadow=\"false\" ");
+                }
+                rest = &rest[i + 7..];
+            }
+            out.push_str(rest);
+            fast = out;
+        }
         let mut vfs = MjVfs::new();
         vfs.add_from_buffer(SHARED_SCENE, fast.as_bytes()).map_err(|e| load_err(e.to_string()))?;
         let model = MjModel::from_xml_vfs(path, &vfs).map_err(|e| load_err(e.to_string()))?;
         let q = &model.ffi().vis.quality;
         if q.offsamples != 0 || q.shadowsize != FAST_SHADOW_SIZE {
-            return Err(load_err(format!("does not include {SHARED_SCENE}, so fast rendering cannot be applied")));
+            return Err(load_err(format!("does not include {SHARED_SCENE}, so {} rendering cannot be applied", quality.name())));
         }
         Ok(Self { model: Arc::new(model), path: path.to_path_buf() })
     }

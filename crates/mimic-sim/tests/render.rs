@@ -33,6 +33,22 @@ fn fast_quality_changes_only_the_render_settings() {
 }
 
 #[test]
+fn draft_quality_turns_every_shadow_off_and_shows_the_same_scene() {
+    let path = scene_path(AlohaTask::TransferCube.scene_file());
+    let fast = Scene::load_with_quality(&path, RenderQuality::Fast).expect("loads fast");
+    let draft = Scene::load_with_quality(&path, RenderQuality::Draft).expect("loads draft");
+    let shadows = |s: &Scene| s.model().light_castshadow().to_vec();
+    assert!(shadows(&fast).iter().any(|&c| c), "the scene has a light that casts shadows");
+    assert!(!shadows(&draft).is_empty() && shadows(&draft).iter().all(|&c| !c), "{:?}", shadows(&draft));
+    assert_eq!((draft.nq(), draft.timestep()), (fast.nq(), fast.timestep()));
+    let (a, b) = (top_image(RenderQuality::Fast), top_image(RenderQuality::Draft));
+    assert_ne!(a, b, "no shadows changes the image");
+    let mad = a.iter().zip(&b).map(|(&x, &y)| (f64::from(x) - f64::from(y)).abs()).sum::<f64>() / a.len() as f64;
+    eprintln!("mean abs difference fast/draft: {mad:.2}");
+    assert!(mad < 8.0, "the draft image shows the same scene (mean abs difference {mad})");
+}
+
+#[test]
 fn fast_quality_needs_the_shared_scene_file() {
     let dir = std::env::temp_dir().join(format!("mimic-render-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");

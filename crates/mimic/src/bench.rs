@@ -437,10 +437,11 @@ pub fn sim(task: &str, steps: usize, frames: usize, sizes: &[String]) -> anyhow:
     let step_s = steps as f64 / t.elapsed().as_secs_f64();
     let mut renders = Vec::new();
     let mut fast = Vec::new();
+    let mut draft = Vec::new();
     for s in sizes {
         let (w, h) = s.split_once('x').with_context(|| format!("--render {s}: expected WIDTHxHEIGHT"))?;
         let (w, h): (u32, u32) = (w.parse().context("--render width")?, h.parse().context("--render height")?);
-        for (quality, out) in [(RenderQuality::Reference, &mut renders), (RenderQuality::Fast, &mut fast)] {
+        for (quality, out) in [(RenderQuality::Reference, &mut renders), (RenderQuality::Fast, &mut fast), (RenderQuality::Draft, &mut draft)] {
             let mut env = AlohaEnv::with_quality(task, &["top"], w, h, quality)?;
             env.reset_with_objects(&objects)?;
             // Each step renders once: time steps with rendering minus the physics alone.
@@ -453,9 +454,9 @@ pub fn sim(task: &str, steps: usize, frames: usize, sizes: &[String]) -> anyhow:
             out.push(json!({ "width": w, "height": h, "steps_per_s_with_render": 1.0 / per_step, "render_fps": render_fps }));
         }
     }
-    let report = json!({ "task": task.name(), "steps_per_s": step_s, "render": renders, "render_fast": fast });
+    let report = json!({ "task": task.name(), "steps_per_s": step_s, "render": renders, "render_fast": fast, "render_draft": draft });
     let mut text = vec![format!("mimic sim {}: {step_s:.0} control steps/s without rendering (10 physics substeps each)", task.name())];
-        for (quality, list) in [("reference", &renders), ("fast", &fast)] {
+        for (quality, list) in [("reference", &renders), ("fast", &fast), ("draft", &draft)] {
             for r in list {
                 text.push(format!(
                     "  top camera {}x{} ({quality} quality): {:.1} frames/s rendered, {:.1} steps/s with rendering",

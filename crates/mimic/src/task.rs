@@ -43,6 +43,6 @@ impl TaskSpec {
     /// The rendering quality.
     pub fn quality(&self) -> anyhow::Result<RenderQuality> {
         RenderQuality::parse(&self.render_quality)
-            .with_context(|| format!("unknown --render-quality `{}` (known: reference, fast)", self.render_quality))
+            .with_context(|| format!("unknown --render-quality `{}` (known: reference, fast, draft)", self.render_quality))
     }
 }
