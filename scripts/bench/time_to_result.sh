@@ -7,9 +7,10 @@
 #   scripts/bench/time_to_result.sh                 # seeds 0 1 2, configs/act_transfer_cube_fast.toml
 #   SEEDS=0 CURVE=1 scripts/bench/time_to_result.sh # also the success of every kept checkpoint (not timed)
 #
-# Environment: CONFIG (configs/act_transfer_cube_fast.toml), SEEDS ("0 1 2"), DEMOS (30),
-# WIDTH x HEIGHT (128 x 96: the camera images recorded; the config's dataset.image_size must
-# match), EPISODES (50 evaluation episodes), WORKERS (2: record and eval worker processes),
+# Environment: CONFIG (configs/act_transfer_cube_fast.toml), SEEDS ("0 1 2"), DEMOS (50),
+# WIDTH x HEIGHT (64 x 48: the camera images recorded; the config's dataset.image_size must
+# match), QUALITY (draft: the --render-quality of record and eval), EPISODES (50 evaluation
+# episodes), WORKERS (2: record and eval worker processes),
 # SET (extra `train --set` arguments, space-separated KEY=VALUE), NAME (the record's name),
 # OUT (checkpoints/time_to_result), CURVE (1: eval sim --all-checkpoints after the timed run),
 # MIMIC_BIN (a built binary; default: build one). Writes one JSON record per seed to
@@ -19,10 +20,11 @@ cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 
 CONFIG=${CONFIG:-configs/act_transfer_cube_fast.toml}
 SEEDS=${SEEDS:-0 1 2}
-DEMOS=${DEMOS:-30}
-WIDTH=${WIDTH:-128}
-HEIGHT=${HEIGHT:-96}
+DEMOS=${DEMOS:-50}
+WIDTH=${WIDTH:-64}
+HEIGHT=${HEIGHT:-48}
 EPISODES=${EPISODES:-50}
+QUALITY=${QUALITY:-draft}
 WORKERS=${WORKERS:-2}
 SET=${SET:-}
 NAME=${NAME:-$(basename "$CONFIG" .toml)}
@@ -48,20 +50,20 @@ for seed in $SEEDS; do
   for kv in $SET; do sets+=(--set "$kv"); done
   t0=$(now)
   "$bin" record --task transfer_cube --episodes "$DEMOS" --seed $((1000 * seed)) --width "$WIDTH" --height "$HEIGHT" \
-    --render-quality fast --workers "$WORKERS" --out "$dir/demos" > "$dir/record.txt" 2> "$dir/record.log"
+    --render-quality "$QUALITY" --workers "$WORKERS" --out "$dir/demos" > "$dir/record.txt" 2> "$dir/record.log"
   t1=$(now)
   "$bin" train "$CONFIG" "${sets[@]}" > "$dir/train.txt" 2> "$dir/train.log"
   t2=$(now)
-  "$bin" eval sim --task transfer_cube --episodes "$EPISODES" --render-quality fast --workers "$WORKERS" \
+  "$bin" eval sim --task transfer_cube --episodes "$EPISODES" --render-quality "$QUALITY" --workers "$WORKERS" \
     --checkpoint "$dir/run" --json > "$dir/eval.json" 2> "$dir/eval.log"
   t3=$(now)
   if [ "$CURVE" = 1 ]; then
-    "$bin" eval sim --task transfer_cube --episodes "$EPISODES" --render-quality fast --workers "$WORKERS" \
+    "$bin" eval sim --task transfer_cube --episodes "$EPISODES" --render-quality "$QUALITY" --workers "$WORKERS" \
       --checkpoint "$dir/run" --all-checkpoints --json > "$dir/curve.json" 2> "$dir/curve.log"
   fi
-  python3 - "$dir" "$seed" "$t0" "$t1" "$t2" "$t3" "$NAME" "$CONFIG" "$DEMOS" "$WIDTH" "$HEIGHT" "$SET" "$RESULTS" <<'PY'
+  python3 - "$dir" "$seed" "$t0" "$t1" "$t2" "$t3" "$NAME" "$CONFIG" "$DEMOS" "$WIDTH" "$HEIGHT" "$SET" "$RESULTS" "$QUALITY" <<'PY'
 import json, os, platform, subprocess, sys
-d, seed, t0, t1, t2, t3, name, config, demos, w, h, sets, results = sys.argv[1:]
+d, seed, t0, t1, t2, t3, name, config, demos, w, h, sets, results, quality = sys.argv[1:]
 t0, t1, t2, t3 = map(float, (t0, t1, t2, t3))
 ev = json.load(open(os.path.join(d, "eval.json")))
 summary = json.load(open(os.path.join(d, "run", "train_summary.json")))
@@ -69,7 +71,7 @@ cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.start
 flags = open("/proc/cpuinfo").read()
 rec = {
     "name": name, "config": config, "set": sets.split(), "train_seed": int(seed), "demo_seed": 1000 * int(seed),
-    "demos": int(demos), "image": [int(h), int(w)],
+    "demos": int(demos), "image": [int(h), int(w)], "render_quality": quality,
     "minutes": {"record": round((t1 - t0) / 60, 2), "train": round((t2 - t1) / 60, 2), "evaluate": round((t3 - t2) / 60, 2), "total": round((t3 - t0) / 60, 2)},
     "train_steps": summary["steps"], "steps_per_second": round(summary["steps_per_second"], 2),
     "episodes": ev["episodes"], "successes": sum(e["success"] for e in ev["per_episode"]), "success_rate": ev["success_rate"],

@@ -104,7 +104,7 @@ pub struct Feedback {
 
 /// The feedback law's default diagonal loading of the state covariance (rad^2), as
 /// `policy.feedback_reg`.
-const FEEDBACK_REG: f64 = 1e-2;
+const FEEDBACK_REG: f64 = 0.1;
 
 impl ProMpPolicy {
     /// Learns from episodes: each `(actions, initial environment state)`, all `steps` long or

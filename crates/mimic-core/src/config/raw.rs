@@ -138,10 +138,10 @@ fn is_default_feedback_horizon(v: &i64) -> bool {
     *v == 10
 }
 fn default_feedback_reg() -> f64 {
-    1e-2
+    0.1
 }
 fn is_default_feedback_reg(v: &f64) -> bool {
-    *v == 1e-2
+    *v == 0.1
 }
 
 fn mean_control() -> String {
