@@ -275,6 +275,32 @@ fn recorded_episodes_replay_to_the_same_states() {
     assert_eq!(ds.frames().vector("next.done", 398), Some(&[0.0f32][..]));
 }
 
+/// DART: the executed actions are perturbed, the recorded ones are the expert's clean plan; the
+/// states show the perturbations, the same for the same seed.
+#[test]
+fn record_with_noise_keeps_the_clean_actions_and_perturbed_states() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let rec = |name: &str, extra: &[&str]| {
+        let out = tmp.path().join(name);
+        let run = mimic(&[&["record", "--task", "transfer_cube", "--episodes", "1", "--seed", "7", "--no-images", "--out", out.to_str().expect("utf-8")][..], extra].concat());
+        assert!(run.status.success(), "{}", text(&run.stderr));
+        mimic_data::LeRobotDataset::open(&out).expect("reads")
+    };
+    let (clean, noisy, again) = (rec("clean", &[]), rec("noisy", &["--noise", "0.02", "--keep-failed"]), rec("again", &["--noise", "0.02", "--keep-failed"]));
+    let col = |ds: &mimic_data::LeRobotDataset, key: &str| (0..ds.len()).map(|r| ds.frames().vector(key, r).expect("row").to_vec()).collect::<Vec<_>>();
+    let task = mimic_sim::aloha::AlohaTask::TransferCube;
+    let plan = mimic_sim::expert::scripted_actions(task, &task.sample_objects(7)).expect("plan");
+    assert_eq!(col(&noisy, "action"), plan, "the recorded actions are the expert's clean ones");
+    assert_eq!(col(&clean, "action"), plan);
+    let (sc, sn) = (col(&clean, "observation.state"), col(&noisy, "observation.state"));
+    assert_eq!(sc[0], sn[0], "the same start");
+    let worst = sc.iter().zip(&sn).flat_map(|(a, b)| a.iter().zip(b).enumerate().filter(|(j, _)| *j != 6 && *j != 13).map(|(_, (x, y))| (x - y).abs())).fold(0.0f32, f32::max);
+    assert!(worst > 0.01, "the noise moved the arms (largest state difference {worst})");
+    assert_eq!(col(&again, "observation.state"), sn, "the noise is drawn from the episode's seed");
+    let stderr = assert_clean_failure(&mimic(&["record", "--task", "transfer_cube", "--episodes", "1", "--no-images", "--noise=-1", "--out", tmp.path().join("bad").to_str().expect("utf-8")]));
+    assert!(stderr.contains("--noise -1") && !tmp.path().join("bad").exists(), "{stderr}");
+}
+
 /// `mimic bench ibc` times real InfoNCE steps: a barely trained energy model scores the
 /// demonstrated action about as likely as each of its 64 counter-examples, a loss near ln 65.
 #[test]

@@ -66,6 +66,13 @@ pub struct RecordArgs {
     /// is written in episode order, the same bytes as with one worker.
     #[arg(long, default_value_t = 1)]
     workers: usize,
+    /// DART: Gaussian noise of this standard deviation (radians) on each arm joint of the
+    /// executed action; the dataset keeps the expert's clean action as `action`.
+    #[arg(long, default_value_t = 0.0)]
+    noise: f64,
+    /// The share of steps the noise perturbs (each step drawn on its own).
+    #[arg(long, default_value_t = 1.0)]
+    noise_fraction: f64,
 }
 
 pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
@@ -80,6 +87,8 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         no_images: args.no_images,
         keep_failed: args.keep_failed,
         workers: args.workers,
+        noise: args.noise,
+        noise_fraction: args.noise_fraction,
     };
     let console = Console::default();
     mimic::record(&spec, &console.ctx())?;

@@ -51,6 +51,31 @@ pub struct RecordSpec {
     /// Episodes simulated and rendered at once (worker processes where the context has a worker
     /// program, else one at a time); the dataset has the same bytes for any number.
     pub workers: usize,
+    /// DART: the standard deviation of Gaussian noise added to each arm joint of the executed
+    /// action (radians; the grippers are left clean); the dataset keeps the expert's clean
+    /// action as `action`, so its states show the expert's recoveries. 0: none.
+    pub noise: f64,
+    /// The fraction of steps that are perturbed (each step drawn on its own).
+    pub noise_fraction: f64,
+}
+
+/// The executed action of a DART step: `action` with Gaussian noise of `std` on every arm joint
+/// (not the grippers, indices 6 and 13 of a 14-joint action) on a `fraction` of the steps,
+/// drawn from `rng`.
+pub fn perturb(action: &[f32], std: f64, fraction: f64, rng: &mut mimic_core::rng::SplitMix64) -> Vec<f32> {
+    let mut out = action.to_vec();
+    if std <= 0.0 || rng.next_f64() >= fraction {
+        return out;
+    }
+    for (j, a) in out.iter_mut().enumerate() {
+        if action.len() == 14 && (j == 6 || j == 13) {
+            continue;
+        }
+        // Box-Muller.
+        let (u1, u2) = (rng.next_f64().max(1e-300), rng.next_f64());
+        *a += (std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
+    }
+    out
 }
 
 impl Default for RecordSpec {
@@ -66,6 +91,8 @@ impl Default for RecordSpec {
             no_images: false,
             keep_failed: false,
             workers: 1,
+            noise: 0.0,
+            noise_fraction: 1.0,
         }
     }
 }
@@ -88,14 +115,18 @@ pub struct RecordReport {
 }
 
 /// Runs the scripted expert for episode `i` from `seed`, handing each frame to `sink`.
+#[allow(clippy::too_many_arguments)]
 fn record_episode(
     env: &mut AlohaEnv,
     twin: &mut EndEffectorTwin,
     task: AlohaTask,
     i: usize,
     seed: u64,
+    noise: (f64, f64),
     sink: &mut dyn FnMut(FrameData) -> anyhow::Result<()>,
 ) -> anyhow::Result<EpisodeOutcome> {
+    // The noise of an episode depends on its seed alone (any number of workers, the same data).
+    let mut rng = mimic_core::rng::SplitMix64::new(seed ^ 0xDA27_0000_0000_0001);
     let objects = task.sample_objects(seed);
     let actions = scripted_actions_with(twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?;
     let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
@@ -112,7 +143,8 @@ fn record_episode(
             .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
             .collect();
         sink(FrameData { vectors, images, task: task.instruction().into() })?;
-        match env.step(action) {
+        let executed = perturb(action, noise.0, noise.1, &mut rng);
+        match env.step(&executed) {
             Ok(step) => {
                 outcome.max_reward = outcome.max_reward.max(step.reward);
                 obs = step.obs;
@@ -136,6 +168,15 @@ fn checked(spec: &RecordSpec) -> anyhow::Result<EvalTask> {
     if spec.seed.checked_add(spec.episodes as u64).is_none_or(|end| end > EVAL_SEED_OFFSET) {
         bail!("--seed {} + --episodes {} reaches the evaluation seeds (from {EVAL_SEED_OFFSET})", spec.seed, spec.episodes);
     }
+    if !(spec.noise.is_finite() && (0.0..=1.0).contains(&spec.noise)) {
+        bail!("--noise {}: the standard deviation of the executed action's noise must be between 0 and 1 (radians)", spec.noise);
+    }
+    if !(spec.noise_fraction.is_finite() && spec.noise_fraction > 0.0 && spec.noise_fraction <= 1.0) {
+        bail!("--noise-fraction {}: the share of perturbed steps must be in (0, 1]", spec.noise_fraction);
+    }
+    if spec.noise > 0.0 && matches!(task, EvalTask::Particle(_)) {
+        bail!("--noise applies to the ALOHA tasks' scripted experts");
+    }
     Ok(task)
 }
 
@@ -157,7 +198,7 @@ pub(crate) fn serve(spec: &RecordSpec) -> anyhow::Result<()> {
     let (mut env, mut twin) = open_sim(spec, task)?;
     crate::workers::serve(&[], spec.episodes, |i| {
         let mut frames = Vec::new();
-        let outcome = record_episode(&mut env, &mut twin, task, i, spec.seed + i as u64, &mut |f| {
+        let outcome = record_episode(&mut env, &mut twin, task, i, spec.seed + i as u64, (spec.noise, spec.noise_fraction), &mut |f| {
             frames.push(f);
             Ok(())
         })?;
@@ -233,10 +274,10 @@ pub fn record(spec: &RecordSpec, ctx: &Ctx<'_>) -> anyhow::Result<RecordReport> 
             let seed = spec.seed + i as u64;
             let owner = i % ranks;
             let outcome = match (&mut writer, owner == rank) {
-                (Some(w), true) => record_episode(env, twin, task, i, seed, &mut |f| Ok(w.add_frame(f)?))?,
+                (Some(w), true) => record_episode(env, twin, task, i, seed, (spec.noise, spec.noise_fraction), &mut |f| Ok(w.add_frame(f)?))?,
                 (None, true) => {
                     let mut frames = Vec::new();
-                    let outcome = record_episode(env, twin, task, i, seed, &mut |f| {
+                    let outcome = record_episode(env, twin, task, i, seed, (spec.noise, spec.noise_fraction), &mut |f| {
                         frames.push(f);
                         Ok(())
                     })?;
