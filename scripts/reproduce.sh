@@ -63,7 +63,7 @@ ROWS=(
   "act_insertion_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED"
   "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|$ENSEMBLED|train.augment_shift=4"
   "bc_transfer_cube_dart002|tc_state_dart002|configs/bc_transfer_cube.toml|50|"
-  "bc_transfer_cube_dart005|tc_state_dart005|configs/bc_transfer_cube.toml|50|"
+  "bc_transfer_cube_dart003|tc_state_dart003|configs/bc_transfer_cube.toml|50|"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
@@ -73,7 +73,7 @@ record_args() {
     tc_state) echo "--task transfer_cube --episodes 50 --no-images" ;;
     # DART (issue 32): the expert's executed actions perturbed, its clean actions recorded.
     tc_state_dart002) echo "--task transfer_cube --episodes 50 --no-images --noise 0.02" ;;
-    tc_state_dart005) echo "--task transfer_cube --episodes 50 --no-images --noise 0.05" ;;
+    tc_state_dart003) echo "--task transfer_cube --episodes 50 --no-images --noise 0.03" ;;
     ins_state) echo "--task insertion --episodes 50 --no-images" ;;
     ins_state100) echo "--task insertion --episodes 100 --no-images" ;;
     tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;

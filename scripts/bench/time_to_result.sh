@@ -4,12 +4,14 @@
 # success, per training seed. Seed S records its demos with `--seed 1000*S` (as
 # scripts/reproduce.sh does) and is evaluated on episodes disjoint from every demo.
 #
-#   scripts/bench/time_to_result.sh                 # seeds 0 1 2, configs/act_transfer_cube_fast.toml
+#   scripts/bench/time_to_result.sh                 # seeds 0 1 2, configs/act_transfer_cube.toml as committed
+#   SEEDS=0 QUALITY=draft WIDTH=64 HEIGHT=48 SET="dataset.image_size=[48,64] train.steps=8000" \
+#     NAME=draft48_8k scripts/bench/time_to_result.sh    # a lever: draft rendering, 64x48, 8000 steps
 #   SEEDS=0 CURVE=1 scripts/bench/time_to_result.sh # also the success of every kept checkpoint (not timed)
 #
-# Environment: CONFIG (configs/act_transfer_cube_fast.toml), SEEDS ("0 1 2"), DEMOS (50),
-# WIDTH x HEIGHT (64 x 48: the camera images recorded; the config's dataset.image_size must
-# match), QUALITY (draft: the --render-quality of record and eval), EPISODES (50 evaluation
+# Environment: CONFIG (configs/act_transfer_cube.toml), SEEDS ("0 1 2"), DEMOS (50),
+# WIDTH x HEIGHT (128 x 96: the camera images recorded; the config's dataset.image_size must
+# match), QUALITY (fast: the --render-quality of record and eval), EPISODES (50 evaluation
 # episodes), WORKERS (2: record and eval worker processes),
 # SET (extra `train --set` arguments, space-separated KEY=VALUE), NAME (the record's name),
 # OUT (checkpoints/time_to_result), CURVE (1: eval sim --all-checkpoints after the timed run),
@@ -18,13 +20,13 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 
-CONFIG=${CONFIG:-configs/act_transfer_cube_fast.toml}
+CONFIG=${CONFIG:-configs/act_transfer_cube.toml}
 SEEDS=${SEEDS:-0 1 2}
 DEMOS=${DEMOS:-50}
-WIDTH=${WIDTH:-64}
-HEIGHT=${HEIGHT:-48}
+WIDTH=${WIDTH:-128}
+HEIGHT=${HEIGHT:-96}
 EPISODES=${EPISODES:-50}
-QUALITY=${QUALITY:-draft}
+QUALITY=${QUALITY:-fast}
 WORKERS=${WORKERS:-2}
 SET=${SET:-}
 NAME=${NAME:-$(basename "$CONFIG" .toml)}
@@ -77,6 +79,7 @@ rec = {
     "episodes": ev["episodes"], "successes": sum(e["success"] for e in ev["per_episode"]), "success_rate": ev["success_rate"],
     "success_ci95": ev["success_ci95"], "reached_stage": ev["reached_stage"],
     "per_episode": [[e["seed"], e["success"], e["max_reward"]] for e in ev["per_episode"]],
+    "resolved_config": open(os.path.join(d, "run", "config.toml")).read(),
     "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
               + ("+changes" if subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip() else ""),
     "machine": {"cpu": cpu, "cores": os.cpu_count(), "avx512": "avx512f" in flags},

@@ -12,7 +12,11 @@ if ! dpkg-query -W -f='${Status}' mesa-vulkan-drivers 2>/dev/null | grep -q "ins
   sudo_cmd=(); [ "$(id -u)" != 0 ] && sudo_cmd=(sudo)
   DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends mesa-vulkan-drivers libvulkan1 >/dev/null
 fi
-cargo build --locked -q -p mimic-cli --features wgpu
+# FEATURES=cuda,wgpu (what .ci/run builds, after `scripts/bootstrap.sh --gpu`) also compiles the
+# CUDA backend: with no NVIDIA driver here, `mimic doctor` must say so for `cuda`.
+features="${FEATURES:-wgpu}"
+export CUDARC_CUDA_VERSION="${CUDARC_CUDA_VERSION:-12080}"
+cargo build --locked -q -p mimic-cli --features "$features"
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 work="$(mktemp -d "${TMPDIR:-/tmp}/mimic-wgpu.XXXXXX")"
 trap 'rm -rf "$work"' EXIT
@@ -20,6 +24,23 @@ trap 'rm -rf "$work"' EXIT
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$work}"
 
 "$bin" doctor --json | python3 -c 'import json,sys; [print("check_wgpu: device", d["device"], "ok" if d["ok"] else "no: " + d["why"]) for d in json.load(sys.stdin)["devices"]]'
+case ",$features," in
+  *,cuda,*)
+    "$bin" doctor --json | python3 -c '
+import json, os, sys
+cuda = next(d for d in json.load(sys.stdin)["devices"] if d["device"].startswith("cuda"))
+driver = any(os.path.exists(os.path.join(p, "libcuda.so.1")) for p in ("/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib"))
+if driver:
+    print("check_wgpu: an NVIDIA driver is here; cuda:", "ok" if cuda["ok"] else cuda["why"])
+elif cuda["ok"] or "no NVIDIA driver" not in cuda["why"] or "built without" in cuda["why"]:
+    sys.exit("check_wgpu: FAIL: with the cuda backend built and no driver, doctor says: " + cuda.get("why", "ok"))
+else:
+    print("check_wgpu: cuda backend built; no NVIDIA driver here, as doctor says")
+' || exit 1
+    # The host-side tests of the device code in this build (device selection, the missing-driver error).
+    cargo test --locked -q -p mimic --features "$features" --lib devices
+    ;;
+esac
 "$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality fast --out "$work/tc" >/dev/null 2>&1
 runs="$work/runs"
 write() {  # name policy-lines

@@ -40,8 +40,26 @@ pub fn open(name: DeviceName) -> anyhow::Result<Device> {
     match probe {
         Ok(v) if v == [2.0, 3.0] => Ok(device),
         Ok(v) => bail!("device `{}` computed 1 + [1, 2] as {v:?}", name.name()),
+        Err(why) if matches!(name, DeviceName::Cuda(_)) && find_library("libcuda.so.1").is_none() => {
+            bail!("device `{}` cannot be opened: no NVIDIA driver here (libcuda.so.1 is on none of {}; install the NVIDIA driver, or use --device cpu) [{why}]", name.name(), library_dirs().iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "))
+        }
         Err(why) => Err(anyhow::anyhow!("{why}")).with_context(|| format!("device `{}` cannot be opened", name.name())),
     }
+}
+
+/// Where the dynamic loader looks for a library: `LD_LIBRARY_PATH`, then the usual system
+/// folders (the ones NVIDIA's driver installs into among them).
+fn library_dirs() -> Vec<std::path::PathBuf> {
+    let mut dirs: Vec<std::path::PathBuf> = std::env::var_os("LD_LIBRARY_PATH").map(|p| std::env::split_paths(&p).collect()).unwrap_or_default();
+    for d in ["/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib", "/lib/x86_64-linux-gnu", "/usr/local/cuda/lib64", "/usr/local/nvidia/lib64", "/usr/lib/wsl/lib"] {
+        dirs.push(d.into());
+    }
+    dirs
+}
+
+/// The first folder of [`library_dirs`] that holds `name`.
+fn find_library(name: &str) -> Option<std::path::PathBuf> {
+    library_dirs().into_iter().map(|d| d.join(name)).find(|p| p.exists())
 }
 
 /// Opens `name` and makes it the device of every model in this process.
@@ -57,6 +75,35 @@ pub fn select(name: DeviceName) -> anyhow::Result<()> {
 /// Parses a `--device` argument.
 pub fn parse_arg(s: &str) -> Result<DeviceName, String> {
     DeviceName::parse(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_library_is_found_on_the_loader_path_or_not_at_all() {
+        // The C library is on every Linux machine; a made-up one on none.
+        assert!(find_library("libc.so.6").is_some());
+        assert!(find_library("libmimic-no-such-library.so.1").is_none());
+    }
+
+    /// A machine without the NVIDIA driver: a clear error naming the device and libcuda.so.1
+    /// (in a build without the backend: which feature to build with).
+    #[test]
+    fn cuda_without_a_driver_is_a_clear_error() {
+        if find_library("libcuda.so.1").is_some() {
+            eprintln!("this machine has an NVIDIA driver: the missing-driver error is not what it gives");
+            return;
+        }
+        let e = format!("{:#}", open(DeviceName::Cuda(0)).expect_err("no driver"));
+        if cfg!(feature = "cuda") {
+            assert!(e.contains("device `cuda`") && e.contains("no NVIDIA driver") && e.contains("libcuda.so.1"), "{e}");
+        } else {
+            assert!(e.contains("built without the `cuda` backend"), "{e}");
+        }
+        assert!(!e.contains("panicked"), "{e}");
+    }
 }
 
 /// Every device kind, whether it opens here and why not (for `mimic doctor`).

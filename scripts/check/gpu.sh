@@ -1,0 +1,112 @@
+#!/usr/bin/env bash
+# The one script a GPU machine runs. GPU machines here are offline and take at most 64 MiB of
+# files, so the work is split in two:
+#
+#   scripts/check/gpu.sh pack [DIR]   here: builds mimic with `--features cuda,vulkan` (after
+#       `scripts/bootstrap.sh --gpu`), strips the binary and gathers what it loads that a bare
+#       machine may lack (MuJoCo, FFmpeg and their libraries), CUDA's libdevice, and a tiny
+#       camera dataset recorded here, into DIR (default gpu_bundle/, git-ignored); prints its size.
+#   scripts/check/gpu.sh run [DIR]    on the GPU machine (or here, to try everything up to the
+#       GPU): `mimic doctor`; a tiny BC and a tiny camera ACT trained 20 steps on the CPU, on
+#       `cuda` and on `vulkan`, each GPU loss curve against the CPU's (relative gap below TOL,
+#       1e-3); ACT at LeRobot's defaults (480x640, width 512, feed-forward 3200, batch 8,
+#       ResNet18) timed per training step and per inference on each GPU device. One JSON line
+#       last. A device that does not open is reported as such, not as a failure of the others.
+#       Meant to finish in under 8 minutes.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/../.."
+mode="${1:-}"
+dir="${2:-gpu_bundle}"
+
+case "$mode" in
+pack)
+  export CUDARC_CUDA_VERSION="${CUDARC_CUDA_VERSION:-12080}"
+  cargo build --locked -q -p mimic-cli --features cuda,vulkan
+  bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
+  rm -rf "$dir"; mkdir -p "$dir/lib"
+  strip -o "$dir/mimic" "$bin"
+  # The shared libraries it loads, but glibc's own and the GPU drivers (the machine's).
+  ldd "$bin" | awk '/=> \// { print $3 }' | while read -r lib; do
+    case "$(basename "$lib")" in
+      libc.so*|libm.so*|libdl.so*|libpthread.so*|librt.so*|ld-linux*|libgcc_s.so*|libstdc++.so*) ;;
+      *) cp -L "$lib" "$dir/lib/" ;;
+    esac
+  done
+  strip --strip-unneeded "$dir/lib/"*.so* 2>/dev/null || true
+  mkdir -p "$dir/cuda/nvvm/libdevice"
+  cp third_party/cuda_nvcc/nvvm/libdevice/libdevice.10.bc "$dir/cuda/nvvm/libdevice/"
+  "$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality draft --out "$dir/tc" >/dev/null 2>&1
+  cp scripts/check/gpu.sh "$dir/"
+  tar -C "$(dirname "$dir")" -cJf "$dir.tar.xz" "$(basename "$dir")"
+  echo "gpu.sh: packed $dir ($(du -sh "$dir" | cut -f1) unpacked, $(du -h "$dir.tar.xz" | cut -f1) as $dir.tar.xz; the limit is 64 MiB)"
+  ;;
+run)
+  tol="${TOL:-1e-3}"
+  if [ -x "$dir/mimic" ]; then bin="$dir/mimic"; else bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"; fi
+  export LD_LIBRARY_PATH="$dir/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+  export CUDA_PATH="${CUDA_PATH:-$PWD/$dir/cuda}"
+  data="$dir/tc"; [ -d "$data" ] || data="${DATASET:?no $dir/tc: pack first, or give DATASET}"
+  work="$(mktemp -d "${TMPDIR:-/tmp}/mimic-gpu.XXXXXX")"
+  trap 'rm -rf "$work"' EXIT
+  export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$work}"
+  "$bin" doctor --json > "$work/doctor.json" 2>/dev/null || true
+  python3 - "$work/doctor.json" <<'PY'
+import json, sys
+try:
+    d = json.load(open(sys.argv[1]))
+except Exception as e:
+    sys.exit(f"gpu.sh: mimic doctor gave no report ({e})")
+for dev in d["devices"]:
+    print("gpu.sh: device", dev["device"], "opens" if dev["ok"] else "does not open: " + dev["why"])
+PY
+  write() {  # name policy-lines
+    printf '[run]\nname = "%s"\noutput_dir = "%s"\n[dataset]\npath = "%s"\nheld_out_episodes = [1]\n[policy]\n%b\n[train]\nsteps = 20\nbatch_size = 4\nlog_every = 1\ncheckpoint_every = 20\neval_every = 20\n' \
+      "$1" "$work/runs" "$data" "$2" > "$work/$1.toml"
+  }
+  write bc 'type = "bc"\nhidden = [32, 32]'
+  write act 'type = "act"\nchunk_size = 8\nn_action_steps = 4\nbackbone = "small"\ndim_model = 32\nn_heads = 4\ndim_feedforward = 64\nn_encoder_layers = 1\nn_vae_encoder_layers = 1\nlatent_dim = 4\ndropout = 0.0'
+  for name in bc act; do
+    for device in cpu cuda vulkan; do
+      if ! timeout 300 "$bin" train "$work/$name.toml" --set "run.name=${name}_$device" --set "run.device=\"$device\"" > "$work/${name}_$device.log" 2>&1; then
+        tail -n 3 "$work/${name}_$device.log" | sed "s/^/gpu.sh: $name on $device: /"
+      fi
+    done
+  done
+  for device in cuda vulkan; do
+    timeout 180 "$bin" bench act --device "$device" --size 480x640 --dim 512 --ff 3200 --batch 8 --steps 10 --calls 20 --json \
+      > "$work/bench_$device.json" 2> "$work/bench_$device.log" || tail -n 3 "$work/bench_$device.log" | sed "s/^/gpu.sh: bench act on $device: /"
+  done
+  python3 - "$work" "$tol" <<'PY'
+import json, os, sys
+work, tol = sys.argv[1], float(sys.argv[2])
+def curve(name, device):
+    p = os.path.join(work, "runs", f"{name}_{device}", "metrics.jsonl")
+    if not os.path.exists(p):
+        return None
+    return [r["loss"] for r in map(json.loads, open(p)) if "loss" in r]
+out = {"doctor": {d["device"]: (d["ok"] or d["why"]) for d in json.load(open(os.path.join(work, "doctor.json")))["devices"]}}
+status = 0
+for name in ("bc", "act"):
+    cpu = curve(name, "cpu")
+    if cpu is None:
+        out[name] = "the CPU run failed"; status = 1; continue
+    for device in ("cuda", "vulkan"):
+        gpu = curve(name, device)
+        if gpu is None:
+            out[f"{name}_{device}"] = "did not run"; continue
+        gap = max(abs(a - b) / max(abs(a), 1e-12) for a, b in zip(cpu, gpu))
+        out[f"{name}_{device}"] = {"steps": len(gpu), "max_relative_gap": gap, "pass": gap < tol and len(gpu) == len(cpu)}
+        status |= 0 if out[f"{name}_{device}"]["pass"] else 1
+for device in ("cuda", "vulkan"):
+    p = os.path.join(work, f"bench_{device}.json")
+    try:
+        out[f"act_lerobot_defaults_{device}"] = json.load(open(p))
+    except Exception:
+        out[f"act_lerobot_defaults_{device}"] = "did not run"
+print(json.dumps(out))
+sys.exit(status)
+PY
+  ;;
+*)
+  echo "usage: scripts/check/gpu.sh pack [DIR] | run [DIR]" >&2; exit 2 ;;
+esac
