@@ -2,13 +2,13 @@
 # The one script a GPU machine runs. GPU machines here are offline and take at most 64 MiB of
 # files, so the work is split in two:
 #
-#   scripts/check/gpu.sh pack [DIR]   here: builds mimic with `--features cuda,vulkan` (after
+#   scripts/check/gpu.sh pack [DIR]   here: builds mimic with `--features cuda,wgpu` (CI's GPU build, after
 #       `scripts/bootstrap.sh --gpu`), strips the binary and gathers what it loads that a bare
 #       machine may lack (MuJoCo, FFmpeg and their libraries), CUDA's libdevice, and a tiny
 #       camera dataset recorded here, into DIR (default gpu_bundle/, git-ignored); prints its size.
 #   scripts/check/gpu.sh run [DIR]    on the GPU machine (or here, to try everything up to the
 #       GPU): `mimic doctor`; a tiny BC and a tiny camera ACT trained 20 steps on the CPU, on
-#       `cuda` and on `vulkan`, each GPU loss curve against the CPU's (relative gap below TOL,
+#       `cuda` and on `wgpu` (Vulkan on an NVIDIA machine), each GPU loss curve against the CPU's (relative gap below TOL,
 #       1e-3); ACT at LeRobot's defaults (480x640, width 512, feed-forward 3200, batch 8,
 #       ResNet18) timed per training step and per inference on each GPU device. One JSON line
 #       last. A device that does not open is reported as such, not as a failure of the others.
@@ -21,7 +21,7 @@ dir="${2:-gpu_bundle}"
 case "$mode" in
 pack)
   export CUDARC_CUDA_VERSION="${CUDARC_CUDA_VERSION:-12080}"
-  cargo build --locked -q -p mimic-cli --features cuda,vulkan
+  cargo build --locked -q -p mimic-cli --features cuda,wgpu
   bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
   rm -rf "$dir"; mkdir -p "$dir/lib"
   strip -o "$dir/mimic" "$bin"
@@ -66,13 +66,13 @@ PY
   write bc 'type = "bc"\nhidden = [32, 32]'
   write act 'type = "act"\nchunk_size = 8\nn_action_steps = 4\nbackbone = "small"\ndim_model = 32\nn_heads = 4\ndim_feedforward = 64\nn_encoder_layers = 1\nn_vae_encoder_layers = 1\nlatent_dim = 4\ndropout = 0.0'
   for name in bc act; do
-    for device in cpu cuda vulkan; do
+    for device in cpu cuda wgpu; do
       if ! timeout 300 "$bin" train "$work/$name.toml" --set "run.name=${name}_$device" --set "run.device=\"$device\"" > "$work/${name}_$device.log" 2>&1; then
         tail -n 3 "$work/${name}_$device.log" | sed "s/^/gpu.sh: $name on $device: /"
       fi
     done
   done
-  for device in cuda vulkan; do
+  for device in cuda wgpu; do
     timeout 180 "$bin" bench act --device "$device" --size 480x640 --dim 512 --ff 3200 --batch 8 --steps 10 --calls 20 --json \
       > "$work/bench_$device.json" 2> "$work/bench_$device.log" || tail -n 3 "$work/bench_$device.log" | sed "s/^/gpu.sh: bench act on $device: /"
   done
@@ -90,14 +90,14 @@ for name in ("bc", "act"):
     cpu = curve(name, "cpu")
     if cpu is None:
         out[name] = "the CPU run failed"; status = 1; continue
-    for device in ("cuda", "vulkan"):
+    for device in ("cuda", "wgpu"):
         gpu = curve(name, device)
         if gpu is None:
             out[f"{name}_{device}"] = "did not run"; continue
         gap = max(abs(a - b) / max(abs(a), 1e-12) for a, b in zip(cpu, gpu))
         out[f"{name}_{device}"] = {"steps": len(gpu), "max_relative_gap": gap, "pass": gap < tol and len(gpu) == len(cpu)}
         status |= 0 if out[f"{name}_{device}"]["pass"] else 1
-for device in ("cuda", "vulkan"):
+for device in ("cuda", "wgpu"):
     p = os.path.join(work, f"bench_{device}.json")
     try:
         out[f"act_lerobot_defaults_{device}"] = json.load(open(p))

@@ -37,8 +37,22 @@ elif cuda["ok"] or "no NVIDIA driver" not in cuda["why"] or "built without" in c
 else:
     print("check_wgpu: cuda backend built; no NVIDIA driver here, as doctor says")
 ' || exit 1
-    # The host-side tests of the device code in this build (device selection, the missing-driver error).
-    cargo test --locked -q -p mimic --features "$features" --lib devices
+    # The device code of this build on the host: asking a run for `cuda` here is a clear error
+    # naming the device and the driver's library, before any work, and no panic. (A `cargo test`
+    # of the crate with these features would unify features differently and build burn again.)
+    if ! python3 -c 'import os,sys; sys.exit(any(os.path.exists(os.path.join(p, "libcuda.so.1")) for p in ("/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib")))'; then
+      :  # a driver is here: nothing to check
+    else
+      printf '[run]\nname = "c"\noutput_dir = "%s"\ndevice = "cuda"\n[dataset]\npath = "%s"\n[policy]\ntype = "bc"\n' "$work/runs" "$work/none" > "$work/cuda.toml"
+      if "$bin" train "$work/cuda.toml" > "$work/cuda.log" 2>&1; then
+        echo "check_wgpu: FAIL: training on cuda without a driver succeeded"; exit 1
+      fi
+      if grep -q "device \`cuda" "$work/cuda.log" && grep -q "libcuda.so.1" "$work/cuda.log" && ! grep -q panicked "$work/cuda.log"; then
+        echo "check_wgpu: run.device = \"cuda\" without a driver: $(grep -m1 error "$work/cuda.log" | cut -c1-160)"
+      else
+        echo "check_wgpu: FAIL: run.device = \"cuda\" without a driver said:"; cat "$work/cuda.log"; exit 1
+      fi
+    fi
     ;;
 esac
 "$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality fast --out "$work/tc" >/dev/null 2>&1

@@ -33,6 +33,15 @@ fn device_of(name: DeviceName) -> anyhow::Result<Device> {
 /// Opens `name`: builds the device and runs `x + 1` on it, reading the result back.
 pub fn open(name: DeviceName) -> anyhow::Result<Device> {
     let device = device_of(name)?;
+    // Without the driver's library CUDA would panic on a thread of its own at first use: say
+    // so before touching it.
+    if matches!(name, DeviceName::Cuda(_)) && find_library("libcuda.so.1").is_none() {
+        bail!(
+            "device `{}` cannot be opened: no NVIDIA driver here (libcuda.so.1 is in none of {}; install the NVIDIA driver, or use --device cpu)",
+            name.name(),
+            library_dirs().iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
     let probe = mimic_core::panic_guard::catch(|| {
         let x = Tensor::<1>::from_data(TensorData::from([1.0f32, 2.0]), &device);
         x.add_scalar(1.0).into_data().try_to_vec::<f32>().unwrap_or_default()
@@ -40,9 +49,6 @@ pub fn open(name: DeviceName) -> anyhow::Result<Device> {
     match probe {
         Ok(v) if v == [2.0, 3.0] => Ok(device),
         Ok(v) => bail!("device `{}` computed 1 + [1, 2] as {v:?}", name.name()),
-        Err(why) if matches!(name, DeviceName::Cuda(_)) && find_library("libcuda.so.1").is_none() => {
-            bail!("device `{}` cannot be opened: no NVIDIA driver here (libcuda.so.1 is on none of {}; install the NVIDIA driver, or use --device cpu) [{why}]", name.name(), library_dirs().iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "))
-        }
         Err(why) => Err(anyhow::anyhow!("{why}")).with_context(|| format!("device `{}` cannot be opened", name.name())),
     }
 }
@@ -53,6 +59,16 @@ fn library_dirs() -> Vec<std::path::PathBuf> {
     let mut dirs: Vec<std::path::PathBuf> = std::env::var_os("LD_LIBRARY_PATH").map(|p| std::env::split_paths(&p).collect()).unwrap_or_default();
     for d in ["/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib", "/lib/x86_64-linux-gnu", "/usr/local/cuda/lib64", "/usr/local/nvidia/lib64", "/usr/lib/wsl/lib"] {
         dirs.push(d.into());
+    }
+    // And the folders the loader's configuration adds (where driver packages register theirs).
+    let mut confs: Vec<std::path::PathBuf> = std::fs::read_dir("/etc/ld.so.conf.d").into_iter().flatten().flatten().map(|e| e.path()).collect();
+    confs.sort();
+    for conf in confs {
+        for line in std::fs::read_to_string(conf).unwrap_or_default().lines().map(str::trim) {
+            if line.starts_with('/') && !dirs.iter().any(|d| d.as_os_str() == line) {
+                dirs.push(line.into());
+            }
+        }
     }
     dirs
 }
