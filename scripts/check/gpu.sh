@@ -38,7 +38,12 @@ pack)
   "$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality draft --out "$dir/tc" >/dev/null 2>&1
   cp scripts/check/gpu.sh "$dir/"
   tar -C "$(dirname "$dir")" -cJf "$dir.tar.xz" "$(basename "$dir")"
+  size=$(stat -c %s "$dir.tar.xz")
   echo "gpu.sh: packed $dir ($(du -sh "$dir" | cut -f1) unpacked, $(du -h "$dir.tar.xz" | cut -f1) as $dir.tar.xz; the limit is 64 MiB)"
+  if [ "$size" -gt $((64 * 1024 * 1024)) ]; then
+    echo "gpu.sh: the bundle is over the 64 MiB a GPU machine takes (the binary with LLVM linked in, FFmpeg's codec libraries): not ready to ship" >&2
+    exit 1
+  fi
   ;;
 run)
   tol="${TOL:-1e-3}"
