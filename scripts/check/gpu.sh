@@ -78,8 +78,8 @@ PY
     done
   done
   for device in cuda wgpu; do
-    timeout 180 "$bin" bench act --device "$device" --size 480x640 --dim 512 --ff 3200 --batch 8 --steps 10 --calls 20 --json \
-      > "$work/bench_$device.json" 2> "$work/bench_$device.log" || tail -n 3 "$work/bench_$device.log" | sed "s/^/gpu.sh: bench act on $device: /"
+    timeout 180 "$bin" bench act --device "$device" --size 480x640 --dim 512 --ff 3200 --batch 8 --steps 10 --calls 20 \
+      > "$work/bench_$device.txt" 2> "$work/bench_$device.log" || tail -n 3 "$work/bench_$device.log" | sed "s/^/gpu.sh: bench act on $device: /"
   done
   python3 - "$work" "$tol" <<'PY'
 import json, os, sys
@@ -103,11 +103,9 @@ for name in ("bc", "act"):
         out[f"{name}_{device}"] = {"steps": len(gpu), "max_relative_gap": gap, "pass": gap < tol and len(gpu) == len(cpu)}
         status |= 0 if out[f"{name}_{device}"]["pass"] else 1
 for device in ("cuda", "wgpu"):
-    p = os.path.join(work, f"bench_{device}.json")
-    try:
-        out[f"act_lerobot_defaults_{device}"] = json.load(open(p))
-    except Exception:
-        out[f"act_lerobot_defaults_{device}"] = "did not run"
+    p = os.path.join(work, f"bench_{device}.txt")
+    text = open(p).read().strip() if os.path.exists(p) else ""
+    out[f"act_lerobot_defaults_{device}"] = text.splitlines() if text else "did not run"
 print(json.dumps(out))
 sys.exit(status)
 PY
