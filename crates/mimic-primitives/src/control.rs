@@ -42,9 +42,9 @@ pub struct LinearSystem {
 }
 
 impl LinearSystem {
-    /// The exact step of `dt` seconds under a control held over it: `(Phi, Gamma, c_dt)` with
-    /// `Phi = exp(A dt)`, `Gamma = int_0^dt exp(A s) ds B`, `c_dt = int_0^dt exp(A s) ds c`.
-    pub fn step(&self, dt: f64) -> (DMatrix<f64>, DMatrix<f64>, DVector<f64>) {
+    /// The exact step of `dt` seconds under a control held over it: `Phi = exp(A dt)`,
+    /// `Gamma = int_0^dt exp(A s) ds B`, `c = int_0^dt exp(A s) ds c`.
+    pub fn discretise(&self, dt: f64) -> DiscreteSystem {
         let n = self.a.nrows();
         let (mut phi, mut integral) = (DMatrix::identity(n, n), DMatrix::identity(n, n) * dt);
         let mut term = DMatrix::identity(n, n);
@@ -56,7 +56,7 @@ impl LinearSystem {
                 break;
             }
         }
-        (phi, &integral * &self.b, &integral * &self.c)
+        DiscreteSystem { gamma: &integral * &self.b, c: &integral * &self.c, phi }
     }
 
     /// `dims` independent double integrators: `q'' = u`.
@@ -72,30 +72,23 @@ impl LinearSystem {
 }
 
 /// Rows of `[q; q']` at phase `s` over the ProMP's weights (time derivatives for a movement of
-/// `duration` seconds), and their time derivative.
-fn state_rows(p: &ProMp, s: f64, duration: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+/// `duration` seconds).
+fn state_rows(p: &ProMp, s: f64, duration: f64) -> DMatrix<f64> {
     let (n, d) = (p.bases.len(), p.dims);
-    let h = 1e-5;
     let (b, db) = p.bases.eval(s);
-    let (_, db_hi) = p.bases.eval(s + h);
-    let (_, db_lo) = p.bases.eval(s - h);
     let mut psi = DMatrix::zeros(2 * d, p.mean.len());
-    let mut dpsi = DMatrix::zeros(2 * d, p.mean.len());
     for dof in 0..d {
         for j in 0..n {
-            let ddb = (db_hi[j] - db_lo[j]) / (2.0 * h);
             psi[(dof, dof * n + j)] = b[j];
             psi[(d + dof, dof * n + j)] = db[j] / duration;
-            dpsi[(dof, dof * n + j)] = db[j] / duration;
-            dpsi[(d + dof, dof * n + j)] = ddb / (duration * duration);
         }
     }
-    (psi, dpsi)
+    psi
 }
 
 /// The ProMP's mean and covariance of `[q; q']` at phase `s` of a `duration`-second movement.
 pub fn state_distribution(p: &ProMp, s: f64, duration: f64) -> (DVector<f64>, DMatrix<f64>) {
-    let (psi, _) = state_rows(p, s, duration);
+    let psi = state_rows(p, s, duration);
     (&psi * &p.mean, &psi * &p.cov * psi.transpose())
 }
 
@@ -121,14 +114,6 @@ impl DiscreteSystem {
             phi = &self.phi * &phi;
         }
         Self { phi, gamma, c }
-    }
-}
-
-impl LinearSystem {
-    /// The exact step of `dt` seconds (see [`LinearSystem::step`]).
-    pub fn discretise(&self, dt: f64) -> DiscreteSystem {
-        let (phi, gamma, c) = self.step(dt);
-        DiscreteSystem { phi, gamma, c }
     }
 }
 
@@ -199,11 +184,10 @@ pub fn gains_discrete(p: &ProMp, system: &DiscreteSystem, s: f64, s_next: f64, d
         return Err(ProMpError::Bad(format!("the system's state has {dim} values, the ProMP's [q; q'] {} (or q alone, {})", 2 * p.dims, p.dims)));
     }
     let rows = |s: f64| {
-        let (psi, _) = state_rows(p, s, duration);
-        psi.rows(0, dim).into_owned()
+        state_rows(p, s, duration).rows(0, dim).into_owned()
     };
     let (psi, psi_next) = (rows(s), rows(s_next));
-    let (phi, gamma, c_dt) = (system.phi.clone(), &system.gamma, system.c.clone());
+    let (phi, gamma, c_dt) = (&system.phi, &system.gamma, &system.c);
     let sigma = &psi * &p.cov * psi.transpose() + DMatrix::identity(dim, dim) * reg;
     let sigma_inv = sigma.clone().try_inverse().ok_or_else(|| ProMpError::Bad("singular state covariance; raise reg".into()))?;
     let cross = &psi * &p.cov * psi_next.transpose();
@@ -245,7 +229,7 @@ mod tests {
         let sys = LinearSystem::double_integrator(1);
         let (duration, dt) = (2.0, 1e-3);
         let steps = (duration / dt) as usize;
-        let (phi, gamma, c_dt) = sys.step(dt);
+        let DiscreteSystem { phi, gamma, c: c_dt } = sys.discretise(dt);
         let (mut mu, mut sigma) = state_distribution(&p, 0.0, duration);
         let mut worst = (0.0f64, 0.0f64);
         for i in 0..steps {
