@@ -259,7 +259,9 @@ pub fn tick_label(v: f64, step: f64) -> String {
     t + suffix
 }
 
-fn escape(t: &str) -> String {
+/// `t` with the characters markup gives a meaning to escaped (for SVG and HTML text and
+/// attribute values).
+pub fn escape(t: &str) -> String {
     t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
@@ -279,12 +281,24 @@ pub fn loss_series(metrics: &Path) -> Vec<Series> {
     vec![Series::line("train loss", train), Series { name: "held-out loss".into(), points: held, dashed: true, markers: true }]
 }
 
-/// The loss panel of a run: train and held-out loss by step, on a log axis where every loss is
-/// positive.
+/// Whether `points` has any, and every `y` is above zero (so a log axis can show them).
+pub fn all_positive(points: &[(f64, f64)]) -> bool {
+    !points.is_empty() && points.iter().all(|p| p.1 > 0.0)
+}
+
+/// The loss panel of a run from its train and held-out loss by step: a log axis where every
+/// loss is positive.
+pub fn loss_panel_of(train: Vec<(f64, f64)>, held: Vec<(f64, f64)>) -> Panel {
+    let log = all_positive(&train) && (held.is_empty() || all_positive(&held));
+    let series = vec![Series::line("train loss", train), Series { name: "held-out loss".into(), points: held, dashed: true, markers: true }];
+    Panel { title: "training loss".into(), x_label: "training step".into(), y_label: if log { "loss (log scale)".into() } else { "loss".into() }, series, log_y: log, y_range: None }
+}
+
+/// The loss panel of a run's `metrics.jsonl` (see [`loss_panel_of`]).
 pub fn loss_panel(metrics: &Path) -> Panel {
-    let series = loss_series(metrics);
-    let log = series.iter().flat_map(|s| &s.points).all(|p| p.1 > 0.0);
-    Panel { title: "training loss".into(), x_label: "step".into(), y_label: if log { "loss (log scale)".into() } else { "loss".into() }, series, log_y: log, y_range: None }
+    let mut series = loss_series(metrics).into_iter();
+    let (train, held) = (series.next().map(|s| s.points).unwrap_or_default(), series.next().map(|s| s.points).unwrap_or_default());
+    loss_panel_of(train, held)
 }
 
 /// Draws `loss` and `held_out_loss` of a `metrics.jsonl` into `out` (best effort: a plot is

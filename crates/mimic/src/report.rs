@@ -14,7 +14,7 @@ use anyhow::bail;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use mimic_policies::plot::{Panel, Series, figure};
+use mimic_policies::plot::{Panel, Series, all_positive, escape, figure, loss_panel_of};
 
 /// What to report on.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -126,10 +126,6 @@ impl Run {
     }
 }
 
-fn positive(points: &[(f64, f64)]) -> bool {
-    !points.is_empty() && points.iter().all(|p| p.1 > 0.0)
-}
-
 fn panel(title: &str, y_label: &str, series: Vec<Series>, log_y: bool) -> Panel {
     Panel { title: title.into(), x_label: "training step".into(), y_label: y_label.into(), series, log_y, y_range: None }
 }
@@ -137,13 +133,11 @@ fn panel(title: &str, y_label: &str, series: Vec<Series>, log_y: bool) -> Panel 
 /// The plots of one run.
 fn run_panels(run: &Run) -> Vec<Panel> {
     let mut out = Vec::new();
-    let (train, held) = (run.series("loss"), run.series("held_out_loss"));
-    let log = positive(&train) && (held.is_empty() || positive(&held));
-    out.push(panel("loss", if log { "loss (log scale)" } else { "loss" }, vec![Series::line("train loss", train), Series { name: "held-out loss".into(), points: held, dashed: true, markers: true }], log));
+    out.push(loss_panel_of(run.series("loss"), run.series("held_out_loss")));
     let parts = run.loss_parts();
     if !parts.is_empty() {
         let series: Vec<Series> = parts.iter().map(|k| Series::line(k.clone(), run.series(k))).collect();
-        let log = series.iter().all(|s| positive(&s.points));
+        let log = series.iter().all(|s| all_positive(&s.points));
         out.push(panel("parts of the loss", if log { "value (log scale)" } else { "value" }, series, log));
     }
     let rows = run.curve_rows();
@@ -152,7 +146,7 @@ fn run_panels(run: &Run) -> Vec<Panel> {
     }
     out.push(panel("learning rate", "learning rate", vec![Series::line("lr", run.series("lr"))], false));
     let grad = run.series("grad_norm");
-    let log = positive(&grad);
+    let log = all_positive(&grad);
     out.push(panel("gradient norm (before clipping)", if log { "L2 norm (log scale)" } else { "L2 norm" }, vec![Series::line("grad_norm", grad)], log));
     out.push(panel("throughput", "training steps per second", vec![Series::line("steps/s", run.series("steps_per_s"))], false));
     out
@@ -167,7 +161,7 @@ fn overlay_panels(runs: &[Run]) -> Vec<Panel> {
         if series.iter().all(|s| s.points.is_empty()) {
             continue;
         }
-        let log = series.iter().filter(|s| !s.points.is_empty()).all(|s| positive(&s.points));
+        let log = series.iter().filter(|s| !s.points.is_empty()).all(|s| all_positive(&s.points));
         out.push(panel(title, if log { "loss (log scale)" } else { "loss" }, series, log));
     }
     if runs.iter().any(|r| !r.curve_rows().is_empty()) {
@@ -176,10 +170,6 @@ fn overlay_panels(runs: &[Run]) -> Vec<Panel> {
     }
     out.push(panel("throughput", "training steps per second", each("steps_per_s"), false));
     out
-}
-
-fn esc(t: &str) -> String {
-    t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 fn pct(v: &Value) -> String {
@@ -210,7 +200,7 @@ pre{background:#f7f7f7;padding:10px;font-size:12px;overflow:auto;max-height:420p
 figure.plot{margin:8px 0}figure.plot img{max-width:100%}.muted{color:#777}";
 
 fn page_head(s: &mut String, title: &str) {
-    let _ = write!(s, "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head><body>\n<h1>{}</h1>\n", esc(title), esc(title));
+    let _ = write!(s, "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title><style>{STYLE}</style></head><body>\n<h1>{}</h1>\n", escape(title), escape(title));
 }
 
 fn plot(s: &mut String, svg: &str, plots: &mut usize) {
@@ -222,15 +212,15 @@ fn summary_row(s: &mut String, r: &Run, link: Option<&str>) {
     let sm = r.summary.clone().unwrap_or(Value::Null);
     let rows = r.curve_rows();
     let success = match r.headline_eval() {
-        Some((w, v)) => format!("{} ({}, {} episodes)", pct(&v["success_rate"]), esc(w), v["episodes"]),
+        Some((w, v)) => format!("{} ({}, {} episodes)", pct(&v["success_rate"]), escape(w), v["episodes"]),
         // The every-checkpoint curve's `best/` (or its last checkpoint).
-        None => rows.iter().rev().find(|c| c["best"] == true).or_else(|| rows.last()).map_or_else(|| "–".into(), |c| format!("{} ({}, {} episodes)", pct(&c["success_rate"]), esc(c["checkpoint"].as_str().unwrap_or("?")), c["episodes"])),
+        None => rows.iter().rev().find(|c| c["best"] == true).or_else(|| rows.last()).map_or_else(|| "–".into(), |c| format!("{} ({}, {} episodes)", pct(&c["success_rate"]), escape(c["checkpoint"].as_str().unwrap_or("?")), c["episodes"])),
     };
-    let name = link.map_or_else(|| esc(&r.name), |l| format!("<a href=\"{}\">{}</a>", esc(l), esc(&r.name)));
+    let name = link.map_or_else(|| escape(&r.name), |l| format!("<a href=\"{}\">{}</a>", escape(l), escape(&r.name)));
     let _ = writeln!(
         s,
         "<tr><td>{name}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{success}</td></tr>",
-        esc(&r.config_str("policy", "type").unwrap_or_else(|| "–".into())),
+        escape(&r.config_str("policy", "type").unwrap_or_else(|| "–".into())),
         sm["steps"].as_u64().map_or_else(|| r.metrics.last().map_or("–".into(), |m| m["step"].to_string()), |v| v.to_string()),
         num(&sm["seconds"], 1),
         num(&sm["steps_per_second"], 1),
@@ -252,8 +242,8 @@ fn eval_table(s: &mut String, run: &Run) {
         let _ = writeln!(
             s,
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}–{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            esc(w),
-            esc(v["task"].as_str().unwrap_or("–")),
+            escape(w),
+            escape(v["task"].as_str().unwrap_or("–")),
             v["episodes"],
             pct(&v["success_rate"]),
             pct(&ci[0]),
@@ -292,7 +282,7 @@ fn single_page(run: &Run, page_dir: &Path) -> (String, usize, Vec<PathBuf>) {
     let mut plots = 0;
     let mut beside = Vec::new();
     page_head(&mut s, &format!("mimic run {}", run.name));
-    let _ = writeln!(s, "<p class=\"muted\">{} · policy {} · dataset {}</p>", esc(&run.dir.display().to_string()), esc(&run.config_str("policy", "type").unwrap_or_else(|| "?".into())), esc(&run.config_str("dataset", "path").unwrap_or_else(|| "?".into())));
+    let _ = writeln!(s, "<p class=\"muted\">{} · policy {} · dataset {}</p>", escape(&run.dir.display().to_string()), escape(&run.config_str("policy", "type").unwrap_or_else(|| "?".into())), escape(&run.config_str("dataset", "path").unwrap_or_else(|| "?".into())));
     s.push_str("<h2>Summary and timings</h2>\n");
     s.push_str(SUMMARY_HEAD);
     summary_row(&mut s, run, None);
@@ -300,7 +290,7 @@ fn single_page(run: &Run, page_dir: &Path) -> (String, usize, Vec<PathBuf>) {
     if let Some(fit) = &run.fit {
         s.push_str("<h2>Fit</h2>\n<table>");
         for (k, v) in fit.as_object().into_iter().flatten() {
-            let _ = write!(s, "<tr><td>{}</td><td>{}</td></tr>", esc(k), esc(&v.to_string()));
+            let _ = write!(s, "<tr><td>{}</td><td>{}</td></tr>", escape(k), escape(&v.to_string()));
         }
         s.push_str("</table>\n");
     }
@@ -310,16 +300,16 @@ fn single_page(run: &Run, page_dir: &Path) -> (String, usize, Vec<PathBuf>) {
     }
     eval_table(&mut s, run);
     if let Some((src, path)) = video_beside(run, page_dir) {
-        let _ = writeln!(s, "<h2>Evaluation video</h2>\n<video controls width=\"480\" src=\"{}\"></video>\n<p class=\"muted\">{}</p>", esc(&src), esc(&src));
+        let _ = writeln!(s, "<h2>Evaluation video</h2>\n<video controls width=\"480\" src=\"{}\"></video>\n<p class=\"muted\">{}</p>", escape(&src), escape(&src));
         beside.push(path);
     }
     for (w, v, svg) in &run.offline {
-        let _ = writeln!(s, "<h2>Offline evaluation ({})</h2>\n<p>{} held-out frames: action MSE {}, L1 {}{}</p>", esc(w), v["frames"], num(&v["mse"], 3), num(&v["l1"], 3), v["gripper_l1"].as_f64().map_or(String::new(), |g| format!(", gripper L1 {g:.4}")));
+        let _ = writeln!(s, "<h2>Offline evaluation ({})</h2>\n<p>{} held-out frames: action MSE {}, L1 {}{}</p>", escape(w), v["frames"], num(&v["mse"], 3), num(&v["l1"], 3), v["gripper_l1"].as_f64().map_or(String::new(), |g| format!(", gripper L1 {g:.4}")));
         let by_h: Vec<(f64, f64)> = v["mse_by_horizon"].as_array().into_iter().flatten().enumerate().filter_map(|(i, m)| Some((i as f64, m.as_f64()?))).collect();
         let joints: Vec<(f64, f64)> = v["per_joint_mse"].as_array().into_iter().flatten().enumerate().filter_map(|(i, m)| Some((i as f64, m.as_f64()?))).collect();
-        let mut panels = vec![Panel { title: "MSE per joint".into(), x_label: "action dimension".into(), y_label: "MSE (log scale)".into(), log_y: positive(&joints), series: vec![Series::dotted("MSE", joints)], y_range: None }];
+        let mut panels = vec![Panel { title: "MSE per joint".into(), x_label: "action dimension".into(), y_label: "MSE (log scale)".into(), log_y: all_positive(&joints), series: vec![Series::dotted("MSE", joints)], y_range: None }];
         if by_h.len() > 1 {
-            panels.push(Panel { title: "MSE along the chunk".into(), x_label: "steps ahead".into(), y_label: "MSE (log scale)".into(), log_y: positive(&by_h), series: vec![Series::line("MSE", by_h)], y_range: None });
+            panels.push(Panel { title: "MSE along the chunk".into(), x_label: "steps ahead".into(), y_label: "MSE (log scale)".into(), log_y: all_positive(&by_h), series: vec![Series::line("MSE", by_h)], y_range: None });
         }
         plot(&mut s, &figure("offline errors", &panels, 2), &mut plots);
         if let Some(bytes) = svg.as_ref().and_then(|p| std::fs::read(p).ok()) {
@@ -328,7 +318,7 @@ fn single_page(run: &Run, page_dir: &Path) -> (String, usize, Vec<PathBuf>) {
         }
     }
     if let Some(c) = &run.config {
-        let _ = writeln!(s, "<h2>Config</h2>\n<pre>{}</pre>", esc(c));
+        let _ = writeln!(s, "<h2>Config</h2>\n<pre>{}</pre>", escape(c));
     }
     s.push_str("</body></html>\n");
     (s, plots, beside)
@@ -350,7 +340,7 @@ fn overlay_page(runs: &[Run], page_dir: &Path) -> (String, usize) {
     plot(&mut s, &figure("the runs laid over each other", &overlay_panels(runs), 2), &mut plots);
     for r in runs {
         if let Some(c) = &r.config {
-            let _ = writeln!(s, "<details><summary>config of {}</summary><pre>{}</pre></details>", esc(&r.name), esc(c));
+            let _ = writeln!(s, "<details><summary>config of {}</summary><pre>{}</pre></details>", escape(&r.name), escape(c));
         }
     }
     s.push_str("</body></html>\n");
