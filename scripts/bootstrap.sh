@@ -35,22 +35,24 @@ die() { printf 'bootstrap: error: %s\n' "$*" >&2; exit 1; }
 debs=(pkg-config clang libclang-dev libavcodec-dev libavformat-dev libavutil-dev libswscale-dev
       libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg
       openmpi-bin libopenmpi-dev mesa-vulkan-drivers libvulkan1 iproute2 chromium)
-missing=()
-for p in "${debs[@]}"; do
-  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
-    missing+=("$p")
+# ensure_debs WHAT PACKAGE...: installs those of the packages that are missing.
+ensure_debs() {
+  local what="$1"; shift
+  local missing=() p
+  for p in "$@"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+  if ((${#missing[@]} == 0)); then
+    log "Debian packages present${what:+ ($what)}"
+    return 0
   fi
-done
-if ((${#missing[@]})); then
-  log "installing Debian packages: ${missing[*]}"
-  sudo_cmd=()
+  log "installing Debian packages${what:+ for $what}: ${missing[*]}"
+  local sudo_cmd=()
   if [ "$(id -u)" != 0 ]; then sudo_cmd=(sudo); fi
-  export DEBIAN_FRONTEND=noninteractive
-  "${sudo_cmd[@]}" apt-get update -qq
-  "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-else
-  log "Debian packages present"
-fi
+  DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+}
+ensure_debs "" "${debs[@]}"
 pkg-config --exists libavcodec libavformat libavutil libswscale \
   || die "pkg-config cannot find FFmpeg's libraries after install"
 chromium --headless=new --no-sandbox --disable-gpu --dump-dom 'data:text/html,<p>ok</p>' 2>/dev/null | grep -q '<p>ok</p>' \
@@ -180,16 +182,7 @@ fi
 # ---------------------------------------------------------------- the CUDA build (--gpu)
 if [ "$gpu" = 1 ]; then
   llvm_version="1:22.1.8-1~deb12u1"
-  gpu_debs=(libz3-dev libzstd-dev libxml2-dev zlib1g-dev)
-  missing=()
-  for p in "${gpu_debs[@]}"; do
-    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-  done
-  if ((${#missing[@]})); then
-    log "installing Debian packages for the CUDA build: ${missing[*]}"
-    sudo_cmd=(); [ "$(id -u)" != 0 ] && sudo_cmd=(sudo)
-    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-  fi
+  ensure_debs "the CUDA build" libz3-dev libzstd-dev libxml2-dev zlib1g-dev
   # Where tracel-llvm-bundler 23.1.0-4 looks (dirs::data_local_dir): with its marker file there,
   # its build script only runs <dir>/bin/llvm-config.
   bundle="${XDG_DATA_HOME:-$HOME/.local/share}/tracel/tracel-llvm-23.1.0-4"
@@ -205,14 +198,14 @@ if [ "$gpu" = 1 ]; then
     stage="$bundle.tmp.$$"; rm -rf "$stage"; mkdir -p "$stage/bin"
     for f in "$debs"/*.deb; do dpkg-deb -x "$f" "$stage/deb"; done
     mv "$stage/deb/usr/lib/llvm-22" "$stage/llvm-22"
-    mkdir -p "$stage/llvm-22/sharedlib"
-    cp -a "$stage/deb/usr/lib/x86_64-linux-gnu/"libLLVM* "$stage/llvm-22/sharedlib/"
+    mkdir -p "$stage/llvm-22/dylib"
+    cp -a "$stage/deb/usr/lib/x86_64-linux-gnu/"libLLVM* "$stage/llvm-22/dylib/"
     # Debian's relative links out of /usr/lib/llvm-22 (the headers, the shared library) would
     # dangle here: put what they point at in their place.
     rm -f "$stage/llvm-22/include/llvm" "$stage/llvm-22/include/llvm-c"
     mv "$stage/deb/usr/include/llvm-22/llvm" "$stage/llvm-22/include/llvm"
     mv "$stage/deb/usr/include/llvm-c-22/llvm-c" "$stage/llvm-22/include/llvm-c"
-    ln -sf ../sharedlib/libLLVM.so.22.1 "$stage/llvm-22/lib/libLLVM.so.22.1"
+    ln -sf ../dylib/libLLVM.so.22.1 "$stage/llvm-22/lib/libLLVM.so.22.1"
     rm -rf "$stage/deb"
     [ -f "$stage/llvm-22/include/llvm-c/Core.h" ] || die "LLVM's C headers missing after unpacking"
     cat >"$stage/bin/llvm-config" <<'SH'
@@ -221,7 +214,7 @@ if [ "$gpu" = 1 ]; then
 # --gpu): its llvm-config, with Polly dropped (not among the static libraries) and the
 # absolute path of libz3.so written as -lz3 (the bundler takes library names).
 here="$(cd "$(dirname "$0")/.." && pwd)"
-LD_LIBRARY_PATH="$here/llvm-22/sharedlib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" "$here/llvm-22/bin/llvm-config" "$@" \
+LD_LIBRARY_PATH="$here/llvm-22/dylib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" "$here/llvm-22/bin/llvm-config" "$@" \
   | sed -e 's/ *-lPollyISL//g; s/ *-lPolly//g; s#[^ ]*/libz3\.so#-lz3#g'
 SH
     chmod +x "$stage/bin/llvm-config"

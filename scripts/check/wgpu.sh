@@ -23,26 +23,26 @@ trap 'rm -rf "$work"' EXIT
 # The Vulkan loader wants a runtime folder.
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$work}"
 
-"$bin" doctor --json | python3 -c 'import json,sys; [print("check_wgpu: device", d["device"], "ok" if d["ok"] else "no: " + d["why"]) for d in json.load(sys.stdin)["devices"]]'
+"$bin" doctor --json > "$work/doctor.json"
+python3 -c 'import json,sys; [print("check_wgpu: device", d["device"], "ok" if d["ok"] else "no: " + d["why"]) for d in json.load(open(sys.argv[1]))["devices"]]' "$work/doctor.json"
 case ",$features," in
   *,cuda,*)
-    "$bin" doctor --json | python3 -c '
-import json, os, sys
-cuda = next(d for d in json.load(sys.stdin)["devices"] if d["device"].startswith("cuda"))
-driver = any(os.path.exists(os.path.join(p, "libcuda.so.1")) for p in ("/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib"))
-if driver:
-    print("check_wgpu: an NVIDIA driver is here; cuda:", "ok" if cuda["ok"] else cuda["why"])
-elif cuda["ok"] or "no NVIDIA driver" not in cuda["why"] or "built without" in cuda["why"]:
-    sys.exit("check_wgpu: FAIL: with the cuda backend built and no driver, doctor says: " + cuda.get("why", "ok"))
-else:
-    print("check_wgpu: cuda backend built; no NVIDIA driver here, as doctor says")
-' || exit 1
-    # The device code of this build on the host: asking a run for `cuda` here is a clear error
-    # naming the device and the driver's library, before any work, and no panic. (A `cargo test`
-    # of the crate with these features would unify features differently and build burn again.)
-    if ! python3 -c 'import os,sys; sys.exit(any(os.path.exists(os.path.join(p, "libcuda.so.1")) for p in ("/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib")))'; then
-      :  # a driver is here: nothing to check
+    driver=0
+    for d in /usr/lib/x86_64-linux-gnu /usr/lib64 /usr/lib; do [ -e "$d/libcuda.so.1" ] && driver=1; done
+    if [ "$driver" = 1 ]; then
+      echo "check_wgpu: an NVIDIA driver is here: the missing-driver checks do not apply"
     else
+      python3 - "$work/doctor.json" <<'PY' || exit 1
+import json, sys
+cuda = next(d for d in json.load(open(sys.argv[1]))["devices"] if d["device"].startswith("cuda"))
+if cuda["ok"] or "no NVIDIA driver" not in cuda["why"] or "built without" in cuda["why"]:
+    sys.exit("check_wgpu: FAIL: with the cuda backend built and no driver, doctor says: " + cuda.get("why", "ok"))
+print("check_wgpu: cuda backend built; no NVIDIA driver here, as doctor says")
+PY
+      # The device code of this build on the host: asking a run for `cuda` here is a clear error
+      # naming the device and the driver's library, before any work, and no panic. (A `cargo
+      # test` of the crate with these features would unify features differently and build burn
+      # again.)
       printf '[run]\nname = "c"\noutput_dir = "%s"\ndevice = "cuda"\n[dataset]\npath = "%s"\n[policy]\ntype = "bc"\n' "$work/runs" "$work/none" > "$work/cuda.toml"
       if "$bin" train "$work/cuda.toml" > "$work/cuda.log" 2>&1; then
         echo "check_wgpu: FAIL: training on cuda without a driver succeeded"; exit 1
