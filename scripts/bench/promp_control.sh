@@ -41,7 +41,9 @@ for task in $TASKS; do
       > "$dir/feedback_${reg}_$h.json" 2> /dev/null
   done
   python3 - "$dir" "$task" "$EPISODES" "$GRID" <<'PY'
-import json, os, subprocess, sys
+import json, os, sys
+sys.path.insert(0, "scripts")
+from reproduce_table import cpu_model, git_commit
 d, task, episodes, grid = sys.argv[1:]
 def row(f, **kw):
     r = json.load(open(os.path.join(d, f)))
@@ -56,12 +58,11 @@ mean = rows[0]["outcomes"]
 for r in rows[1:]:
     # Paired over the same episodes: won by feedback only, by mean only.
     r["paired_vs_mean"] = {"feedback_only": sum(1 for a, b in zip(r["outcomes"], mean) if a and not b), "mean_only": sum(1 for a, b in zip(r["outcomes"], mean) if b and not a)}
-cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
 rec = {
     "what": f"ProMP on {task} (50 scripted state-only demos, recording seed 0; configs/promp_{task}.toml), playing the conditioned mean against the ProMP's feedback controller on the 12 arm joints (grippers play the mean), same checkpoint and evaluation episodes (eval seed 0)",
     "command": "scripts/bench/promp_control.sh",
-    "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
-    "machine": {"cpu": cpu, "cores": os.cpu_count()},
+    "commit": git_commit(),
+    "machine": {"cpu": cpu_model(), "cores": os.cpu_count()},
     "rows": rows,
 }
 json.dump(rec, open(f"results/primitives/promp_control_{task}.json", "w"), indent=1)

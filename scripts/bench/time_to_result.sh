@@ -64,12 +64,13 @@ for seed in $SEEDS; do
       --checkpoint "$dir/run" --all-checkpoints --json > "$dir/curve.json" 2> "$dir/curve.log"
   fi
   python3 - "$dir" "$seed" "$t0" "$t1" "$t2" "$t3" "$NAME" "$CONFIG" "$DEMOS" "$WIDTH" "$HEIGHT" "$SET" "$RESULTS" "$QUALITY" <<'PY'
-import json, os, platform, subprocess, sys
+import json, os, sys
+sys.path.insert(0, "scripts")
+from reproduce_table import cpu_model, git_commit
 d, seed, t0, t1, t2, t3, name, config, demos, w, h, sets, results, quality = sys.argv[1:]
 t0, t1, t2, t3 = map(float, (t0, t1, t2, t3))
 ev = json.load(open(os.path.join(d, "eval.json")))
 summary = json.load(open(os.path.join(d, "run", "train_summary.json")))
-cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), platform.processor())
 flags = open("/proc/cpuinfo").read()
 rec = {
     "name": name, "config": config, "set": sets.split(), "train_seed": int(seed), "demo_seed": 1000 * int(seed),
@@ -80,9 +81,8 @@ rec = {
     "success_ci95": ev["success_ci95"], "reached_stage": ev["reached_stage"],
     "per_episode": [[e["seed"], e["success"], e["max_reward"]] for e in ev["per_episode"]],
     "resolved_config": open(os.path.join(d, "run", "config.toml")).read(),
-    "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-              + ("+changes" if subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip() else ""),
-    "machine": {"cpu": cpu, "cores": os.cpu_count(), "avx512": "avx512f" in flags},
+    "commit": git_commit(),
+    "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "avx512": "avx512f" in flags},
 }
 curve = os.path.join(d, "curve.json")
 if os.path.exists(curve):
