@@ -363,8 +363,7 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
 /// training's), replaced by each every-checkpoint evaluation so that a second one does not
 /// double the points.
 fn success_events(run: &Path, rows: &[Value]) {
-    let off = std::fs::read_to_string(run.join("config.toml")).ok().and_then(|t| toml::from_str::<toml::Value>(&t).ok()).and_then(|c| c.get("train")?.get("tensorboard")?.as_bool()) == Some(false);
-    if off {
+    if mimic_core::config::load(&run.join("config.toml"), &[]).is_ok_and(|e| !e.train.tensorboard) {
         return;
     }
     let dir = run.join("tb").join("eval");
