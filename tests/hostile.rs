@@ -172,5 +172,8 @@ fn counts_in_messages_are_singular_for_one() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains(" of 1 episode (1 held out), 1 step of 4"), "singular counts: {stderr}");
-    assert!(!stderr.contains("1 episodes") && !stderr.contains("1 steps"), "{stderr}");
+    // Word by word, so that a rate such as "149.1 steps/s" is not read as "1 steps".
+    let words: Vec<&str> = stderr.split(|c: char| c.is_whitespace() || c == '(' || c == ',').filter(|w| !w.is_empty()).collect();
+    let plural_after_one = words.windows(2).any(|w| w[0] == "1" && (w[1].starts_with("episodes") || w[1].starts_with("steps") || w[1].starts_with("rows")));
+    assert!(!plural_after_one, "a plural after 1: {stderr}");
 }
