@@ -73,6 +73,11 @@ pub struct RecordArgs {
     /// The share of steps the noise perturbs (each step drawn on its own).
     #[arg(long, default_value_t = 1.0)]
     noise_fraction: f64,
+    /// The expert: `scripted` (the open-loop plan from the objects at reset, replayed by time
+    /// step) or `replanning` (closed loop: it decides from every state, so under --noise its
+    /// labels are recoveries from where the arm really is).
+    #[arg(long, default_value = "scripted")]
+    expert: String,
 }
 
 pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
@@ -89,6 +94,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         workers: args.workers,
         noise: args.noise,
         noise_fraction: args.noise_fraction,
+        expert: args.expert.clone(),
     };
     let console = Console::default();
     mimic::record(&spec, &console.ctx())?;
@@ -109,7 +115,8 @@ pub struct EvalSimArgs {
     /// Base seed; evaluation episodes use seeds disjoint from any recording seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// `scripted`: the task's scripted expert.
+    /// `scripted`: the task's open-loop scripted expert; `replanning`: the closed-loop expert
+    /// that re-plans from the state every step (ALOHA tasks).
     #[arg(long, conflicts_with = "checkpoint")]
     policy: Option<String>,
     /// A trained checkpoint folder.
@@ -138,6 +145,20 @@ pub struct EvalSimArgs {
     /// Camera image height.
     #[arg(long, default_value_t = 240)]
     height: u32,
+    /// Robustness: Gaussian noise of this standard deviation (radians) on every arm joint of the
+    /// executed action, for the first --perturb-steps steps (drawn from each episode's seed).
+    #[arg(long, default_value_t = 0.0)]
+    perturb_noise: f64,
+    /// Steps perturbed by --perturb-noise.
+    #[arg(long, default_value_t = 100)]
+    perturb_steps: usize,
+    /// Robustness: move the cube (or the peg) this far (m) on the table at step --push-step, in
+    /// a direction drawn from each episode's seed, if it still rests there.
+    #[arg(long, default_value_t = 0.0)]
+    push: f64,
+    /// When --push moves the object.
+    #[arg(long, default_value_t = 60)]
+    push_step: usize,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -164,6 +185,12 @@ impl EvalSimArgs {
             video_episodes: self.video_episodes,
             width: self.width,
             height: self.height,
+            perturb: mimic_sim::eval::Perturbation {
+                noise: self.perturb_noise,
+                noise_steps: self.perturb_steps,
+                push: self.push,
+                push_step: self.push_step,
+            },
         }
     }
 }

@@ -332,6 +332,23 @@ impl AlohaEnv {
         Ok(Step { obs, reward, terminated: reward == 4, truncated: self.steps >= self.max_steps })
     }
 
+    /// Moves the first object (cube, peg) by `dxy` if it rests on the table (its centre no more
+    /// than 1 cm above its resting height), at rest, and returns the new observation; `None`
+    /// where it is held or lifted.
+    pub fn move_object(&mut self, dxy: [f64; 2]) -> Result<Option<Observation>, SimError> {
+        let q = self.data.qpos();
+        if q[18] > 0.06 {
+            return Ok(None);
+        }
+        self.data.qpos_mut()[16] += dxy[0];
+        self.data.qpos_mut()[17] += dxy[1];
+        for v in &mut self.data.qvel_mut()[16..22] {
+            *v = 0.0;
+        }
+        self.data.forward();
+        self.observe().map(Some)
+    }
+
     /// Renders `camera` at `width` x `height` now, whatever the observations carry (a viewer's
     /// frame: gymnasium's `render()`). The renderer is made on the first call for that camera
     /// and size and kept.
@@ -373,6 +390,38 @@ pub struct EndEffectorTwin {
     data: SceneData,
     mocap: [usize; 2],
     ids: ContactIds,
+    /// The gripper bodies the welds hold (left, right).
+    grippers: [usize; 2],
+    /// Each weld's mocap pose in its gripper body's frame (position, orientation), as MuJoCo
+    /// takes it from the model's reference configuration when the weld names no pose.
+    weld_offset: [([f64; 3], [f64; 4]); 2],
+}
+
+/// `v` rotated by the unit quaternion `q` (w, x, y, z).
+pub fn quat_rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let [w, x, y, z] = q;
+    // t = 2 (q_vec x v); v' = v + w t + q_vec x t
+    let t = [2.0 * (y * v[2] - z * v[1]), 2.0 * (z * v[0] - x * v[2]), 2.0 * (x * v[1] - y * v[0])];
+    [
+        v[0] + w * t[0] + (y * t[2] - z * t[1]),
+        v[1] + w * t[1] + (z * t[0] - x * t[2]),
+        v[2] + w * t[2] + (x * t[1] - y * t[0]),
+    ]
+}
+
+/// The conjugate (inverse of a unit quaternion).
+pub fn quat_conj(q: [f64; 4]) -> [f64; 4] {
+    [q[0], -q[1], -q[2], -q[3]]
+}
+
+/// Hamilton product of (w, x, y, z) quaternions.
+pub fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
 }
 
 /// The welds' rotational weight in the mocap twin (see [`EndEffectorTwin::new`]).
@@ -425,9 +474,71 @@ impl EndEffectorTwin {
             })
         };
         let mocap = [mocap_of("mocap_left")?, mocap_of("mocap_right")?];
+        let body_of = |name: &str| {
+            scene.id(MjtObjBase::mjOBJ_BODY, name).ok_or_else(|| SimError::SceneLoad {
+                path: scene.path().to_path_buf(),
+                message: format!("no body named `{name}`"),
+            })
+        };
+        let grippers = [body_of("vx300s_left/gripper_link")?, body_of("vx300s_right/gripper_link")?];
         let ids = ContactIds::find(&scene, task)?;
-        let data = scene.new_data();
-        Ok(Self { task, scene, data, mocap, ids })
+        let mut data = scene.new_data();
+        // The reference configuration (qpos0, each mocap where the model puts it): MuJoCo takes
+        // the welds' relative poses from it when the model names none, as these scenes do.
+        data.reset();
+        data.forward();
+        let weld_offset = [0, 1].map(|arm| {
+            let (pg, qg) = (data.xpos()[grippers[arm]], data.xquat()[grippers[arm]]);
+            let (pm, qm) = (data.mocap_pos()[mocap[arm]], data.mocap_quat()[mocap[arm]]);
+            let inv = quat_conj(qg);
+            (quat_rotate(inv, [pm[0] - pg[0], pm[1] - pg[1], pm[2] - pg[2]]), quat_mul(inv, qm))
+        });
+        Ok(Self { task, scene, data, mocap, ids, grippers, weld_offset })
+    }
+
+    /// Puts the twin in the joint environment's state: arm joints and grippers from `state` (as
+    /// observed: 6 joints and the normalized gripper per arm), their velocities from `velocity`
+    /// (zero when absent), the objects' poses from `objects` (at rest), the gripper controls
+    /// where the fingers are, and each mocap where its weld holds the gripper now, so that the
+    /// welds pull nothing until a command moves them.
+    pub fn sync(&mut self, state: &[f32], velocity: Option<&[f32]>, objects: &[f64]) {
+        self.data.reset();
+        for arm in 0..2 {
+            let (o, c) = (arm * 7, arm * 8);
+            for j in 0..6 {
+                self.data.qpos_mut()[c + j] = f64::from(state[o + j]);
+            }
+            let g = unnormalize_gripper(f64::from(state[o + 6]));
+            self.data.qpos_mut()[c + 6] = g;
+            self.data.qpos_mut()[c + 7] = -g;
+            self.data.ctrl_mut()[arm * 2] = g;
+            self.data.ctrl_mut()[arm * 2 + 1] = -g;
+            if let Some(v) = velocity {
+                for j in 0..6 {
+                    self.data.qvel_mut()[c + j] = f64::from(v[o + j]);
+                }
+                let gv = f64::from(v[o + 6]) * (GRIPPER_OPEN - GRIPPER_CLOSE);
+                self.data.qvel_mut()[c + 6] = gv;
+                self.data.qvel_mut()[c + 7] = -gv;
+            }
+        }
+        self.data.qpos_mut()[16..16 + objects.len()].copy_from_slice(objects);
+        self.data.forward();
+        for arm in 0..2 {
+            let (p, q) = self.ee_pose(arm);
+            self.data.mocap_pos_mut()[self.mocap[arm]] = p;
+            self.data.mocap_quat_mut()[self.mocap[arm]] = q;
+        }
+        self.data.forward();
+    }
+
+    /// Arm `arm`'s (0 left, 1 right) end-effector pose in the frame the mocap commands use:
+    /// where its mocap would sit with the weld satisfied.
+    pub fn ee_pose(&self, arm: usize) -> ([f64; 3], [f64; 4]) {
+        let (pg, qg) = (self.data.xpos()[self.grippers[arm]], self.data.xquat()[self.grippers[arm]]);
+        let (d, qo) = self.weld_offset[arm];
+        let r = quat_rotate(qg, d);
+        ([pg[0] + r[0], pg[1] + r[1], pg[2] + r[2]], quat_mul(qg, qo))
     }
 
     /// Resets the arms to the start pose, the mocaps to their initial poses, the grippers closed.

@@ -18,6 +18,12 @@ pub trait ClosedLoopEnv {
     fn reset(&mut self, seed: u64) -> Result<mimic_core::policy::Observation, crate::SimError>;
     /// One control step.
     fn step(&mut self, action: &[f32]) -> Result<Step, crate::SimError>;
+    /// Moves the task's first object (the cube, the peg) by `dxy` on the table if it still rests
+    /// there: the observation after the move, or `None` where nothing moved (the object is held
+    /// or lifted, or the task has no object).
+    fn move_object(&mut self, _dxy: [f64; 2]) -> Result<Option<mimic_core::policy::Observation>, crate::SimError> {
+        Ok(None)
+    }
 }
 
 impl ClosedLoopEnv for AlohaEnv {
@@ -41,6 +47,9 @@ impl ClosedLoopEnv for AlohaEnv {
             return Err(crate::SimError::BadAction(format!("ALOHA actions have 14 values, got {}", action.len())));
         }
         AlohaEnv::step(self, action)
+    }
+    fn move_object(&mut self, dxy: [f64; 2]) -> Result<Option<mimic_core::policy::Observation>, crate::SimError> {
+        AlohaEnv::move_object(self, dxy)
     }
 }
 

@@ -93,6 +93,8 @@ pub struct EvalConfig {
     pub record_video: usize,
     /// The policy looks at the cameras: render every episode (otherwise only video episodes).
     pub policy_uses_images: bool,
+    /// Perturbations applied to every episode (none by default): robustness tests of a policy.
+    pub perturb: Perturbation,
     /// Run only these episode numbers of `0..episodes` (a rank's share of a sharded
     /// evaluation; `None`: all). Episode `i` keeps its seed whoever runs it.
     pub only: Option<std::ops::Range<usize>>,
@@ -114,9 +116,54 @@ impl EvalConfig {
             render_quality: RenderQuality::Reference,
             record_video: 0,
             policy_uses_images: false,
+            perturb: Perturbation::default(),
             only: None,
         }
     }
+}
+
+/// Perturbations of an evaluation episode, drawn from the episode's seed alone (the same for any
+/// policy and any number of workers): how a policy recovers from states its demonstrations never
+/// showed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Perturbation {
+    /// Standard deviation of Gaussian noise added to every arm joint of the executed action
+    /// (radians; grippers untouched). 0: none.
+    pub noise: f64,
+    /// The noise applies to the first `noise_steps` control steps.
+    pub noise_steps: usize,
+    /// At control step `push_step` the first object (cube, peg) is moved this far (m) on the
+    /// table, in a direction drawn from the seed, if it still rests there. 0: never.
+    pub push: f64,
+    /// When the push happens.
+    pub push_step: usize,
+}
+
+impl Perturbation {
+    /// Nothing is perturbed.
+    pub fn is_none(&self) -> bool {
+        self.noise <= 0.0 && self.push <= 0.0
+    }
+}
+
+/// `action` with Gaussian noise of `std` on every arm joint (not the grippers, indices 6 and 13
+/// of a 14-joint action) on a `fraction` of the steps, drawn from `rng`: the executed action of
+/// a DART recording step or a perturbed evaluation step.
+pub fn perturb(action: &[f32], std: f64, fraction: f64, rng: &mut mimic_core::rng::SplitMix64) -> Vec<f32> {
+    let mut out = action.to_vec();
+    if std <= 0.0 || rng.next_f64() >= fraction {
+        return out;
+    }
+    for (j, a) in out.iter_mut().enumerate() {
+        if action.len() == 14 && (j == 6 || j == 13) {
+            continue;
+        }
+        // Box-Muller.
+        let (u1, u2) = (rng.next_f64().max(1e-300), rng.next_f64());
+        *a += (std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
+    }
+    out
 }
 
 /// One episode's outcome.
@@ -182,7 +229,15 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
 }
 
 /// Runs one episode.
-fn run_episode(env: &mut dyn ClosedLoopEnv, policy: &mut dyn Policy, episode: usize, seed: u64, keep_video: Option<&str>) -> (EpisodeResult, Vec<CameraImage>) {
+fn run_episode(
+    env: &mut dyn ClosedLoopEnv,
+    policy: &mut dyn Policy,
+    episode: usize,
+    seed: u64,
+    keep_video: Option<&str>,
+    perturbation: &Perturbation,
+) -> (EpisodeResult, Vec<CameraImage>) {
+    let mut rng = mimic_core::rng::SplitMix64::new(seed ^ 0x9E57_0000_0000_0002);
     let mut frames = Vec::new();
     let mut result = EpisodeResult { episode, seed, success: false, max_reward: 0, steps: 0, error: None, mode: None };
     policy.reset();
@@ -210,11 +265,27 @@ fn run_episode(env: &mut dyn ClosedLoopEnv, policy: &mut dyn Policy, episode: us
                 break;
             }
         };
+        let action = if perturbation.noise > 0.0 && result.steps < perturbation.noise_steps {
+            perturb(&action, perturbation.noise, 1.0, &mut rng)
+        } else {
+            action
+        };
         match env.step(&action) {
             Ok(step) => {
                 result.steps += 1;
                 result.max_reward = result.max_reward.max(step.reward);
                 obs = step.obs;
+                if perturbation.push > 0.0 && result.steps == perturbation.push_step && !step.terminated {
+                    let angle = std::f64::consts::TAU * rng.next_f64();
+                    match env.move_object([perturbation.push * angle.cos(), perturbation.push * angle.sin()]) {
+                        Ok(Some(moved)) => obs = moved,
+                        Ok(None) => {}
+                        Err(e) => {
+                            result.error = Some(e.to_string());
+                            break;
+                        }
+                    }
+                }
                 if step.terminated {
                     result.success = true;
                     break;
@@ -276,7 +347,7 @@ impl EpisodeWorker for EpisodeRunner {
         let cfg = &self.cfg;
         let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
         self.env.set_rendering(cfg.policy_uses_images || cam.is_some());
-        Ok(run_episode(self.env.as_mut(), self.policy.as_mut(), i, eval_seed(cfg.seed, i), cam))
+        Ok(run_episode(self.env.as_mut(), self.policy.as_mut(), i, eval_seed(cfg.seed, i), cam, &cfg.perturb))
     }
 }
 

@@ -7,18 +7,9 @@
 
 use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 
+pub use crate::aloha::quat_mul;
 use crate::aloha::{AlohaTask, EPISODE_STEPS, EeCommand, EndEffectorTwin, INIT_MOCAP, normalize_gripper};
 use crate::scene::SimError;
-
-/// Hamilton product of (w, x, y, z) quaternions.
-pub fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
-}
 
 /// Rotation of `degrees` about a unit `axis`.
 pub fn quat_axis_angle(axis: [f64; 3], degrees: f64) -> [f64; 4] {

@@ -8,6 +8,7 @@ pub mod env;
 pub mod eval;
 pub mod expert;
 pub mod particle;
+pub mod replan;
 mod scene;
 
 pub use mujoco_rs::prelude::MjtObjBase;

@@ -11,8 +11,9 @@ use mimic_core::policy::{CameraImage, Policy};
 use mimic_core::text::count;
 use mimic_data::RgbImage;
 use mimic_sim::aloha::FPS;
-use mimic_sim::eval::{EpisodeResult, EpisodeRunner, EpisodeWorker, EvalConfig, EvalReport, EvalTask, evaluate, evaluate_on};
+use mimic_sim::eval::{EpisodeResult, EpisodeRunner, EpisodeWorker, EvalConfig, EvalReport, EvalTask, Perturbation, evaluate, evaluate_on};
 use mimic_sim::expert::ScriptedPolicy;
+use mimic_sim::replan::ReplanningExpert;
 use mimic_sim::particle::ParticleExpert;
 
 use crate::wire::{decode_results, encode_results};
@@ -31,7 +32,8 @@ pub struct EvalSimSpec {
     pub episodes: usize,
     /// Base seed; evaluation episodes use seeds disjoint from any recording seed.
     pub seed: u64,
-    /// `scripted`: the task's scripted expert (instead of a checkpoint).
+    /// `scripted`: the task's open-loop scripted expert; `replanning`: the closed-loop expert
+    /// that re-plans every step from the state (ALOHA tasks; instead of a checkpoint).
     pub policy: Option<String>,
     /// A trained checkpoint folder.
     pub checkpoint: Option<PathBuf>,
@@ -49,6 +51,8 @@ pub struct EvalSimSpec {
     pub width: u32,
     /// Camera image height.
     pub height: u32,
+    /// Perturbations of every episode (action noise early on, the object moved): robustness.
+    pub perturb: Perturbation,
 }
 
 impl Default for EvalSimSpec {
@@ -67,6 +71,7 @@ impl Default for EvalSimSpec {
             video_episodes: 2,
             width: 320,
             height: 240,
+            perturb: Perturbation::default(),
         }
     }
 }
@@ -125,14 +130,27 @@ fn prepare(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize)
         }
         match spec.policy.as_deref() {
             Some("scripted") => {}
-            Some(other) => bail!("unknown --policy `{other}` (known: scripted)"),
-            None => bail!("give --policy scripted or --checkpoint DIR"),
+            Some("replanning") if matches!(task, EvalTask::Aloha(_)) => {}
+            Some("replanning") => bail!("--policy replanning: the re-planning expert is for the ALOHA tasks"),
+            Some(other) => bail!("unknown --policy `{other}` (known: scripted, replanning)"),
+            None => bail!("give --policy scripted, --policy replanning or --checkpoint DIR"),
         }
     }
     if spec.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    let p = &spec.perturb;
+    if !(p.noise.is_finite() && (0.0..=1.0).contains(&p.noise)) {
+        bail!("--perturb-noise {}: the standard deviation must be between 0 and 1 (radians)", p.noise);
+    }
+    if !(p.push.is_finite() && (0.0..=0.2).contains(&p.push)) {
+        bail!("--push {}: the distance must be between 0 and 0.2 (m)", p.push);
+    }
+    if !p.is_none() && matches!(task, EvalTask::Particle(_)) {
+        bail!("--perturb-noise and --push apply to the ALOHA tasks");
+    }
     let mut cfg = EvalConfig::new(task);
+    cfg.perturb = *p;
     cfg.render_quality = quality;
     cfg.episodes = spec.episodes;
     cfg.seed = spec.seed;
@@ -174,10 +192,11 @@ fn prepare(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize)
 }
 
 /// The policy of `checkpoint` with `set`, or the task's scripted expert.
-fn make_policy(task: EvalTask, checkpoint: Option<&Path>, set: &[String]) -> Result<Box<dyn Policy>, String> {
+fn make_policy(task: EvalTask, checkpoint: Option<&Path>, set: &[String], expert: Option<&str>) -> Result<Box<dyn Policy>, String> {
     match checkpoint {
         Some(dir) => crate::policy::load_policy(dir, set).map_err(|e| format!("{e:#}")),
         None => Ok(match task {
+            EvalTask::Aloha(t) if expert == Some("replanning") => Box::new(ReplanningExpert::new(t)),
             EvalTask::Aloha(t) => Box::new(ScriptedPolicy::new(t)),
             EvalTask::Particle(p) => Box::new(ParticleExpert::new(p)),
         }),
@@ -200,7 +219,7 @@ fn eval_one(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize
     if root {
         ctx.progress.begin(&what, mine as u64);
     }
-    let make = || make_policy(task, checkpoint, &spec.set);
+    let make = || make_policy(task, checkpoint, &spec.set, spec.policy.as_deref());
     let shown = |done: usize, _total: usize| {
         if root {
             ctx.progress.set(done as u64, "");
@@ -290,7 +309,7 @@ impl EpisodeWorker for ProcessEpisodes {
 pub(crate) fn serve(job: &WorkerJob) -> anyhow::Result<()> {
     open_device(&job.spec)?;
     let cfg = prepare(&job.spec, job.checkpoint.as_deref(), job.video)?;
-    let policy = make_policy(cfg.task, job.checkpoint.as_deref(), &job.spec.set).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let policy = make_policy(cfg.task, job.checkpoint.as_deref(), &job.spec.set, job.spec.policy.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut runner = EpisodeRunner::new(&cfg, policy).context("cannot open the simulation")?;
     crate::workers::serve(runner.policy_name().as_bytes(), cfg.episodes, |i| {
         let (result, frames) = runner.run(i)?;

@@ -14,6 +14,7 @@ use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, EndEffectorTwin, FPS}
 use mimic_core::policy::Policy as _;
 use mimic_sim::eval::{ClosedLoopEnv as _, EVAL_SEED_OFFSET, EvalTask};
 use mimic_sim::expert::scripted_actions_with;
+use mimic_sim::replan::ReplanningExpert;
 use mimic_sim::particle::{ParticleEnv, ParticleExpert, ParticleTask};
 
 use crate::wire::{EpisodeOutcome, decode_episode, encode_episode};
@@ -57,26 +58,13 @@ pub struct RecordSpec {
     pub noise: f64,
     /// The fraction of steps that are perturbed (each step drawn on its own).
     pub noise_fraction: f64,
+    /// The expert: `scripted` (the open-loop plan from the objects at reset) or `replanning`
+    /// (closed loop: it decides from every state, so under `noise` its labels are recoveries
+    /// from where the arm really is).
+    pub expert: String,
 }
 
-/// The executed action of a DART step: `action` with Gaussian noise of `std` on every arm joint
-/// (not the grippers, indices 6 and 13 of a 14-joint action) on a `fraction` of the steps,
-/// drawn from `rng`.
-pub fn perturb(action: &[f32], std: f64, fraction: f64, rng: &mut mimic_core::rng::SplitMix64) -> Vec<f32> {
-    let mut out = action.to_vec();
-    if std <= 0.0 || rng.next_f64() >= fraction {
-        return out;
-    }
-    for (j, a) in out.iter_mut().enumerate() {
-        if action.len() == 14 && (j == 6 || j == 13) {
-            continue;
-        }
-        // Box-Muller.
-        let (u1, u2) = (rng.next_f64().max(1e-300), rng.next_f64());
-        *a += (std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
-    }
-    out
-}
+pub use mimic_sim::eval::perturb;
 
 impl Default for RecordSpec {
     fn default() -> Self {
@@ -93,6 +81,7 @@ impl Default for RecordSpec {
             workers: 1,
             noise: 0.0,
             noise_fraction: 1.0,
+            expert: "scripted".into(),
         }
     }
 }
@@ -114,24 +103,76 @@ pub struct RecordReport {
     pub seconds: f64,
 }
 
-/// Runs the scripted expert for episode `i` from `seed`, handing each frame to `sink`.
+/// The expert that labels a recording: the open-loop scripted plan (replayed by time step) or
+/// the re-planning expert (closed loop, deciding from each state).
+#[derive(Debug)]
+pub(crate) enum Expert {
+    /// The open-loop plan, run in its end-effector twin.
+    Scripted(EndEffectorTwin),
+    /// The closed-loop expert.
+    Replanning(ReplanningExpert),
+}
+
+impl Expert {
+    /// `scripted` or `replanning` for `task`.
+    pub(crate) fn open(name: &str, task: AlohaTask) -> anyhow::Result<Self> {
+        Ok(match name {
+            "scripted" => Self::Scripted(EndEffectorTwin::new(task).context("cannot load the end-effector twin")?),
+            "replanning" => Self::Replanning(ReplanningExpert::new(task)),
+            other => bail!("unknown --expert `{other}` (known: scripted, replanning)"),
+        })
+    }
+}
+
+/// Who executes the actions of a recorded episode other than the expert: a learner, which acts
+/// on each step with probability `1 - beta` (the expert the rest), as a DAgger rollout does.
+pub(crate) struct Learner<'a> {
+    pub(crate) policy: &'a mut dyn mimic_core::policy::Policy,
+    pub(crate) beta: f64,
+}
+
+/// Runs episode `i` from `seed`, handing each frame to `sink`: the expert labels every state
+/// (the frame's `action`); the executed action is the expert's, or the learner's where one is
+/// given, with DART's noise where `noise.0 > 0`.
 #[allow(clippy::too_many_arguments)]
-fn record_episode(
+pub(crate) fn record_episode(
     env: &mut AlohaEnv,
-    twin: &mut EndEffectorTwin,
+    expert: &mut Expert,
     task: AlohaTask,
     i: usize,
     seed: u64,
     noise: (f64, f64),
+    mut learner: Option<Learner<'_>>,
     sink: &mut dyn FnMut(FrameData) -> anyhow::Result<()>,
 ) -> anyhow::Result<EpisodeOutcome> {
     // The noise of an episode depends on its seed alone (any number of workers, the same data).
     let mut rng = mimic_core::rng::SplitMix64::new(seed ^ 0xDA27_0000_0000_0001);
+    // The learner's coin has its own stream, so that DART's noise is the same with or without it.
+    let mut coin = mimic_core::rng::SplitMix64::new(seed ^ 0xDA66_0000_0000_0003);
     let objects = task.sample_objects(seed);
-    let actions = scripted_actions_with(twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?;
+    let plan = match expert {
+        Expert::Scripted(twin) => scripted_actions_with(twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?,
+        Expert::Replanning(e) => {
+            e.reset();
+            Vec::new()
+        }
+    };
+    if let Some(l) = learner.as_mut() {
+        l.policy.reset();
+    }
     let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
     let mut outcome = EpisodeOutcome { max_reward: 0, failed: None };
-    for (t, action) in actions.iter().enumerate() {
+    for t in 0..EPISODE_STEPS {
+        let action = match expert {
+            Expert::Scripted(_) => plan[t].clone(),
+            Expert::Replanning(e) => match e.act(&obs) {
+                Ok(a) => a,
+                Err(err) => {
+                    outcome.failed = Some(format!("the re-planning expert failed at step {t}: {err}"));
+                    break;
+                }
+            },
+        };
         let mut vectors = BTreeMap::new();
         vectors.insert("observation.state".to_string(), obs.state.clone());
         vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
@@ -143,7 +184,20 @@ fn record_episode(
             .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
             .collect();
         sink(FrameData { vectors, images, task: task.instruction().into() })?;
-        let executed = perturb(action, noise.0, noise.1, &mut rng);
+        let chosen = match learner.as_mut() {
+            Some(l) => {
+                // The learner is asked every step (its queues and ensembles stay in step with the
+                // episode) and acts unless the coin picks the expert.
+                let own = l.policy.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}, step {t}: the learner failed: {e}"))?;
+                if coin.next_f64() < l.beta { action } else { own }
+            }
+            None => action,
+        };
+        if chosen.len() != 14 || chosen.iter().any(|x| !x.is_finite()) {
+            outcome.failed = Some(format!("step {t}: an invalid action ({} values)", chosen.len()));
+            break;
+        }
+        let executed = perturb(&chosen, noise.0, noise.1, &mut rng);
         match env.step(&executed) {
             Ok(step) => {
                 outcome.max_reward = outcome.max_reward.max(step.reward);
@@ -177,6 +231,12 @@ fn checked(spec: &RecordSpec) -> anyhow::Result<EvalTask> {
     if spec.noise > 0.0 && matches!(task, EvalTask::Particle(_)) {
         bail!("--noise applies to the ALOHA tasks' scripted experts");
     }
+    match spec.expert.as_str() {
+        "scripted" => {}
+        "replanning" if matches!(task, EvalTask::Aloha(_)) => {}
+        "replanning" => bail!("--expert replanning is for the ALOHA tasks"),
+        other => bail!("unknown --expert `{other}` (known: scripted, replanning)"),
+    }
     Ok(task)
 }
 
@@ -184,12 +244,11 @@ fn cameras(spec: &RecordSpec) -> Vec<String> {
     if spec.no_images { Vec::new() } else { spec.cameras.clone() }
 }
 
-fn open_sim(spec: &RecordSpec, task: AlohaTask) -> anyhow::Result<(AlohaEnv, EndEffectorTwin)> {
+fn open_sim(spec: &RecordSpec, task: AlohaTask) -> anyhow::Result<(AlohaEnv, Expert)> {
     let cams = cameras(spec);
     let cam_refs: Vec<&str> = cams.iter().map(String::as_str).collect();
     let env = AlohaEnv::with_quality(task, &cam_refs, spec.width, spec.height, spec.task.quality()?).context("cannot start the simulation")?;
-    let twin = EndEffectorTwin::new(task).context("cannot load the end-effector twin")?;
-    Ok((env, twin))
+    Ok((env, Expert::open(&spec.expert, task)?))
 }
 
 /// A worker process of a recording: one simulation, the episodes its parent asks for.
@@ -198,7 +257,7 @@ pub(crate) fn serve(spec: &RecordSpec) -> anyhow::Result<()> {
     let (mut env, mut twin) = open_sim(spec, task)?;
     crate::workers::serve(&[], spec.episodes, |i| {
         let mut frames = Vec::new();
-        let outcome = record_episode(&mut env, &mut twin, task, i, spec.seed + i as u64, (spec.noise, spec.noise_fraction), &mut |f| {
+        let outcome = record_episode(&mut env, &mut twin, task, i, spec.seed + i as u64, (spec.noise, spec.noise_fraction), None, &mut |f| {
             frames.push(f);
             Ok(())
         })?;
@@ -274,10 +333,10 @@ pub fn record(spec: &RecordSpec, ctx: &Ctx<'_>) -> anyhow::Result<RecordReport> 
             let seed = spec.seed + i as u64;
             let owner = i % ranks;
             let outcome = match (&mut writer, owner == rank) {
-                (Some(w), true) => record_episode(env, twin, task, i, seed, (spec.noise, spec.noise_fraction), &mut |f| Ok(w.add_frame(f)?))?,
+                (Some(w), true) => record_episode(env, twin, task, i, seed, (spec.noise, spec.noise_fraction), None, &mut |f| Ok(w.add_frame(f)?))?,
                 (None, true) => {
                     let mut frames = Vec::new();
-                    let outcome = record_episode(env, twin, task, i, seed, (spec.noise, spec.noise_fraction), &mut |f| {
+                    let outcome = record_episode(env, twin, task, i, seed, (spec.noise, spec.noise_fraction), None, &mut |f| {
                         frames.push(f);
                         Ok(())
                     })?;
