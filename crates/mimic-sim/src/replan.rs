@@ -32,8 +32,13 @@ const FAST: f64 = 0.006;
 const SLOW: f64 = 0.003;
 /// Speed of the insertion itself (m per step; the open-loop plan's 1 mm).
 const INSERT: f64 = 0.001;
-/// The farthest a command leads its arm (m).
-const LEASH: f64 = 0.03;
+/// The farthest a command leads its arm, in steps of its speed: the joint servos close a gap
+/// in about this many steps, so a command this far ahead moves the arm at the phase's speed.
+const LEASH_STEPS: f64 = 10.0;
+/// The share of the remaining error added to the command's bias each step at the goal.
+const BIAS_GAIN: f64 = 0.05;
+/// The largest bias (m).
+const BIAS_MAX: f64 = 0.02;
 /// Rotation per step (degrees).
 const TURN: f64 = 2.0;
 /// Steps to close a gripper on an object (the open-loop plans take 40-50).
@@ -42,6 +47,10 @@ const CLOSE_STEPS: usize = 45;
 /// reaches are the action (enough for the welds to settle, so the action is the joint solution
 /// of the command, not a step towards it).
 const SOLVE_STEPS: usize = 5;
+/// Where the peg's centre sits from the socket's across the insertion (y, z; m): the middle of
+/// the open-loop expert's successful insertions (y 0.0004-0.0011, z -0.0071 to -0.0008 over 9
+/// episodes; its failures jam at z -0.006 to -0.007, the peg low).
+const PEG_IN_SOCKET: [f64; 3] = [0.0, 0.0008, -0.002];
 /// Steps a closed gripper is held still before the arm moves (the fingers lag their command).
 const SETTLE_STEPS: usize = 10;
 /// Distance between a gripper's pose and the object it holds beyond which it holds nothing (m).
@@ -75,17 +84,21 @@ struct Arm {
     steps: usize,
     /// The moving command point (None: start from the arm's pose).
     carrot: Option<([f64; 3], [f64; 4])>,
+    /// What the command adds to the goal once the point has reached it: the integral of the
+    /// arm's remaining error (the joint servos sag under gravity, by a centimetre in some poses).
+    bias: [f64; 3],
 }
 
 impl Arm {
     fn new(phase: Phase) -> Self {
-        Self { phase, steps: 0, carrot: None }
+        Self { phase, steps: 0, carrot: None, bias: [0.0; 3] }
     }
 
     fn go(&mut self, phase: Phase) {
         if self.phase != phase {
             self.phase = phase;
             self.steps = 0;
+            self.bias = [0.0; 3];
         }
     }
 }
@@ -151,12 +164,13 @@ pub struct ReplanningExpert {
     task: AlohaTask,
     twin: Option<EndEffectorTwin>,
     arms: [Arm; 2],
+    seen: [([f64; 3], [f64; 4]); 2],
 }
 
 impl ReplanningExpert {
     /// An expert for `task`.
     pub fn new(task: AlohaTask) -> Self {
-        Self { task, twin: None, arms: [Arm::new(Phase::Reach), Arm::new(Phase::Reach)] }
+        Self { task, twin: None, arms: [Arm::new(Phase::Reach), Arm::new(Phase::Reach)], seen: [([0.0; 3], [1.0, 0.0, 0.0, 0.0]); 2] }
     }
 
     /// The phases' names (left, right), for logs and tests.
@@ -166,7 +180,7 @@ impl ReplanningExpert {
 
     /// Debug: the last poses and carrots.
     pub fn debug(&self) -> Vec<[f64; 3]> {
-        let mut v = Vec::new();
+        let mut v = vec![self.seen[1].0];
         if let Some(t) = &self.twin {
             v.push(t.ee_pose(1).0);
         }
@@ -200,6 +214,7 @@ impl ReplanningExpert {
         // At rest: the twin solves for the joints that put the grippers at the commands.
         twin.sync(&obs.state, None, &objects);
         let poses = [twin.ee_pose(0), twin.ee_pose(1)];
+        self.seen = poses;
         let opening = [f64::from(obs.state[6]), f64::from(obs.state[13])];
         let goals = match task {
             AlohaTask::TransferCube => transfer_cube(&mut self.arms, &poses, &objects, opening),
@@ -216,13 +231,22 @@ impl ReplanningExpert {
             let cp = add(p, {
                 let d = sub(cp, p);
                 let n = norm(d);
-                if n > LEASH { d.map(|x| x * LEASH / n) } else { d }
+                let leash = LEASH_STEPS * g.speed;
+                if n > leash { d.map(|x| x * leash / n) } else { d }
             });
             let cq = turn_toward(cq, g.quat, TURN);
             let cq = if quat_angle(cq, q) > 4.0 * TURN { turn_toward(q, cq, 4.0 * TURN) } else { cq };
-            self.arms[arm].carrot = Some((cp, cq));
-            self.arms[arm].steps += 1;
-            cmds[arm] = EeCommand { xyz: cp, quat: cq, gripper: g.gripper };
+            let a = &mut self.arms[arm];
+            if norm(sub(cp, g.xyz)) < 1e-9 {
+                a.bias = add(a.bias, sub(g.xyz, p).map(|e| e * BIAS_GAIN));
+                let n = norm(a.bias);
+                if n > BIAS_MAX {
+                    a.bias = a.bias.map(|b| b * BIAS_MAX / n);
+                }
+            }
+            a.carrot = Some((cp, cq));
+            a.steps += 1;
+            cmds[arm] = EeCommand { xyz: add(cp, a.bias), quat: cq, gripper: g.gripper };
         }
         for _ in 0..SOLVE_STEPS {
             twin.step(&cmds[0], &cmds[1]).map_err(|e| PolicyError(e.to_string()))?;
@@ -330,17 +354,16 @@ fn transfer_cube(arms: &mut [Arm; 2], poses: &[([f64; 3], [f64; 4]); 2], objects
     let take = add(pr, [0.02, 0.0, -0.02]);
     let l = match left.phase {
         Phase::Reach | Phase::Descend | Phase::Close | Phase::Carry | Phase::Hold => {
-            if right.phase == Phase::Hold && norm(sub(pr, meet)) < 2.0 * REACHED && norm(sub(pl, wait)) < 3.0 * REACHED {
+            if right.phase == Phase::Hold && norm(sub(pl, wait)) < 3.0 * REACHED {
                 left.go(Phase::Join);
             }
             Goal { xyz: wait, quat: meet_left, gripper: 1.0, speed: FAST }
         }
         Phase::Join => {
-            if norm(sub(pl, take)) < REACHED {
+            if norm(sub(pl, take)) < 1.5 * REACHED {
                 left.go(Phase::Take);
             }
-            let speed = if norm(sub(pl, take)) > 0.03 { FAST } else { SLOW };
-            Goal { xyz: take, quat: meet_left, gripper: 1.0, speed }
+            Goal { xyz: take, quat: meet_left, gripper: 1.0, speed: FAST }
         }
         Phase::Take => Goal { xyz: take, quat: meet_left, gripper: closing(left.steps), speed: SLOW },
         Phase::Release => Goal { xyz: wait, quat: id, gripper: 0.0, speed: FAST },
@@ -413,6 +436,15 @@ fn insertion(arms: &mut [Arm; 2], poses: &[([f64; 3], [f64; 4]); 2], objects: &[
             }
             _ => Goal { xyz: inserted[a], quat: quats[a], gripper: 0.0, speed: INSERT },
         };
+    }
+    // Once both are lifted, the right arm lines the peg up with the socket's hole from where the
+    // two really are (the peg sits a little differently in the fingers each time; a peg a few
+    // millimetres low jams on the socket's rim).
+    if staged[0] && staged[1] {
+        let rel = sub(peg, socket);
+        let p = poses[1].0;
+        goals[1].xyz[1] = p[1] + (PEG_IN_SOCKET[1] - rel[1]);
+        goals[1].xyz[2] = p[2] + (PEG_IN_SOCKET[2] - rel[2]);
     }
     goals
 }
