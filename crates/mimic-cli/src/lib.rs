@@ -51,6 +51,8 @@ enum Command {
     Train(train_cmd::TrainArgs),
     /// Record scripted demonstrations in simulation into a LeRobot v3.0 dataset.
     Record(sim_cmd::RecordArgs),
+    /// DAgger: train on the demonstrations, then roll the policy out, label its states with the re-planning expert, add them and retrain, round by round.
+    Dagger(train_cmd::DaggerArgs),
     /// Evaluate policies.
     #[command(subcommand)]
     Eval(EvalCommand),
@@ -116,6 +118,7 @@ fn dispatch(command: Command) -> anyhow::Result<ExitCode> {
         Command::Predict(args) => act_cmds::predict(&args),
         Command::Record(args) => sim_cmd::record(&args),
         Command::Train(args) => train_cmd::run(&args),
+        Command::Dagger(args) => train_cmd::dagger(&args),
         Command::Serve(args) => serve_cmd::run(&args),
         Command::Report(args) => report_cmd::run(&args),
         Command::Primitives(cmd) => primitives_cmd::run(&cmd),

@@ -45,3 +45,72 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let report = mimic::train(&spec, &ctx)?;
     Ok(if report.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
+
+#[derive(Debug, Args)]
+pub struct DaggerArgs {
+    /// The experiment config (TOML): its [dataset] holds the demonstrations, its run folder
+    /// becomes the DAgger run's; its [dagger] table may hold the settings below.
+    config: PathBuf,
+    /// Rounds after the first training on the demonstrations (default 3).
+    #[arg(long)]
+    rounds: Option<usize>,
+    /// Rollout episodes added per round (default 20).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// The expert's share of round 1's rollout steps; round k uses beta^k (default 0.5).
+    #[arg(long)]
+    beta: Option<f64>,
+    /// Closed-loop evaluation episodes after each round (default: the config's [eval] episodes).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// The ALOHA task (default: the one the dataset's task text names).
+    #[arg(long)]
+    task: Option<String>,
+    /// Loader threads of each training.
+    #[arg(long, default_value_t = 1)]
+    workers: usize,
+    #[command(flatten)]
+    overrides: Overrides,
+}
+
+/// `mimic dagger CONFIG`: flags to [`mimic::DaggerSpec`]; Ctrl-C stops the round's training with a
+/// checkpoint, and the same command goes on from there.
+pub fn dagger(args: &DaggerArgs) -> anyhow::Result<ExitCode> {
+    let spec = mimic::DaggerSpec {
+        config: Some(mimic::ConfigSource::Path(args.config.clone())),
+        overrides: args.overrides.set.clone(),
+        rounds: args.rounds,
+        episodes: args.episodes,
+        beta: args.beta,
+        eval_episodes: args.eval_episodes,
+        task: args.task.clone(),
+        workers: args.workers,
+    };
+    let console = Console::default();
+    let ctx = console.ctx();
+    let flag = ctx.interrupt.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("\ninterrupt: finishing this step and saving a checkpoint (run the same command again to go on)");
+    });
+    let report = mimic::dagger(&spec, &ctx)?;
+    if report.interrupted {
+        return Ok(ExitCode::from(130));
+    }
+    for r in &report.rounds {
+        println!(
+            "round {}: beta {:.3}, {} episodes ({} frames), closed-loop success {:.1}% ({:.1}-{:.1}%)",
+            r.round,
+            r.beta,
+            r.episodes,
+            r.frames,
+            100.0 * r.success_rate,
+            100.0 * r.success_ci95[0],
+            100.0 * r.success_ci95[1]
+        );
+    }
+    println!("wrote {}", report.run_dir.join("dagger.json").display());
+    Ok(ExitCode::SUCCESS)
+}

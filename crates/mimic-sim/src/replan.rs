@@ -164,30 +164,17 @@ pub struct ReplanningExpert {
     task: AlohaTask,
     twin: Option<EndEffectorTwin>,
     arms: [Arm; 2],
-    seen: [([f64; 3], [f64; 4]); 2],
 }
 
 impl ReplanningExpert {
     /// An expert for `task`.
     pub fn new(task: AlohaTask) -> Self {
-        Self { task, twin: None, arms: [Arm::new(Phase::Reach), Arm::new(Phase::Reach)], seen: [([0.0; 3], [1.0, 0.0, 0.0, 0.0]); 2] }
+        Self { task, twin: None, arms: [Arm::new(Phase::Reach), Arm::new(Phase::Reach)] }
     }
 
     /// The phases' names (left, right), for logs and tests.
     pub fn phases(&self) -> [String; 2] {
         self.arms.map(|a| format!("{:?}", a.phase).to_lowercase())
-    }
-
-    /// Debug: the last poses and carrots.
-    pub fn debug(&self) -> Vec<[f64; 3]> {
-        let mut v = vec![self.seen[1].0];
-        if let Some(t) = &self.twin {
-            v.push(t.ee_pose(1).0);
-        }
-        if let Some(c) = self.arms[1].carrot {
-            v.push(c.0);
-        }
-        v
     }
 
     /// The action for the observed state.
@@ -214,7 +201,6 @@ impl ReplanningExpert {
         // At rest: the twin solves for the joints that put the grippers at the commands.
         twin.sync(&obs.state, None, &objects);
         let poses = [twin.ee_pose(0), twin.ee_pose(1)];
-        self.seen = poses;
         let opening = [f64::from(obs.state[6]), f64::from(obs.state[13])];
         let goals = match task {
             AlohaTask::TransferCube => transfer_cube(&mut self.arms, &poses, &objects, opening),

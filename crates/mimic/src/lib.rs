@@ -7,6 +7,7 @@
 //! - [`train`]: a policy from an experiment config into a run folder, and resuming one;
 //! - [`eval_offline`]: a trained policy against its run's held-out demonstrations;
 //! - [`eval_sim`]: closed-loop evaluation in the ALOHA scenes and the particle task;
+//! - [`dagger`]: DAgger rounds with the re-planning expert labelling the policy's own states;
 //! - [`policy`]: loading the policy of any checkpoint kind;
 //! - [`lerobot`]: LeRobot ACT policies imported and exported; [`lasa`]: primitives on LASA;
 //!   [`obstacle`]: one ProMP against a mixture on two-way demonstrations;
@@ -17,6 +18,7 @@
 //! Nothing here prints: what a job has to say goes to the [`Progress`] of its [`Ctx`].
 
 pub mod bench;
+pub mod dagger;
 pub mod devices;
 pub mod doctor;
 pub mod eval_offline;
@@ -38,6 +40,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
+pub use dagger::{DaggerReport, DaggerSpec, dagger};
 pub use eval_offline::{OfflineReport, OfflineSpec, eval_offline};
 pub use eval_sim::{CheckpointCurve, EvalSimSpec, eval_all_checkpoints, eval_sim};
 pub use policy::load_policy;

@@ -22,6 +22,35 @@ pub struct RawExperiment {
     /// `[eval]`: offline and closed-loop evaluation.
     #[serde(default)]
     pub eval: RawEval,
+    /// `[dagger]`: the settings of `mimic dagger` (absent: its defaults and flags).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dagger: Option<RawDagger>,
+}
+
+/// `[dagger]`: DAgger rounds over this experiment (`mimic dagger`; its flags take precedence).
+/// Every key may be left out.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDagger {
+    /// The ALOHA task the rollouts run in (default: the one the dataset's task text names).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<String>,
+    /// Rounds after the first training on the demonstrations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rounds: Option<i64>,
+    /// Rollout episodes added per round.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<i64>,
+    /// Probability that the expert acts at a step of round 1's rollouts; round k uses beta^k.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<f64>,
+    /// Closed-loop evaluation episodes after each round's training (default: `[eval] episodes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_episodes: Option<i64>,
+    /// Camera rendering of the rollouts: `reference`, `fast` or `draft` (as the demonstrations
+    /// were recorded; default `reference`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub render_quality: Option<String>,
 }
 
 /// `[run]`

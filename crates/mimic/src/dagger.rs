@@ -1,0 +1,357 @@
+//! DAgger with the re-planning expert: train on the demonstrations, then, each round, roll out
+//! the current policy in simulation (the expert acting instead at a step with probability
+//! beta^round), label every state it visits with the expert's action, add those episodes to
+//! the dataset and train again.
+//!
+//! One run folder holds it all: `round_00/` (the run trained on the demonstrations),
+//! `data/round_01/` (the demonstrations plus round 1's rollouts), `round_01/` (the run trained
+//! on it), ...; `dagger.json` with each round's data, success and times, and `dagger.svg`, the
+//! success by round. A killed job started again with the same command goes on where it stopped:
+//! a round's dataset is written whole or not at all, a round's training resumes as `train
+//! --resume` does, and an evaluation already kept in a round's folder is not run again.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use mimic_core::config::{Experiment, PolicyConfig};
+use mimic_core::text::count;
+use mimic_data::{DatasetWriter, FrameData, LeRobotDataset, RgbImage};
+use mimic_sim::aloha::{AlohaEnv, AlohaTask, FPS};
+
+use crate::record::{Expert, Learner, record_episode};
+use crate::train::{ConfigSource, TrainSpec};
+use crate::{Ctx, EvalSimSpec, TaskSpec};
+
+/// Recording seeds of round k's rollouts start at `ROLLOUT_SEEDS + k * 10_000` (away from the
+/// demonstrations' usual seeds, below the evaluation seeds).
+pub const ROLLOUT_SEEDS: u64 = 5_000_000;
+
+/// A DAgger job. Settings left `None` come from the config's `[dagger]` table, else the defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaggerSpec {
+    /// The experiment: its `[dataset]` holds the demonstrations; its run folder becomes the DAgger
+    /// run's.
+    pub config: Option<ConfigSource>,
+    /// `KEY=VALUE` overrides of the config, for every round.
+    pub overrides: Vec<String>,
+    /// Rounds after the first training (default 3).
+    pub rounds: Option<usize>,
+    /// Rollout episodes per round (default 20).
+    pub episodes: Option<usize>,
+    /// The expert's share of round 1's steps; round k uses beta^k (default 0.5).
+    pub beta: Option<f64>,
+    /// Closed-loop evaluation episodes after each training (default: the config's `[eval]`).
+    pub eval_episodes: Option<usize>,
+    /// The ALOHA task (default: the one the dataset's task text names).
+    pub task: Option<String>,
+    /// Loader threads of each training.
+    pub workers: usize,
+}
+
+impl Default for DaggerSpec {
+    fn default() -> Self {
+        Self { config: None, overrides: Vec::new(), rounds: None, episodes: None, beta: None, eval_episodes: None, task: None, workers: 1 }
+    }
+}
+
+/// One round of a DAgger run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DaggerRound {
+    /// 0: trained on the demonstrations.
+    pub round: usize,
+    /// The expert's share of this round's rollout steps (0 for round 0).
+    pub beta: f64,
+    /// The dataset this round trained on.
+    pub dataset: PathBuf,
+    /// Its episodes and frames.
+    pub episodes: usize,
+    /// Frames.
+    pub frames: usize,
+    /// Rollout episodes added this round, and how many of them reached success (the learner,
+    /// helped by the expert at a beta share of the steps).
+    pub rollouts: usize,
+    /// Rollouts that succeeded.
+    pub rollout_successes: usize,
+    /// The trained run.
+    pub run: PathBuf,
+    /// Closed-loop success of the round's policy, its 95% interval and episodes.
+    pub success_rate: f64,
+    /// Wilson interval.
+    pub success_ci95: [f64; 2],
+    /// Evaluation episodes.
+    pub eval_episodes: usize,
+    /// Wall time of the rollouts and labelling, the training and the evaluation (seconds; 0
+    /// where an earlier, killed job did the work).
+    pub seconds: [f64; 3],
+}
+
+/// What a DAgger job did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DaggerReport {
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// Every round so far.
+    pub rounds: Vec<DaggerRound>,
+    /// Stopped by the interrupt (resumable).
+    pub interrupted: bool,
+}
+
+struct Settings {
+    task: AlohaTask,
+    rounds: usize,
+    episodes: usize,
+    beta: f64,
+    eval_episodes: usize,
+    quality: String,
+}
+
+fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result<Settings> {
+    let raw = exp.resolved().dagger.clone().unwrap_or_default();
+    let positive = |key: &str, flag: Option<usize>, table: Option<i64>, default: usize| -> anyhow::Result<usize> {
+        match (flag, table) {
+            (Some(v), _) => Ok(v),
+            (None, Some(v)) if v >= 0 => Ok(v as usize),
+            (None, Some(v)) => bail!("{origin}: dagger.{key} must not be negative (got {v})"),
+            (None, None) => Ok(default),
+        }
+    };
+    let rounds = positive("rounds", spec.rounds, raw.rounds, 3)?;
+    let episodes = positive("episodes", spec.episodes, raw.episodes, 20)?;
+    let eval_episodes = positive("eval_episodes", spec.eval_episodes, raw.eval_episodes, exp.eval.episodes)?;
+    if episodes == 0 || eval_episodes == 0 {
+        bail!("{origin}: DAgger needs at least 1 rollout and 1 evaluation episode a round");
+    }
+    let beta = spec.beta.or(raw.beta).unwrap_or(0.5);
+    if !(beta.is_finite() && (0.0..=1.0).contains(&beta)) {
+        bail!("{origin}: dagger beta must be in [0, 1] (got {beta})");
+    }
+    let task = match spec.task.clone().or(raw.task) {
+        Some(name) => AlohaTask::parse(&name).with_context(|| format!("{origin}: dagger task `{name}`: DAgger runs in the ALOHA tasks (transfer_cube, insertion)"))?,
+        None => {
+            let ds = LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?;
+            let text = ds.tasks().first().cloned().unwrap_or_default();
+            [AlohaTask::TransferCube, AlohaTask::Insertion]
+                .into_iter()
+                .find(|t| t.instruction() == text)
+                .with_context(|| format!("{}: its task text `{text}` names no ALOHA task; give dagger.task (or --task)", exp.dataset.path.display()))?
+        }
+    };
+    let quality = raw.render_quality.unwrap_or_else(|| "reference".into());
+    TaskSpec { task: task.name().into(), dims: 2, render_quality: quality.clone() }.quality()?;
+    Ok(Settings { task, rounds, episodes, beta, eval_episodes, quality })
+}
+
+/// Runs (or goes on with) the DAgger job of `spec`.
+pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> {
+    let config = spec.config.as_ref().context("give an experiment config")?;
+    let exp = config.load(&spec.overrides)?;
+    let origin = config.origin();
+    if !matches!(exp.policy, PolicyConfig::Bc(_) | PolicyConfig::Ibc(_) | PolicyConfig::Act(_)) {
+        bail!("{origin}: DAgger retrains a neural policy (bc, ibc or act), not `{}`", exp.policy.type_name());
+    }
+    let s = settings(spec, &exp, &origin)?;
+    let run = exp.run_dir();
+    std::fs::create_dir_all(&run).with_context(|| format!("cannot create the run folder {}", run.display()))?;
+    ctx.progress.message(&format!(
+        "DAgger on {}: {} after the demonstrations, {} each, beta {} -> {}",
+        s.task.name(),
+        count(s.rounds, "round"),
+        count(s.episodes, "rollout"),
+        s.beta,
+        run.display()
+    ));
+    let mut rounds = Vec::new();
+    for k in 0..=s.rounds {
+        let name = format!("round_{k:02}");
+        let round_dir = run.join(&name);
+        let beta = if k == 0 { 0.0 } else { s.beta.powi(k as i32) };
+        // The round's data: the demonstrations, or the last round's data and new rollouts.
+        let mut seconds = [0.0; 3];
+        let (data, rollouts, rollout_successes) = if k == 0 {
+            (exp.dataset.path.clone(), 0, 0)
+        } else {
+            let data = run.join("data").join(&name);
+            let tally = run.join("data").join(format!("{name}.json"));
+            if !(data.join("meta/info.json").is_file() && tally.is_file()) {
+                let start = Instant::now();
+                let prev = if k == 1 { exp.dataset.path.clone() } else { run.join("data").join(format!("round_{:02}", k - 1)) };
+                let policy = run.join(format!("round_{:02}", k - 1));
+                let ok = aggregate(&prev, &data, &policy, &s, k, beta, ctx)?;
+                let text = json!({ "rollouts": s.episodes, "successes": ok });
+                mimic_core::fsutil::write_file(&tally, format!("{text:#}\n").as_bytes()).with_context(|| format!("cannot write {}", tally.display()))?;
+                seconds[0] = start.elapsed().as_secs_f64();
+            }
+            let t: Value = serde_json::from_str(&std::fs::read_to_string(&tally).with_context(|| format!("cannot read {}", tally.display()))?)
+                .with_context(|| format!("{}: not JSON", tally.display()))?;
+            (data, t["rollouts"].as_u64().unwrap_or(0) as usize, t["successes"].as_u64().unwrap_or(0) as usize)
+        };
+        // The round's training, resumed if a killed job left it unfinished.
+        if !round_dir.join("train_summary.json").is_file() {
+            let start = Instant::now();
+            let mut overrides = spec.overrides.clone();
+            overrides.push(format!("run.output_dir={}", toml_string(&run)));
+            overrides.push(format!("run.name={}", toml_string(Path::new(&name))));
+            overrides.push(format!("dataset.path={}", toml_string(&data)));
+            let resume = round_dir.join("config.toml").is_file();
+            let train = TrainSpec {
+                config: if resume { None } else { Some(config.clone()) },
+                overrides: if resume { Vec::new() } else { overrides },
+                resume: resume.then(|| round_dir.clone()),
+                workers: spec.workers,
+            };
+            ctx.progress.message(&format!("round {k}: training on {}", data.display()));
+            let report = crate::train(&train, ctx)?;
+            if report.interrupted {
+                return Ok(DaggerReport { run_dir: run, rounds, interrupted: true });
+            }
+            seconds[1] = start.elapsed().as_secs_f64();
+        }
+        // The round's closed-loop success, kept in its run folder.
+        let kept = round_dir.join("eval_sim.json");
+        let eval: Value = match std::fs::read_to_string(&kept).ok().and_then(|t| serde_json::from_str::<Value>(&t).ok()) {
+            Some(v) if v["episodes"].as_u64() == Some(s.eval_episodes as u64) && v["seed"].as_u64() == Some(exp.eval.seed) => v,
+            _ => {
+                let start = Instant::now();
+                let eval = EvalSimSpec {
+                    task: TaskSpec { task: s.task.name().into(), dims: 2, render_quality: s.quality.clone() },
+                    episodes: s.eval_episodes,
+                    seed: exp.eval.seed,
+                    checkpoint: Some(round_dir.clone()),
+                    workers: exp.eval.workers,
+                    ..EvalSimSpec::default()
+                };
+                let report = crate::eval_sim(&eval, ctx)?;
+                seconds[2] = start.elapsed().as_secs_f64();
+                let Some(report) = report else { bail!("the evaluation gave no report (an MPI rank other than 0)") };
+                let mut v = serde_json::to_value(&report)?;
+                v["seed"] = json!(exp.eval.seed);
+                v
+            }
+        };
+        let ds = LeRobotDataset::open(&data).with_context(|| format!("cannot open the dataset {}", data.display()))?;
+        let ci = &eval["success_ci95"];
+        let row = DaggerRound {
+            round: k,
+            beta,
+            dataset: data.clone(),
+            episodes: ds.episodes().len(),
+            frames: ds.len(),
+            rollouts,
+            rollout_successes,
+            run: round_dir.clone(),
+            success_rate: eval["success_rate"].as_f64().unwrap_or(0.0),
+            success_ci95: [ci[0].as_f64().unwrap_or(0.0), ci[1].as_f64().unwrap_or(0.0)],
+            eval_episodes: eval["episodes"].as_u64().unwrap_or(0) as usize,
+            seconds,
+        };
+        ctx.progress.message(&format!(
+            "round {k}: {} of {} frames; closed-loop success {:.0}% ({:.0}-{:.0}%)",
+            count(row.episodes, "episode"),
+            row.frames,
+            100.0 * row.success_rate,
+            100.0 * row.success_ci95[0],
+            100.0 * row.success_ci95[1]
+        ));
+        rounds.push(row);
+        write_summary(&run, s.task, &rounds)?;
+    }
+    Ok(DaggerReport { run_dir: run, rounds, interrupted: false })
+}
+
+/// A path as a TOML string value for `--set`.
+fn toml_string(p: &Path) -> String {
+    toml::Value::String(p.display().to_string()).to_string()
+}
+
+/// Writes `dst`: every episode of `prev`, then `s.episodes` rollouts of the policy trained in
+/// `policy` (the expert acting at a `beta` share of the steps), each state labelled by the
+/// re-planning expert. Returns how many rollouts succeeded. Nothing is left at `dst` on failure.
+fn aggregate(prev: &Path, dst: &Path, policy: &Path, s: &Settings, k: usize, beta: f64, ctx: &Ctx<'_>) -> anyhow::Result<usize> {
+    let src = LeRobotDataset::open(prev).with_context(|| format!("cannot open the dataset {}", prev.display()))?;
+    // The writer declares the default columns itself, and writes its own video metadata.
+    let features: Vec<mimic_data::meta::Feature> = src
+        .info()
+        .features
+        .iter()
+        .filter(|f| !mimic_data::meta::DEFAULT_COLUMNS.contains(&f.key.as_str()))
+        .map(|f| mimic_data::meta::Feature { info: None, ..f.clone() })
+        .collect();
+    let mut writer = DatasetWriter::create(dst, FPS, Some("aloha"), features).with_context(|| format!("cannot create the dataset {}", dst.display()))?;
+    let cameras: Vec<(String, u32, u32)> = src
+        .info()
+        .cameras()
+        .map(|f| (f.key.clone(), f.shape.get(1).copied().unwrap_or(0) as u32, f.shape.first().copied().unwrap_or(0) as u32))
+        .collect();
+    // The episodes so far, frame by frame.
+    ctx.progress.begin(&format!("round {k}: copying {}", count(src.episodes().len(), "episode")), src.episodes().len() as u64);
+    let vector_keys: Vec<String> = src.frames().vectors.keys().cloned().collect();
+    for (n, ep) in src.episodes().iter().enumerate() {
+        let rows: Vec<usize> = (ep.from..ep.to).collect();
+        let mut frames: Vec<std::collections::BTreeMap<String, RgbImage>> = vec![Default::default(); rows.len()];
+        for (cam, _, _) in &cameras {
+            for (i, img) in src.decode_frames(cam, &rows)?.into_iter().enumerate() {
+                frames[i].insert(cam.clone(), img);
+            }
+        }
+        for (i, &row) in rows.iter().enumerate() {
+            let vectors = vector_keys.iter().filter_map(|key| Some((key.clone(), src.frames().vector(key, row)?.to_vec()))).collect();
+            let task = ep.tasks.first().cloned().unwrap_or_else(|| s.task.instruction().into());
+            writer.add_frame(FrameData { vectors, images: std::mem::take(&mut frames[i]), task })?;
+        }
+        writer.save_episode()?;
+        ctx.progress.set(n as u64 + 1, "");
+    }
+    ctx.progress.end();
+    // The rollouts.
+    let mut learner = crate::policy::load_policy(policy, &[]).with_context(|| format!("round {k}: cannot load the policy of {}", policy.display()))?;
+    let cams: Vec<String> = cameras.iter().map(|(c, _, _)| c.strip_prefix("observation.images.").unwrap_or(c).to_string()).collect();
+    let cam_refs: Vec<&str> = cams.iter().map(String::as_str).collect();
+    let (w, h) = cameras.first().map_or((0, 0), |&(_, w, h)| (w, h));
+    let quality = TaskSpec { task: s.task.name().into(), dims: 2, render_quality: s.quality.clone() }.quality()?;
+    let mut env = AlohaEnv::with_quality(s.task, &cam_refs, w.max(1), h.max(1), quality).context("cannot start the simulation")?;
+    let mut expert = Expert::open("replanning", s.task)?;
+    ctx.progress.begin(&format!("round {k}: rolling out the policy (beta {beta:.3})"), s.episodes as u64);
+    let mut ok = 0;
+    for i in 0..s.episodes {
+        let seed = ROLLOUT_SEEDS + k as u64 * 10_000 + i as u64;
+        let outcome = record_episode(&mut env, &mut expert, s.task, i, seed, (0.0, 1.0), Some(Learner { policy: learner.as_mut(), beta }), &mut |f| {
+            Ok(writer.add_frame(f)?)
+        })?;
+        if let Some(why) = &outcome.failed {
+            ctx.progress.message(&format!("round {k}, rollout {i} (seed {seed}): {why}; dropped"));
+            writer.discard_episode();
+        } else {
+            writer.save_episode()?;
+            ok += usize::from(outcome.max_reward == 4);
+        }
+        ctx.progress.set(i as u64 + 1, &format!("{ok}/{} successful", i + 1));
+    }
+    ctx.progress.end();
+    writer.finish().with_context(|| format!("cannot write the dataset {}", dst.display()))?;
+    Ok(ok)
+}
+
+/// `RUN/dagger.json` and `RUN/dagger.svg` (success by round, with its interval).
+fn write_summary(run: &Path, task: AlohaTask, rounds: &[DaggerRound]) -> anyhow::Result<()> {
+    let path = run.join("dagger.json");
+    let v = json!({ "task": task.name(), "rounds": rounds });
+    mimic_core::fsutil::write_file(&path, format!("{v:#}\n").as_bytes()).with_context(|| format!("cannot write {}", path.display()))?;
+    let rows: Vec<Value> = rounds.iter().map(|r| json!({ "step": r.round, "success_rate": r.success_rate, "success_ci95": r.success_ci95 })).collect();
+    let panel = mimic_policies::plot::Panel {
+        title: format!("closed-loop success on {} by DAgger round", task.name()),
+        x_label: "round (0: the demonstrations alone)".into(),
+        y_label: "success rate (%)".into(),
+        series: crate::eval_sim::success_series(&rows, "", true),
+        log_y: false,
+        y_range: Some((0.0, 100.0)),
+    };
+    let svg = run.join("dagger.svg");
+    let text = mimic_policies::plot::figure(&format!("DAgger: {}", run.display()), &[panel], 1);
+    mimic_core::fsutil::write_file(&svg, text.as_bytes()).with_context(|| format!("cannot write {}", svg.display()))?;
+    Ok(())
+}

@@ -1,0 +1,133 @@
+//! The re-planning expert and DAgger through the `mimic` binary: the expert's robustness against
+//! the open-loop plan's, the labels of recorded and rolled-out states, and a DAgger run that adds
+//! labelled rollouts and goes on where it stopped.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use mimic_core::policy::{Observation, Policy as _};
+use mimic_data::LeRobotDataset;
+use mimic_sim::aloha::AlohaTask;
+use mimic_sim::replan::ReplanningExpert;
+
+fn mimic(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mimic"))
+        .args(args)
+        .env_remove("MIMIC_THIRD_PARTY")
+        .env_remove("MIMIC_LOG")
+        .env_remove("MIMIC_FAULT")
+        .output()
+        .expect("the mimic binary runs")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+fn ok(out: &Output) -> String {
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{stderr}");
+    stderr
+}
+
+fn successes(args: &[&str]) -> Vec<bool> {
+    let out = mimic(&[&["eval", "sim", "--json"][..], args].concat());
+    ok(&out);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    v["per_episode"].as_array().expect("episodes").iter().map(|e| e["success"] == true).collect()
+}
+
+/// Replays the re-planning expert over an episode's recorded observations: the labels it gives.
+fn expert_labels(ds: &LeRobotDataset, task: AlohaTask, episode: usize) -> Vec<Vec<f32>> {
+    let ep = &ds.episodes()[episode];
+    let mut expert = ReplanningExpert::new(task);
+    expert.reset();
+    (ep.from..ep.to)
+        .map(|row| {
+            let obs = Observation {
+                state: ds.frames().vector("observation.state", row).expect("state").to_vec(),
+                velocity: None,
+                environment_state: Some(ds.frames().vector("observation.environment_state", row).expect("objects").to_vec()),
+                images: Default::default(),
+            };
+            expert.act(&obs).expect("the expert acts")
+        })
+        .collect()
+}
+
+fn actions(ds: &LeRobotDataset, episode: usize) -> Vec<Vec<f32>> {
+    let ep = &ds.episodes()[episode];
+    (ep.from..ep.to).map(|row| ds.frames().vector("action", row).expect("action").to_vec()).collect()
+}
+
+/// Moving the cube 3 cm at step 60 (before the grasp) defeats the plan made at reset, not the
+/// expert that plans from the state.
+#[test]
+fn the_replanning_expert_grasps_a_cube_moved_after_the_plan() {
+    let common = ["--task", "transfer_cube", "--episodes", "4", "--push", "0.03", "--push-step", "60"];
+    let replanning = successes(&[&common[..], &["--policy", "replanning"]].concat());
+    let scripted = successes(&[&common[..], &["--policy", "scripted"]].concat());
+    assert!(replanning.iter().all(|&x| x), "the re-planning expert after a push: {replanning:?}");
+    assert!(scripted.iter().filter(|&&x| x).count() < replanning.len(), "the push defeats the open-loop plan somewhere: {scripted:?}");
+    let quiet = successes(&["--task", "insertion", "--episodes", "3", "--policy", "replanning"]);
+    assert!(quiet.iter().all(|&x| x), "the re-planning expert inserts unperturbed: {quiet:?}");
+}
+
+/// DART with the re-planning expert: the arms are pushed about by the noise and every recorded
+/// action is the expert's answer to the state actually reached.
+#[test]
+fn dart_with_the_replanning_expert_labels_the_states_reached() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("dart");
+    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "1", "--seed", "3", "--no-images", "--expert", "replanning", "--noise", "0.03", "--keep-failed", "--out", s(&out)]));
+    let ds = LeRobotDataset::open(&out).expect("reads");
+    assert_eq!(actions(&ds, 0), expert_labels(&ds, AlohaTask::TransferCube, 0), "each action is the expert's for its state");
+    let bad = mimic(&["record", "--task", "transfer_cube", "--episodes", "1", "--no-images", "--expert", "oracle", "--out", s(&tmp.path().join("bad"))]);
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("unknown --expert `oracle`"));
+    assert!(!tmp.path().join("bad").exists());
+}
+
+/// Round 0 trains on the demonstrations; round 1 rolls that policy out, labels the states with
+/// the expert and trains on the union. A second command with one more round keeps round 0's
+/// work and adds round 1.
+#[test]
+fn dagger_adds_labelled_rollouts_and_goes_on_where_it_stopped() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let demos = tmp.path().join("demos");
+    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "3", "--no-images", "--out", s(&demos)]));
+    let cfg = tmp.path().join("bc.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[run]\nname = \"dg\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nheld_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [32]\n[train]\nsteps = 40\nbatch_size = 32\nlog_every = 20\ncheckpoint_every = 40\neval_every = 40\n[eval]\nepisodes = 2\n[dagger]\nepisodes = 2\nbeta = 0.0\n",
+            tmp.path().join("runs").display(),
+            demos.display()
+        ),
+    )
+    .expect("config");
+    let run = tmp.path().join("runs/dg");
+    ok(&mimic(&["dagger", s(&cfg), "--rounds", "0"]));
+    let summary = run.join("round_00/train_summary.json");
+    let first = std::fs::metadata(&summary).expect("round 0 trained").modified().expect("mtime");
+    assert!(!run.join("data").exists(), "no rollouts in round 0");
+    let out = mimic(&["dagger", s(&cfg), "--rounds", "1"]);
+    ok(&out);
+    assert_eq!(std::fs::metadata(&summary).expect("kept").modified().expect("mtime"), first, "round 0 is not trained again");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("round 0: beta 0.000, 3 episodes") && stdout.contains("round 1: beta 0.000, 5 episodes"), "{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("dagger.json")).expect("dagger.json")).expect("JSON");
+    let rounds = report["rounds"].as_array().expect("rounds");
+    assert_eq!(rounds.len(), 2);
+    assert_eq!((rounds[1]["episodes"].as_u64(), rounds[1]["frames"].as_u64(), rounds[1]["rollouts"].as_u64()), (Some(5), Some(2000), Some(2)));
+    assert!(run.join("round_01/train_summary.json").is_file() && run.join("round_01/eval_sim.json").is_file() && run.join("dagger.svg").is_file());
+    let data = LeRobotDataset::open(&run.join("data/round_01")).expect("round 1's data");
+    let demo = LeRobotDataset::open(&demos).expect("demos");
+    for e in 0..3 {
+        assert_eq!(actions(&data, e), actions(&demo, e), "demonstration {e} is carried over");
+    }
+    for e in 3..5 {
+        // beta 0: the learner acted on every step; the labels are the expert's for the states
+        // the learner reached.
+        assert_eq!(actions(&data, e), expert_labels(&data, AlohaTask::TransferCube, e), "rollout {e} is labelled by the expert");
+    }
+}
