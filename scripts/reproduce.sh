@@ -41,6 +41,8 @@ RESULTS_DEFAULT=results/reproduce
 
 # name | dataset kind | config | eval episodes | extra `eval sim` arguments | extra `train` --set KEY=VALUE
 #   | row whose runs this row evaluates instead of training its own (empty: its own runs)
+#   | `mimic dagger` arguments (empty: trained by `mimic train`; else the row's run is a DAgger run
+#     on those demos, and its last round's policy is the one evaluated)
 # Rows are listed cheapest first; the last ones are levers of the insertion study (issue 21). A row
 # that names another row's runs is an evaluation-only lever: the same checkpoints, the same
 # evaluation episodes, another way of acting, so the two rows compare episode by episode.
@@ -64,6 +66,10 @@ ROWS=(
   "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|$ENSEMBLED|train.augment_shift=4"
   "bc_transfer_cube_dart002|tc_state_dart002|configs/bc_transfer_cube.toml|50|"
   "bc_transfer_cube_dart003|tc_state_dart003|configs/bc_transfer_cube.toml|50|"
+  # The re-planning expert (issue 32): DART with its labels, DAgger with it, both.
+  "bc_transfer_cube_dart_replan002|tc_state_dart_replan002|configs/bc_transfer_cube.toml|50|"
+  "bc_transfer_cube_dagger|tc_state|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5"
+  "bc_transfer_cube_dart_dagger|tc_state_dart_replan002|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
@@ -74,6 +80,7 @@ record_args() {
     # DART (issue 32): the expert's executed actions perturbed, its clean actions recorded.
     tc_state_dart002) echo "--task transfer_cube --episodes 50 --no-images --noise 0.02" ;;
     tc_state_dart003) echo "--task transfer_cube --episodes 50 --no-images --noise 0.03" ;;
+    tc_state_dart_replan002) echo "--task transfer_cube --episodes 50 --no-images --noise 0.02 --expert replanning" ;;
     ins_state) echo "--task insertion --episodes 50 --no-images" ;;
     ins_state100) echo "--task insertion --episodes 100 --no-images" ;;
     tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
@@ -149,7 +156,7 @@ log() { printf '\nreproduce [%s]: %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 for row in "${selected[@]}"; do
   kind=$(row_field "$row" 1); config=$(row_field "$row" 2)
   episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4); train_sets=$(row_field "$row" 5)
-  trained_by=$(row_field "$row" 6)
+  trained_by=$(row_field "$row" 6); dagger_args=$(row_field "$row" 7)
   task=$(task_of "$kind")
   for s in $SEEDS; do
     demo_seed=$((1000 * s))
@@ -166,7 +173,12 @@ for row in "${selected[@]}"; do
       for kv in $train_sets; do sets+=(--set "$kv"); done
       if [ -n "$STEPS" ] && grep -q '^type = "\(bc\|ibc\|act\)"' "$config"; then sets+=(--set "train.steps=$STEPS"); fi
       start=$(date +%s.%N)
-      if [ -d "$run/checkpoints" ] && ls "$run/checkpoints" | grep -q '^step_'; then
+      if [ -n "$dagger_args" ]; then
+        # A DAgger run goes on where it stopped by itself.
+        log "$row seed $s: DAgger $config (seed $s, $dagger_args) -> $run"
+        # shellcheck disable=SC2086
+        "$M" dagger "$config" "${sets[@]}" $dagger_args
+      elif [ -d "$run/checkpoints" ] && ls "$run/checkpoints" | grep -q '^step_'; then
         log "$row seed $s: resuming $run"
         "$M" train --resume "$run"
       else
@@ -177,6 +189,13 @@ for row in "${selected[@]}"; do
       # Wall time of every invocation that trained this run, summed over resumes.
       python3 -c "import sys,time; print(time.time()-float(sys.argv[1]))" "$start" >> "$run.seconds"
       touch "$run.done"
+    fi
+    if [ -n "$dagger_args" ]; then
+      # The evaluated run is the last round's; its time is the whole DAgger job's.
+      last=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['rounds'][-1]['round'])" "$run/dagger.json")
+      id="$id/$(printf 'round_%02d' "$last")"
+      cp "$OUT/runs/${trained_by:-$row}_s${s}.seconds" "$OUT/runs/$id.seconds"
+      run="$OUT/runs/$id"
     fi
     ev="$OUT/evals/${row}_s${s}.json"
     if [ ! -f "$ev" ]; then

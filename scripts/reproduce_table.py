@@ -157,7 +157,17 @@ def record(out, row, seed, results):
     k = round(report["success_rate"] * n)
     steps = summary.get("steps")
     seconds = sum(times) if times else None
-    demo_seed = re.search(r"_d(\d+)$", cfg["dataset"]["path"])
+    # A DAgger row's run is its last round (RUN/round_NN): the demonstrations are round 0's data,
+    # and the rounds' figures come from RUN/dagger.json.
+    dagger = None
+    demo_cfg = cfg
+    if re.search(r"/round_\d+$", run_id):
+        top = runs / run_id.rsplit("/", 1)[0]
+        demo_cfg = read(top / "round_00" / "config.toml", tomllib.loads)
+        rounds = read(top / "dagger.json", json.loads)["rounds"]
+        dagger = [{k: r[k] for k in ("round", "beta", "episodes", "frames", "rollouts", "rollout_successes", "success_rate", "success_ci95", "eval_episodes", "seconds")}
+                  for r in rounds]
+    demo_seed = re.search(r"_d(\d+)$", demo_cfg["dataset"]["path"])
     rec = {
         "row": row,
         "task": report["task"],
@@ -165,10 +175,11 @@ def record(out, row, seed, results):
         "policy_type": cfg["policy"]["type"],
         "eval_args": eval_args,
         "run": run_id,
-        "trained_by": re.sub(r"_s\d+$", "", run_id),
+        "trained_by": re.sub(r"_s\d+(/round_\d+)?$", "", run_id),
         "train_seed": cfg["run"].get("seed", 0),
         "demo_seed": int(demo_seed.group(1)) if demo_seed else None,
-        "demos": demo_count(cfg),
+        "demos": demo_count(demo_cfg),
+        "dagger_rounds": dagger,
         "successes": k,
         "episodes": n,
         "mean_max_reward": report.get("mean_max_reward"),
