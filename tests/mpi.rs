@@ -230,3 +230,39 @@ fn errors_in_a_job_name_the_rank_and_end_every_rank() {
     assert!(stderr.contains("train.batch_size is 2 rows per step, fewer than the job's 3 ranks"), "{stderr}");
     assert!(!tmp.path().join("runs").join("bc").join("checkpoints").exists(), "no step ran");
 }
+
+/// `mimic dagger` on 2 ranks: rank 0 writes each round's data, the ranks train and evaluate it
+/// together. Round 0 follows one process's curve; the rollouts of round 1 come from a policy that
+/// differs from one process's in the last bits (a sum over ranks), and a closed loop makes such
+/// differences visible, so round 1's data is checked for its shape and its carried-over demos.
+#[test]
+fn dagger_on_two_ranks_trains_together_and_writes_one_dataset() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let demos = tmp.path().join("demos");
+    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "3", "--no-images", "--out", demos.to_str().expect("utf-8")]), "record");
+    let cfg = tmp.path().join("bc.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[run]\nname = \"dg\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nheld_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [16]\n[train]\nsteps = 20\nbatch_size = 16\nlog_every = 5\ncheckpoint_every = 20\neval_every = 20\n[eval]\nepisodes = 2\n[dagger]\nrounds = 1\nepisodes = 2\nbeta = 0.5\n",
+            tmp.path().join("runs").display(),
+            demos.display()
+        ),
+    )
+    .expect("config");
+    let c = cfg.to_str().expect("utf-8");
+    ok(&mimic(&["dagger", c, "--set", "run.name=one"]), "one process");
+    let stdout = ok(&mpirun(2, &[], &["dagger", c, "--set", "run.name=two"]), "two ranks");
+    assert_eq!(stdout.matches("round 1: beta 0.500, 5 episodes (2000 frames)").count(), 1, "rank 0 alone reports: {stdout}");
+    let (one, two) = (tmp.path().join("runs/one"), tmp.path().join("runs/two"));
+    let gap = curve_gap(&losses(&one.join("round_00")), &losses(&two.join("round_00")));
+    assert!(gap < 1e-5, "round 0 on 2 ranks follows 1 process (largest relative gap {gap:e})");
+    let actions = |root: &Path| {
+        let ds = mimic_data::LeRobotDataset::open(&root.join("data/round_01")).expect("round 1's data");
+        assert_eq!(ds.episodes().len(), 5, "{}: 3 demos and 2 rollouts", root.display());
+        (0..ds.len()).map(|r| ds.frames().vector("action", r).expect("row").to_vec()).collect::<Vec<_>>()
+    };
+    let (a, b) = (actions(&one), actions(&two));
+    assert!(a[..1200] == b[..1200], "the demonstrations are carried over the same way");
+    assert!(two.join("round_01/train_summary.json").is_file() && two.join("round_01/eval_sim.json").is_file() && two.join("dagger.svg").is_file());
+}

@@ -166,7 +166,7 @@ pub fn main() -> ExitCode {
     }
     // Training, closed-loop evaluation and recording share their work across the ranks of an
     // MPI job; any other command runs on rank 0 alone (the others would only repeat it).
-    let shared = matches!(cli.command, Command::Train(_) | Command::Record(_) | Command::Eval(EvalCommand::Sim(_)) | Command::Worker { .. });
+    let shared = matches!(cli.command, Command::Train(_) | Command::Dagger(_) | Command::Record(_) | Command::Eval(EvalCommand::Sim(_)) | Command::Worker { .. });
     if !shared && !mimic_core::dist::is_root() {
         return ExitCode::SUCCESS;
     }

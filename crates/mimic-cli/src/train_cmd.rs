@@ -99,6 +99,9 @@ pub fn dagger(args: &DaggerArgs) -> anyhow::Result<ExitCode> {
     if report.interrupted {
         return Ok(ExitCode::from(130));
     }
+    if !mimic_core::dist::is_root() {
+        return Ok(ExitCode::SUCCESS);
+    }
     for r in &report.rounds {
         println!(
             "round {}: beta {:.3}, {} episodes ({} frames), closed-loop success {:.1}% ({:.1}-{:.1}%)",

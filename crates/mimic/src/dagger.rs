@@ -155,16 +155,20 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
         bail!("{origin}: DAgger retrains a neural policy (bc, ibc or act), not `{}`", exp.policy.type_name());
     }
     let s = settings(spec, &exp, &origin)?;
+    let world = mimic_core::dist::world();
+    let root = world.rank() == 0;
     let run = exp.run_dir();
     std::fs::create_dir_all(&run).with_context(|| format!("cannot create the run folder {}", run.display()))?;
-    ctx.progress.message(&format!(
+    if root {
+        ctx.progress.message(&format!(
         "DAgger on {}: {} after the demonstrations, {} each, beta {} -> {}",
         s.task.name(),
         count(s.rounds, "round"),
         count(s.episodes, "rollout"),
         s.beta,
         run.display()
-    ));
+        ));
+    }
     let mut rounds = Vec::new();
     for k in 0..=s.rounds {
         let name = format!("round_{k:02}");
@@ -177,34 +181,49 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
         } else {
             let data = run.join("data").join(&name);
             let tally = run.join("data").join(format!("{name}.json"));
-            if !(data.join("meta/info.json").is_file() && tally.is_file()) {
+            // Rank 0 rolls out and writes the round's data; the other ranks of an MPI job wait
+            // for its word, then train on it with it.
+            let mut outcome = String::new();
+            if root && !(data.join("meta/info.json").is_file() && tally.is_file()) {
                 let start = Instant::now();
                 let prev = if k == 1 { exp.dataset.path.clone() } else { run.join("data").join(format!("round_{:02}", k - 1)) };
                 let policy = run.join(format!("round_{:02}", k - 1));
-                let ok = aggregate(&prev, &data, &policy, &s, k, beta, ctx)?;
-                let text = json!({ "rollouts": s.episodes, "successes": ok });
-                mimic_core::fsutil::write_file(&tally, format!("{text:#}\n").as_bytes()).with_context(|| format!("cannot write {}", tally.display()))?;
+                let written = aggregate(&prev, &data, &policy, &s, k, beta, ctx).and_then(|ok| {
+                    let text = json!({ "rollouts": s.episodes, "successes": ok });
+                    mimic_core::fsutil::write_file(&tally, format!("{text:#}\n").as_bytes()).with_context(|| format!("cannot write {}", tally.display()))
+                });
+                if let Err(e) = &written {
+                    outcome = crate::error_chain(e);
+                }
                 seconds[0] = start.elapsed().as_secs_f64();
+            }
+            let outcome = String::from_utf8_lossy(&world.broadcast(outcome.into_bytes())).into_owned();
+            if !outcome.is_empty() {
+                bail!("round {k}: {outcome}");
             }
             let t: Value = serde_json::from_str(&std::fs::read_to_string(&tally).with_context(|| format!("cannot read {}", tally.display()))?)
                 .with_context(|| format!("{}: not JSON", tally.display()))?;
             (data, t["rollouts"].as_u64().unwrap_or(0) as usize, t["successes"].as_u64().unwrap_or(0) as usize)
         };
         // The round's training, resumed if a killed job left it unfinished.
-        if !round_dir.join("train_summary.json").is_file() {
+        // Every decision from the filesystem is rank 0's, so that ranks never race its writes.
+        let trained = agree(world, round_dir.join("train_summary.json").is_file());
+        let resume = agree(world, round_dir.join("config.toml").is_file());
+        if !trained {
             let start = Instant::now();
             let mut overrides = spec.overrides.clone();
             overrides.push(format!("run.output_dir={}", toml_string(&run)));
             overrides.push(format!("run.name={}", toml_string(Path::new(&name))));
             overrides.push(format!("dataset.path={}", toml_string(&data)));
-            let resume = round_dir.join("config.toml").is_file();
             let train = TrainSpec {
                 config: if resume { None } else { Some(config.clone()) },
                 overrides: if resume { Vec::new() } else { overrides },
                 resume: resume.then(|| round_dir.clone()),
                 workers: spec.workers,
             };
-            ctx.progress.message(&format!("round {k}: training on {}", data.display()));
+            if root {
+                ctx.progress.message(&format!("round {k}: training on {}", data.display()));
+            }
             let report = crate::train(&train, ctx)?;
             if report.interrupted {
                 return Ok(DaggerReport { run_dir: run, rounds, interrupted: true });
@@ -212,10 +231,15 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
             seconds[1] = start.elapsed().as_secs_f64();
         }
         // The round's closed-loop success, kept in its run folder.
-        let kept = round_dir.join("eval_sim.json");
-        let eval: Value = match std::fs::read_to_string(&kept).ok().and_then(|t| serde_json::from_str::<Value>(&t).ok()) {
-            Some(v) if v["episodes"].as_u64() == Some(s.eval_episodes as u64) && v["seed"].as_u64() == Some(exp.eval.seed) => v,
-            _ => {
+        let kept = std::fs::read_to_string(round_dir.join("eval_sim.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .filter(|v| v["episodes"].as_u64() == Some(s.eval_episodes as u64) && v["seed"].as_u64() == Some(exp.eval.seed));
+        let eval: Value = match (agree(world, kept.is_some()), kept) {
+            (true, Some(v)) => v,
+            // Only rank 0 keeps the figures.
+            (true, None) => continue,
+            (false, _) => {
                 let start = Instant::now();
                 let eval = EvalSimSpec {
                     task: TaskSpec { task: s.task.name().into(), dims: 2, render_quality: s.quality.clone() },
@@ -227,7 +251,8 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
                 };
                 let report = crate::eval_sim(&eval, ctx)?;
                 seconds[2] = start.elapsed().as_secs_f64();
-                let Some(report) = report else { bail!("the evaluation gave no report (an MPI rank other than 0)") };
+                // The other ranks ran their share of the episodes; rank 0 keeps the figures.
+                let Some(report) = report else { continue };
                 let mut v = serde_json::to_value(&report)?;
                 v["seed"] = json!(exp.eval.seed);
                 v
@@ -258,9 +283,16 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
             100.0 * row.success_ci95[1]
         ));
         rounds.push(row);
-        write_summary(&run, s.task, &rounds)?;
+        if root {
+            write_summary(&run, s.task, &rounds)?;
+        }
     }
     Ok(DaggerReport { run_dir: run, rounds, interrupted: false })
+}
+
+/// Rank 0's `value`, on every rank of an MPI job (in one process: `value`).
+fn agree(world: &dyn mimic_core::dist::Collective, value: bool) -> bool {
+    world.broadcast(vec![u8::from(value)]).first() == Some(&1)
 }
 
 /// A path as a TOML string value for `--set`.
