@@ -30,7 +30,7 @@ from ._native import MUJOCO_VERSION, __version__  # noqa: E402,F401
 from .data import LeRobotDataset, Loader  # noqa: E402,F401
 from ._native import MimicError  # noqa: E402,F401
 from .policy import Policy, load_policy  # noqa: E402,F401
-from .jobs import eval_offline, eval_sim, export_lerobot_act, import_lerobot_act, record, report, train  # noqa: E402,F401
+from .jobs import dagger, eval_offline, eval_sim, export_lerobot_act, import_lerobot_act, record, report, train  # noqa: E402,F401
 from . import envs as _envs  # noqa: E402
 
 _envs.register_all()

@@ -5,7 +5,10 @@
   returns the run's summary (`train_summary.json` of neural policies, `metrics.json` of
   primitives) with `run_dir` and `interrupted` added. Ctrl-C stops a neural run at its next step
   with a checkpoint (resume with `train(resume=run_dir)`), then raises KeyboardInterrupt.
-- `record(task, out, episodes=50, ...)`: scripted demonstrations into a LeRobot v3.0 dataset.
+- `record(task, out, episodes=50, ...)`: scripted demonstrations into a LeRobot v3.0 dataset
+  (`expert="replanning"`: the closed-loop expert; `noise=STD`: DART).
+- `dagger(config, overrides=(), rounds=..., episodes=..., beta=...)`: DAgger rounds with the
+  re-planning expert labelling the policy's own states; returns every round's figures.
 - `eval_offline(checkpoint, ...)`: a policy against its run's held-out episodes.
 - `eval_sim(checkpoint=None, task=..., ...)`: closed-loop evaluation; `policy="scripted"` runs the
   task's expert.
@@ -97,8 +100,23 @@ def run_dir(config, overrides=()):
 def record(task, out, *, threads=None, **settings):
     """Records scripted demonstrations of `task` into the new dataset folder `out`; settings:
     episodes, seed, cameras, width, height, no_images, keep_failed, workers, dims,
-    render_quality. Returns the report (dataset, episodes, successes, kept, frames, seconds)."""
+    render_quality, noise, noise_fraction, expert ("scripted" or "replanning"). Returns the
+    report (dataset, episodes, successes, kept, frames, seconds)."""
     return _run("record", {"task": task, "out": os.fspath(out), **settings}, threads)
+
+
+def dagger(config, overrides=(), *, rounds=None, episodes=None, beta=None, eval_episodes=None, task=None, workers=1, threads=None):
+    """DAgger on `config` (a TOML path or a dict of its keys, as `train` takes): round 0 trains on
+    its demonstrations; each further round rolls the last policy out for `episodes` episodes (the
+    re-planning expert acting at a step with probability beta**round), labels every visited
+    state with the expert, adds them to the data and trains again. Settings left None come from
+    the config's [dagger] table, else mimic's defaults (3 rounds, 20 episodes, beta 0.5). Goes
+    on where an interrupted job stopped. Returns {run_dir, rounds: [...], interrupted}."""
+    if not isinstance(config, dict):
+        config = os.fspath(config)
+    spec = {"config": config, "overrides": _strings(overrides), "rounds": rounds, "episodes": episodes, "beta": beta,
+            "eval_episodes": eval_episodes, "task": task, "workers": int(workers)}
+    return _run("dagger", spec, threads)
 
 
 def eval_offline(checkpoint, *, threads=None, **settings):
@@ -108,13 +126,13 @@ def eval_offline(checkpoint, *, threads=None, **settings):
 
 
 def eval_sim(checkpoint=None, task="transfer_cube", *, policy=None, overrides=(), all_checkpoints=False, threads=None, **settings):
-    """Closed-loop evaluation of `checkpoint` (or `policy="scripted"`) on `task`; settings:
-    episodes, seed, workers, max_steps, render_quality, width, height, dims, video,
-    video_episodes, device. `overrides` are `policy.KEY=VALUE` strings. Returns the report.
+    """Closed-loop evaluation of `checkpoint` (or `policy="scripted"` / `"replanning"`) on `task`;
+    settings: episodes, seed, workers, max_steps, render_quality, width, height, dims, video,
+    video_episodes, device, perturb (a dict: noise, noise_steps, push, push_step). `overrides` are `policy.KEY=VALUE` strings. Returns the report.
     `all_checkpoints=True` evaluates every kept checkpoint of the run `checkpoint` and its
     `best/` on the same episodes and returns the success curve (RUN/success_curve.json)."""
     if (checkpoint is None) == (policy is None):
-        raise MimicError("give a checkpoint or policy='scripted'")
+        raise MimicError("give a checkpoint or policy='scripted' (or 'replanning')")
     spec = {"task": task, "policy": policy, "checkpoint": None if checkpoint is None else os.fspath(checkpoint), "set": _strings(overrides), **settings}
     if all_checkpoints:
         if checkpoint is None:

@@ -106,6 +106,21 @@ def test_train_takes_a_dict_and_eval_offline_reads_its_run(tmp_path, state_demos
     assert (tmp_path / "offline.svg").is_file()
 
 
+def test_dagger_adds_labelled_rollouts_and_reports_each_round(tmp_path, state_demos):
+    table = _bc_table(tmp_path, state_demos)
+    table["run"]["name"] = "dagger"
+    table["eval"] = {"episodes": 1}
+    report = mimic.dagger(table, rounds=1, episodes=1, beta=0.0)
+    rounds = report["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1] and not report["interrupted"]
+    assert (rounds[0]["episodes"], rounds[1]["episodes"], rounds[1]["rollouts"]) == (4, 5, 1)
+    assert rounds[1]["frames"] == 5 * 400 and rounds[1]["eval_episodes"] == 1
+    assert (tmp_path / "dagger" / "dagger.json").is_file() and (tmp_path / "dagger" / "data" / "round_01" / "meta" / "info.json").is_file()
+    with pytest.raises(mimic.MimicError, match="beta must be in"):
+        mimic.dagger(table, overrides=["run.name=dagger_bad"], beta=2.0)
+    assert not (tmp_path / "dagger_bad").exists()
+
+
 def test_a_bad_key_raises_mimic_error_naming_it(tmp_path, state_demos):
     with pytest.raises(mimic.MimicError, match=r"policy\.hiden") as caught:
         mimic.train(_bc_table(tmp_path, state_demos, hiden=[8]))

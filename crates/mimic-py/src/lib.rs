@@ -717,6 +717,7 @@ fn run_job(kind: &str, spec: &str, ctx: &mimic::Ctx<'_>) -> anyhow::Result<Strin
     use anyhow::Context;
     let what = match kind {
         "train" => "training",
+        "dagger" => "DAgger",
         "record" => "recording",
         "eval_offline" => "offline evaluation",
         "import_lerobot_act" => "import",
@@ -728,6 +729,7 @@ fn run_job(kind: &str, spec: &str, ctx: &mimic::Ctx<'_>) -> anyhow::Result<Strin
     Ok(match kind {
         "train" => serde_json::to_string(&mimic::train(&serde_json::from_str(spec).with_context(bad)?, ctx)?)?,
         "record" => serde_json::to_string(&mimic::record(&serde_json::from_str(spec).with_context(bad)?, ctx)?)?,
+        "dagger" => serde_json::to_string(&mimic::dagger(&serde_json::from_str(spec).with_context(bad)?, ctx)?)?,
         "eval_offline" => {
             let r = mimic::eval_offline(&serde_json::from_str(spec).with_context(bad)?)?;
             let mut v = serde_json::to_value(&r)?;
