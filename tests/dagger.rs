@@ -131,3 +131,26 @@ fn dagger_adds_labelled_rollouts_and_goes_on_where_it_stopped() {
         assert_eq!(actions(&data, e), expert_labels(&data, AlohaTask::TransferCube, e), "rollout {e} is labelled by the expert");
     }
 }
+
+/// DAgger records camera rollouts at the demonstrations' size: a config that trains at another
+/// size is refused before any work, naming the key.
+#[test]
+fn dagger_refuses_a_camera_policy_trained_at_another_size() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let demos = tmp.path().join("cam");
+    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "1", "--width", "64", "--height", "48", "--render-quality", "draft", "--out", s(&demos)]));
+    let cfg = tmp.path().join("act.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[run]\nname = \"dg\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nimage_size = [32, 32]\n[policy]\ntype = \"act\"\nbackbone = \"small\"\n[train]\nsteps = 2\n",
+            tmp.path().join("runs").display(),
+            demos.display()
+        ),
+    )
+    .expect("config");
+    let out = mimic(&["dagger", s(&cfg)]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("dataset.image_size is 32x32") && stderr.contains("observation.images.top"), "{stderr}");
+    assert!(!tmp.path().join("runs").exists(), "nothing written");
+}

@@ -141,6 +141,19 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
                 .with_context(|| format!("{}: its task text `{text}` names no ALOHA task; give dagger.task (or --task)", exp.dataset.path.display()))?
         }
     };
+    // The rollouts are recorded at the demonstrations' camera size, which the policy must take.
+    if let Some(size) = &exp.dataset.image_size {
+        let ds = LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?;
+        if let Some(cam) = ds.info().cameras().find(|c| c.shape.first() != Some(&(size.height as usize)) || c.shape.get(1) != Some(&(size.width as usize))) {
+            bail!(
+                "{origin}: dataset.image_size is {}x{}, but DAgger records its rollouts at the demonstrations' camera size ({} is {:?}); train at that size (leave dataset.image_size out)",
+                size.height,
+                size.width,
+                cam.key,
+                cam.shape
+            );
+        }
+    }
     let quality = raw.render_quality.unwrap_or_else(|| "reference".into());
     TaskSpec { task: task.name().into(), dims: 2, render_quality: quality.clone() }.quality()?;
     Ok(Settings { task, rounds, episodes, beta, eval_episodes, quality })
