@@ -154,3 +154,37 @@ fn dagger_refuses_a_camera_policy_trained_at_another_size() {
     assert!(!out.status.success() && stderr.contains("dataset.image_size is 32x32") && stderr.contains("observation.images.top"), "{stderr}");
     assert!(!tmp.path().join("runs").exists(), "nothing written");
 }
+
+/// A camera policy: the rollouts are rendered at the demonstrations' size and written as video
+/// beside the carried-over demonstrations, and the next round trains on them.
+#[test]
+fn dagger_rolls_out_a_camera_policy_and_records_its_frames() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let demos = tmp.path().join("cam");
+    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "2", "--width", "64", "--height", "48", "--render-quality", "draft", "--out", s(&demos)]));
+    let cfg = tmp.path().join("cam.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[run]\nname = \"dgc\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nheld_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [16]\ncameras = [\"top\"]\n[train]\nsteps = 10\nbatch_size = 8\nlog_every = 5\ncheckpoint_every = 10\neval_every = 10\n[eval]\nepisodes = 1\n[dagger]\nrounds = 1\nepisodes = 1\nbeta = 0.0\nrender_quality = \"draft\"\n",
+            tmp.path().join("runs").display(),
+            demos.display()
+        ),
+    )
+    .expect("config");
+    let out = mimic(&["dagger", s(&cfg)]);
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("round 1: beta 0.000, 3 episodes (1200 frames)"));
+    let data = LeRobotDataset::open(&tmp.path().join("runs/dgc/data/round_01")).expect("round 1's data");
+    let demo = LeRobotDataset::open(&demos).expect("demos");
+    let cam = "observation.images.top";
+    let first = |ds: &LeRobotDataset, e: usize| ds.decode_frames(cam, &[ds.episodes()[e].from]).expect("decodes").remove(0);
+    let rollout = first(&data, 2);
+    assert_eq!((rollout.width, rollout.height), (64, 48), "rendered at the demonstrations' size");
+    let spread = rollout.pixels.iter().map(|&p| i32::from(p)).max().unwrap_or(0) - rollout.pixels.iter().map(|&p| i32::from(p)).min().unwrap_or(0);
+    assert!(spread > 50, "a rendered scene, not a blank frame (pixel range {spread})");
+    let (a, b) = (first(&data, 0), first(&demo, 0));
+    let gap = a.pixels.iter().zip(&b.pixels).map(|(x, y)| (i32::from(*x) - i32::from(*y)).abs()).max().unwrap_or(255);
+    assert!(gap <= 16, "a demonstration's frames are carried over (re-encoded: largest pixel change {gap})");
+    assert!(tmp.path().join("runs/dgc/round_01/train_summary.json").is_file());
+}
