@@ -81,6 +81,13 @@ sys.exit(0 if ok else 1)
 PY
   # The wgpu checkpoint evaluates on the CPU (checkpoints do not depend on the device).
   "$bin" eval offline --checkpoint "$runs/${name}_wgpu" --json > /dev/null || { echo "check_wgpu: the wgpu checkpoint of $name does not load on the CPU"; status=1; }
+  # A run resumes in this build: burn reads the optimizer state back on its default device,
+  # which in a CUDA build is CUDA unless mimic sets it (no driver here: a panic).
+  if "$bin" train --resume "$runs/${name}_cpu" --set "train.steps=$((steps + 2))" > "$work/${name}_resume.log" 2>&1; then
+    echo "check_wgpu: $name: resumed for 2 more steps in this build"
+  else
+    echo "check_wgpu: $name: resuming failed in this build:"; tail -n 5 "$work/${name}_resume.log"; status=1
+  fi
 done
 [ "$status" = 0 ] && echo PASS || echo FAIL
 exit "$status"
