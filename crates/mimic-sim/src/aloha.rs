@@ -332,9 +332,9 @@ impl AlohaEnv {
         Ok(Step { obs, reward, terminated: reward == 4, truncated: self.steps >= self.max_steps })
     }
 
-    /// Moves the first object (cube, peg) by `dxy` if it rests on the table (its centre no more
-    /// than 1 cm above its resting height), at rest, and returns the new observation; `None`
-    /// where it is held or lifted.
+    /// Moves the first object (cube, peg) by `dxy`, at rest, if it is still low (its centre at
+    /// most 6 cm up: on the table, or barely lifted), and returns the new observation; `None`
+    /// where it is higher (carried).
     pub fn move_object(&mut self, dxy: [f64; 2]) -> Result<Option<Observation>, SimError> {
         let q = self.data.qpos();
         if q[18] > 0.06 {
@@ -395,6 +395,27 @@ pub struct EndEffectorTwin {
     /// Each weld's mocap pose in its gripper body's frame (position, orientation), as MuJoCo
     /// takes it from the model's reference configuration when the weld names no pose.
     weld_offset: [([f64; 3], [f64; 4]); 2],
+}
+
+/// `a + b`.
+pub fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+/// `a - b`.
+pub fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// The Euclidean length of `a`.
+pub fn norm(a: [f64; 3]) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+
+/// `q` scaled to unit length (a zero quaternion stays finite).
+pub fn quat_normalized(q: [f64; 4]) -> [f64; 4] {
+    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
+    q.map(|x| x / n)
 }
 
 /// `v` rotated by the unit quaternion `q` (w, x, y, z).
@@ -462,24 +483,20 @@ impl EndEffectorTwin {
         }
         let model = spec.compile().map_err(|e| load_err(e.to_string()))?;
         let scene = Scene::from_model(model, &path);
-        let mocap_of = |name: &str| -> Result<usize, SimError> {
-            let body = scene.id(MjtObjBase::mjOBJ_BODY, name).ok_or_else(|| SimError::SceneLoad {
-                path: scene.path().to_path_buf(),
-                message: format!("no body named `{name}`"),
-            })?;
-            let m = scene.model().body_mocapid()[body];
-            usize::try_from(m).map_err(|_| SimError::SceneLoad {
-                path: scene.path().to_path_buf(),
-                message: format!("body `{name}` is not a mocap body"),
-            })
-        };
-        let mocap = [mocap_of("mocap_left")?, mocap_of("mocap_right")?];
         let body_of = |name: &str| {
             scene.id(MjtObjBase::mjOBJ_BODY, name).ok_or_else(|| SimError::SceneLoad {
                 path: scene.path().to_path_buf(),
                 message: format!("no body named `{name}`"),
             })
         };
+        let mocap_of = |name: &str| -> Result<usize, SimError> {
+            let m = scene.model().body_mocapid()[body_of(name)?];
+            usize::try_from(m).map_err(|_| SimError::SceneLoad {
+                path: scene.path().to_path_buf(),
+                message: format!("body `{name}` is not a mocap body"),
+            })
+        };
+        let mocap = [mocap_of("mocap_left")?, mocap_of("mocap_right")?];
         let grippers = [body_of("vx300s_left/gripper_link")?, body_of("vx300s_right/gripper_link")?];
         let ids = ContactIds::find(&scene, task)?;
         let mut data = scene.new_data();
@@ -491,17 +508,16 @@ impl EndEffectorTwin {
             let (pg, qg) = (data.xpos()[grippers[arm]], data.xquat()[grippers[arm]]);
             let (pm, qm) = (data.mocap_pos()[mocap[arm]], data.mocap_quat()[mocap[arm]]);
             let inv = quat_conj(qg);
-            (quat_rotate(inv, [pm[0] - pg[0], pm[1] - pg[1], pm[2] - pg[2]]), quat_mul(inv, qm))
+            (quat_rotate(inv, sub(pm, pg)), quat_mul(inv, qm))
         });
         Ok(Self { task, scene, data, mocap, ids, grippers, weld_offset })
     }
 
-    /// Puts the twin in the joint environment's state: arm joints and grippers from `state` (as
-    /// observed: 6 joints and the normalized gripper per arm), their velocities from `velocity`
-    /// (zero when absent), the objects' poses from `objects` (at rest), the gripper controls
-    /// where the fingers are, and each mocap where its weld holds the gripper now, so that the
-    /// welds pull nothing until a command moves them.
-    pub fn sync(&mut self, state: &[f32], velocity: Option<&[f32]>, objects: &[f64]) {
+    /// Puts the twin in the joint environment's state, at rest: arm joints and grippers from
+    /// `state` (as observed: 6 joints and the normalized gripper per arm), the objects' poses
+    /// from `objects`, the gripper controls where the fingers are, and each mocap where its weld
+    /// holds the gripper now, so that the welds pull nothing until a command moves them.
+    pub fn sync(&mut self, state: &[f32], objects: &[f64]) {
         self.data.reset();
         for arm in 0..2 {
             let (o, c) = (arm * 7, arm * 8);
@@ -513,14 +529,6 @@ impl EndEffectorTwin {
             self.data.qpos_mut()[c + 7] = -g;
             self.data.ctrl_mut()[arm * 2] = g;
             self.data.ctrl_mut()[arm * 2 + 1] = -g;
-            if let Some(v) = velocity {
-                for j in 0..6 {
-                    self.data.qvel_mut()[c + j] = f64::from(v[o + j]);
-                }
-                let gv = f64::from(v[o + 6]) * (GRIPPER_OPEN - GRIPPER_CLOSE);
-                self.data.qvel_mut()[c + 6] = gv;
-                self.data.qvel_mut()[c + 7] = -gv;
-            }
         }
         self.data.qpos_mut()[16..16 + objects.len()].copy_from_slice(objects);
         self.data.forward();
@@ -537,8 +545,7 @@ impl EndEffectorTwin {
     pub fn ee_pose(&self, arm: usize) -> ([f64; 3], [f64; 4]) {
         let (pg, qg) = (self.data.xpos()[self.grippers[arm]], self.data.xquat()[self.grippers[arm]]);
         let (d, qo) = self.weld_offset[arm];
-        let r = quat_rotate(qg, d);
-        ([pg[0] + r[0], pg[1] + r[1], pg[2] + r[2]], quat_mul(qg, qo))
+        (add(pg, quat_rotate(qg, d)), quat_mul(qg, qo))
     }
 
     /// Resets the arms to the start pose, the mocaps to their initial poses, the grippers closed.
@@ -588,9 +595,7 @@ impl EndEffectorTwin {
     pub fn step(&mut self, left: &EeCommand, right: &EeCommand) -> Result<(), SimError> {
         for (cmd, &m) in [left, right].into_iter().zip(&self.mocap) {
             self.data.mocap_pos_mut()[m] = cmd.xyz;
-            let q = cmd.quat;
-            let n = (q.iter().map(|x| x * x).sum::<f64>()).sqrt().max(1e-12);
-            self.data.mocap_quat_mut()[m] = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
+            self.data.mocap_quat_mut()[m] = quat_normalized(cmd.quat);
         }
         let (lg, rg) = (unnormalize_gripper(left.gripper), unnormalize_gripper(right.gripper));
         self.data.ctrl_mut()[..4].copy_from_slice(&[lg, -lg, rg, -rg]);

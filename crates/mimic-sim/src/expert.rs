@@ -8,7 +8,7 @@
 use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 
 pub use crate::aloha::quat_mul;
-use crate::aloha::{AlohaTask, EPISODE_STEPS, EeCommand, EndEffectorTwin, INIT_MOCAP, normalize_gripper};
+use crate::aloha::{AlohaTask, EPISODE_STEPS, EeCommand, EndEffectorTwin, INIT_MOCAP, add, normalize_gripper};
 use crate::scene::SimError;
 
 /// Rotation of `degrees` about a unit `axis`.
@@ -28,10 +28,6 @@ pub struct Waypoint {
 
 fn wp(t: usize, xyz: [f64; 3], quat: [f64; 4], gripper: f64) -> Waypoint {
     Waypoint { t, cmd: EeCommand { xyz, quat, gripper } }
-}
-
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
 /// The command at step `t`, linear between the surrounding waypoints (held after the last).

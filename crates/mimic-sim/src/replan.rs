@@ -14,14 +14,15 @@
 //!   is a point that moves towards it at the phase's speed on a leash from the arm's actual pose
 //!   (an arm held back is never commanded far ahead of itself);
 //! - the twin's welds pull the arms to the commands for a few control steps, and the joints
-//!   reached are the action (the joint solution of the command), grippers replaced by the commanded opening (as the open-loop expert's are).
+//!   reached are the action (the joint solution of the command), grippers replaced by the
+//!   commanded opening (as the open-loop expert's are).
 //!
 //! Only the phases and the moving command points are kept between steps; a state far from the
 //! last one (a reset, a jump) is handled as any other, from the observation.
 
 use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 
-use crate::aloha::{AlohaTask, EeCommand, EndEffectorTwin, quat_mul};
+use crate::aloha::{AlohaTask, EeCommand, EndEffectorTwin, add, norm, quat_mul, quat_normalized, sub};
 use crate::expert::{INSERTION_END_OFFSET, quat_axis_angle};
 
 /// Distance from its goal at which a reach counts as done (m).
@@ -103,18 +104,6 @@ impl Arm {
     }
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn norm(a: [f64; 3]) -> f64 {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-}
-
 /// `a` moved towards `b` by at most `step`.
 fn toward(a: [f64; 3], b: [f64; 3], step: f64) -> [f64; 3] {
     let d = sub(b, a);
@@ -126,9 +115,10 @@ fn toward(a: [f64; 3], b: [f64; 3], step: f64) -> [f64; 3] {
     }
 }
 
-fn quat_normalized(q: [f64; 4]) -> [f64; 4] {
-    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
-    q.map(|x| x / n)
+/// `d` shortened to length `max` if it is longer.
+fn clamp_norm(d: [f64; 3], max: f64) -> [f64; 3] {
+    let n = norm(d);
+    if n > max { d.map(|x| x * max / n) } else { d }
 }
 
 /// The angle between two orientations (degrees).
@@ -172,11 +162,6 @@ impl ReplanningExpert {
         Self { task, twin: None, arms: [Arm::new(Phase::Reach), Arm::new(Phase::Reach)] }
     }
 
-    /// The phases' names (left, right), for logs and tests.
-    pub fn phases(&self) -> [String; 2] {
-        self.arms.map(|a| format!("{:?}", a.phase).to_lowercase())
-    }
-
     /// The action for the observed state.
     fn decide(&mut self, obs: &Observation) -> Result<Action, PolicyError> {
         let task = self.task;
@@ -199,7 +184,7 @@ impl ReplanningExpert {
         }
         let twin = self.twin.as_mut().expect("just made");
         // At rest: the twin solves for the joints that put the grippers at the commands.
-        twin.sync(&obs.state, None, &objects);
+        twin.sync(&obs.state, &objects);
         let poses = [twin.ee_pose(0), twin.ee_pose(1)];
         let opening = [f64::from(obs.state[6]), f64::from(obs.state[13])];
         let goals = match task {
@@ -214,21 +199,12 @@ impl ReplanningExpert {
             // where the arm actually is.
             let (cp, cq) = self.arms[arm].carrot.unwrap_or((p, q));
             let cp = toward(cp, g.xyz, g.speed);
-            let cp = add(p, {
-                let d = sub(cp, p);
-                let n = norm(d);
-                let leash = LEASH_STEPS * g.speed;
-                if n > leash { d.map(|x| x * leash / n) } else { d }
-            });
+            let cp = add(p, clamp_norm(sub(cp, p), LEASH_STEPS * g.speed));
             let cq = turn_toward(cq, g.quat, TURN);
             let cq = if quat_angle(cq, q) > 4.0 * TURN { turn_toward(q, cq, 4.0 * TURN) } else { cq };
             let a = &mut self.arms[arm];
             if norm(sub(cp, g.xyz)) < 1e-9 {
-                a.bias = add(a.bias, sub(g.xyz, p).map(|e| e * BIAS_GAIN));
-                let n = norm(a.bias);
-                if n > BIAS_MAX {
-                    a.bias = a.bias.map(|b| b * BIAS_MAX / n);
-                }
+                a.bias = clamp_norm(add(a.bias, sub(g.xyz, p).map(|e| e * BIAS_GAIN)), BIAS_MAX);
             }
             a.carrot = Some((cp, cq));
             a.steps += 1;
@@ -269,13 +245,46 @@ fn closing(steps: usize) -> f64 {
     (1.0 - steps as f64 / CLOSE_STEPS as f64).max(0.0)
 }
 
+/// The grasp both tasks start with, for an arm at `p` in phase Reach, Descend or Close: above
+/// `object` (planned at its placed height, [`on_table`]), down to `depth` below that centre (back
+/// up if the object moved away underneath), then the gripper closed; after the close it carries
+/// on if it `holds` the object, else it reaches again. `None` in the later phases.
+fn pick(arm: &mut Arm, p: [f64; 3], object: [f64; 3], depth: f64, quat: [f64; 4], holds: bool) -> Option<Goal> {
+    let o = on_table(object);
+    let above = add(o, [0.0, 0.0, 0.08]);
+    let at = add(o, [0.0, 0.0, -depth]);
+    Some(match arm.phase {
+        Phase::Reach => {
+            if norm(sub(p, above)) < REACHED {
+                arm.go(Phase::Descend);
+            }
+            Goal { xyz: above, quat, gripper: 1.0, speed: FAST }
+        }
+        Phase::Descend => {
+            let dxy = ((p[0] - o[0]).powi(2) + (p[1] - o[1]).powi(2)).sqrt();
+            if dxy > 0.02 {
+                arm.go(Phase::Reach);
+            } else if norm(sub(p, at)) < REACHED {
+                arm.go(Phase::Close);
+            }
+            Goal { xyz: at, quat, gripper: 1.0, speed: SLOW }
+        }
+        Phase::Close => {
+            if arm.steps >= CLOSE_STEPS + SETTLE_STEPS {
+                arm.go(if holds { Phase::Carry } else { Phase::Reach });
+            }
+            Goal { xyz: at, quat, gripper: closing(arm.steps), speed: SLOW }
+        }
+        _ => return None,
+    })
+}
+
 /// Transfer cube: the right arm picks the cube and brings it to the meeting point, the left arm
 /// takes it there, the right lets go.
 fn transfer_cube(arms: &mut [Arm; 2], poses: &[([f64; 3], [f64; 4]); 2], objects: &[f64], opening: [f64; 2]) -> [Goal; 2] {
     let id = [1.0, 0.0, 0.0, 0.0];
     let meet = [0.0, 0.5, 0.25];
     let cube = [objects[0], objects[1], objects[2]];
-    let cube_plan = on_table(cube);
     let grasp = quat_mul(id, quat_axis_angle([0.0, 1.0, 0.0], -60.0));
     let meet_left = quat_axis_angle([1.0, 0.0, 0.0], 90.0);
     let (pl, pr) = (poses[0].0, poses[1].0);
@@ -289,50 +298,29 @@ fn transfer_cube(arms: &mut [Arm; 2], poses: &[([f64; 3], [f64; 4]); 2], objects
         right.go(Phase::Reach);
         left.go(Phase::Reach);
     }
-    let above = add(cube_plan, [0.0, 0.0, 0.08]);
-    let at_cube = add(cube_plan, [0.0, 0.0, -0.015]);
-    let r = match right.phase {
-        Phase::Reach => {
-            if norm(sub(pr, above)) < REACHED {
-                right.go(Phase::Descend);
+    let r = match pick(right, pr, cube, 0.015, grasp, right_holds) {
+        Some(goal) => goal,
+        None => match right.phase {
+            Phase::Carry => {
+                let stage = add(meet, [0.05, 0.0, 0.0]);
+                let aim = if pr[2] < meet[2] - 0.03 { [pr[0], pr[1], meet[2]] } else { stage };
+                if norm(sub(pr, stage)) < 2.0 * REACHED {
+                    right.go(Phase::Hold);
+                }
+                Goal { xyz: aim, quat: grasp, gripper: 0.0, speed: FAST }
             }
-            Goal { xyz: above, quat: grasp, gripper: 1.0, speed: FAST }
-        }
-        Phase::Descend => {
-            // Above the cube again if it moved away underneath.
-            let dxy = ((pr[0] - cube[0]).powi(2) + (pr[1] - cube[1]).powi(2)).sqrt();
-            if dxy > 0.02 {
-                right.go(Phase::Reach);
-            } else if norm(sub(pr, at_cube)) < REACHED {
-                right.go(Phase::Close);
+            Phase::Hold => {
+                if left.phase == Phase::Take && left.steps >= CLOSE_STEPS + SETTLE_STEPS && left_holds {
+                    right.go(Phase::Release);
+                }
+                Goal { xyz: meet, quat: grasp, gripper: 0.0, speed: SLOW }
             }
-            Goal { xyz: at_cube, quat: grasp, gripper: 1.0, speed: SLOW }
-        }
-        Phase::Close => {
-            if right.steps >= CLOSE_STEPS + SETTLE_STEPS {
-                right.go(if right_holds { Phase::Carry } else { Phase::Reach });
+            _ => {
+                let open = (right.steps as f64 / 30.0).min(1.0);
+                let back = if right.steps > 30 { add(meet, [0.1, 0.0, 0.0]) } else { meet };
+                Goal { xyz: back, quat: grasp, gripper: open, speed: FAST }
             }
-            Goal { xyz: at_cube, quat: grasp, gripper: closing(right.steps), speed: SLOW }
-        }
-        Phase::Carry => {
-            let stage = add(meet, [0.05, 0.0, 0.0]);
-            let aim = if pr[2] < meet[2] - 0.03 { [pr[0], pr[1], meet[2]] } else { stage };
-            if norm(sub(pr, stage)) < 2.0 * REACHED {
-                right.go(Phase::Hold);
-            }
-            Goal { xyz: aim, quat: grasp, gripper: 0.0, speed: FAST }
-        }
-        Phase::Hold => {
-            if left.phase == Phase::Take && left.steps >= CLOSE_STEPS + SETTLE_STEPS && left_holds {
-                right.go(Phase::Release);
-            }
-            Goal { xyz: meet, quat: grasp, gripper: 0.0, speed: SLOW }
-        }
-        _ => {
-            let open = (right.steps as f64 / 30.0).min(1.0);
-            let back = if right.steps > 30 { add(meet, [0.1, 0.0, 0.0]) } else { meet };
-            Goal { xyz: back, quat: grasp, gripper: open, speed: FAST }
-        }
+        },
     };
 
     // The left arm.
@@ -379,35 +367,15 @@ fn insertion(arms: &mut [Arm; 2], poses: &[([f64; 3], [f64; 4]); 2], objects: &[
     let mut goals = [Goal { xyz: [0.0; 3], quat: id, gripper: 1.0, speed: FAST }; 2];
     for a in 0..2 {
         let p = poses[a].0;
-        let o = on_table(object[a]);
-        let above = add(o, [0.0, 0.0, 0.08]);
-        let at = add(o, [0.0, 0.0, -0.03]);
         let arm = &mut arms[a];
         if matches!(arm.phase, Phase::Carry | Phase::Hold | Phase::Join) && !holds[a] {
             arm.go(Phase::Reach);
         }
+        if let Some(goal) = pick(arm, p, object[a], 0.03, quats[a], holds[a]) {
+            goals[a] = goal;
+            continue;
+        }
         goals[a] = match arm.phase {
-            Phase::Reach => {
-                if norm(sub(p, above)) < REACHED {
-                    arm.go(Phase::Descend);
-                }
-                Goal { xyz: above, quat: quats[a], gripper: 1.0, speed: FAST }
-            }
-            Phase::Descend => {
-                let dxy = ((p[0] - o[0]).powi(2) + (p[1] - o[1]).powi(2)).sqrt();
-                if dxy > 0.02 {
-                    arm.go(Phase::Reach);
-                } else if norm(sub(p, at)) < REACHED {
-                    arm.go(Phase::Close);
-                }
-                Goal { xyz: at, quat: quats[a], gripper: 1.0, speed: SLOW }
-            }
-            Phase::Close => {
-                if arm.steps >= CLOSE_STEPS + SETTLE_STEPS {
-                    arm.go(if holds[a] { Phase::Carry } else { Phase::Reach });
-                }
-                Goal { xyz: at, quat: quats[a], gripper: closing(arm.steps), speed: SLOW }
-            }
             Phase::Carry => {
                 if norm(sub(p, stage[a])) < REACHED {
                     arm.go(Phase::Hold);
