@@ -23,6 +23,7 @@ use mimic_data::{DatasetWriter, FrameData, LeRobotDataset, RgbImage};
 use mimic_sim::aloha::{AlohaEnv, AlohaTask, FPS};
 
 use crate::record::{Expert, Learner, record_episode};
+use crate::task::ExpertKind;
 use crate::train::{ConfigSource, TrainSpec};
 use crate::{Ctx, EvalSimSpec, TaskSpec};
 
@@ -112,7 +113,7 @@ struct Settings {
 
 fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result<Settings> {
     let raw = exp.resolved().dagger.clone().unwrap_or_default();
-    let positive = |key: &str, flag: Option<usize>, table: Option<i64>, default: usize| -> anyhow::Result<usize> {
+    let count_of = |key: &str, flag: Option<usize>, table: Option<i64>, default: usize| -> anyhow::Result<usize> {
         match (flag, table) {
             (Some(v), _) => Ok(v),
             (None, Some(v)) if v >= 0 => Ok(v as usize),
@@ -120,9 +121,9 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
             (None, None) => Ok(default),
         }
     };
-    let rounds = positive("rounds", spec.rounds, raw.rounds, 3)?;
-    let episodes = positive("episodes", spec.episodes, raw.episodes, 20)?;
-    let eval_episodes = positive("eval_episodes", spec.eval_episodes, raw.eval_episodes, exp.eval.episodes)?;
+    let rounds = count_of("rounds", spec.rounds, raw.rounds, 3)?;
+    let episodes = count_of("episodes", spec.episodes, raw.episodes, 20)?;
+    let eval_episodes = count_of("eval_episodes", spec.eval_episodes, raw.eval_episodes, exp.eval.episodes)?;
     if episodes == 0 || eval_episodes == 0 {
         bail!("{origin}: DAgger needs at least 1 rollout and 1 evaluation episode a round");
     }
@@ -130,10 +131,17 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
     if !(beta.is_finite() && (0.0..=1.0).contains(&beta)) {
         bail!("{origin}: dagger beta must be in [0, 1] (got {beta})");
     }
-    let task = match spec.task.clone().or(raw.task) {
+    let task_name = spec.task.clone().or(raw.task);
+    // The demonstrations, read only where the task or the cameras' size must come from them.
+    let demos = if task_name.is_none() || exp.dataset.image_size.is_some() {
+        Some(LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?)
+    } else {
+        None
+    };
+    let task = match task_name {
         Some(name) => AlohaTask::parse(&name).with_context(|| format!("{origin}: dagger task `{name}`: DAgger runs in the ALOHA tasks (transfer_cube, insertion)"))?,
         None => {
-            let ds = LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?;
+            let ds = demos.as_ref().context("the demonstrations were not read")?;
             let text = ds.tasks().first().cloned().unwrap_or_default();
             [AlohaTask::TransferCube, AlohaTask::Insertion]
                 .into_iter()
@@ -142,8 +150,7 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
         }
     };
     // The rollouts are recorded at the demonstrations' camera size, which the policy must take.
-    if let Some(size) = &exp.dataset.image_size {
-        let ds = LeRobotDataset::open(&exp.dataset.path).with_context(|| format!("cannot open the dataset {}", exp.dataset.path.display()))?;
+    if let (Some(size), Some(ds)) = (&exp.dataset.image_size, &demos) {
         if let Some(cam) = ds.info().cameras().find(|c| c.shape.first() != Some(&(size.height as usize)) || c.shape.get(1) != Some(&(size.width as usize))) {
             bail!(
                 "{origin}: dataset.image_size is {}x{}, but DAgger records its rollouts at the demonstrations' camera size ({} is {:?}); train at that size (leave dataset.image_size out)",
@@ -174,12 +181,12 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
     std::fs::create_dir_all(&run).with_context(|| format!("cannot create the run folder {}", run.display()))?;
     if root {
         ctx.progress.message(&format!(
-        "DAgger on {}: {} after the demonstrations, {} each, beta {} -> {}",
-        s.task.name(),
-        count(s.rounds, "round"),
-        count(s.episodes, "rollout"),
-        s.beta,
-        run.display()
+            "DAgger on {}: {} after the demonstrations, {} each, beta {} -> {}",
+            s.task.name(),
+            count(s.rounds, "round"),
+            count(s.episodes, "rollout"),
+            s.beta,
+            run.display()
         ));
     }
     let mut rounds = Vec::new();
@@ -359,7 +366,7 @@ fn aggregate(prev: &Path, dst: &Path, policy: &Path, s: &Settings, k: usize, bet
     let (w, h) = cameras.first().map_or((0, 0), |&(_, w, h)| (w, h));
     let quality = TaskSpec { task: s.task.name().into(), dims: 2, render_quality: s.quality.clone() }.quality()?;
     let mut env = AlohaEnv::with_quality(s.task, &cam_refs, w.max(1), h.max(1), quality).context("cannot start the simulation")?;
-    let mut expert = Expert::open("replanning", s.task)?;
+    let mut expert = Expert::open(ExpertKind::Replanning, s.task)?;
     ctx.progress.begin(&format!("round {k}: rolling out the policy (beta {beta:.3})"), s.episodes as u64);
     let mut ok = 0;
     for i in 0..s.episodes {

@@ -16,6 +16,7 @@ use mimic_sim::expert::ScriptedPolicy;
 use mimic_sim::replan::ReplanningExpert;
 use mimic_sim::particle::ParticleExpert;
 
+use crate::task::ExpertKind;
 use crate::wire::{decode_results, encode_results};
 use crate::{Ctx, TaskSpec};
 
@@ -129,10 +130,9 @@ fn prepare(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize)
             bail!("--set applies to a trained policy: give --checkpoint DIR");
         }
         match spec.policy.as_deref() {
-            Some("scripted") => {}
-            Some("replanning") if matches!(task, EvalTask::Aloha(_)) => {}
-            Some("replanning") => bail!("--policy replanning: the re-planning expert is for the ALOHA tasks"),
-            Some(other) => bail!("unknown --policy `{other}` (known: scripted, replanning)"),
+            Some(name) => {
+                ExpertKind::parse(name, task, "--policy")?;
+            }
             None => bail!("give --policy scripted, --policy replanning or --checkpoint DIR"),
         }
     }
@@ -193,10 +193,11 @@ fn prepare(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize)
 
 /// The policy of `checkpoint` with `set`, or the task's scripted expert.
 fn make_policy(task: EvalTask, checkpoint: Option<&Path>, set: &[String], expert: Option<&str>) -> Result<Box<dyn Policy>, String> {
+    let replanning = expert.is_some_and(|name| matches!(ExpertKind::parse(name, task, "--policy"), Ok(ExpertKind::Replanning)));
     match checkpoint {
         Some(dir) => crate::policy::load_policy(dir, set).map_err(|e| format!("{e:#}")),
         None => Ok(match task {
-            EvalTask::Aloha(t) if expert == Some("replanning") => Box::new(ReplanningExpert::new(t)),
+            EvalTask::Aloha(t) if replanning => Box::new(ReplanningExpert::new(t)),
             EvalTask::Aloha(t) => Box::new(ScriptedPolicy::new(t)),
             EvalTask::Particle(p) => Box::new(ParticleExpert::new(p)),
         }),

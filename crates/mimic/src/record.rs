@@ -18,6 +18,7 @@ use mimic_sim::replan::ReplanningExpert;
 use mimic_sim::particle::{ParticleEnv, ParticleExpert, ParticleTask};
 
 use crate::wire::{EpisodeOutcome, decode_episode, encode_episode};
+use crate::task::ExpertKind;
 use crate::{Ctx, TaskSpec};
 
 const MOTORS: [&str; 14] = [
@@ -114,12 +115,11 @@ pub(crate) enum Expert {
 }
 
 impl Expert {
-    /// `scripted` or `replanning` for `task`.
-    pub(crate) fn open(name: &str, task: AlohaTask) -> anyhow::Result<Self> {
-        Ok(match name {
-            "scripted" => Self::Scripted(EndEffectorTwin::new(task).context("cannot load the end-effector twin")?),
-            "replanning" => Self::Replanning(ReplanningExpert::new(task)),
-            other => bail!("unknown --expert `{other}` (known: scripted, replanning)"),
+    /// The expert `kind` for `task`.
+    pub(crate) fn open(kind: ExpertKind, task: AlohaTask) -> anyhow::Result<Self> {
+        Ok(match kind {
+            ExpertKind::Scripted => Self::Scripted(EndEffectorTwin::new(task).context("cannot load the end-effector twin")?),
+            ExpertKind::Replanning => Self::Replanning(ReplanningExpert::new(task)),
         })
     }
 }
@@ -231,12 +231,7 @@ fn checked(spec: &RecordSpec) -> anyhow::Result<EvalTask> {
     if spec.noise > 0.0 && matches!(task, EvalTask::Particle(_)) {
         bail!("--noise applies to the ALOHA tasks' scripted experts");
     }
-    match spec.expert.as_str() {
-        "scripted" => {}
-        "replanning" if matches!(task, EvalTask::Aloha(_)) => {}
-        "replanning" => bail!("--expert replanning is for the ALOHA tasks"),
-        other => bail!("unknown --expert `{other}` (known: scripted, replanning)"),
-    }
+    ExpertKind::parse(&spec.expert, task, "--expert")?;
     Ok(task)
 }
 
@@ -248,7 +243,7 @@ fn open_sim(spec: &RecordSpec, task: AlohaTask) -> anyhow::Result<(AlohaEnv, Exp
     let cams = cameras(spec);
     let cam_refs: Vec<&str> = cams.iter().map(String::as_str).collect();
     let env = AlohaEnv::with_quality(task, &cam_refs, spec.width, spec.height, spec.task.quality()?).context("cannot start the simulation")?;
-    Ok((env, Expert::open(&spec.expert, task)?))
+    Ok((env, Expert::open(ExpertKind::parse(&spec.expert, EvalTask::Aloha(task), "--expert")?, task)?))
 }
 
 /// A worker process of a recording: one simulation, the episodes its parent asks for.

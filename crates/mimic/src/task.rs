@@ -46,3 +46,24 @@ impl TaskSpec {
             .with_context(|| format!("unknown --render-quality `{}` (known: reference, fast, draft)", self.render_quality))
     }
 }
+
+/// Which scripted expert acts: the open-loop plan, or the re-planning expert (ALOHA tasks).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ExpertKind {
+    /// `scripted`: planned once from the objects at reset, replayed by time step.
+    Scripted,
+    /// `replanning`: decides from every state.
+    Replanning,
+}
+
+impl ExpertKind {
+    /// `name` as given to `flag` (`--expert`, `--policy`) for `task`.
+    pub(crate) fn parse(name: &str, task: EvalTask, flag: &str) -> anyhow::Result<Self> {
+        match name {
+            "scripted" => Ok(Self::Scripted),
+            "replanning" if matches!(task, EvalTask::Aloha(_)) => Ok(Self::Replanning),
+            "replanning" => bail!("{flag} replanning: the re-planning expert is for the ALOHA tasks"),
+            other => bail!("unknown {flag} `{other}` (known: scripted, replanning)"),
+        }
+    }
+}
