@@ -26,6 +26,18 @@ pub struct TrainArgs {
     overrides: Overrides,
 }
 
+/// The first Ctrl-C sets the job's interrupt (the training loop stops at its next step with a
+/// checkpoint; `hint` says what then); a second one quits at once.
+fn stop_on_ctrl_c(ctx: &mimic::Ctx<'_>, hint: &'static str) {
+    let flag = ctx.interrupt.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("\ninterrupt: finishing this step and saving a checkpoint ({hint})");
+    });
+}
+
 pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let spec = mimic::TrainSpec {
         config: args.config.clone().map(mimic::ConfigSource::Path),
@@ -35,13 +47,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     };
     let console = Console::default();
     let ctx = console.ctx();
-    let flag = ctx.interrupt.clone();
-    let _ = ctrlc::set_handler(move || {
-        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-        eprintln!("\ninterrupt: finishing this step and saving a checkpoint (press Ctrl-C again to quit at once)");
-    });
+    stop_on_ctrl_c(&ctx, "press Ctrl-C again to quit at once");
     let report = mimic::train(&spec, &ctx)?;
     Ok(if report.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
@@ -88,13 +94,7 @@ pub fn dagger(args: &DaggerArgs) -> anyhow::Result<ExitCode> {
     };
     let console = Console::default();
     let ctx = console.ctx();
-    let flag = ctx.interrupt.clone();
-    let _ = ctrlc::set_handler(move || {
-        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-        eprintln!("\ninterrupt: finishing this step and saving a checkpoint (run the same command again to go on)");
-    });
+    stop_on_ctrl_c(&ctx, "run the same command again to go on");
     let report = mimic::dagger(&spec, &ctx)?;
     if report.interrupted {
         return Ok(ExitCode::from(130));
