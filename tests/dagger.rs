@@ -30,6 +30,22 @@ fn ok(out: &Output) -> String {
     stderr
 }
 
+/// Writes `dir/FILE`: run `name` under `dir/runs` on the dataset `demos`, then `rest` (the
+/// dataset's other keys and the other sections).
+fn config(dir: &Path, file: &str, name: &str, demos: &Path, rest: &str) -> std::path::PathBuf {
+    let path = dir.join(file);
+    let text = format!("[run]\nname = \"{name}\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\n{rest}", dir.join("runs").display(), demos.display());
+    std::fs::write(&path, text).expect("config");
+    path
+}
+
+/// Records `episodes` transfer-cube demonstrations of the top camera at 64x48 into `dir/cam`.
+fn camera_demos(dir: &Path, episodes: &str) -> std::path::PathBuf {
+    let demos = dir.join("cam");
+    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", episodes, "--width", "64", "--height", "48", "--render-quality", "draft", "--out", s(&demos)]));
+    demos
+}
+
 fn successes(args: &[&str]) -> Vec<bool> {
     let out = mimic(&[&["eval", "sim", "--json"][..], args].concat());
     ok(&out);
@@ -95,16 +111,13 @@ fn dagger_adds_labelled_rollouts_and_goes_on_where_it_stopped() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let demos = tmp.path().join("demos");
     ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "3", "--no-images", "--out", s(&demos)]));
-    let cfg = tmp.path().join("bc.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "[run]\nname = \"dg\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nheld_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [32]\n[train]\nsteps = 40\nbatch_size = 32\nlog_every = 20\ncheckpoint_every = 40\neval_every = 40\n[eval]\nepisodes = 2\n[dagger]\nepisodes = 2\nbeta = 0.0\n",
-            tmp.path().join("runs").display(),
-            demos.display()
-        ),
-    )
-    .expect("config");
+    let cfg = config(
+        tmp.path(),
+        "bc.toml",
+        "dg",
+        &demos,
+        "held_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [32]\n[train]\nsteps = 40\nbatch_size = 32\nlog_every = 20\ncheckpoint_every = 40\neval_every = 40\n[eval]\nepisodes = 2\n[dagger]\nepisodes = 2\nbeta = 0.0\n",
+    );
     let run = tmp.path().join("runs/dg");
     ok(&mimic(&["dagger", s(&cfg), "--rounds", "0"]));
     let summary = run.join("round_00/train_summary.json");
@@ -137,18 +150,8 @@ fn dagger_adds_labelled_rollouts_and_goes_on_where_it_stopped() {
 #[test]
 fn dagger_refuses_a_camera_policy_trained_at_another_size() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let demos = tmp.path().join("cam");
-    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "1", "--width", "64", "--height", "48", "--render-quality", "draft", "--out", s(&demos)]));
-    let cfg = tmp.path().join("act.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "[run]\nname = \"dg\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nimage_size = [32, 32]\n[policy]\ntype = \"act\"\nbackbone = \"small\"\n[train]\nsteps = 2\n",
-            tmp.path().join("runs").display(),
-            demos.display()
-        ),
-    )
-    .expect("config");
+    let demos = camera_demos(tmp.path(), "1");
+    let cfg = config(tmp.path(), "act.toml", "dg", &demos, "image_size = [32, 32]\n[policy]\ntype = \"act\"\nbackbone = \"small\"\n[train]\nsteps = 2\n");
     let out = mimic(&["dagger", s(&cfg)]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("dataset.image_size is 32x32") && stderr.contains("observation.images.top"), "{stderr}");
@@ -160,18 +163,14 @@ fn dagger_refuses_a_camera_policy_trained_at_another_size() {
 #[test]
 fn dagger_rolls_out_a_camera_policy_and_records_its_frames() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let demos = tmp.path().join("cam");
-    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "2", "--width", "64", "--height", "48", "--render-quality", "draft", "--out", s(&demos)]));
-    let cfg = tmp.path().join("cam.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "[run]\nname = \"dgc\"\noutput_dir = \"{}\"\n[dataset]\npath = \"{}\"\nheld_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [16]\ncameras = [\"top\"]\n[train]\nsteps = 10\nbatch_size = 8\nlog_every = 5\ncheckpoint_every = 10\neval_every = 10\n[eval]\nepisodes = 1\n[dagger]\nrounds = 1\nepisodes = 1\nbeta = 0.0\nrender_quality = \"draft\"\n",
-            tmp.path().join("runs").display(),
-            demos.display()
-        ),
-    )
-    .expect("config");
+    let demos = camera_demos(tmp.path(), "2");
+    let cfg = config(
+        tmp.path(),
+        "cam.toml",
+        "dgc",
+        &demos,
+        "held_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [16]\ncameras = [\"top\"]\n[train]\nsteps = 10\nbatch_size = 8\nlog_every = 5\ncheckpoint_every = 10\neval_every = 10\n[eval]\nepisodes = 1\n[dagger]\nrounds = 1\nepisodes = 1\nbeta = 0.0\nrender_quality = \"draft\"\n",
+    );
     let out = mimic(&["dagger", s(&cfg)]);
     ok(&out);
     assert!(String::from_utf8_lossy(&out.stdout).contains("round 1: beta 0.000, 3 episodes (1200 frames)"));
