@@ -43,8 +43,8 @@ pack)
   # What travels to a GPU machine is the checkout's tracked and untracked files plus what is
   # carried, 64 MiB in all: the checkout's own files count against the bundle.
   tree=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -n 1 | cut -f1)
-  echo "gpu.sh: the checkout's files are $((tree / 1024 / 1024)) MiB of the 64 MiB; the largest lib files:"
-  (cd "$dir" && xz_sizes() { for f in mimic lib/*; do printf '%s %s\n' "$(xz -6 -T0 -c "$f" | wc -c)" "$f"; done; }; xz_sizes | sort -rn | head -n 8 | awk '{ printf "  %5.1f MiB compressed  %s\n", $1 / 1048576, $2 }')
+  echo "gpu.sh: the checkout's files are $((tree / 1024 / 1024)) MiB of the 64 MiB; the largest files of the bundle (unpacked):"
+  (cd "$dir" && du -b mimic lib/* | sort -rn | head -n 8 | awk '{ printf "  %6.1f MiB  %s\n", $1 / 1048576, $2 }')
   if [ $((size + tree)) -gt $((64 * 1024 * 1024)) ]; then
     echo "gpu.sh: the bundle and the checkout are over the 64 MiB a GPU machine takes (the binary with LLVM linked in, FFmpeg's codec libraries, the ACT fixture's weights): not ready to ship" >&2
     exit 1
