@@ -359,16 +359,16 @@ fn eval_sim_video_is_the_same_with_two_worker_processes() {
 #[test]
 fn record_with_two_worker_processes_writes_the_same_dataset() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let record = |name: &str, workers: &str| {
+    let record = |name: &str, workers: &str, frames: &str| {
         let out = tmp.path().join(name);
         let rec = mimic(&[
             "record", "--task", "transfer_cube", "--episodes", "3", "--seed", "11", "--width", "64", "--height", "48", "--render-quality", "fast", "--workers",
-            workers, "--out", out.to_str().expect("utf-8"),
+            workers, "--frames", frames, "--out", out.to_str().expect("utf-8"),
         ]);
         assert!(rec.status.success(), "{}", text(&rec.stderr));
         out
     };
-    let (one, two) = (record("one", "1"), record("two", "2"));
+    let (one, two) = (record("one", "1", "video"), record("two", "2", "video"));
     let files = |root: &Path| {
         let mut found = Vec::new();
         let mut dirs = vec![root.to_path_buf()];
@@ -392,6 +392,20 @@ fn record_with_two_worker_processes_writes_the_same_dataset() {
         assert!(x == y, "{} differs between one and two workers", p.display());
     }
     assert_eq!(mimic_data::LeRobotDataset::open(&two).expect("readable").episodes().len(), 3);
+    // `--frames png`: the same episodes with the camera as PNG images in the parquet files (no
+    // video file), the frames those the video holds up to its lossy coding.
+    let png = record("png", "2", "png");
+    assert!(!png.join("videos").exists(), "PNG frames write no videos");
+    let (v, p) = (mimic_data::LeRobotDataset::open(&one).expect("video"), mimic_data::LeRobotDataset::open(&png).expect("png"));
+    let cam = "observation.images.top";
+    assert_eq!(p.info().feature(cam).expect("camera").dtype, mimic_data::Dtype::Image);
+    assert_eq!(v.frames().vector("action", 250), p.frames().vector("action", 250));
+    assert_eq!(v.len(), p.len());
+    let rows: Vec<usize> = (0..v.len()).step_by(97).collect();
+    for (a, b) in v.decode_frames(cam, &rows).expect("decode").iter().zip(p.decode_frames(cam, &rows).expect("decode")) {
+        let diff = a.pixels.iter().zip(&b.pixels).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>() / a.pixels.len() as f64;
+        assert!(diff < 6.0, "the PNG frame differs from the video's by {diff} levels on average");
+    }
 }
 
 /// With stderr not a terminal (here a pipe), where the progress bar hides itself, an evaluation

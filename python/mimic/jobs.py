@@ -100,7 +100,8 @@ def run_dir(config, overrides=()):
 def record(task, out, *, threads=None, **settings):
     """Records scripted demonstrations of `task` into the new dataset folder `out`; settings:
     episodes, seed, cameras, width, height, no_images, keep_failed, workers, dims,
-    render_quality, noise, noise_fraction, expert ("scripted" or "replanning"). Returns the
+    render_quality, noise, noise_fraction, expert ("scripted" or "replanning"), frames ("video"
+    or "png": PNG images in the parquet files instead of mp4 videos). Returns the
     report (dataset, episodes, successes, kept, frames, seconds)."""
     return _run("record", {"task": task, "out": os.fspath(out), **settings}, threads)
 

@@ -78,6 +78,11 @@ pub struct RecordArgs {
     /// labels are recoveries from where the arm really is).
     #[arg(long, default_value = "scripted")]
     expert: String,
+    /// How camera frames are stored: `video` (mp4 through FFmpeg, as LeRobot's datasets) or
+    /// `png` (lossless PNG images in the parquet files, LeRobot's `image` dtype; larger files,
+    /// and what a build without FFmpeg records).
+    #[arg(long, default_value = "video")]
+    frames: mimic::record::FrameFormat,
 }
 
 pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
@@ -95,6 +100,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
         noise: args.noise,
         noise_fraction: args.noise_fraction,
         expert: args.expert.clone(),
+        frames: args.frames,
     };
     let console = Console::default();
     mimic::record(&spec, &console.ctx())?;

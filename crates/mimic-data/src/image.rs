@@ -71,6 +71,19 @@ impl RgbImage {
         Ok(Self { width: w, height: h, pixels })
     }
 
+    /// Encodes as an 8-bit RGB PNG (lossless: [`Self::from_png`] gives the same pixels back).
+    pub fn to_png(&self) -> Result<Vec<u8>, String> {
+        let mut out = Vec::new();
+        let mut enc = png::Encoder::new(&mut out, self.width, self.height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_compression(png::Compression::Fast);
+        let mut w = enc.write_header().map_err(|e| format!("cannot encode a PNG: {e}"))?;
+        w.write_image_data(&self.pixels).map_err(|e| format!("cannot encode a PNG: {e}"))?;
+        w.finish().map_err(|e| format!("cannot encode a PNG: {e}"))?;
+        Ok(out)
+    }
+
     /// Bilinear resize with pixel-centre alignment (the convention of torchvision with
     /// `align_corners=False`).
     pub fn resize_bilinear(&self, width: u32, height: u32) -> Self {
@@ -128,6 +141,7 @@ mod tests {
             enc.write_header().expect("header").write_image_data(&img.pixels).expect("data");
         }
         assert_eq!(RgbImage::from_png(&bytes).expect("decodes"), img);
+        assert_eq!(RgbImage::from_png(&img.to_png().expect("encodes")).expect("decodes"), img);
         assert!(RgbImage::from_png(&bytes[..bytes.len() / 2]).is_err());
         // Halving a 4x2 image averages 2x2 blocks.
         let half = img.resize_bilinear(2, 1);

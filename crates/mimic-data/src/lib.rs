@@ -1,11 +1,14 @@
 //! LeRobot datasets for mimic: reading codebase v2.0, v2.1 and v3.0 (parquet through arrow-rs,
 //! video through the system FFmpeg), training samples with action chunks and pad masks,
-//! normalization statistics, and writing v3.0 (AV1 video where FFmpeg has an encoder).
+//! normalization statistics, and writing v3.0 (AV1 video where FFmpeg has an encoder, or PNG
+//! frames in the parquet files). Without the `video` feature no FFmpeg library is linked.
 #![warn(missing_docs)]
 
+mod codecs;
 mod columns;
 pub mod convert;
 pub mod dataset;
+#[cfg(feature = "video")]
 pub mod encode;
 pub mod error;
 pub mod image;
@@ -15,7 +18,12 @@ pub mod split;
 pub mod stats;
 pub mod synth;
 pub mod verify;
+#[cfg(feature = "video")]
 pub mod video;
+#[cfg(not(feature = "video"))]
+mod no_video;
+#[cfg(not(feature = "video"))]
+pub use no_video::{encode, video};
 pub mod writer;
 
 pub use dataset::{FrameTable, LeRobotDataset, Sample, VideoCache};

@@ -1,5 +1,6 @@
 //! Writing LeRobot codebase v3.0 datasets: one data parquet, one mp4 per camera (episodes back
-//! to back), the episode and task tables, stats and info.json.
+//! to back) or, for `image` cameras, PNG frames in the data parquet (as LeRobot's `*_image`
+//! datasets keep them), the episode and task tables, stats and info.json.
 //!
 //! Everything is written under a temporary folder beside the destination and renamed into place
 //! by [`DatasetWriter::finish`], so an interrupted or failed write leaves no half dataset behind.
@@ -10,9 +11,10 @@ use std::sync::Arc;
 
 use arrow_array::builder::{ListBuilder, StringBuilder};
 use arrow_array::{
-    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch, StringArray,
+    ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch,
+    StringArray, StructArray,
 };
-use arrow_schema::{DataType, Field, Schema};
+use arrow_schema::{DataType, Field, Fields, Schema};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
@@ -63,6 +65,8 @@ pub struct DatasetWriter {
     episodes: Vec<EpisodeRecord>,
     current: Vec<FrameData>,
     encoders: BTreeMap<String, VideoEncoder>,
+    /// PNG bytes of every frame, per `image` camera.
+    pngs: BTreeMap<String, Vec<Vec<u8>>>,
     /// Per camera and channel: how many pixels had each byte value.
     histograms: BTreeMap<String, [[u64; 256]; 3]>,
     finished: bool,
@@ -89,11 +93,16 @@ impl DatasetWriter {
             if crate::meta::DEFAULT_COLUMNS.contains(&f.key.as_str()) {
                 return Err(DataError::inconsistent(root, format!("`{}` is a default column; do not declare it", f.key)));
             }
-            if !matches!(f.dtype, Dtype::Float32 | Dtype::Bool | Dtype::Video) {
+            if !matches!(f.dtype, Dtype::Float32 | Dtype::Bool | Dtype::Video | Dtype::Image) {
                 return Err(DataError::inconsistent(
                     root,
-                    format!("`{}`: the writer stores float32, bool and video features (got {})", f.key, f.dtype.as_str()),
+                    format!("`{}`: the writer stores float32, bool, video and image features (got {})", f.key, f.dtype.as_str()),
                 ));
+            }
+            if f.dtype == Dtype::Video && !cfg!(feature = "video") {
+                return Err(crate::encode::VideoEncoder::create(&root.join(camera_file(&f.key)), 0, 0, fps)
+                    .err()
+                    .unwrap_or_else(|| DataError::inconsistent(root, "no video encoder")));
             }
         }
         let parent = root.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
@@ -125,6 +134,7 @@ impl DatasetWriter {
             episodes: Vec::new(),
             current: Vec::new(),
             encoders: BTreeMap::new(),
+            pngs: BTreeMap::new(),
             histograms: BTreeMap::new(),
             finished: false,
         })
@@ -139,7 +149,7 @@ impl DatasetWriter {
     pub fn add_frame(&mut self, frame: FrameData) -> Result<()> {
         for f in &self.features {
             match f.dtype {
-                Dtype::Video => {
+                Dtype::Video | Dtype::Image => {
                     let img = frame.images.get(&f.key).ok_or_else(|| {
                         DataError::inconsistent(&self.root, format!("frame lacks camera `{}`", f.key))
                     })?;
@@ -201,14 +211,20 @@ impl DatasetWriter {
                 col.extend_from_slice(&frame.vectors[k]);
             }
             for (key, img) in &frame.images {
-                if !self.features.iter().any(|f| f.key == *key && f.dtype == Dtype::Video) {
-                    continue;
+                match self.features.iter().find(|f| f.key == *key).map(|f| f.dtype) {
+                    Some(Dtype::Video) => {
+                        if !self.encoders.contains_key(key) {
+                            let enc = VideoEncoder::create(&self.tmp.join(camera_file(key)), img.width, img.height, self.fps)?;
+                            self.encoders.insert(key.clone(), enc);
+                        }
+                        self.encoders.get_mut(key).expect("inserted above").push(img)?;
+                    }
+                    Some(Dtype::Image) => {
+                        let png = img.to_png().map_err(|m| DataError::inconsistent(&self.root, format!("`{key}`: {m}")))?;
+                        self.pngs.entry(key.clone()).or_default().push(png);
+                    }
+                    _ => continue,
                 }
-                if !self.encoders.contains_key(key) {
-                    let enc = VideoEncoder::create(&self.tmp.join(camera_file(key)), img.width, img.height, self.fps)?;
-                    self.encoders.insert(key.clone(), enc);
-                }
-                self.encoders.get_mut(key).expect("inserted above").push(img)?;
                 let h = self.histograms.entry(key.clone()).or_insert([[0u64; 256]; 3]);
                 for px in img.pixels.chunks_exact(3) {
                     for c in 0..3 {
@@ -297,6 +313,19 @@ impl DatasetWriter {
             };
             fields.push(field);
             cols.push(col);
+        }
+        // `image` cameras: a struct of the PNG bytes and a (null) path per row, as the Hugging
+        // Face `Image` feature stores it.
+        for f in self.features.iter().filter(|f| f.dtype == Dtype::Image) {
+            let pngs = self.pngs.get(&f.key).map(Vec::as_slice).unwrap_or(&[]);
+            let struct_fields =
+                Fields::from(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)]);
+            let bytes = BinaryArray::from(pngs.iter().map(|b| Some(b.as_slice())).collect::<Vec<_>>());
+            let paths = StringArray::from(vec![None::<&str>; pngs.len()]);
+            let col = StructArray::try_new(struct_fields.clone(), vec![Arc::new(bytes) as ArrayRef, Arc::new(paths)], None)
+                .map_err(|e| DataError::inconsistent(&self.tmp, e.to_string()))?;
+            fields.push(Field::new(&f.key, DataType::Struct(struct_fields), true));
+            cols.push(Arc::new(col));
         }
         fields.push(Field::new("timestamp", DataType::Float32, true));
         cols.push(Arc::new(Float32Array::from(self.timestamp.clone())));
@@ -523,6 +552,9 @@ fn quantile_sorted(v: &[f32], q: f64) -> f64 {
 
 fn hf_features(features: &[Feature]) -> Value {
     let mut out = serde_json::Map::new();
+    for f in features.iter().filter(|f| f.dtype == Dtype::Image) {
+        out.insert(f.key.clone(), json!({ "_type": "Image" }));
+    }
     for f in features.iter().filter(|f| !f.dtype.is_visual()) {
         let value = json!({ "dtype": f.dtype.as_str(), "_type": "Value" });
         let spec = if f.width() == 1 && f.shape.len() == 1 {

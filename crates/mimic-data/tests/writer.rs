@@ -32,12 +32,17 @@ fn image(ep: usize, f: usize) -> RgbImage {
 }
 
 fn write_small(root: &std::path::Path, lengths: &[usize]) -> PathBuf {
+    write_small_as(root, lengths, Dtype::Video)
+}
+
+/// Three episodes of the given lengths, the camera stored as `camera` (video or image).
+fn write_small_as(root: &std::path::Path, lengths: &[usize], camera: Dtype) -> PathBuf {
     let features = vec![
         feature("observation.state", Dtype::Float32, &[14]),
         feature("observation.environment_state", Dtype::Float32, &[7]),
         feature("action", Dtype::Float32, &[14]),
         feature("next.done", Dtype::Bool, &[1]),
-        feature("observation.images.top", Dtype::Video, &[H as usize, W as usize, 3]),
+        feature("observation.images.top", camera, &[H as usize, W as usize, 3]),
     ];
     let mut w = DatasetWriter::create(root, 50, Some("aloha"), features).expect("create");
     for (ep, &n) in lengths.iter().enumerate() {
@@ -153,4 +158,34 @@ fn converting_v21_to_v30_keeps_the_data() {
         let err = a.pixels.iter().zip(&b.pixels).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>() / a.pixels.len() as f64;
         assert!(err < 4.0, "row {row}: re-encoding changed the frame by {err} levels on average");
     }
+}
+
+#[test]
+fn png_cameras_write_and_read_back_exactly() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let root = write_small_as(&tmp.path().join("ds"), &[12, 7, 9], Dtype::Image);
+    assert!(!root.join("videos").exists(), "PNG cameras write no video files");
+    let info: Value = serde_json::from_str(&std::fs::read_to_string(root.join("meta/info.json")).expect("info")).expect("json");
+    let cam = &info["features"]["observation.images.top"];
+    assert_eq!((cam["dtype"].as_str(), &cam["shape"]), (Some("image"), &serde_json::json!([H, W, 3])));
+    assert!(info["video_path"].is_null() && cam.get("info").is_none(), "{info}");
+    let ds = LeRobotDataset::open(&root).expect("reads back");
+    assert_eq!(ds.info().feature("observation.images.top").expect("cam").dtype, Dtype::Image);
+    for ep in ds.episodes() {
+        let rows: Vec<usize> = (ep.from..ep.to).collect();
+        let frames = ds.decode_frames("observation.images.top", &rows).expect("decode");
+        assert_eq!(frames.len(), ep.length);
+        for (f, got) in frames.iter().enumerate() {
+            assert_eq!(*got, image(ep.index, f), "episode {} frame {f}: PNG is lossless", ep.index);
+        }
+    }
+    // The camera's stats are the exact pixel statistics, as for a video camera.
+    let stats: Value = serde_json::from_str(&std::fs::read_to_string(root.join("meta/stats.json")).expect("stats")).expect("json");
+    let n: usize = 12 + 7 + 9;
+    let green_mean = 110.0 / 255.0 * (1.0 - (16.0 * 32.0) / f64::from(H * W)) + 40.0 / 255.0 * (16.0 * 32.0) / f64::from(H * W);
+    let got = stats["observation.images.top"]["mean"][1][0][0].as_f64().expect("mean");
+    assert!((got - green_mean).abs() < 1e-9, "green mean {got}, want {green_mean}");
+    assert_eq!(stats["observation.images.top"]["count"], serde_json::json!([n]));
+    let report = mimic_data::verify::verify(&root, true);
+    assert!(report.ok(), "{:?}", report.problems);
 }

@@ -133,6 +133,10 @@ fn check_scene_and_render() -> (Check, Check) {
 }
 
 fn check_ffmpeg() -> Check {
+    if !cfg!(feature = "video") {
+        // Not a fault of the machine: this build stores camera frames as PNG images.
+        return Check::pass("ffmpeg", "built without FFmpeg (cargo feature `video` off): camera frames as PNG images only".into());
+    }
     match mimic_data::video::probe_ffmpeg() {
         Ok(info) if !info.av1_decoders.is_empty() => Check::pass(
             "ffmpeg",

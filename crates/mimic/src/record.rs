@@ -63,6 +63,32 @@ pub struct RecordSpec {
     /// (closed loop: it decides from every state, so under `noise` its labels are recoveries
     /// from where the arm really is).
     pub expert: String,
+    /// How camera frames are stored: `video` (AV1 or H.264 mp4 files through FFmpeg, as
+    /// LeRobot's datasets have them) or `png` (lossless PNG images in the parquet files, LeRobot's
+    /// `image` dtype: larger, no FFmpeg needed to read or write them).
+    pub frames: FrameFormat,
+}
+
+/// How a recording stores camera frames.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameFormat {
+    /// mp4 video per camera (AV1 where FFmpeg has an encoder).
+    #[default]
+    Video,
+    /// PNG images in the data parquet.
+    Png,
+}
+
+impl std::str::FromStr for FrameFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "video" => Ok(Self::Video),
+            "png" => Ok(Self::Png),
+            other => Err(format!("unknown frame format `{other}` (video or png)")),
+        }
+    }
 }
 
 pub use mimic_sim::eval::perturb;
@@ -83,6 +109,7 @@ impl Default for RecordSpec {
             noise: 0.0,
             noise_fraction: 1.0,
             expert: "scripted".into(),
+            frames: FrameFormat::Video,
         }
     }
 }
@@ -285,7 +312,10 @@ pub fn record(spec: &RecordSpec, ctx: &Ctx<'_>) -> anyhow::Result<RecordReport> 
     for cam in &cameras(spec) {
         features.push(Feature {
             key: format!("observation.images.{cam}"),
-            dtype: Dtype::Video,
+            dtype: match spec.frames {
+                FrameFormat::Video => Dtype::Video,
+                FrameFormat::Png => Dtype::Image,
+            },
             shape: vec![spec.height as usize, spec.width as usize, 3],
             names: json!(["height", "width", "channel"]),
             info: None,
