@@ -2,10 +2,18 @@
 # The one script a GPU machine runs. GPU machines here are offline and take at most 64 MiB of
 # files, so the work is split in two:
 #
-#   scripts/check/gpu.sh pack [DIR]   here: builds mimic with `--features cuda,wgpu` (CI's GPU build, after
-#       `scripts/bootstrap.sh --gpu`), strips the binary and gathers what it loads that a bare
-#       machine may lack (MuJoCo, FFmpeg and their libraries), CUDA's libdevice, and a tiny
-#       camera dataset recorded here, into DIR (default gpu_bundle/, git-ignored); prints its size.
+#   scripts/check/gpu.sh pack [DIR]   here: builds mimic with `--features cuda,wgpu` and without
+#       the default features (after `scripts/bootstrap.sh --gpu`): no FFmpeg, whose codec libraries
+#       alone are over 50 MiB compressed, and no MPI. It strips the binary and gathers what it
+#       loads that a bare machine may lack (MuJoCo), CUDA's libdevice, and a tiny camera dataset
+#       recorded here with PNG frames, into DIR (default gpu_bundle/, git-ignored) and DIR.tar.xz;
+#       prints the sizes against the 64 MiB a GPU machine takes.
+#   scripts/check/gpu.sh slim | unslim   what travels to a GPU machine is the whole checkout
+#       besides what is carried: `slim` deletes the tracked files the check does not need and that
+#       would not fit (the ACT fixture's 44 MiB of ResNet weights; only when unmodified), `unslim`
+#       restores them from git.
+#   A device call then runs, carrying gpu_bundle.tar.xz:
+#       tar -xJf gpu_bundle.tar.xz && bash gpu_bundle/gpu.sh run gpu_bundle
 #   scripts/check/gpu.sh run [DIR]    on the GPU machine (or here, to try everything up to the
 #       GPU): `mimic doctor`; a tiny BC and a tiny camera ACT trained 20 steps on the CPU, on
 #       `cuda` and on `wgpu` (Vulkan on an NVIDIA machine), each GPU loss curve against the CPU's (relative gap below TOL,
@@ -17,12 +25,26 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 mode="${1:-}"
 dir="${2:-gpu_bundle}"
+# Tracked files the GPU check does not read, too large to travel with it.
+heavy=(tests/fixtures/act/act_tiny_a/policy/model.safetensors)
+# The checkout's files that would travel once the heavy ones are gone: tracked and untracked
+# but not ignored, NUL-separated.
+travelling() {
+  git ls-files -z --cached --others --exclude-standard | while IFS= read -r -d '' f; do
+    [ -e "$f" ] || continue
+    case " ${heavy[*]} " in *" $f "*) continue ;; esac
+    printf '%s\0' "$f"
+  done
+}
 
 case "$mode" in
 pack)
   export CUDARC_CUDA_VERSION="${CUDARC_CUDA_VERSION:-12080}"
-  cargo build --locked -q -p mimic-cli --features cuda,wgpu
+  cargo build --locked -q -p mimic-cli --no-default-features --features cuda,wgpu
   bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
+  if ldd "$bin" | grep -q libavcodec; then
+    echo "gpu.sh: $bin still links FFmpeg" >&2; exit 1
+  fi
   rm -rf "$dir"; mkdir -p "$dir/lib"
   strip -o "$dir/mimic" "$bin"
   # The shared libraries it loads, but glibc's own and the GPU drivers (the machine's).
@@ -32,32 +54,53 @@ pack)
       *) cp -L "$lib" "$dir/lib/" ;;
     esac
   done
+  # wgpu opens the Vulkan loader at run time: a GPU machine's image may not have one.
+  cp -L /usr/lib/x86_64-linux-gnu/libvulkan.so.1 "$dir/lib/"
   strip --strip-unneeded "$dir/lib/"*.so* 2>/dev/null || true
   mkdir -p "$dir/cuda/nvvm/libdevice"
   cp third_party/cuda_nvcc/nvvm/libdevice/libdevice.10.bc "$dir/cuda/nvvm/libdevice/"
-  "$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality draft --out "$dir/tc" >/dev/null 2>&1
+  "$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality draft --frames png --out "$dir/tc" >/dev/null
   cp scripts/check/gpu.sh "$dir/"
   tar -C "$(dirname "$dir")" -cJf "$dir.tar.xz" "$(basename "$dir")"
   size=$(stat -c %s "$dir.tar.xz")
   echo "gpu.sh: packed $dir ($(du -sh "$dir" | cut -f1) unpacked, $(du -h "$dir.tar.xz" | cut -f1) as $dir.tar.xz; the limit is 64 MiB)"
+  echo "gpu.sh: the largest files of the bundle (unpacked):"
+  (cd "$dir" && du -b mimic lib/* | sort -rn | head -n 5 | awk '{ printf "  %6.1f MiB  %s\n", $1 / 1048576, $2 }')
   # What travels to a GPU machine is the checkout's tracked and untracked files plus what is
-  # carried, 64 MiB in all: the checkout's own files count against the bundle.
-  tree=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -n 1 | cut -f1)
-  echo "gpu.sh: the checkout's files are $((tree / 1024 / 1024)) MiB of the 64 MiB; the largest files of the bundle (unpacked):"
-  (cd "$dir" && du -b mimic lib/* | sort -rn | head -n 8 | awk '{ printf "  %6.1f MiB  %s\n", $1 / 1048576, $2 }')
+  # carried, 64 MiB in all: the checkout's own files (after `slim`) count against the bundle.
+  tree=$(travelling | xargs -0 du -b | awk '{ s += $1 } END { print s + 0 }')
+  echo "gpu.sh: the checkout after \`slim\` is $((tree / 1024 / 1024)) MiB, the bundle $((size / 1024 / 1024)) MiB: $(((size + tree) / 1024 / 1024)) MiB of the 64 MiB"
   if [ $((size + tree)) -gt $((64 * 1024 * 1024)) ]; then
-    echo "gpu.sh: the bundle and the checkout are over the 64 MiB a GPU machine takes (the binary with LLVM linked in, FFmpeg's codec libraries, the ACT fixture's weights): not ready to ship" >&2
+    echo "gpu.sh: the bundle and the checkout are over the 64 MiB a GPU machine takes: not ready to ship" >&2
     exit 1
   fi
+  ;;
+slim)
+  for f in "${heavy[@]}"; do
+    [ -e "$f" ] || continue
+    git diff --quiet -- "$f" || { echo "gpu.sh: $f has changes git does not hold: not deleting it" >&2; exit 1; }
+    rm -- "$f"; echo "gpu.sh: deleted $f (\`scripts/check/gpu.sh unslim\` restores it)"
+  done
+  ;;
+unslim)
+  git checkout -- "${heavy[@]}" && echo "gpu.sh: restored ${heavy[*]}"
   ;;
 run)
   tol="${TOL:-1e-3}"
   if [ -x "$dir/mimic" ]; then bin="$dir/mimic"; else bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"; fi
   export LD_LIBRARY_PATH="$dir/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
   export CUDA_PATH="${CUDA_PATH:-$PWD/$dir/cuda}"
+  # NVIDIA's Vulkan driver where the machine's loader does not look for it by itself.
+  nvidia_icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+  if [ -z "${VK_DRIVER_FILES:-}" ] && [ -f "$nvidia_icd" ]; then export VK_DRIVER_FILES=$nvidia_icd; fi
   data="$dir/tc"; [ -d "$data" ] || data="${DATASET:?no $dir/tc: pack first, or give DATASET}"
   work="$(mktemp -d "${TMPDIR:-/tmp}/mimic-gpu.XXXXXX")"
-  trap 'rm -rf "$work"' EXIT
+  # The logs come back from a device call under $OUT; KEEP=1 keeps the folder here.
+  finish() {
+    if [ -n "${OUT:-}" ] && [ -d "$OUT" ]; then tar -C "$work" -czf "$OUT/gpu_logs.tar.gz" --exclude='*.safetensors' --exclude='*.bin' . || true; fi
+    if [ "${KEEP:-0}" = 1 ]; then echo "gpu.sh: kept $work" >&2; else rm -rf "$work"; fi
+  }
+  trap finish EXIT
   export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$work}"
   "$bin" doctor --json > "$work/doctor.json" 2>/dev/null || true
   python3 - "$work/doctor.json" <<'PY'
@@ -116,5 +159,5 @@ sys.exit(status)
 PY
   ;;
 *)
-  echo "usage: scripts/check/gpu.sh pack [DIR] | run [DIR]" >&2; exit 2 ;;
+  echo "usage: scripts/check/gpu.sh pack [DIR] | run [DIR] | slim | unslim" >&2; exit 2 ;;
 esac

@@ -493,7 +493,8 @@ fn held_out_loss<M: TrainableModel>(model: &M, ds: &LeRobotDataset, rows: &[usiz
         let batch = make_batch(ds, chunk, cfg, &mut cache)?;
         let tb = to_tensors(&batch, norm, f, &device)?;
         let mut rng = SplitMix64::new(0x5EED_0000 + i as u64);
-        let l = crate::on_pool(|| valid.loss(&tb, &mut rng).total.into_scalar::<f32>());
+        let l = crate::on_pool(|| valid.loss(&tb, &mut rng).total.try_into_scalar::<f32>())
+            .map_err(|e| PoliciesError::device(&device, "in the held-out loss", e))?;
         sum += f64::from(l) * chunk.len() as f64;
         n += chunk.len();
     }
@@ -682,11 +683,16 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         let (total, mut parts, mut value) = crate::on_pool(|| {
             crate::shard::with_shard(shard, || {
                 let terms = model.loss(&tb, &mut rng);
-                let value = terms.total.clone().into_scalar::<f32>();
-                let parts: Vec<(&'static str, f32)> = terms.parts.into_iter().map(|(name, t)| (name, t.into_scalar::<f32>())).collect();
-                (terms.total, parts, value)
+                let value = terms.total.clone().try_into_scalar::<f32>()?;
+                let parts = terms
+                    .parts
+                    .into_iter()
+                    .map(|(name, t)| t.try_into_scalar::<f32>().map(|v| (name, v)))
+                    .collect::<std::result::Result<Vec<(&'static str, f32)>, _>>()?;
+                Ok((terms.total, parts, value))
             })
-        });
+        })
+        .map_err(|e: burn::tensor::TensorReadError| PoliciesError::device(&device, format!("at training step {step}"), e))?;
         let mut grads = crate::on_pool(|| GradientsParams::from_grads(total.backward(), &model));
         let mut stop = opts.interrupt.load(Ordering::SeqCst);
         if ranks > 1 {

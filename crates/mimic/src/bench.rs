@@ -48,24 +48,28 @@ pub fn act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, steps:
         len: batch,
     };
     let mut rng = SplitMix64::new(3);
-    let mut step = |model: mimic_policies::act::train::ActTrainer| -> mimic_policies::act::train::ActTrainer {
+    let mut step = |model: mimic_policies::act::train::ActTrainer| -> anyhow::Result<mimic_policies::act::train::ActTrainer> {
         let terms = model.loss(&batch_t, &mut rng);
-        let _ = terms.total.clone().into_scalar::<f32>();
+        terms
+            .total
+            .clone()
+            .try_into_scalar::<f32>()
+            .map_err(|e| mimic_policies::PoliciesError::device(&device, format!("in an ACT training step at {h}x{w}, batch {batch}"), e))?;
         let grads = GradientsParams::from_grads(terms.total.backward(), &model);
         grad_scale.set(global_norm_factor(&model, &grads, Some(10.0)).1);
-        optim.step(1e-5, model, grads)
+        Ok(optim.step(1e-5, model, grads))
     };
     for _ in 0..2 {
-        model = step(model);
+        model = step(model)?;
     }
     let t = Instant::now();
     // On a pool worker, as the trainer and the policy run them.
-    model = mimic_policies::on_pool(|| {
+    model = mimic_policies::on_pool(|| -> anyhow::Result<_> {
         for _ in 0..steps {
-            model = step(model);
+            model = step(model)?;
         }
-        model
-    });
+        Ok(model)
+    })?;
     let train_ms = 1e3 * t.elapsed().as_secs_f64() / steps.max(1) as f64;
     let plain = mimic_policies::inference_device();
     let valid = burn::module::Module::valid(&model.model);
