@@ -3,7 +3,7 @@
 # files, so the work is split in two:
 #
 #   scripts/check/gpu.sh pack [DIR]   here: builds mimic with `--features cuda,wgpu` and without
-#       the default features (after `scripts/bootstrap.sh --gpu`): no FFmpeg, whose codec libraries
+#       the default features (CI's GPU build, after `scripts/bootstrap.sh --gpu`): no FFmpeg, whose codec libraries
 #       alone are over 50 MiB compressed, and no MPI. It strips the binary and gathers what it
 #       loads that a bare machine may lack (MuJoCo), CUDA's libdevice, and a tiny camera dataset
 #       recorded here with PNG frames, into DIR (default gpu_bundle/, git-ignored) and DIR.tar.xz;

@@ -13,10 +13,12 @@ if ! dpkg-query -W -f='${Status}' mesa-vulkan-drivers 2>/dev/null | grep -q "ins
   DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends mesa-vulkan-drivers libvulkan1 >/dev/null
 fi
 # FEATURES=cuda,wgpu (what .ci/run builds, after `scripts/bootstrap.sh --gpu`) also compiles the
-# CUDA backend: with no NVIDIA driver here, `mimic doctor` must say so for `cuda`.
+# CUDA backend: with no NVIDIA driver here, `mimic doctor` must say so for `cuda`. The build is
+# without the default features (no FFmpeg, no MPI), the one `scripts/check/gpu.sh pack` ships
+# to GPU machines, so its camera data is recorded with PNG frames.
 features="${FEATURES:-wgpu}"
 export CUDARC_CUDA_VERSION="${CUDARC_CUDA_VERSION:-12080}"
-cargo build --locked -q -p mimic-cli --features "$features"
+cargo build --locked -q -p mimic-cli --no-default-features --features "$features"
 bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 work="$(mktemp -d "${TMPDIR:-/tmp}/mimic-wgpu.XXXXXX")"
 trap 'rm -rf "$work"' EXIT
@@ -55,7 +57,16 @@ PY
     fi
     ;;
 esac
-"$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality fast --out "$work/tc" >/dev/null 2>&1
+if ldd "$bin" | grep -q libavcodec; then
+  echo "check_wgpu: FAIL: the build without the default features links FFmpeg"; exit 1
+fi
+"$bin" record --task transfer_cube --episodes 2 --width 64 --height 48 --render-quality fast --frames png --out "$work/tc" >/dev/null 2>&1
+# A video is a clear error in this build, before anything is written.
+if "$bin" record --task transfer_cube --episodes 1 --width 64 --height 48 --out "$work/tc_video" > "$work/video.log" 2>&1 \
+  || [ -e "$work/tc_video" ] || ! grep -q "built without FFmpeg" "$work/video.log" || grep -q panicked "$work/video.log"; then
+  echo "check_wgpu: FAIL: recording video without FFmpeg said:"; cat "$work/video.log"; exit 1
+fi
+echo "check_wgpu: no FFmpeg in this build: $(grep -m1 error "$work/video.log" | cut -c1-140)"
 runs="$work/runs"
 write() {  # name policy-lines
   printf '[run]\nname = "%s"\noutput_dir = "%s"\n[dataset]\npath = "%s"\nheld_out_episodes = [1]\n[policy]\n%b\n[train]\nsteps = %s\nbatch_size = 4\nlog_every = 1\ncheckpoint_every = %s\neval_every = %s\n' \
