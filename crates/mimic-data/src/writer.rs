@@ -65,12 +65,28 @@ pub struct DatasetWriter {
     episodes: Vec<EpisodeRecord>,
     current: Vec<FrameData>,
     encoders: BTreeMap<String, VideoEncoder>,
-    /// PNG bytes of every frame, per `image` camera.
-    pngs: BTreeMap<String, Vec<Vec<u8>>>,
+    /// The PNG frames of each `image` camera, spilled to a file as they come.
+    pngs: BTreeMap<String, PngSpill>,
     /// Per camera and channel: how many pixels had each byte value.
     histograms: BTreeMap<String, [[u64; 256]; 3]>,
     finished: bool,
 }
+
+/// PNG frames written back to back into a scratch file inside the temporary folder (a recording
+/// at 640x480 holds gigabytes of them), read back in row groups when the data parquet is written.
+#[derive(Debug)]
+struct PngSpill {
+    path: PathBuf,
+    out: Option<std::io::BufWriter<std::fs::File>>,
+    lengths: Vec<usize>,
+}
+
+/// Rows per parquet row group in a dataset with `image` cameras: a reader seeking one frame
+/// skips whole groups instead of decoding the column from its start.
+const IMAGE_ROWS_PER_GROUP: usize = 100;
+
+/// Where the PNG spills live inside the temporary folder (removed before it is renamed).
+const SPILL_DIR: &str = ".frames";
 
 fn camera_file(key: &str) -> String {
     format!("videos/{key}/chunk-000/file-000.mp4")
@@ -220,8 +236,19 @@ impl DatasetWriter {
                         self.encoders.get_mut(key).expect("inserted above").push(img)?;
                     }
                     Some(Dtype::Image) => {
+                        use std::io::Write as _;
                         let png = img.to_png().map_err(|m| DataError::inconsistent(&self.root, format!("`{key}`: {m}")))?;
-                        self.pngs.entry(key.clone()).or_default().push(png);
+                        if !self.pngs.contains_key(key) {
+                            let dir = self.tmp.join(SPILL_DIR);
+                            std::fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
+                            let path = dir.join(format!("{}.png-stream", self.pngs.len()));
+                            let file = std::fs::File::create(&path).map_err(|e| DataError::io(&path, e))?;
+                            self.pngs.insert(key.clone(), PngSpill { path, out: Some(std::io::BufWriter::new(file)), lengths: Vec::new() });
+                        }
+                        let spill = self.pngs.get_mut(key).expect("inserted above");
+                        let out = spill.out.as_mut().expect("open until the data is written");
+                        out.write_all(&png).map_err(|e| DataError::io(&spill.path, e))?;
+                        spill.lengths.push(png.len());
                     }
                     _ => continue,
                 }
@@ -282,7 +309,7 @@ impl DatasetWriter {
         out
     }
 
-    fn write_data(&self) -> Result<()> {
+    fn write_data(&mut self) -> Result<()> {
         let n = self.timestamp.len();
         let mut fields = Vec::new();
         let mut cols: Vec<ArrayRef> = Vec::new();
@@ -315,17 +342,12 @@ impl DatasetWriter {
             cols.push(col);
         }
         // `image` cameras: a struct of the PNG bytes and a (null) path per row, as the Hugging
-        // Face `Image` feature stores it.
-        for f in self.features.iter().filter(|f| f.dtype == Dtype::Image) {
-            let pngs = self.pngs.get(&f.key).map(Vec::as_slice).unwrap_or(&[]);
-            let struct_fields =
-                Fields::from(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)]);
-            let bytes = BinaryArray::from(pngs.iter().map(|b| Some(b.as_slice())).collect::<Vec<_>>());
-            let paths = StringArray::from(vec![None::<&str>; pngs.len()]);
-            let col = StructArray::try_new(struct_fields.clone(), vec![Arc::new(bytes) as ArrayRef, Arc::new(paths)], None)
-                .map_err(|e| DataError::inconsistent(&self.tmp, e.to_string()))?;
-            fields.push(Field::new(&f.key, DataType::Struct(struct_fields), true));
-            cols.push(Arc::new(col));
+        // Face `Image` feature stores it; their columns are filled in per row group below.
+        let struct_fields = Fields::from(vec![Field::new("bytes", DataType::Binary, true), Field::new("path", DataType::Utf8, true)]);
+        let image_keys: Vec<String> = self.features.iter().filter(|f| f.dtype == Dtype::Image).map(|f| f.key.clone()).collect();
+        let first_image = fields.len();
+        for key in &image_keys {
+            fields.push(Field::new(key, DataType::Struct(struct_fields.clone()), true));
         }
         fields.push(Field::new("timestamp", DataType::Float32, true));
         cols.push(Arc::new(Float32Array::from(self.timestamp.clone())));
@@ -340,7 +362,59 @@ impl DatasetWriter {
         }
         let hf = json!({ "info": { "features": hf_features(&self.all_features()) } });
         let schema = Schema::new(fields).with_metadata(std::collections::HashMap::from([("huggingface".to_string(), hf.to_string())]));
-        write_parquet(&self.tmp.join("data/chunk-000/file-000.parquet"), schema, cols)
+        let path = self.tmp.join("data/chunk-000/file-000.parquet");
+        if image_keys.is_empty() {
+            return write_parquet(&path, schema, cols);
+        }
+        for spill in self.pngs.values_mut() {
+            if let Some(mut out) = spill.out.take() {
+                use std::io::Write as _;
+                out.flush().map_err(|e| DataError::io(&spill.path, e))?;
+            }
+        }
+        let mut readers = Vec::new();
+        for key in &image_keys {
+            let spill = self.pngs.get(key).ok_or_else(|| DataError::inconsistent(&self.root, format!("no frames of `{key}`")))?;
+            let file = std::fs::File::open(&spill.path).map_err(|e| DataError::io(&spill.path, e))?;
+            readers.push((std::io::BufReader::new(file), &spill.lengths, spill.path.clone()));
+        }
+        let pq = |e: parquet::errors::ParquetError| DataError::Parquet { path: path.clone(), message: e.to_string() };
+        let dir = path.parent().expect("inside the temporary folder");
+        std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
+        mimic_core::fsutil::fault("dataset.write").map_err(|e| DataError::io(&path, e))?;
+        let file = std::fs::File::create(&path).map_err(|e| DataError::io(&path, e))?;
+        let props = WriterProperties::builder()
+            .set_compression(Compression::SNAPPY)
+            .set_max_row_group_row_count(Some(IMAGE_ROWS_PER_GROUP))
+            .build();
+        let schema = Arc::new(schema);
+        let mut w = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(pq)?;
+        // Group by group: only one group's frames are in memory at a time.
+        for from in (0..n).step_by(IMAGE_ROWS_PER_GROUP) {
+            let len = IMAGE_ROWS_PER_GROUP.min(n - from);
+            let mut group: Vec<ArrayRef> = cols.iter().map(|c| c.slice(from, len)).collect();
+            for (i, (reader, lengths, spill)) in readers.iter_mut().enumerate() {
+                use std::io::Read as _;
+                let mut frames = Vec::with_capacity(len);
+                for &bytes in &lengths[from..from + len] {
+                    let mut png = vec![0u8; bytes];
+                    reader.read_exact(&mut png).map_err(|e| DataError::io(spill.as_path(), e))?;
+                    frames.push(png);
+                }
+                let bytes = BinaryArray::from(frames.iter().map(|b| Some(b.as_slice())).collect::<Vec<_>>());
+                let paths = StringArray::from(vec![None::<&str>; len]);
+                let col = StructArray::try_new(struct_fields.clone(), vec![Arc::new(bytes) as ArrayRef, Arc::new(paths)], None)
+                    .map_err(|e| DataError::inconsistent(&self.tmp, e.to_string()))?;
+                group.insert(first_image + i, Arc::new(col));
+            }
+            let batch = RecordBatch::try_new(schema.clone(), group)
+                .map_err(|e| DataError::inconsistent(&path, format!("cannot build the table: {e}")))?;
+            w.write(&batch).map_err(pq)?;
+        }
+        w.close().map_err(pq)?;
+        drop(readers);
+        let spills = self.tmp.join(SPILL_DIR);
+        std::fs::remove_dir_all(&spills).map_err(|e| DataError::io(&spills, e))
     }
 
     fn write_episodes(&self) -> Result<()> {

@@ -163,8 +163,14 @@ fn converting_v21_to_v30_keeps_the_data() {
 #[test]
 fn png_cameras_write_and_read_back_exactly() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let root = write_small_as(&tmp.path().join("ds"), &[12, 7, 9], Dtype::Image);
+    // 217 rows: the data parquet is written in row groups of 100, the frames spilled to a
+    // scratch file until then (gone from the dataset).
+    let root = write_small_as(&tmp.path().join("ds"), &[120, 7, 90], Dtype::Image);
     assert!(!root.join("videos").exists(), "PNG cameras write no video files");
+    assert!(!root.join(".frames").exists(), "the scratch frames are removed");
+    let data = std::fs::File::open(root.join("data/chunk-000/file-000.parquet")).expect("data");
+    let groups = parquet::file::reader::FileReader::metadata(&parquet::file::reader::SerializedFileReader::new(data).expect("parquet")).num_row_groups();
+    assert_eq!(groups, 3);
     let info: Value = serde_json::from_str(&std::fs::read_to_string(root.join("meta/info.json")).expect("info")).expect("json");
     let cam = &info["features"]["observation.images.top"];
     assert_eq!((cam["dtype"].as_str(), &cam["shape"]), (Some("image"), &serde_json::json!([H, W, 3])));
@@ -181,7 +187,7 @@ fn png_cameras_write_and_read_back_exactly() {
     }
     // The camera's stats are the exact pixel statistics, as for a video camera.
     let stats: Value = serde_json::from_str(&std::fs::read_to_string(root.join("meta/stats.json")).expect("stats")).expect("json");
-    let n: usize = 12 + 7 + 9;
+    let n: usize = 120 + 7 + 90;
     let green_mean = 110.0 / 255.0 * (1.0 - (16.0 * 32.0) / f64::from(H * W)) + 40.0 / 255.0 * (16.0 * 32.0) / f64::from(H * W);
     let got = stats["observation.images.top"]["mean"][1][0][0].as_f64().expect("mean");
     assert!((got - green_mean).abs() < 1e-9, "green mean {got}, want {green_mean}");
