@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::DataError;
 
-fn unavailable(path: &Path) -> DataError {
+pub(crate) fn unavailable(path: &Path) -> DataError {
     DataError::Video {
         path: path.to_path_buf(),
         message: "this mimic was built without FFmpeg (cargo feature `video` off): it reads and writes camera frames \

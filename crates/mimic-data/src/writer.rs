@@ -88,6 +88,17 @@ const IMAGE_ROWS_PER_GROUP: usize = 100;
 /// Where the PNG spills live inside the temporary folder (removed before it is renamed).
 const SPILL_DIR: &str = ".frames";
 
+/// Why a video camera cannot be written: `None` with FFmpeg, the build's error without it.
+#[cfg(feature = "video")]
+fn video_unavailable(_root: &Path) -> Option<DataError> {
+    None
+}
+
+#[cfg(not(feature = "video"))]
+fn video_unavailable(root: &Path) -> Option<DataError> {
+    Some(crate::no_video::unavailable(root))
+}
+
 fn camera_file(key: &str) -> String {
     format!("videos/{key}/chunk-000/file-000.mp4")
 }
@@ -115,10 +126,10 @@ impl DatasetWriter {
                     format!("`{}`: the writer stores float32, bool, video and image features (got {})", f.key, f.dtype.as_str()),
                 ));
             }
-            if f.dtype == Dtype::Video && !cfg!(feature = "video") {
-                return Err(crate::encode::VideoEncoder::create(&root.join(camera_file(&f.key)), 0, 0, fps)
-                    .err()
-                    .unwrap_or_else(|| DataError::inconsistent(root, "no video encoder")));
+            if f.dtype == Dtype::Video {
+                if let Some(e) = video_unavailable(root) {
+                    return Err(e);
+                }
             }
         }
         let parent = root.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
@@ -378,19 +389,12 @@ impl DatasetWriter {
             let file = std::fs::File::open(&spill.path).map_err(|e| DataError::io(&spill.path, e))?;
             readers.push((std::io::BufReader::new(file), &spill.lengths, spill.path.clone()));
         }
-        let pq = |e: parquet::errors::ParquetError| DataError::Parquet { path: path.clone(), message: e.to_string() };
-        let dir = path.parent().expect("inside the temporary folder");
-        std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
-        mimic_core::fsutil::fault("dataset.write").map_err(|e| DataError::io(&path, e))?;
-        let file = std::fs::File::create(&path).map_err(|e| DataError::io(&path, e))?;
-        let props = WriterProperties::builder()
-            .set_compression(Compression::SNAPPY)
-            .set_max_row_group_row_count(Some(IMAGE_ROWS_PER_GROUP))
-            .build();
-        let schema = Arc::new(schema);
-        let mut w = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(pq)?;
         // Group by group: only one group's frames are in memory at a time.
-        for from in (0..n).step_by(IMAGE_ROWS_PER_GROUP) {
+        let mut from = 0;
+        write_parquet_groups(&path, schema, Some(IMAGE_ROWS_PER_GROUP), || {
+            if from == n {
+                return Ok(None);
+            }
             let len = IMAGE_ROWS_PER_GROUP.min(n - from);
             let mut group: Vec<ArrayRef> = cols.iter().map(|c| c.slice(from, len)).collect();
             for (i, (reader, lengths, spill)) in readers.iter_mut().enumerate() {
@@ -404,14 +408,12 @@ impl DatasetWriter {
                 let bytes = BinaryArray::from(frames.iter().map(|b| Some(b.as_slice())).collect::<Vec<_>>());
                 let paths = StringArray::from(vec![None::<&str>; len]);
                 let col = StructArray::try_new(struct_fields.clone(), vec![Arc::new(bytes) as ArrayRef, Arc::new(paths)], None)
-                    .map_err(|e| DataError::inconsistent(&self.tmp, e.to_string()))?;
+                    .map_err(|e| DataError::inconsistent(spill.as_path(), e.to_string()))?;
                 group.insert(first_image + i, Arc::new(col));
             }
-            let batch = RecordBatch::try_new(schema.clone(), group)
-                .map_err(|e| DataError::inconsistent(&path, format!("cannot build the table: {e}")))?;
-            w.write(&batch).map_err(pq)?;
-        }
-        w.close().map_err(pq)?;
+            from += len;
+            Ok(Some(group))
+        })?;
         drop(readers);
         let spills = self.tmp.join(SPILL_DIR);
         std::fs::remove_dir_all(&spills).map_err(|e| DataError::io(&spills, e))
@@ -642,17 +644,40 @@ fn hf_features(features: &[Feature]) -> Value {
 }
 
 fn write_parquet(path: &Path, schema: Schema, cols: Vec<ArrayRef>) -> Result<()> {
+    let mut cols = Some(cols);
+    write_parquet_groups(path, schema, None, || Ok(cols.take()))
+}
+
+/// Writes the batches `next` gives until it gives `None` into one parquet file, in row groups of
+/// at most `rows_per_group` rows (the writer's default when `None`).
+fn write_parquet_groups(
+    path: &Path,
+    schema: Schema,
+    rows_per_group: Option<usize>,
+    mut next: impl FnMut() -> Result<Option<Vec<ArrayRef>>>,
+) -> Result<()> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
     }
     let pq = |e: parquet::errors::ParquetError| DataError::Parquet { path: path.to_path_buf(), message: e.to_string() };
-    let batch = RecordBatch::try_new(Arc::new(schema), cols)
-        .map_err(|e| DataError::inconsistent(path, format!("cannot build the table: {e}")))?;
+    let schema = Arc::new(schema);
+    let batch = |cols: Vec<ArrayRef>| {
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| DataError::inconsistent(path, format!("cannot build the table: {e}")))
+    };
+    let first = next()?.map(batch).transpose()?;
     mimic_core::fsutil::fault("dataset.write").map_err(|e| DataError::io(path, e))?;
     let file = std::fs::File::create(path).map_err(|e| DataError::io(path, e))?;
-    let props = WriterProperties::builder().set_compression(Compression::SNAPPY).build();
-    let mut w = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(pq)?;
-    w.write(&batch).map_err(pq)?;
+    let mut props = WriterProperties::builder().set_compression(Compression::SNAPPY);
+    if rows_per_group.is_some() {
+        props = props.set_max_row_group_row_count(rows_per_group);
+    }
+    let mut w = ArrowWriter::try_new(file, schema.clone(), Some(props.build())).map_err(pq)?;
+    if let Some(b) = first {
+        w.write(&b).map_err(pq)?;
+        while let Some(cols) = next()? {
+            w.write(&batch(cols)?).map_err(pq)?;
+        }
+    }
     w.close().map_err(pq)?;
     Ok(())
 }
