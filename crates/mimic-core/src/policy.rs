@@ -54,6 +54,14 @@ pub trait Policy: Send {
         Ok(None)
     }
 
+    /// Whether the next [`Policy::act`] reads the observation's camera images. A policy acting
+    /// from a queued chunk says `false` until the queue runs dry, and the closed-loop evaluator
+    /// then skips rendering that step's frames (rendering is most of a camera episode's time on
+    /// a CPU). The default, `true`, is right for every policy that looks at each observation.
+    fn reads_images_next(&self) -> bool {
+        true
+    }
+
     /// The mode the episode in progress took, for policies that choose one (a mixture of
     /// ProMPs: the component its plan came from); `None` otherwise or before the first action.
     fn episode_mode(&self) -> Option<usize> {

@@ -91,7 +91,8 @@ pub struct EvalConfig {
     pub render_quality: RenderQuality,
     /// Keep the frames of the first `record_video` episodes (camera `cameras[0]`).
     pub record_video: usize,
-    /// The policy looks at the cameras: render every episode (otherwise only video episodes).
+    /// The policy looks at the cameras: render the observations it reads (every one in the video
+    /// episodes; otherwise only video episodes render at all).
     pub policy_uses_images: bool,
     /// Perturbations applied to every episode (none by default): robustness tests of a policy.
     pub perturb: Perturbation,
@@ -228,12 +229,15 @@ pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
     [(centre - half).max(0.0), (centre + half).min(1.0)]
 }
 
-/// Runs one episode.
+/// Runs one episode. With `uses_images` the cameras render the observations the policy will read
+/// ([`Policy::reads_images_next`]; every one while `keep_video` keeps the frames), and none
+/// without it.
 fn run_episode(
     env: &mut dyn ClosedLoopEnv,
     policy: &mut dyn Policy,
     episode: usize,
     seed: u64,
+    uses_images: bool,
     keep_video: Option<&str>,
     perturbation: &Perturbation,
 ) -> (EpisodeResult, Vec<CameraImage>) {
@@ -241,6 +245,7 @@ fn run_episode(
     let mut frames = Vec::new();
     let mut result = EpisodeResult { episode, seed, success: false, max_reward: 0, steps: 0, error: None, mode: None };
     policy.reset();
+    env.set_rendering(uses_images || keep_video.is_some());
     let mut obs = match env.reset(seed) {
         Ok(o) => o,
         Err(e) => {
@@ -270,6 +275,10 @@ fn run_episode(
         } else {
             action
         };
+        if uses_images && keep_video.is_none() {
+            // The frames of a step the policy acts on from its queue are never looked at.
+            env.set_rendering(policy.reads_images_next());
+        }
         match env.step(&action) {
             Ok(step) => {
                 result.steps += 1;
@@ -346,8 +355,7 @@ impl EpisodeWorker for EpisodeRunner {
     fn run(&mut self, i: usize) -> Result<(EpisodeResult, Vec<CameraImage>), crate::SimError> {
         let cfg = &self.cfg;
         let cam = (i < cfg.record_video).then(|| cfg.cameras.first().map(String::as_str)).flatten();
-        self.env.set_rendering(cfg.policy_uses_images || cam.is_some());
-        Ok(run_episode(self.env.as_mut(), self.policy.as_mut(), i, eval_seed(cfg.seed, i), cam, &cfg.perturb))
+        Ok(run_episode(self.env.as_mut(), self.policy.as_mut(), i, eval_seed(cfg.seed, i), cfg.policy_uses_images, cam, &cfg.perturb))
     }
 }
 

@@ -64,3 +64,79 @@ fn fast_quality_needs_the_shared_scene_file() {
     assert!(Scene::load_with_quality(&main, RenderQuality::Reference).is_ok());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The scripted expert acting on "chunks" of `every` steps: it looks at the camera only when it
+/// starts a chunk, and says so when `lazy` (otherwise it claims to read every frame).
+struct ChunkedLooker {
+    expert: mimic_sim::expert::ScriptedPolicy,
+    every: usize,
+    lazy: bool,
+    t: usize,
+    /// Per step: the frame's bytes summed when the policy looked, `None` for a step it acted on
+    /// from its chunk, with whether that step's observation carried a frame.
+    seen: std::sync::Arc<std::sync::Mutex<Vec<(Option<u64>, bool)>>>,
+}
+
+impl mimic_core::policy::Policy for ChunkedLooker {
+    fn name(&self) -> String {
+        "chunked looker".into()
+    }
+    fn reset(&mut self) {
+        self.expert.reset();
+        self.t = 0;
+    }
+    fn act(&mut self, obs: &mimic_core::policy::Observation) -> Result<Vec<f32>, mimic_core::policy::PolicyError> {
+        let looks = self.t % self.every == 0;
+        let frame = obs.images.get("top");
+        let sum = looks.then(|| frame.map_or(u64::MAX, |f| f.pixels.iter().enumerate().map(|(i, &p)| (i as u64 + 1) * u64::from(p)).sum()));
+        self.seen.lock().expect("lock").push((sum, frame.is_some()));
+        self.t += 1;
+        self.expert.act(obs)
+    }
+    fn reads_images_next(&self) -> bool {
+        !self.lazy || self.t % self.every == 0
+    }
+}
+
+#[test]
+fn evaluation_renders_only_the_frames_a_chunking_policy_reads() {
+    use mimic_sim::eval::{EvalConfig, evaluate};
+    let run = |lazy: bool| {
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut cfg = EvalConfig::new(AlohaTask::TransferCube);
+        cfg.episodes = 2;
+        cfg.max_steps = 60;
+        cfg.cameras = vec!["top".into()];
+        cfg.width = 64;
+        cfg.height = 48;
+        cfg.render_quality = RenderQuality::Draft;
+        cfg.policy_uses_images = true;
+        let s = seen.clone();
+        let report = evaluate(
+            &cfg,
+            move || {
+                let expert = mimic_sim::expert::ScriptedPolicy::new(AlohaTask::TransferCube);
+                Ok(Box::new(ChunkedLooker { expert, every: 25, lazy, t: 0, seen: s.clone() }) as Box<dyn mimic_core::policy::Policy>)
+            },
+            |_, _| {},
+        )
+        .expect("evaluates");
+        let seen = seen.lock().expect("lock").clone();
+        (report, seen)
+    };
+    let (eager, eager_seen) = run(false);
+    let (lazy, lazy_seen) = run(true);
+    assert_eq!(eager_seen.len(), 120, "two episodes of 60 steps");
+    assert_eq!(lazy_seen.len(), 120);
+    assert!(eager_seen.iter().all(|&(_, rendered)| rendered), "claiming to read every frame, every step is rendered");
+    let looked: Vec<u64> = lazy_seen.iter().filter_map(|&(s, _)| s).collect();
+    assert_eq!(looked.len(), 6, "steps 0, 25 and 50 of each episode");
+    assert!(looked.iter().all(|&s| s != u64::MAX), "every frame the policy reads is rendered");
+    assert_eq!(lazy_seen.iter().filter(|&&(s, rendered)| s.is_none() && rendered).count(), 0, "no frame it skips is rendered");
+    let eager_looked: Vec<u64> = eager_seen.iter().filter_map(|&(s, _)| s).collect();
+    assert_eq!(looked, eager_looked, "the frames it reads are the same bytes as with every frame rendered");
+    assert_ne!(looked[0], looked[3], "the two episodes' seeds put the cube in different places");
+    for (a, b) in eager.per_episode.iter().zip(&lazy.per_episode) {
+        assert_eq!((a.seed, a.success, a.max_reward, a.steps), (b.seed, b.success, b.max_reward, b.steps));
+    }
+}

@@ -270,6 +270,13 @@ impl Policy for ActPolicy {
         let a = self.config.action_dim;
         Ok(Some(self.predict_chunk(obs)?.chunks(a).map(<[f32]>::to_vec).collect()))
     }
+
+    fn reads_images_next(&self) -> bool {
+        match &self.executor {
+            Executor::Queue(q) => q.needs_chunk(),
+            Executor::Ensemble(_) => true,
+        }
+    }
 }
 
 #[cfg(test)]
@@ -353,11 +360,17 @@ mod tests {
         let chunk_b = policy.predict_chunk(&obs(9)).expect("chunk");
         assert_ne!(chunk_a, chunk_b);
         for step in 0..3 {
-            // Only the first call of a chunk sees its observation.
+            // Only the first call of a chunk sees its observation, and says so beforehand.
+            assert_eq!(policy.reads_images_next(), step == 0, "step {step}");
             let o = if step == 0 { obs(0) } else { obs(9) };
             assert_eq!(policy.act(&o).expect("act"), chunk_a[step * 2..step * 2 + 2].to_vec());
         }
+        assert!(policy.reads_images_next());
         assert_eq!(policy.act(&obs(9)).expect("act"), chunk_b[0..2].to_vec(), "a new chunk after 3 steps");
+        // A queued step needs no frame at all.
+        let mut blind = obs(9);
+        blind.images.clear();
+        assert_eq!(policy.act(&blind).expect("act"), chunk_b[2..4].to_vec());
         policy.reset();
         assert_eq!(policy.act(&obs(0)).expect("act"), chunk_a[0..2].to_vec(), "reset drops the queue");
     }
@@ -371,6 +384,7 @@ mod tests {
         for t in 0..6u8 {
             let o = obs(t);
             let want = reference.update(&policy.predict_chunk(&o).expect("chunk")).expect("shape");
+            assert!(policy.reads_images_next(), "an ensembler reads every frame");
             assert_eq!(policy.act(&o).expect("act"), want);
         }
     }

@@ -132,4 +132,11 @@ impl Policy for BcPolicy {
     fn chunk(&mut self, obs: &Observation) -> std::result::Result<Option<Vec<Action>>, PolicyError> {
         self.predict_chunk(obs).map(Some).map_err(|e| PolicyError(e.to_string()))
     }
+
+    fn reads_images_next(&self) -> bool {
+        match &self.executor {
+            Executor::Queue(q) => q.needs_chunk(),
+            Executor::Ensemble(_) => true,
+        }
+    }
 }
