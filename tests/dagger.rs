@@ -77,13 +77,16 @@ fn actions(ds: &LeRobotDataset, episode: usize) -> Vec<Vec<f32>> {
 }
 
 /// Moving the cube 3 cm at step 60 (before the grasp) defeats the plan made at reset, not the
-/// expert that plans from the state.
+/// experts that plan from the state (the re-planning one, and the hybrid one once it leaves the
+/// plan).
 #[test]
 fn the_replanning_expert_grasps_a_cube_moved_after_the_plan() {
     let common = ["--task", "transfer_cube", "--episodes", "4", "--push", "0.03", "--push-step", "60"];
     let replanning = successes(&[&common[..], &["--policy", "replanning"]].concat());
     let scripted = successes(&[&common[..], &["--policy", "scripted"]].concat());
     assert!(replanning.iter().all(|&x| x), "the re-planning expert after a push: {replanning:?}");
+    let hybrid = successes(&[&common[..], &["--policy", "hybrid"]].concat());
+    assert!(hybrid.iter().all(|&x| x), "the hybrid expert re-plans after the push: {hybrid:?}");
     assert!(scripted.iter().filter(|&&x| x).count() < replanning.len(), "the push defeats the open-loop plan somewhere: {scripted:?}");
     let quiet = successes(&["--task", "insertion", "--episodes", "3", "--policy", "replanning"]);
     assert!(quiet.iter().all(|&x| x), "the re-planning expert inserts unperturbed: {quiet:?}");

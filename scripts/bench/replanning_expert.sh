@@ -9,14 +9,19 @@
 #
 #   scripts/bench/replanning_expert.sh
 #   TASKS=insertion EPISODES=20 scripts/bench/replanning_expert.sh
+#   EXPERTS="scripted hybrid" RESULT=results/experts/hybrid_expert.json scripts/bench/replanning_expert.sh
 #
-# Writes results/experts/replanning_expert.json (committed) and prints one line a setting.
-# Environment: TASKS, EPISODES (50), WORKERS (2), NOISE (0.05), NOISE_STEPS (100), PUSH (0.03),
-# PUSH_STEP (60), MIMIC_BIN (a built binary; default: build one).
+# Writes RESULT (results/experts/replanning_expert.json, committed) and prints one line a setting.
+# Environment: TASKS, EXPERTS ("scripted replanning": the first is the one the others are paired
+# against; `hybrid` is the plan on the plan, re-planning off it), EPISODES (50), WORKERS (2),
+# NOISE (0.05), NOISE_STEPS (100), PUSH (0.03), PUSH_STEP (60), RESULT, MIMIC_BIN (a built
+# binary; default: build one).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 
 TASKS=${TASKS:-transfer_cube insertion}
+EXPERTS=${EXPERTS:-scripted replanning}
+RESULT=${RESULT:-results/experts/replanning_expert.json}
 EPISODES=${EPISODES:-50}
 WORKERS=${WORKERS:-2}
 NOISE=${NOISE:-0.05}
@@ -32,18 +37,20 @@ trap 'rm -rf "$work"' EXIT
 mkdir -p results/experts
 
 for task in $TASKS; do
-  for expert in scripted replanning; do
+  for expert in $EXPERTS; do
     common=(eval sim --task "$task" --policy "$expert" --episodes "$EPISODES" --workers "$WORKERS" --seed 0 --json)
     "$MIMIC_BIN" "${common[@]}" > "$work/${task}_${expert}_none.json" 2> /dev/null
     "$MIMIC_BIN" "${common[@]}" --perturb-noise "$NOISE" --perturb-steps "$NOISE_STEPS" > "$work/${task}_${expert}_noise.json" 2> /dev/null
     "$MIMIC_BIN" "${common[@]}" --push "$PUSH" --push-step "$PUSH_STEP" > "$work/${task}_${expert}_push.json" 2> /dev/null
   done
 done
-python3 - "$work" "$TASKS" "$NOISE" "$NOISE_STEPS" "$PUSH" "$PUSH_STEP" <<'PY'
+python3 - "$work" "$TASKS" "$NOISE" "$NOISE_STEPS" "$PUSH" "$PUSH_STEP" "$EXPERTS" "$RESULT" <<'PY'
 import json, os, sys
 sys.path.insert(0, "scripts")
 from reproduce_table import cpu_model, git_commit
-work, tasks, noise, noise_steps, push, push_step = sys.argv[1:]
+work, tasks, noise, noise_steps, push, push_step, experts, result = sys.argv[1:]
+experts = experts.split()
+base = experts[0]
 perturbations = {
     "none": "unperturbed",
     "noise": f"noise {noise} rad on the arm joints, steps 0-{int(noise_steps) - 1}",
@@ -53,25 +60,27 @@ rows = []
 for task in tasks.split():
     for p, what in perturbations.items():
         pair = {}
-        for expert in ("scripted", "replanning"):
+        for expert in experts:
             r = json.load(open(os.path.join(work, f"{task}_{expert}_{p}.json")))
             pair[expert] = [int(e["success"]) for e in r["per_episode"]]
             rows.append({"task": task, "expert": expert, "perturbation": what, "episodes": r["episodes"],
                          "successes": sum(pair[expert]), "success_ci95": r["success_ci95"], "reached_stage": r["reached_stage"],
                          "seconds": round(r["seconds"], 1), "outcomes": pair[expert]})
-        # Paired over the same episodes and perturbations.
-        rows[-1]["paired_vs_scripted"] = {
-            "replanning_only": sum(1 for a, b in zip(pair["replanning"], pair["scripted"]) if a and not b),
-            "scripted_only": sum(1 for a, b in zip(pair["replanning"], pair["scripted"]) if b and not a)}
+            # Paired with the first expert over the same episodes and perturbations.
+            if expert != base:
+                rows[-1][f"paired_vs_{base}"] = {
+                    f"{expert}_only": sum(1 for a, b in zip(pair[expert], pair[base]) if a and not b),
+                    f"{base}_only": sum(1 for a, b in zip(pair[expert], pair[base]) if b and not a)}
 rec = {
-    "what": "the open-loop scripted expert against the re-planning expert, unperturbed and perturbed, same evaluation episodes (eval seed 0) and perturbations",
-    "command": "scripts/bench/replanning_expert.sh",
+    "what": f"the experts {', '.join(experts)}, unperturbed and perturbed, same evaluation episodes (eval seed 0) and perturbations",
+    "command": f"EXPERTS='{' '.join(experts)}' RESULT={result} scripts/bench/replanning_expert.sh",
     "commit": git_commit(),
     "machine": {"cpu": cpu_model(), "cores": os.cpu_count()},
     "rows": rows,
 }
-json.dump(rec, open("results/experts/replanning_expert.json", "w"), indent=1)
+json.dump(rec, open(result, "w"), indent=1)
 for r in rows:
-    extra = f"  (paired: +{r['paired_vs_scripted']['replanning_only']} -{r['paired_vs_scripted']['scripted_only']})" if "paired_vs_scripted" in r else ""
+    p = r.get(f"paired_vs_{base}")
+    extra = f"  (paired with {base}: +{p[r['expert'] + '_only']} -{p[base + '_only']})" if p else ""
     print(f"{r['task']:14s} {r['expert']:11s} {r['perturbation']:44s} {r['successes']:3d}/{r['episodes']}  stages {[round(100 * s) for s in r['reached_stage']]}{extra}", flush=True)
 PY

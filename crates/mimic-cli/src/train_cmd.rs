@@ -72,6 +72,11 @@ pub struct DaggerArgs {
     /// The ALOHA task (default: the one the dataset's task text names).
     #[arg(long)]
     task: Option<String>,
+    /// The expert labelling the rollouts: `replanning` (default; re-plans from every state) or
+    /// `hybrid` (the open-loop plan's action while the state is on the plan, as the scripted
+    /// demonstrations were labelled; re-planning once it leaves).
+    #[arg(long)]
+    expert: Option<String>,
     /// Loader threads of each training.
     #[arg(long, default_value_t = 1)]
     workers: usize,
@@ -90,6 +95,7 @@ pub fn dagger(args: &DaggerArgs) -> anyhow::Result<ExitCode> {
         beta: args.beta,
         eval_episodes: args.eval_episodes,
         task: args.task.clone(),
+        expert: args.expert.clone(),
         workers: args.workers,
     };
     let console = Console::default();

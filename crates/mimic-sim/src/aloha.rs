@@ -238,6 +238,68 @@ pub struct Step {
     pub truncated: bool,
 }
 
+/// Puts `data` at the start of an episode with the given object poses.
+fn reset_data(data: &mut SceneData, objects: &[f64]) {
+    data.reset();
+    data.qpos_mut()[..16].copy_from_slice(&START_ARM_POSE);
+    data.qpos_mut()[16..16 + objects.len()].copy_from_slice(objects);
+    data.ctrl_mut()[..16].copy_from_slice(&START_ARM_POSE);
+    data.forward();
+}
+
+/// One control step of a 14-D action (6 arm targets and a [0, 1] gripper, per arm).
+fn step_data(scene: &Scene, data: &mut SceneData, action: &[f32]) -> Result<(), SimError> {
+    assert_eq!(action.len(), 14, "ALOHA actions have 14 values");
+    let mut ctrl = [0.0f64; 16];
+    for arm in 0..2 {
+        let (a, c) = (arm * 7, arm * 8);
+        for j in 0..6 {
+            ctrl[c + j] = f64::from(action[a + j]);
+        }
+        let g = unnormalize_gripper(f64::from(action[a + 6]));
+        ctrl[c + 6] = g;
+        ctrl[c + 7] = -g;
+    }
+    data.ctrl_mut()[..16].copy_from_slice(&ctrl);
+    scene.step(data, SUBSTEPS)
+}
+
+/// The joint-controlled scene without cameras: the physics of [`AlohaEnv`], step for step the
+/// same, in a form an expert can keep (it holds no renderer, so it moves between threads).
+#[derive(Debug)]
+pub struct AlohaPhysics {
+    task: AlohaTask,
+    scene: Scene,
+    data: SceneData,
+}
+
+impl AlohaPhysics {
+    /// Loads the task's scene.
+    pub fn new(task: AlohaTask) -> Result<Self, SimError> {
+        let scene = Scene::load(&scene_path(task.scene_file()))?;
+        let data = scene.new_data();
+        Ok(Self { task, scene, data })
+    }
+
+    /// Starts an episode with the given object poses.
+    pub fn reset_with_objects(&mut self, objects: &[f64]) {
+        assert_eq!(objects.len(), self.task.object_dof(), "object pose length");
+        reset_data(&mut self.data, objects);
+    }
+
+    /// One control step (as [`AlohaEnv::step`]).
+    pub fn step(&mut self, action: &[f32]) -> Result<(), SimError> {
+        step_data(&self.scene, &mut self.data, action)
+    }
+
+    /// The robot state (an observation's `state`) and the objects' poses (its
+    /// `environment_state`).
+    pub fn observed(&self) -> (Vec<f32>, Vec<f32>) {
+        let (state, _) = robot_state(&self.data);
+        (state, self.data.qpos()[16..].iter().map(|&x| x as f32).collect())
+    }
+}
+
 /// One ALOHA environment: the joint-controlled scene, its state and its cameras.
 #[derive(Debug)]
 pub struct AlohaEnv {
@@ -302,30 +364,14 @@ impl AlohaEnv {
     /// Starts an episode with the given object poses (the environment state).
     pub fn reset_with_objects(&mut self, objects: &[f64]) -> Result<Observation, SimError> {
         assert_eq!(objects.len(), self.task.object_dof(), "object pose length");
-        self.data.reset();
-        self.data.qpos_mut()[..16].copy_from_slice(&START_ARM_POSE);
-        self.data.qpos_mut()[16..16 + objects.len()].copy_from_slice(objects);
-        self.data.ctrl_mut()[..16].copy_from_slice(&START_ARM_POSE);
-        self.data.forward();
+        reset_data(&mut self.data, objects);
         self.steps = 0;
         self.observe()
     }
 
     /// Applies a 14-D action (6 arm targets and a [0, 1] gripper, per arm) for one control step.
     pub fn step(&mut self, action: &[f32]) -> Result<Step, SimError> {
-        assert_eq!(action.len(), 14, "ALOHA actions have 14 values");
-        let mut ctrl = [0.0f64; 16];
-        for arm in 0..2 {
-            let (a, c) = (arm * 7, arm * 8);
-            for j in 0..6 {
-                ctrl[c + j] = f64::from(action[a + j]);
-            }
-            let g = unnormalize_gripper(f64::from(action[a + 6]));
-            ctrl[c + 6] = g;
-            ctrl[c + 7] = -g;
-        }
-        self.data.ctrl_mut()[..16].copy_from_slice(&ctrl);
-        self.scene.step(&mut self.data, SUBSTEPS)?;
+        step_data(&self.scene, &mut self.data, action)?;
         self.steps += 1;
         let reward = reward(self.task, &self.ids, &self.data);
         let obs = self.observe()?;

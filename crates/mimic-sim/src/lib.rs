@@ -7,6 +7,7 @@ pub mod aloha;
 pub mod env;
 pub mod eval;
 pub mod expert;
+pub mod hybrid;
 pub mod particle;
 pub mod replan;
 mod scene;

@@ -103,3 +103,38 @@ fn a_failing_episode_is_reported_and_the_evaluation_goes_on() {
     assert!(r.per_episode[2].success && r.per_episode[2].error.is_none());
     assert!((r.success_rate - 1.0 / 3.0).abs() < 1e-12);
 }
+
+/// The hybrid expert gives the open-loop plan's actions while the episode stays on the plan (all
+/// of an unperturbed episode), and re-plans from the step a push moves the cube off it.
+#[test]
+fn the_hybrid_expert_acts_as_the_plan_until_the_state_leaves_it() {
+    use mimic_sim::hybrid::HybridExpert;
+    let task = AlohaTask::TransferCube;
+    let mut env = AlohaEnv::new(task, &[], 0, 0).expect("env");
+    let mut scripted = ScriptedPolicy::new(task);
+    let mut hybrid = HybridExpert::new(task);
+    for push in [false, true] {
+        scripted.reset();
+        hybrid.reset();
+        let mut obs = env.reset(5).expect("reset");
+        let mut success = false;
+        for t in 0..400 {
+            let action = hybrid.act(&obs).expect("the hybrid expert acts");
+            let planned = scripted.act(&obs).expect("the plan acts");
+            if hybrid.left_plan_at().is_none() {
+                assert_eq!(action, planned, "on the plan at step {t}");
+            }
+            let step = env.step(&action).expect("step");
+            obs = step.obs;
+            if push && t + 1 == 60 {
+                obs = env.move_object([0.03, 0.0]).expect("moves").expect("the cube rests on the table at step 60");
+            }
+            if step.terminated {
+                success = true;
+                break;
+            }
+        }
+        assert!(success, "the hybrid expert succeeds (pushed: {push})");
+        assert_eq!(hybrid.left_plan_at(), push.then_some(60), "it leaves the plan exactly when the cube is pushed");
+    }
+}

@@ -1,4 +1,5 @@
-//! DAgger with the re-planning expert: train on the demonstrations, then, each round, roll out
+//! DAgger with a closed-loop expert (the re-planning expert, or the hybrid one that gives the
+//! open-loop plan's action on the plan and re-plans off it): train on the demonstrations, then, each round, roll out
 //! the current policy in simulation (the expert acting instead at a step with probability
 //! beta^round), label every state it visits with the expert's action, add those episodes to
 //! the dataset and train again.
@@ -21,6 +22,7 @@ use mimic_core::config::{Experiment, PolicyConfig};
 use mimic_core::text::count;
 use mimic_data::{DatasetWriter, FrameData, LeRobotDataset, RgbImage};
 use mimic_sim::aloha::{AlohaEnv, AlohaTask, FPS};
+use mimic_sim::eval::EvalTask;
 
 use crate::record::{Expert, Learner, record_episode};
 use crate::task::ExpertKind;
@@ -50,13 +52,15 @@ pub struct DaggerSpec {
     pub eval_episodes: Option<usize>,
     /// The ALOHA task (default: the one the dataset's task text names).
     pub task: Option<String>,
+    /// The labelling expert: `replanning` (default) or `hybrid`.
+    pub expert: Option<String>,
     /// Loader threads of each training.
     pub workers: usize,
 }
 
 impl Default for DaggerSpec {
     fn default() -> Self {
-        Self { config: None, overrides: Vec::new(), rounds: None, episodes: None, beta: None, eval_episodes: None, task: None, workers: 1 }
+        Self { config: None, overrides: Vec::new(), rounds: None, episodes: None, beta: None, eval_episodes: None, task: None, expert: None, workers: 1 }
     }
 }
 
@@ -109,6 +113,7 @@ struct Settings {
     beta: f64,
     eval_episodes: usize,
     quality: String,
+    expert: ExpertKind,
 }
 
 fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result<Settings> {
@@ -163,7 +168,12 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
     }
     let quality = raw.render_quality.unwrap_or_else(|| "reference".into());
     TaskSpec { task: task.name().into(), dims: 2, render_quality: quality.clone() }.quality()?;
-    Ok(Settings { task, rounds, episodes, beta, eval_episodes, quality })
+    let expert_name = spec.expert.clone().or(raw.expert).unwrap_or_else(|| "replanning".into());
+    let expert = match ExpertKind::parse(&expert_name, EvalTask::Aloha(task), "dagger expert")? {
+        ExpertKind::Scripted => bail!("{origin}: dagger expert `scripted`: the open-loop plan cannot label a state off its own path; use replanning or hybrid"),
+        kind => kind,
+    };
+    Ok(Settings { task, rounds, episodes, beta, eval_episodes, quality, expert })
 }
 
 /// Runs (or goes on with) the DAgger job of `spec`.
@@ -322,7 +332,7 @@ fn toml_string(p: &Path) -> String {
 
 /// Writes `dst`: every episode of `prev`, then `s.episodes` rollouts of the policy trained in
 /// `policy` (the expert acting at a `beta` share of the steps), each state labelled by the
-/// re-planning expert. Returns how many rollouts succeeded. Nothing is left at `dst` on failure.
+/// closed-loop expert of `s`. Returns how many rollouts succeeded. Nothing is left at `dst` on failure.
 fn aggregate(prev: &Path, dst: &Path, policy: &Path, s: &Settings, k: usize, beta: f64, ctx: &Ctx<'_>) -> anyhow::Result<usize> {
     let src = LeRobotDataset::open(prev).with_context(|| format!("cannot open the dataset {}", prev.display()))?;
     // The writer declares the default columns itself, and writes its own video metadata.
@@ -366,7 +376,7 @@ fn aggregate(prev: &Path, dst: &Path, policy: &Path, s: &Settings, k: usize, bet
     let (w, h) = cameras.first().map_or((0, 0), |&(_, w, h)| (w, h));
     let quality = TaskSpec { task: s.task.name().into(), dims: 2, render_quality: s.quality.clone() }.quality()?;
     let mut env = AlohaEnv::with_quality(s.task, &cam_refs, w.max(1), h.max(1), quality).context("cannot start the simulation")?;
-    let mut expert = Expert::open(ExpertKind::Replanning, s.task)?;
+    let mut expert = Expert::open(s.expert, s.task)?;
     ctx.progress.begin(&format!("round {k}: rolling out the policy (beta {beta:.3})"), s.episodes as u64);
     let mut ok = 0;
     for i in 0..s.episodes {

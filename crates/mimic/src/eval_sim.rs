@@ -13,6 +13,7 @@ use mimic_data::RgbImage;
 use mimic_sim::aloha::FPS;
 use mimic_sim::eval::{EpisodeResult, EpisodeRunner, EpisodeWorker, EvalConfig, EvalReport, EvalTask, Perturbation, evaluate, evaluate_on};
 use mimic_sim::expert::ScriptedPolicy;
+use mimic_sim::hybrid::HybridExpert;
 use mimic_sim::replan::ReplanningExpert;
 use mimic_sim::particle::ParticleExpert;
 
@@ -34,7 +35,8 @@ pub struct EvalSimSpec {
     /// Base seed; evaluation episodes use seeds disjoint from any recording seed.
     pub seed: u64,
     /// `scripted`: the task's open-loop scripted expert; `replanning`: the closed-loop expert
-    /// that re-plans every step from the state (ALOHA tasks; instead of a checkpoint).
+    /// that re-plans every step from the state; `hybrid`: the open-loop plan while the state is
+    /// on it, re-planning from where it leaves (ALOHA tasks; instead of a checkpoint).
     pub policy: Option<String>,
     /// A trained checkpoint folder.
     pub checkpoint: Option<PathBuf>,
@@ -193,11 +195,12 @@ fn prepare(spec: &EvalSimSpec, checkpoint: Option<&Path>, video_episodes: usize)
 
 /// The policy of `checkpoint` with `set`, or the task's scripted expert.
 fn make_policy(task: EvalTask, checkpoint: Option<&Path>, set: &[String], expert: Option<&str>) -> Result<Box<dyn Policy>, String> {
-    let replanning = expert.is_some_and(|name| matches!(ExpertKind::parse(name, task, "--policy"), Ok(ExpertKind::Replanning)));
+    let kind = expert.and_then(|name| ExpertKind::parse(name, task, "--policy").ok()).unwrap_or(ExpertKind::Scripted);
     match checkpoint {
         Some(dir) => crate::policy::load_policy(dir, set).map_err(|e| format!("{e:#}")),
         None => Ok(match task {
-            EvalTask::Aloha(t) if replanning => Box::new(ReplanningExpert::new(t)),
+            EvalTask::Aloha(t) if kind == ExpertKind::Replanning => Box::new(ReplanningExpert::new(t)),
+            EvalTask::Aloha(t) if kind == ExpertKind::Hybrid => Box::new(HybridExpert::new(t)),
             EvalTask::Aloha(t) => Box::new(ScriptedPolicy::new(t)),
             EvalTask::Particle(p) => Box::new(ParticleExpert::new(p)),
         }),

@@ -14,6 +14,7 @@ use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, EndEffectorTwin, FPS}
 use mimic_core::policy::Policy as _;
 use mimic_sim::eval::{ClosedLoopEnv as _, EVAL_SEED_OFFSET, EvalTask};
 use mimic_sim::expert::scripted_actions_with;
+use mimic_sim::hybrid::HybridExpert;
 use mimic_sim::replan::ReplanningExpert;
 use mimic_sim::particle::{ParticleEnv, ParticleExpert, ParticleTask};
 
@@ -139,6 +140,8 @@ pub(crate) enum Expert {
     Scripted(EndEffectorTwin),
     /// The closed-loop expert.
     Replanning(ReplanningExpert),
+    /// The plan while on it, the closed-loop expert off it.
+    Hybrid(HybridExpert),
 }
 
 impl Expert {
@@ -147,7 +150,17 @@ impl Expert {
         Ok(match kind {
             ExpertKind::Scripted => Self::Scripted(EndEffectorTwin::new(task).context("cannot load the end-effector twin")?),
             ExpertKind::Replanning => Self::Replanning(ReplanningExpert::new(task)),
+            ExpertKind::Hybrid => Self::Hybrid(HybridExpert::new(task)),
         })
+    }
+
+    /// The closed-loop experts as the policy they are (`None`: the open-loop plan).
+    fn closed_loop(&mut self) -> Option<&mut dyn mimic_core::policy::Policy> {
+        match self {
+            Self::Scripted(_) => None,
+            Self::Replanning(e) => Some(e),
+            Self::Hybrid(e) => Some(e),
+        }
     }
 }
 
@@ -179,8 +192,10 @@ pub(crate) fn record_episode(
     let objects = task.sample_objects(seed);
     let plan = match expert {
         Expert::Scripted(twin) => scripted_actions_with(twin, task, &objects).with_context(|| format!("episode {i}: the expert's plan failed"))?,
-        Expert::Replanning(e) => {
-            e.reset();
+        _ => {
+            if let Some(e) = expert.closed_loop() {
+                e.reset();
+            }
             Vec::new()
         }
     };
@@ -190,12 +205,12 @@ pub(crate) fn record_episode(
     let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
     let mut outcome = EpisodeOutcome { max_reward: 0, failed: None };
     for t in 0..EPISODE_STEPS {
-        let action = match expert {
-            Expert::Scripted(_) => plan[t].clone(),
-            Expert::Replanning(e) => match e.act(&obs) {
+        let action = match expert.closed_loop() {
+            None => plan[t].clone(),
+            Some(e) => match e.act(&obs) {
                 Ok(a) => a,
                 Err(err) => {
-                    outcome.failed = Some(format!("the re-planning expert failed at step {t}: {err}"));
+                    outcome.failed = Some(format!("the {} expert failed at step {t}: {err}", e.name()));
                     break;
                 }
             },

@@ -54,6 +54,8 @@ pub(crate) enum ExpertKind {
     Scripted,
     /// `replanning`: decides from every state.
     Replanning,
+    /// `hybrid`: the open-loop plan while the state is on it, re-planning from where it leaves.
+    Hybrid,
 }
 
 impl ExpertKind {
@@ -62,8 +64,9 @@ impl ExpertKind {
         match name {
             "scripted" => Ok(Self::Scripted),
             "replanning" if matches!(task, EvalTask::Aloha(_)) => Ok(Self::Replanning),
-            "replanning" => bail!("{flag} replanning: the re-planning expert is for the ALOHA tasks"),
-            other => bail!("unknown {flag} `{other}` (known: scripted, replanning)"),
+            "hybrid" if matches!(task, EvalTask::Aloha(_)) => Ok(Self::Hybrid),
+            "replanning" | "hybrid" => bail!("{flag} {name}: the closed-loop experts are for the ALOHA tasks"),
+            other => bail!("unknown {flag} `{other}` (known: scripted, replanning, hybrid)"),
         }
     }
 }

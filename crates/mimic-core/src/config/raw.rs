@@ -51,6 +51,10 @@ pub struct RawDagger {
     /// were recorded; default `reference`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub render_quality: Option<String>,
+    /// The expert that labels the rollouts: `replanning` (the default) or `hybrid` (the
+    /// open-loop plan's action while a state is on the plan, re-planning off it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert: Option<String>,
 }
 
 /// `[run]`
