@@ -70,6 +70,8 @@ ROWS=(
   "bc_transfer_cube_dart_replan002|tc_state_dart_replan002|configs/bc_transfer_cube.toml|50|"
   "bc_transfer_cube_dagger|tc_state|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5"
   "bc_transfer_cube_dart_dagger|tc_state_dart_replan002|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5"
+  # DAgger labelled by the hybrid expert: the demos' own plan on it, re-planning off it.
+  "bc_transfer_cube_dagger_hybrid|tc_state|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5 --expert hybrid"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 

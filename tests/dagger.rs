@@ -119,7 +119,7 @@ fn dagger_adds_labelled_rollouts_and_goes_on_where_it_stopped() {
         "bc.toml",
         "dg",
         &demos,
-        "held_out_episodes = [0]\n[policy]\ntype = \"bc\"\nhidden = [32]\n[train]\nsteps = 40\nbatch_size = 32\nlog_every = 20\ncheckpoint_every = 40\neval_every = 40\n[eval]\nepisodes = 2\n[dagger]\nepisodes = 2\nbeta = 0.0\n",
+        "held_out_fraction = 0.3\n[policy]\ntype = \"bc\"\nhidden = [32]\n[train]\nsteps = 40\nbatch_size = 32\nlog_every = 20\ncheckpoint_every = 40\neval_every = 40\n[eval]\nepisodes = 2\n[dagger]\nepisodes = 2\nbeta = 0.0\n",
     );
     let run = tmp.path().join("runs/dg");
     ok(&mimic(&["dagger", s(&cfg), "--rounds", "0"]));
@@ -146,6 +146,13 @@ fn dagger_adds_labelled_rollouts_and_goes_on_where_it_stopped() {
         // the learner reached.
         assert_eq!(actions(&data, e), expert_labels(&data, AlohaTask::TransferCube, e), "rollout {e} is labelled by the expert");
     }
+    // Every round holds out round 0's demonstration, not a share of the newest rollouts.
+    let held = |round: &str| {
+        let p: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join(round).join("policy.json")).expect("policy.json")).expect("JSON");
+        p["held_out_episodes"].clone()
+    };
+    assert_eq!(held("round_00"), serde_json::json!([2]), "a third of 3 demonstrations: the last");
+    assert_eq!(held("round_01"), held("round_00"), "round 1 holds out the same demonstration");
 }
 
 /// DAgger records camera rollouts at the demonstrations' size: a config that trains at another

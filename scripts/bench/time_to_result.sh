@@ -8,10 +8,13 @@
 #   SEEDS=0 QUALITY=draft WIDTH=64 HEIGHT=48 SET="dataset.image_size=[48,64] train.steps=8000" \
 #     NAME=draft48_8k scripts/bench/time_to_result.sh    # a lever: draft rendering, 64x48, 8000 steps
 #   SEEDS=0 CURVE=1 scripts/bench/time_to_result.sh # also the success of every kept checkpoint (not timed)
+#   IMAGES=0 CONFIG=configs/act_state_transfer_cube.toml scripts/bench/time_to_result.sh
+#                                                   # the state ACT: demos recorded with --no-images
 #
 # Environment: CONFIG (configs/act_transfer_cube.toml), SEEDS ("0 1 2"), DEMOS (50),
 # WIDTH x HEIGHT (128 x 96: the camera images recorded; the config's dataset.image_size must
-# match), QUALITY (fast: the --render-quality of record and eval), EPISODES (50 evaluation
+# match), QUALITY (fast: the --render-quality of record and eval), IMAGES (1; 0: record no camera,
+# for a config without cameras), EPISODES (50 evaluation
 # episodes), WORKERS (2: record and eval worker processes),
 # SET (extra `train --set` arguments, space-separated KEY=VALUE), NAME (the record's name),
 # OUT (checkpoints/time_to_result), CURVE (1: eval sim --all-checkpoints after the timed run),
@@ -28,6 +31,7 @@ HEIGHT=${HEIGHT:-96}
 EPISODES=${EPISODES:-50}
 QUALITY=${QUALITY:-fast}
 WORKERS=${WORKERS:-2}
+IMAGES=${IMAGES:-1}
 SET=${SET:-}
 NAME=${NAME:-$(basename "$CONFIG" .toml)}
 OUT=${OUT:-checkpoints/time_to_result}
@@ -51,8 +55,13 @@ for seed in $SEEDS; do
   sets=(--set "dataset.path=$dir/demos" --set "run.output_dir=$dir" --set "run.name=run" --set "run.seed=$seed")
   for kv in $SET; do sets+=(--set "$kv"); done
   t0=$(now)
-  "$bin" record --task transfer_cube --episodes "$DEMOS" --seed $((1000 * seed)) --width "$WIDTH" --height "$HEIGHT" \
-    --render-quality "$QUALITY" --workers "$WORKERS" --out "$dir/demos" > "$dir/record.txt" 2> "$dir/record.log"
+  if [ "$IMAGES" = 0 ]; then
+    cams=(--no-images)
+  else
+    cams=(--width "$WIDTH" --height "$HEIGHT" --render-quality "$QUALITY")
+  fi
+  "$bin" record --task transfer_cube --episodes "$DEMOS" --seed $((1000 * seed)) "${cams[@]}" \
+    --workers "$WORKERS" --out "$dir/demos" > "$dir/record.txt" 2> "$dir/record.log"
   t1=$(now)
   "$bin" train "$CONFIG" "${sets[@]}" > "$dir/train.txt" 2> "$dir/train.log"
   t2=$(now)
@@ -63,18 +72,19 @@ for seed in $SEEDS; do
     "$bin" eval sim --task transfer_cube --episodes "$EPISODES" --render-quality "$QUALITY" --workers "$WORKERS" \
       --checkpoint "$dir/run" --all-checkpoints --json > "$dir/curve.json" 2> "$dir/curve.log"
   fi
-  python3 - "$dir" "$seed" "$t0" "$t1" "$t2" "$t3" "$NAME" "$CONFIG" "$DEMOS" "$WIDTH" "$HEIGHT" "$SET" "$RESULTS" "$QUALITY" <<'PY'
+  python3 - "$dir" "$seed" "$t0" "$t1" "$t2" "$t3" "$NAME" "$CONFIG" "$DEMOS" "$WIDTH" "$HEIGHT" "$SET" "$RESULTS" "$QUALITY" "$IMAGES" <<'PY'
 import json, os, sys
 sys.path.insert(0, "scripts")
 from reproduce_table import cpu_model, git_commit
-d, seed, t0, t1, t2, t3, name, config, demos, w, h, sets, results, quality = sys.argv[1:]
+d, seed, t0, t1, t2, t3, name, config, demos, w, h, sets, results, quality, images = sys.argv[1:]
+images = images != "0"
 t0, t1, t2, t3 = map(float, (t0, t1, t2, t3))
 ev = json.load(open(os.path.join(d, "eval.json")))
 summary = json.load(open(os.path.join(d, "run", "train_summary.json")))
 flags = open("/proc/cpuinfo").read()
 rec = {
     "name": name, "config": config, "set": sets.split(), "train_seed": int(seed), "demo_seed": 1000 * int(seed),
-    "demos": int(demos), "image": [int(h), int(w)], "render_quality": quality,
+    "demos": int(demos), "image": [int(h), int(w)] if images else None, "render_quality": quality if images else None,
     "minutes": {"record": round((t1 - t0) / 60, 2), "train": round((t2 - t1) / 60, 2), "evaluate": round((t3 - t2) / 60, 2), "total": round((t3 - t0) / 60, 2)},
     "train_steps": summary["steps"], "steps_per_second": round(summary["steps_per_second"], 2),
     "episodes": ev["episodes"], "successes": sum(e["success"] for e in ev["per_episode"]), "success_rate": ev["success_rate"],

@@ -245,8 +245,9 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
             overrides.push(format!("run.output_dir={}", toml_string(&run)));
             overrides.push(format!("run.name={}", toml_string(Path::new(&name))));
             overrides.push(format!("dataset.path={}", toml_string(&data)));
+            let round_config = if k == 0 { config.clone() } else { held_out_as_round_0(config, &run.join("round_00"))? };
             let train = TrainSpec {
-                config: if resume { None } else { Some(config.clone()) },
+                config: if resume { None } else { Some(round_config) },
                 overrides: if resume { Vec::new() } else { overrides },
                 resume: resume.then(|| round_dir.clone()),
                 workers: spec.workers,
@@ -326,6 +327,43 @@ fn agree(world: &dyn mimic_core::dist::Collective, value: bool) -> bool {
 }
 
 /// A path as a TOML string value for `--set`.
+/// The config of a round after the first: the experiment's, with round 0's held-out episodes (the
+/// demonstrations' own, which keep their numbers in every round's data) held out again. A
+/// fraction of the aggregated data would hold out the newest rollouts instead, whose labels, on
+/// states no demonstration visits, then ruled the held-out loss; `best/`, the checkpoint that
+/// loss picks and the round's evaluation loads, became an early, undertrained one (in one run
+/// the held-out loss rose from 4.0 at step 2000 to 12.2 at 20000 while the training loss fell to
+/// 0.0005, and `best/` was step 2000).
+fn held_out_as_round_0(config: &ConfigSource, round_0: &Path) -> anyhow::Result<ConfigSource> {
+    let policy = round_0.join("policy.json");
+    let text = std::fs::read_to_string(&policy).with_context(|| format!("cannot read round 0's {}", policy.display()))?;
+    let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", policy.display()))?;
+    let held: Vec<i64> = v["held_out_episodes"]
+        .as_array()
+        .with_context(|| format!("{}: no held_out_episodes list", policy.display()))?
+        .iter()
+        .map(|e| e.as_i64().with_context(|| format!("{}: an episode number that is not an integer", policy.display())))
+        .collect::<anyhow::Result<_>>()?;
+    let mut table = match config {
+        ConfigSource::Path(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            text.parse::<toml::Table>().with_context(|| format!("{}: not TOML", p.display()))?
+        }
+        ConfigSource::Table(t) => t.clone(),
+    };
+    let dataset = table.entry("dataset").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    let dataset = dataset.as_table_mut().with_context(|| format!("{}: [dataset] is not a table", config.origin()))?;
+    dataset.remove("held_out_fraction");
+    dataset.remove("train_episodes");
+    dataset.remove("held_out_episodes");
+    if held.is_empty() {
+        dataset.insert("held_out_fraction".into(), toml::Value::Float(0.0));
+    } else {
+        dataset.insert("held_out_episodes".into(), toml::Value::Array(held.into_iter().map(toml::Value::Integer).collect()));
+    }
+    Ok(ConfigSource::Table(table))
+}
+
 fn toml_string(p: &Path) -> String {
     toml::Value::String(p.display().to_string()).to_string()
 }
