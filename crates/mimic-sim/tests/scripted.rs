@@ -124,6 +124,9 @@ fn the_hybrid_expert_acts_as_the_plan_until_the_state_leaves_it() {
             if hybrid.left_plan_at().is_none() {
                 assert_eq!(action, planned, "on the plan at step {t}");
             }
+            if push && t == 60 {
+                assert_ne!(action, planned, "re-planned for the pushed cube");
+            }
             let step = env.step(&action).expect("step");
             obs = step.obs;
             if push && t + 1 == 60 {
@@ -136,5 +139,6 @@ fn the_hybrid_expert_acts_as_the_plan_until_the_state_leaves_it() {
         }
         assert!(success, "the hybrid expert succeeds (pushed: {push})");
         assert_eq!(hybrid.left_plan_at(), push.then_some(60), "it leaves the plan exactly when the cube is pushed");
+        assert_eq!(hybrid.off_plan_steps() > 0, push);
     }
 }
