@@ -100,7 +100,7 @@ def run_dir(config, overrides=()):
 def record(task, out, *, threads=None, **settings):
     """Records scripted demonstrations of `task` into the new dataset folder `out`; settings:
     episodes, seed, cameras, width, height, no_images, keep_failed, workers, dims,
-    render_quality, noise, noise_fraction, expert ("scripted" or "replanning"), frames ("video"
+    render_quality, noise, noise_fraction, expert ("scripted", "replanning" or "hybrid"), frames ("video"
     or "png": PNG images in the parquet files instead of mp4 videos). Returns the
     report (dataset, episodes, successes, kept, frames, seconds)."""
     return _run("record", {"task": task, "out": os.fspath(out), **settings}, threads)
@@ -127,13 +127,13 @@ def eval_offline(checkpoint, *, threads=None, **settings):
 
 
 def eval_sim(checkpoint=None, task="transfer_cube", *, policy=None, overrides=(), all_checkpoints=False, threads=None, **settings):
-    """Closed-loop evaluation of `checkpoint` (or `policy="scripted"` / `"replanning"`) on `task`;
+    """Closed-loop evaluation of `checkpoint` (or `policy="scripted"` / `"replanning"` / `"hybrid"`) on `task`;
     settings: episodes, seed, workers, max_steps, render_quality, width, height, dims, video,
     video_episodes, device, perturb (a dict: noise, noise_steps, push, push_step). `overrides` are `policy.KEY=VALUE` strings. Returns the report.
     `all_checkpoints=True` evaluates every kept checkpoint of the run `checkpoint` and its
     `best/` on the same episodes and returns the success curve (RUN/success_curve.json)."""
     if (checkpoint is None) == (policy is None):
-        raise MimicError("give a checkpoint or policy='scripted' (or 'replanning')")
+        raise MimicError("give a checkpoint or policy='scripted' (or 'replanning', 'hybrid')")
     spec = {"task": task, "policy": policy, "checkpoint": None if checkpoint is None else os.fspath(checkpoint), "set": _strings(overrides), **settings}
     if all_checkpoints:
         if checkpoint is None:

@@ -74,8 +74,10 @@ pub struct RecordArgs {
     #[arg(long, default_value_t = 1.0)]
     noise_fraction: f64,
     /// The expert: `scripted` (the open-loop plan from the objects at reset, replayed by time
-    /// step) or `replanning` (closed loop: it decides from every state, so under --noise its
-    /// labels are recoveries from where the arm really is).
+    /// step), `replanning` (closed loop: it decides from every state, so under --noise its
+    /// labels are recoveries from where the arm really is) or `hybrid` (the plan's action from
+    /// the closest state of the plan while the objects are where the plan has them; re-planning
+    /// where they are not).
     #[arg(long, default_value = "scripted")]
     expert: String,
     /// How camera frames are stored: `video` (mp4 through FFmpeg, as LeRobot's datasets) or
@@ -122,7 +124,8 @@ pub struct EvalSimArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// `scripted`: the task's open-loop scripted expert; `replanning`: the closed-loop expert
-    /// that re-plans from the state every step (ALOHA tasks).
+    /// that re-plans from the state every step; `hybrid`: the plan while the objects are where it
+    /// has them, re-planning where they are not (ALOHA tasks).
     #[arg(long, conflicts_with = "checkpoint")]
     policy: Option<String>,
     /// A trained checkpoint folder.

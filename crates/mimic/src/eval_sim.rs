@@ -35,8 +35,9 @@ pub struct EvalSimSpec {
     /// Base seed; evaluation episodes use seeds disjoint from any recording seed.
     pub seed: u64,
     /// `scripted`: the task's open-loop scripted expert; `replanning`: the closed-loop expert
-    /// that re-plans every step from the state; `hybrid`: the open-loop plan while the state is
-    /// on it, re-planning from where it leaves (ALOHA tasks; instead of a checkpoint).
+    /// that re-plans every step from the state; `hybrid`: the open-loop plan while the objects
+    /// are where it has them, re-planning where they are not (ALOHA tasks; instead of a
+    /// checkpoint).
     pub policy: Option<String>,
     /// A trained checkpoint folder.
     pub checkpoint: Option<PathBuf>,

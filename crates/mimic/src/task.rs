@@ -54,7 +54,8 @@ pub(crate) enum ExpertKind {
     Scripted,
     /// `replanning`: decides from every state.
     Replanning,
-    /// `hybrid`: the open-loop plan while the state is on it, re-planning from where it leaves.
+    /// `hybrid`: the open-loop plan while the objects are where it has them, re-planning where
+    /// they are not.
     Hybrid,
 }
 
