@@ -238,6 +238,11 @@ pub struct Step {
     pub truncated: bool,
 }
 
+/// The objects' free-joint poses (an observation's `environment_state`).
+fn object_poses(data: &SceneData) -> Vec<f32> {
+    data.qpos()[16..].iter().map(|&x| x as f32).collect()
+}
+
 /// Puts `data` at the start of an episode with the given object poses.
 fn reset_data(data: &mut SceneData, objects: &[f64]) {
     data.reset();
@@ -295,8 +300,7 @@ impl AlohaPhysics {
     /// The robot state (an observation's `state`) and the objects' poses (its
     /// `environment_state`).
     pub fn observed(&self) -> (Vec<f32>, Vec<f32>) {
-        let (state, _) = robot_state(&self.data);
-        (state, self.data.qpos()[16..].iter().map(|&x| x as f32).collect())
+        (robot_state(&self.data).0, object_poses(&self.data))
     }
 }
 
@@ -418,7 +422,7 @@ impl AlohaEnv {
 
     fn observe(&mut self) -> Result<Observation, SimError> {
         let (state, velocity) = robot_state(&self.data);
-        let env: Vec<f32> = self.data.qpos()[16..].iter().map(|&x| x as f32).collect();
+        let env = object_poses(&self.data);
         let mut images = BTreeMap::new();
         for (name, r) in self.renderers.iter_mut().filter(|_| self.render) {
             let f = r.render(&mut self.data)?;

@@ -140,6 +140,29 @@ pub fn scripted_actions_with(twin: &mut EndEffectorTwin, task: AlohaTask, object
     Ok(actions)
 }
 
+/// The objects of an episode's first observation and the open-loop plan made from them in `twin`
+/// (loaded on first use): how the experts that replay the plan start an episode. `who` names the
+/// expert in the errors.
+pub(crate) fn plan_from_observation(
+    twin: &mut Option<EndEffectorTwin>,
+    task: AlohaTask,
+    obs: &Observation,
+    who: &str,
+) -> Result<(Vec<f64>, Vec<Action>), PolicyError> {
+    let env = obs.environment_state.as_ref().ok_or_else(|| PolicyError(format!("the {who} needs the environment state")))?;
+    if env.len() != task.object_dof() {
+        return Err(PolicyError(format!("environment state has {} values, {} has {}", env.len(), task.name(), task.object_dof())));
+    }
+    let objects: Vec<f64> = env.iter().map(|&x| f64::from(x)).collect();
+    let failed = |e: SimError| PolicyError(format!("the {who}'s plan failed: {e}"));
+    if twin.is_none() {
+        *twin = Some(EndEffectorTwin::new(task).map_err(failed)?);
+    }
+    let twin = twin.as_mut().expect("just made");
+    let plan = scripted_actions_with(twin, task, &objects).map_err(failed)?;
+    Ok((objects, plan))
+}
+
 /// The scripted expert as a closed-loop policy: it plans from the environment state of the
 /// first observation of an episode and then replays its joint trajectory.
 #[derive(Debug)]
@@ -169,24 +192,7 @@ impl Policy for ScriptedPolicy {
 
     fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError> {
         if self.actions.is_empty() {
-            let env = obs
-                .environment_state
-                .as_ref()
-                .ok_or_else(|| PolicyError("the scripted expert needs the environment state".into()))?;
-            if env.len() != self.task.object_dof() {
-                return Err(PolicyError(format!(
-                    "environment state has {} values, {} has {}",
-                    env.len(),
-                    self.task.name(),
-                    self.task.object_dof()
-                )));
-            }
-            let objects: Vec<f64> = env.iter().map(|&x| f64::from(x)).collect();
-            if self.twin.is_none() {
-                self.twin = Some(EndEffectorTwin::new(self.task).map_err(|e| PolicyError(e.to_string()))?);
-            }
-            let twin = self.twin.as_mut().expect("just made");
-            self.actions = scripted_actions_with(twin, self.task, &objects).map_err(|e| PolicyError(e.to_string()))?;
+            self.actions = plan_from_observation(&mut self.twin, self.task, obs, "scripted expert")?.1;
         }
         let a = self.actions[self.t.min(self.actions.len() - 1)].clone();
         self.t += 1;

@@ -26,8 +26,8 @@
 
 use mimic_core::policy::{Action, Observation, Policy, PolicyError};
 
-use crate::aloha::{AlohaPhysics, AlohaTask, EPISODE_STEPS, EndEffectorTwin};
-use crate::expert::scripted_actions_with;
+use crate::aloha::{AlohaPhysics, AlohaTask, EndEffectorTwin};
+use crate::expert::plan_from_observation;
 use crate::replan::ReplanningExpert;
 
 /// How far a state may be from the plan's and still count as on it.
@@ -112,26 +112,22 @@ impl HybridExpert {
         self.off_steps
     }
 
-    /// Plans from the objects of the first observation and runs the plan for its states.
-    fn plan_from(&mut self, objects: &[f32]) -> Result<(), PolicyError> {
+    /// Plans from the objects of the episode's first observation and runs the plan for its states.
+    fn plan_from(&mut self, obs: &Observation) -> Result<(), PolicyError> {
         let perr = |e: crate::SimError| PolicyError(format!("the hybrid expert's plan failed: {e}"));
-        let objects: Vec<f64> = objects.iter().map(|&x| f64::from(x)).collect();
-        if self.twin.is_none() {
-            self.twin = Some(EndEffectorTwin::new(self.task).map_err(perr)?);
-        }
+        let (objects, plan) = plan_from_observation(&mut self.twin, self.task, obs, "hybrid expert")?;
         if self.physics.is_none() {
             self.physics = Some(AlohaPhysics::new(self.task).map_err(perr)?);
         }
-        let twin = self.twin.as_mut().expect("just made");
-        self.plan = scripted_actions_with(twin, self.task, &objects).map_err(perr)?;
         let physics = self.physics.as_mut().expect("just made");
         physics.reset_with_objects(&objects);
         self.nominal.clear();
-        for a in &self.plan {
+        for a in &plan {
             let (state, env) = physics.observed();
             self.nominal.push((state, positions(&env)));
             physics.step(a).map_err(perr)?;
         }
+        self.plan = plan;
         Ok(())
     }
 
@@ -185,25 +181,13 @@ impl Policy for HybridExpert {
 
     fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError> {
         if self.plan.is_empty() {
-            let env = obs
-                .environment_state
-                .as_deref()
-                .ok_or_else(|| PolicyError("the hybrid expert needs the environment state".into()))?;
-            if env.len() != self.task.object_dof() {
-                return Err(PolicyError(format!(
-                    "environment state has {} values, {} has {}",
-                    env.len(),
-                    self.task.name(),
-                    self.task.object_dof()
-                )));
-            }
-            self.plan_from(env)?;
+            self.plan_from(obs)?;
         }
         let t = self.t;
         self.t += 1;
         // The re-planner follows the whole episode, so its phases are current when it takes over.
         let replanned = self.replanner.act(obs)?;
-        let last = EPISODE_STEPS.min(self.plan.len()) - 1;
+        let last = self.plan.len() - 1;
         if let Some(tau) = self.match_plan(obs) {
             self.next = (tau + 1).min(last);
             return Ok(self.plan[tau].clone());

@@ -1,8 +1,8 @@
 //! DAgger with a closed-loop expert (the re-planning expert, or the hybrid one that gives the
-//! open-loop plan's action on the plan and re-plans off it): train on the demonstrations, then, each round, roll out
-//! the current policy in simulation (the expert acting instead at a step with probability
-//! beta^round), label every state it visits with the expert's action, add those episodes to
-//! the dataset and train again.
+//! open-loop plan's action where the plan still fits and re-plans where it does not): train on
+//! the demonstrations, then, each round, roll out the current policy in simulation (the expert
+//! acting instead at a step with probability beta^round), label every state it visits with the
+//! expert's action, add those episodes to the dataset and train again.
 //!
 //! One run folder holds it all: `round_00/` (the run trained on the demonstrations),
 //! `data/round_01/` (the demonstrations plus round 1's rollouts), `round_01/` (the run trained
@@ -245,9 +245,14 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
             overrides.push(format!("run.output_dir={}", toml_string(&run)));
             overrides.push(format!("run.name={}", toml_string(Path::new(&name))));
             overrides.push(format!("dataset.path={}", toml_string(&data)));
-            let round_config = if k == 0 { config.clone() } else { held_out_as_round_0(config, &run.join("round_00"))? };
+            // A resumed round trains on the config its run folder keeps.
+            let round_config = match (resume, k) {
+                (true, _) => None,
+                (false, 0) => Some(config.clone()),
+                (false, _) => Some(held_out_as_round_0(config, &run.join("round_00"))?),
+            };
             let train = TrainSpec {
-                config: if resume { None } else { Some(round_config) },
+                config: round_config,
                 overrides: if resume { Vec::new() } else { overrides },
                 resume: resume.then(|| round_dir.clone()),
                 workers: spec.workers,
@@ -326,7 +331,6 @@ fn agree(world: &dyn mimic_core::dist::Collective, value: bool) -> bool {
     world.broadcast(vec![u8::from(value)]).first() == Some(&1)
 }
 
-/// A path as a TOML string value for `--set`.
 /// The config of a round after the first: the experiment's, with round 0's held-out episodes (the
 /// demonstrations' own, which keep their numbers in every round's data) held out again. A
 /// fraction of the aggregated data would hold out the newest rollouts instead, whose labels, on
@@ -335,7 +339,7 @@ fn agree(world: &dyn mimic_core::dist::Collective, value: bool) -> bool {
 /// the held-out loss rose from 4.0 at step 2000 to 12.2 at 20000 while the training loss fell to
 /// 0.0005, and `best/` was step 2000).
 fn held_out_as_round_0(config: &ConfigSource, round_0: &Path) -> anyhow::Result<ConfigSource> {
-    let policy = round_0.join("policy.json");
+    let policy = round_0.join(mimic_policies::trainer::POLICY_META);
     let text = std::fs::read_to_string(&policy).with_context(|| format!("cannot read round 0's {}", policy.display()))?;
     let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", policy.display()))?;
     let held: Vec<i64> = v["held_out_episodes"]
@@ -364,6 +368,7 @@ fn held_out_as_round_0(config: &ConfigSource, round_0: &Path) -> anyhow::Result<
     Ok(ConfigSource::Table(table))
 }
 
+/// A path as a TOML string value for `--set`.
 fn toml_string(p: &Path) -> String {
     toml::Value::String(p.display().to_string()).to_string()
 }
