@@ -197,3 +197,17 @@ fn dagger_rolls_out_a_camera_policy_and_records_its_frames() {
     assert!(gap <= 16, "a demonstration's frames are carried over (re-encoded: largest pixel change {gap})");
     assert!(tmp.path().join("runs/dgc/round_01/train_summary.json").is_file());
 }
+
+/// A labelling expert DAgger cannot use is refused before any work, naming the config file.
+#[test]
+fn dagger_refuses_an_unknown_or_open_loop_expert() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cfg = config(tmp.path(), "bad.toml", "dg", &tmp.path().join("demos"), "[policy]\ntype = \"bc\"\n[dagger]\ntask = \"transfer_cube\"\nexpert = \"oracle\"\n");
+    let out = mimic(&["dagger", s(&cfg)]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains(&format!("{}: unknown dagger expert `oracle`", cfg.display())), "{stderr}");
+    let out = mimic(&["dagger", s(&cfg), "--expert", "scripted"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("dagger expert `scripted`: the open-loop plan cannot label"), "{stderr}");
+    assert!(!tmp.path().join("runs").exists(), "nothing written");
+}

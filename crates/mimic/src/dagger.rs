@@ -169,7 +169,7 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
     let quality = raw.render_quality.unwrap_or_else(|| "reference".into());
     TaskSpec { task: task.name().into(), dims: 2, render_quality: quality.clone() }.quality()?;
     let expert_name = spec.expert.clone().or(raw.expert).unwrap_or_else(|| "replanning".into());
-    let expert = match ExpertKind::parse(&expert_name, EvalTask::Aloha(task), "dagger expert")? {
+    let expert = match ExpertKind::parse(&expert_name, EvalTask::Aloha(task), "dagger expert").map_err(|e| anyhow::anyhow!("{origin}: {e}"))? {
         ExpertKind::Scripted => bail!("{origin}: dagger expert `scripted`: the open-loop plan cannot label a state off its own path; use replanning or hybrid"),
         kind => kind,
     };
