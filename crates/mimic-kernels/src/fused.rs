@@ -10,6 +10,10 @@
 //!   worker threads); the backward recomputes it, so no mask is stored or built as a tensor.
 //! - [`layer_norm`], layer normalization over the last dimension, one pass per row forward and
 //!   one backward (burn composes it from eight operations).
+//! - [`group_norm`], group normalization of `[B, C, ..]` (each sample's group of channels
+//!   normalized together, a scale and shift per channel), one pass per group forward and one
+//!   backward (burn composes it from reshapes, means, a variance and broadcasts, each
+//!   differentiated).
 //! - [`linear`], `x @ w + b` over the rows of `x` with every product's rows split across the
 //!   worker threads (see [`crate::conv`]'s products), forward and backward.
 //!
@@ -38,6 +42,9 @@ pub trait FusedOps: Backend {
     fn mimic_dropout(x: FloatTensor<Self>, p: f64, seed: u64, offset: u64) -> FloatTensor<Self>;
     /// Layer norm over the last dimension: `(x - mean) / sqrt(var + eps) * gamma + beta`.
     fn mimic_layer_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, eps: f64) -> FloatTensor<Self>;
+    /// Group norm of `x [B, C, ..]` over `groups` groups of channels: each sample's group
+    /// normalized by its mean and biased variance, then `* gamma[c] + beta[c]`.
+    fn mimic_group_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, groups: usize, eps: f64) -> FloatTensor<Self>;
     /// `x [rows, in] @ weight [in, out] + bias [out]`.
     fn mimic_linear(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>) -> FloatTensor<Self>;
     /// `max(x, 0)`, NaN kept.
@@ -68,6 +75,19 @@ pub fn layer_norm_burn<const D: usize>(x: Tensor<D>, gamma: Tensor<1>, beta: Ten
     let centred = x - mean;
     let var = centred.clone().square().mean_dim(D - 1);
     centred / var.add_scalar(eps).sqrt() * gamma.reshape(shape) + beta.reshape(shape)
+}
+
+/// A burn `GroupNorm` (affine) applied to `x [B, C, ..]` through [`FusedOps::mimic_group_norm`];
+/// burn's own on other devices.
+pub fn group_norm<const D: usize>(gn: &burn::nn::GroupNorm, x: Tensor<D>) -> Tensor<D> {
+    let (Some(gamma), Some(beta)) = (&gn.gamma, &gn.beta) else {
+        return gn.forward(x);
+    };
+    if !crate::fast_on(&x.device()) {
+        return gn.forward(x);
+    }
+    let op = <burn::backend::Dispatch as FusedOps>::mimic_group_norm;
+    Tensor::from_dispatch(op(x.into_dispatch(), gamma.val().into_dispatch(), beta.val().into_dispatch(), gn.num_groups, gn.epsilon))
 }
 
 /// A burn `Linear` applied to `x [.., in]` -> `[.., out]` through [`FusedOps::mimic_linear`].
@@ -162,6 +182,10 @@ impl FusedOps for Flex {
     fn mimic_relu(x: FlexTensor) -> FlexTensor {
         relu_forward(x)
     }
+
+    fn mimic_group_norm(x: FlexTensor, gamma: FlexTensor, beta: FlexTensor, groups: usize, eps: f64) -> FlexTensor {
+        group_norm_forward(&x, &gamma, &beta, groups, eps).0
+    }
 }
 
 impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
@@ -199,6 +223,17 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let y = relu_forward(x);
         match ReluBackward.prepare::<C>([guard]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => prep.finish(y.clone(), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn mimic_group_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, groups: usize, eps: f64) -> FloatTensor<Self> {
+        let (x, gx) = x.into_parts();
+        let (gamma, gg) = gamma.into_parts();
+        let (beta, gb) = beta.into_parts();
+        let (y, xhat, rstd) = group_norm_forward(&x, &gamma, &beta, groups, eps);
+        match GroupNormBackward.prepare::<C>([gx, gg, gb]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((xhat, rstd, gamma, groups), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
@@ -315,6 +350,121 @@ fn layer_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, eps
         }
     });
     (tensor(y, &dims), tensor(xhat, &dims), rstd)
+}
+
+/// The sizes of a group norm of `x [B, C, ..]`: channels, values per channel of one sample
+/// (the product of the trailing dimensions), channels per group.
+fn group_sizes(x: &FlexTensor, gamma_len: usize, groups: usize) -> (usize, usize, usize) {
+    let dims = x.layout().shape();
+    assert!(dims.len() >= 2, "group norm: the input needs a channel dimension");
+    let c = dims[1];
+    let plane = dims[2..].iter().product::<usize>();
+    assert!(groups > 0 && c % groups == 0 && gamma_len == c, "group norm: {c} channels, {groups} groups, {gamma_len} scales");
+    (c, plane, c / groups)
+}
+
+/// The group norm's output, its normalized input and each (sample, group)'s
+/// `1 / sqrt(var + eps)`, one group of one sample per parallel task (a contiguous run of
+/// `channels / groups * plane` values).
+fn group_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, groups: usize, eps: f64) -> (FlexTensor, FlexTensor, Vec<f32>) {
+    let (dims, _) = shape_of(x);
+    let (xd, gd, bd) = (data(x), data(gamma), data(beta));
+    let (_, plane, cg) = group_sizes(x, gd.len(), groups);
+    let len = (cg * plane).max(1);
+    let slabs = xd.len() / len;
+    let (mut y, mut xhat, mut rstd) = (zeros(xd.len()), zeros(xd.len()), vec![0.0f32; slabs]);
+    y.par_chunks_mut(len).zip(xhat.par_chunks_mut(len)).zip(rstd.par_iter_mut().zip(xd.par_chunks(len))).enumerate().for_each(|(s, ((ys, hs), (r, xs)))| {
+        let mean = xs.iter().sum::<f32>() / len as f32;
+        let var = xs.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / len as f32;
+        let rs = 1.0 / (var + eps as f32).sqrt();
+        *r = rs;
+        let first = (s % groups) * cg;
+        for (j, ((yc, hc), xc)) in ys.chunks_mut(plane.max(1)).zip(hs.chunks_mut(plane.max(1))).zip(xs.chunks(plane.max(1))).enumerate() {
+            let (g, b) = (gd[first + j], bd[first + j]);
+            for ((o, h), &v) in yc.iter_mut().zip(hc.iter_mut()).zip(xc) {
+                *h = (v - mean) * rs;
+                *o = *h * g + b;
+            }
+        }
+    });
+    (tensor(y, &dims), tensor(xhat, &dims), rstd)
+}
+
+#[derive(Debug)]
+struct GroupNormBackward;
+
+impl Backward<Flex, 3> for GroupNormBackward {
+    /// The normalized input, each (sample, group)'s `1 / sqrt(var + eps)`, gamma, the groups.
+    type State = (FlexTensor, Vec<f32>, FlexTensor, usize);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x, node_g, node_b] = ops.parents;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let (xhat, rstd, gamma, groups) = ops.state;
+        let (xh, gd, dyd) = (data(&xhat), data(&gamma), data(&dy));
+        let (c, plane, cg) = group_sizes(&xhat, gd.len(), groups);
+        let (dims, _) = shape_of(&xhat);
+        let len = (cg * plane).max(1);
+        let p = plane.max(1);
+        // Per (sample, group): dx = rstd * (dxhat - mean(dxhat) - xhat * mean(dxhat * xhat)),
+        // dxhat = dy * gamma[c]; and the group's channels' sums of dy * xhat and dy.
+        let sums: Vec<Vec<f32>> = xh
+            .par_chunks(len)
+            .zip(dyd.par_chunks(len))
+            .enumerate()
+            .map(|(s, (xs, gs))| {
+                let first = (s % groups) * cg;
+                let mut acc = vec![0.0f32; 2 * cg];
+                let (mut s1, mut s2) = (0.0f32, 0.0f32);
+                for (j, (xc, yc)) in xs.chunks(p).zip(gs.chunks(p)).enumerate() {
+                    let gm = gd[first + j];
+                    let (mut sx, mut sy) = (0.0f32, 0.0f32);
+                    for (&x, &g) in xc.iter().zip(yc) {
+                        sx += g * x;
+                        sy += g;
+                    }
+                    acc[j] = sx;
+                    acc[cg + j] = sy;
+                    s1 += sy * gm;
+                    s2 += sx * gm;
+                }
+                acc.push(s1 / len as f32);
+                acc.push(s2 / len as f32);
+                acc
+            })
+            .collect();
+        if let Some(node) = node_x {
+            let mut dx = zeros(xh.len());
+            dx.par_chunks_mut(len).zip(xh.par_chunks(len).zip(dyd.par_chunks(len))).enumerate().for_each(|(s, (ds, (xs, gs)))| {
+                let first = (s % groups) * cg;
+                let (m1, m2, rs) = (sums[s][2 * cg], sums[s][2 * cg + 1], rstd[s]);
+                for (j, ((dc, xc), yc)) in ds.chunks_mut(p).zip(xs.chunks(p)).zip(gs.chunks(p)).enumerate() {
+                    let gm = gd[first + j];
+                    for ((o, &x), &g) in dc.iter_mut().zip(xc).zip(yc) {
+                        *o = rs * (g * gm - m1 - x * m2);
+                    }
+                }
+            });
+            grads.register::<Flex>(node.id, tensor(dx, &dims));
+        }
+        if node_g.is_some() || node_b.is_some() {
+            // Summed over the samples in order: the same on any thread count.
+            let (mut dg, mut db) = (vec![0.0f32; c], vec![0.0f32; c]);
+            for (s, acc) in sums.iter().enumerate() {
+                let first = (s % groups) * cg;
+                for j in 0..cg {
+                    dg[first + j] += acc[j];
+                    db[first + j] += acc[cg + j];
+                }
+            }
+            if let Some(node) = node_g {
+                grads.register::<Flex>(node.id, tensor(dg, &[c]));
+            }
+            if let Some(node) = node_b {
+                grads.register::<Flex>(node.id, tensor(db, &[c]));
+            }
+        }
+    }
 }
 
 #[derive(Debug)]
@@ -692,6 +842,30 @@ mod tests {
             let (ga, gb) = forward_and_dx_near(layer_norm(&ln, x.clone(), 1e-5), ln.forward(x.clone()), &x, up);
             param_grad_near(&ln.gamma, &ga, &gb, "dgamma");
             param_grad_near(ln.beta.as_ref().expect("beta"), &ga, &gb, "dbeta");
+        }
+    }
+
+    /// The group norm's output and its three gradients match burn's `GroupNorm`, for one group,
+    /// several, and a size that splits across threads.
+    #[test]
+    fn group_norm_matches_burns_forward_and_gradients() {
+        for (shape, groups) in [([2, 6, 3, 5], 3), ([8, 16, 24, 32], 1), ([4, 32, 6, 8], 2)] {
+            let device = Device::flex().autodiff();
+            device.seed(5);
+            let c = shape[1];
+            let mut gn = burn::nn::GroupNormConfig::new(groups, c).init(&device);
+            gn.gamma = Some(burn::module::Param::from_tensor(Tensor::random([c], Distribution::Normal(1.0, 0.3), &device)));
+            gn.beta = Some(burn::module::Param::from_tensor(Tensor::random([c], Distribution::Normal(0.0, 0.3), &device)));
+            let x = Tensor::<4>::random(shape, Distribution::Normal(0.5, 2.0), &device).require_grad();
+            let up = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+            let ours = group_norm(&gn, x.clone());
+            let theirs = gn.forward(x.clone());
+            let ga = (ours.clone() * up.clone()).sum().backward();
+            let gb = (theirs.clone() * up).sum().backward();
+            assert_near(&values(ours), &values(theirs), "forward");
+            assert_near(&values(x.grad(&ga).expect("dx")), &values(x.grad(&gb).expect("dx")), "dx");
+            param_grad_near(gn.gamma.as_ref().expect("gamma"), &ga, &gb, "dgamma");
+            param_grad_near(gn.beta.as_ref().expect("beta"), &ga, &gb, "dbeta");
         }
     }
 

@@ -279,6 +279,12 @@ pub struct RawActPolicy {
     /// (one block per stage, 16-128 channels: for CPU training at small image sizes).
     #[serde(default = "default_act_backbone")]
     pub backbone: String,
+    /// Normalization after each of the trunk's convolutions: `frozen_batch_norm` (ACT's: fixed
+    /// statistics, the identity in a trunk trained from scratch) or `group_norm` (trained
+    /// GroupNorm over groups of 16 channels, for a trunk trained from scratch; LeRobot has no
+    /// such trunk, so `mimic export lerobot-act` refuses it).
+    #[serde(default = "default_backbone_norm", skip_serializing_if = "is_default_backbone_norm")]
+    pub backbone_norm: String,
     /// Transformer width.
     #[serde(default = "default_act_dim")]
     pub dim_model: i64,
@@ -322,6 +328,12 @@ fn default_act_chunk() -> i64 {
 }
 fn default_act_backbone() -> String {
     "resnet18".into()
+}
+fn default_backbone_norm() -> String {
+    "frozen_batch_norm".into()
+}
+fn is_default_backbone_norm(s: &str) -> bool {
+    s == "frozen_batch_norm"
 }
 fn default_act_dim() -> i64 {
     512

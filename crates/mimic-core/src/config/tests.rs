@@ -372,3 +372,25 @@ fn model_sizes_have_bounds() {
     let (_, k, reason) = invalid_parts(err(&ibc, &["policy.width=70000"]));
     assert_eq!((k.as_str(), reason.as_str()), ("policy.width", "70000 is above the largest supported 65536"));
 }
+
+#[test]
+fn act_backbone_norm_is_checked_and_resolved() {
+    let act = "[run]\nname = \"t\"\n\n[dataset]\npath = \"datasets/x\"\n\n[policy]\ntype = \"act\"\n";
+    let default = ok(act, &[]);
+    match &default.policy {
+        PolicyConfig::Act(p) => assert_eq!(p.backbone_norm, "frozen_batch_norm"),
+        other => panic!("expected ACT, got {other:?}"),
+    }
+    assert!(!default.to_toml().contains("backbone_norm"), "the default is not written out");
+    let group = ok(act, &["policy.backbone_norm=group_norm"]);
+    match &group.policy {
+        PolicyConfig::Act(p) => assert_eq!(p.backbone_norm, "group_norm"),
+        other => panic!("expected ACT, got {other:?}"),
+    }
+    let text = group.to_toml();
+    assert!(text.contains("backbone_norm = \"group_norm\""), "{text}");
+    assert_eq!(ok(&text, &[]), group, "the resolved config reads back the same");
+    let (_, key, reason) = invalid_parts(err(act, &["policy.backbone_norm=batch_norm"]));
+    assert_eq!(key, "policy.backbone_norm");
+    assert!(reason.contains("unknown value `batch_norm`") && reason.contains("`group_norm`"), "{reason}");
+}

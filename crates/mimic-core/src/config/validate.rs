@@ -272,8 +272,10 @@ pub struct ActPolicy {
     pub n_action_steps: usize,
     /// Temporal ensembling coefficient.
     pub temporal_ensemble_coeff: Option<f64>,
-    /// `resnet18` or `resnet34`.
+    /// `resnet18`, `resnet34`, `resnet10` or `small`.
     pub backbone: String,
+    /// `frozen_batch_norm` or `group_norm`.
+    pub backbone_norm: String,
     /// Width.
     pub dim_model: usize,
     /// Heads.
@@ -751,6 +753,7 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
                 n_action_steps,
                 temporal_ensemble_coeff: p.temporal_ensemble_coeff,
                 backbone: one_of("policy.backbone", &p.backbone, &[("resnet18", "resnet18"), ("resnet34", "resnet34"), ("resnet10", "resnet10"), ("small", "small")])?.to_string(),
+                backbone_norm: one_of("policy.backbone_norm", &p.backbone_norm, &[("frozen_batch_norm", "frozen_batch_norm"), ("group_norm", "group_norm")])?.to_string(),
                 dim_model,
                 n_heads,
                 dim_feedforward,

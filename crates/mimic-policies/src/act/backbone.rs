@@ -1,11 +1,13 @@
 //! The image backbone: torchvision's ResNet (He et al. 2016, "Deep Residual Learning for Image
 //! Recognition") with frozen batch norm, up to the last stage (`layer4`, stride 32), as DETR and
-//! ACT use it. No pooling or classifier head.
+//! ACT use it. No pooling or classifier head. A trunk trained from scratch may instead carry a
+//! trained group norm (Wu and He 2018) after every convolution, where the frozen batch norm is
+//! the identity.
 
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
-use burn::nn::PaddingConfig2d;
+use burn::nn::{GroupNorm, GroupNormConfig, PaddingConfig2d};
 use burn::tensor::{Device, Tensor};
 
 use super::config::ResNetConfig;
@@ -59,6 +61,24 @@ pub fn conv_bn(conv: &Conv2d, bn: &FrozenBatchNorm2d, x: Tensor<4>) -> Tensor<4>
     crate::conv::conv2d_module(conv, x, Some(bn.scale_shift()))
 }
 
+/// A convolution and its normalization: the trained group norm where the trunk has one,
+/// otherwise the frozen batch norm (see [`conv_bn`]).
+fn conv_norm(conv: &Conv2d, bn: &FrozenBatchNorm2d, gn: Option<&GroupNorm>, x: Tensor<4>) -> Tensor<4> {
+    match gn {
+        Some(gn) => crate::fused::group_norm(gn, crate::conv::conv2d_module(conv, x, None)),
+        None => conv_bn(conv, bn, x),
+    }
+}
+
+/// The trained group norm of a `channels`-channel layer when the trunk has them (groups of
+/// `group_channels`; one group when `channels` is not a multiple of it).
+fn group_norm(channels: usize, group_channels: usize, eps: f64, device: &Device) -> Option<GroupNorm> {
+    (group_channels > 0).then(|| {
+        let groups = if channels % group_channels == 0 { channels / group_channels } else { 1 };
+        GroupNormConfig::new(groups, channels).with_epsilon(eps).init(device)
+    })
+}
+
 /// A 1x1 strided convolution and batch norm matching a block's input to its output.
 #[derive(Module, Debug)]
 pub struct Downsample {
@@ -66,6 +86,8 @@ pub struct Downsample {
     pub conv: Conv2d,
     /// Its batch norm.
     pub bn: FrozenBatchNorm2d,
+    /// The trained group norm used instead of `bn` in a group-norm trunk.
+    pub gn: Option<GroupNorm>,
 }
 
 /// ResNet's BasicBlock: two 3x3 convolutions with a residual connection.
@@ -81,6 +103,10 @@ pub struct BasicBlock {
     pub bn2: FrozenBatchNorm2d,
     /// Projection of the shortcut where the shape changes.
     pub downsample: Option<Downsample>,
+    /// The trained group norms used instead of `bn1` and `bn2` in a group-norm trunk.
+    pub gn1: Option<GroupNorm>,
+    /// See `gn1`.
+    pub gn2: Option<GroupNorm>,
 }
 
 fn conv(c_in: usize, c_out: usize, kernel: usize, stride: usize, pad: usize, device: &Device) -> Conv2d {
@@ -92,10 +118,11 @@ fn conv(c_in: usize, c_out: usize, kernel: usize, stride: usize, pad: usize, dev
 }
 
 impl BasicBlock {
-    fn new(c_in: usize, c_out: usize, stride: usize, eps: f64, device: &Device) -> Self {
+    fn new(c_in: usize, c_out: usize, stride: usize, eps: f64, group_channels: usize, device: &Device) -> Self {
         let downsample = (stride != 1 || c_in != c_out).then(|| Downsample {
             conv: conv(c_in, c_out, 1, stride, 0, device),
             bn: FrozenBatchNorm2d::new(c_out, eps, device),
+            gn: group_norm(c_out, group_channels, eps, device),
         });
         Self {
             conv1: conv(c_in, c_out, 3, stride, 1, device),
@@ -103,17 +130,19 @@ impl BasicBlock {
             conv2: conv(c_out, c_out, 3, 1, 1, device),
             bn2: FrozenBatchNorm2d::new(c_out, eps, device),
             downsample,
+            gn1: group_norm(c_out, group_channels, eps, device),
+            gn2: group_norm(c_out, group_channels, eps, device),
         }
     }
 
     /// Shapes: `[B, C_in, H, W] -> [B, C_out, H / stride, W / stride]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let shortcut = match &self.downsample {
-            Some(d) => conv_bn(&d.conv, &d.bn, x.clone()),
+            Some(d) => conv_norm(&d.conv, &d.bn, d.gn.as_ref(), x.clone()),
             None => x.clone(),
         };
-        let y = relu(conv_bn(&self.conv1, &self.bn1, x));
-        let y = conv_bn(&self.conv2, &self.bn2, y);
+        let y = relu(conv_norm(&self.conv1, &self.bn1, self.gn1.as_ref(), x));
+        let y = conv_norm(&self.conv2, &self.bn2, self.gn2.as_ref(), y);
         relu(y + shortcut)
     }
 }
@@ -132,6 +161,8 @@ pub struct ResNet {
     pub conv1: Conv2d,
     /// Its batch norm.
     pub bn1: FrozenBatchNorm2d,
+    /// The trained group norm used instead of `bn1` in a group-norm trunk.
+    pub gn1: Option<GroupNorm>,
     /// 3x3 stride-2 max pool, padding 1.
     pub maxpool: MaxPool2d,
     /// `layer1..layer4`.
@@ -149,7 +180,7 @@ impl ResNetConfig {
                 let blocks = (0..self.blocks[s])
                     .map(|b| {
                         let (c, s) = if b == 0 { (c_in, stride) } else { (c_out, 1) };
-                        BasicBlock::new(c, c_out, s, self.bn_eps, device)
+                        BasicBlock::new(c, c_out, s, self.bn_eps, self.group_norm_channels, device)
                     })
                     .collect();
                 c_in = c_out;
@@ -159,6 +190,7 @@ impl ResNetConfig {
         ResNet {
             conv1: conv(3, self.stem_channels, 7, 2, 3, device),
             bn1: FrozenBatchNorm2d::new(self.stem_channels, self.bn_eps, device),
+            gn1: group_norm(self.stem_channels, self.group_norm_channels, self.bn_eps, device),
             maxpool: MaxPool2dConfig::new([3, 3])
                 .with_strides([2, 2])
                 .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
@@ -172,7 +204,7 @@ impl ResNet {
     /// Shapes: images `[B, 3, H, W]` -> features `[B, C, ceil(H/32), ceil(W/32)]` (C = 512 for
     /// ResNet18).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = relu(conv_bn(&self.conv1, &self.bn1, x));
+        let x = relu(conv_norm(&self.conv1, &self.bn1, self.gn1.as_ref(), x));
         let mut x = crate::pool::max_pool2d_module(&self.maxpool, x);
         for stage in &self.stages {
             for block in &stage.blocks {

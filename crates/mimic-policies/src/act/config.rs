@@ -45,6 +45,11 @@ pub struct ResNetConfig {
     /// Frozen batch norm epsilon (torchvision: 1e-5).
     #[config(default = 1e-5)]
     pub bn_eps: f64,
+    /// 0: frozen batch norm after each convolution (ACT's trunk); N: a trained GroupNorm
+    /// instead, over groups of N channels (one group where a layer's channels are not a
+    /// multiple of N).
+    #[config(default = 0)]
+    pub group_norm_channels: usize,
 }
 
 impl ResNetConfig {

@@ -567,6 +567,9 @@ pub fn load_lerobot(dir: &Path, device: &Device) -> Result<LeRobotAct, PolicyLoa
 ///
 /// A trunk other than ResNet18/34 has no LeRobot name: an error.
 pub fn save_lerobot(dir: &Path, config: &ActConfig, model: &Act) -> Result<(), PolicyLoadError> {
+    if !config.cameras.is_empty() && config.backbone.group_norm_channels > 0 {
+        return Err(config_error(&dir.join("config.json"), "vision_backbone", "a trunk with group norm (policy.backbone_norm = \"group_norm\"): LeRobot's ResNets have frozen batch norm"));
+    }
     if !config.cameras.is_empty() && lerobot_backbone_name(&config.backbone).is_none() {
         return Err(config_error(&dir.join("config.json"), "vision_backbone", "LeRobot builds only torchvision ResNets (resnet18, resnet34)"));
     }
@@ -729,6 +732,9 @@ mod tests {
         let small = c.clone().with_backbone(ResNetConfig::new().with_stage_channels([8, 8, 16, 16]));
         let e = save_lerobot(&dir, &small, &small.init(&device)).unwrap_err().to_string();
         assert!(e.contains("vision_backbone"), "a trunk LeRobot cannot build: {e}");
+        let grouped = c.clone().with_backbone(ResNetConfig::resnet18().with_group_norm_channels(16));
+        let e = save_lerobot(&dir, &grouped, &grouped.init(&device)).unwrap_err().to_string();
+        assert!(e.contains("group norm") && e.contains("frozen batch norm"), "a ResNet18 with group norm: {e}");
         save_lerobot(&dir, &c, &model).expect("save");
         let back = load_lerobot(&dir, &device).expect("load");
         assert_eq!(back.config, c);

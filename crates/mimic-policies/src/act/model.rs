@@ -880,6 +880,56 @@ mod tests {
         }
     }
 
+    /// A group-norm trunk trains its norms, normalizes away the image's scale (the frozen-norm
+    /// trunk, without biases, scales with it), and its checkpoint round-trips; a frozen-norm
+    /// trunk's checkpoint holds no group-norm tensors.
+    #[test]
+    fn group_norm_trunk_trains_normalizes_and_round_trips() {
+        use burn::store::{ModuleSnapshot, SafetensorsStore};
+        let device = training_device();
+        device.seed(3);
+        let frozen = tiny(0.0);
+        let c = tiny(0.0).with_backbone(frozen.backbone.clone().with_group_norm_channels(4));
+        let model = c.init(&device);
+        let trunk = model.backbone.as_ref().expect("camera");
+        assert!(trunk.gn1.is_some() && trunk.stages.iter().all(|s| s.blocks.iter().all(|b| b.gn1.is_some() && b.gn2.is_some())));
+        let image = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &device);
+        let scaled = image.clone() * 10.0;
+        let features = |trunk: &super::ResNet, x: Tensor<4>| to_vec(trunk.forward(x));
+        let (a, b) = (features(trunk, image.clone()), features(trunk, scaled.clone()));
+        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        let largest = a.iter().map(|x| x.abs()).fold(0.0f32, f32::max);
+        assert!(largest > 0.1 && worst < 1e-3 * largest, "group norm removes the scale: {worst} of {largest}");
+        let plain = frozen.init(&device);
+        let plain = plain.backbone.as_ref().expect("camera");
+        let (a, b) = (features(plain, image), features(plain, scaled));
+        let ratio = b.iter().sum::<f32>() / a.iter().sum::<f32>();
+        assert!((ratio - 10.0).abs() < 1e-2, "the frozen-norm trunk is homogeneous: {ratio}");
+
+        let inp = input(&c, 4, &device);
+        let target = random([4, 5, 2], &device);
+        let mask = pad_mask(4, 5, 4, &device);
+        let out = model.forward_train(&inp, target.clone(), mask.clone(), random([4, 4], &device));
+        let grads = act_loss(&out, target, mask, c.kl_weight).loss.backward();
+        let trunk = model.backbone.as_ref().expect("camera");
+        let gn = trunk.stages[1].blocks[0].gn2.as_ref().expect("group norm");
+        assert!(gn.gamma.as_ref().expect("affine").grad(&grads).is_some(), "the group norms train");
+        assert!(trunk.stages[1].blocks[0].downsample.as_ref().and_then(|d| d.gn.as_ref()).is_some());
+
+        let dir = std::env::temp_dir().join(format!("mimic-act-gn-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("model.safetensors");
+        model.save_into(&mut SafetensorsStore::from_file(&path)).expect("save");
+        let mut other = c.init(&device);
+        let eval = input(&c, 2, &device);
+        other.load_from(&mut SafetensorsStore::from_file(&path)).expect("load");
+        assert_eq!(to_vec(model.forward(&eval)), to_vec(other.forward(&eval)));
+        let names = |m: &Act| crate::weights::lazy_shapes(m).into_iter().map(|(n, _)| n).collect::<Vec<_>>();
+        assert!(names(&model).iter().any(|n| n == "backbone.stages.0.blocks.0.gn1.gamma"), "{:?}", names(&model));
+        assert!(!names(&frozen.init(&device)).iter().any(|n| n.contains(".gn")), "frozen-norm checkpoints keep their names");
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
     /// burn's own SafeTensors store (the trainer's checkpoint format) round-trips the model.
     #[test]
     fn burn_store_round_trip() {

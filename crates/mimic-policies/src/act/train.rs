@@ -27,6 +27,9 @@ pub fn backbone(name: &str) -> ResNetConfig {
     }
 }
 
+/// Channels per group of `backbone_norm = "group_norm"`.
+pub const GROUP_NORM_CHANNELS: usize = 16;
+
 /// The model config for the experiment's settings over the dataset's features.
 pub fn act_config(p: &ActSettings, f: &Features) -> Result<ActConfig> {
     let [h, w] = match (p.cameras.is_empty(), f.image_size) {
@@ -53,7 +56,7 @@ pub fn act_config(p: &ActSettings, f: &Features) -> Result<ActConfig> {
         .with_dropout(p.dropout)
         .with_kl_weight(p.kl_weight)
         .with_pre_norm(p.pre_norm)
-        .with_backbone(backbone(&p.backbone));
+        .with_backbone(backbone(&p.backbone).with_group_norm_channels(if p.backbone_norm == "group_norm" { GROUP_NORM_CHANNELS } else { 0 }));
     c.validate().map_err(PoliciesError::Config)?;
     Ok(c)
 }
