@@ -64,6 +64,9 @@ ROWS=(
   "act_state_insertion_demos100|ins_state100|configs/act_state_insertion.toml|50|"
   "act_insertion_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED"
   "act_insertion_shift4|ins_cam96|configs/act_insertion.toml|50|$ENSEMBLED|train.augment_shift=4"
+  # A trained group norm in the camera ACT's trunk (the frozen batch norm is the identity in a
+  # trunk trained from scratch): 3x fewer steps to 90% on the transfer cube.
+  "act_insertion_gn_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000"
   "bc_transfer_cube_dart002|tc_state_dart002|configs/bc_transfer_cube.toml|50|"
   "bc_transfer_cube_dart003|tc_state_dart003|configs/bc_transfer_cube.toml|50|"
   # The re-planning expert (issue 32): DART with its labels, DAgger with it, both.

@@ -105,6 +105,8 @@ def describe(cfg, eval_sets):
         size = cfg["dataset"].get("image_size")
         if size and p.get("cameras"):
             what += f" {size[0]}x{size[1]}, {p.get('backbone', 'resnet18')}"
+            if p.get("backbone_norm") == "group_norm":
+                what += " with group norm"
         if t.get("augment_shift"):
             what += f", random shifts of {t['augment_shift']} px"
         te = p.get("temporal_ensemble_coeff")
