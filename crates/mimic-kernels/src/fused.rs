@@ -328,6 +328,14 @@ fn column_sums(d: usize, sets: usize, rows: usize, add: impl Fn(usize, usize, &m
     total
 }
 
+/// The mean of `x` and `1 / sqrt(var + eps)` of its biased variance (two passes).
+fn mean_rstd(x: &[f32], eps: f64) -> (f32, f32) {
+    let n = x.len() as f32;
+    let mean = x.iter().sum::<f32>() / n;
+    let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    (mean, 1.0 / (var + eps as f32).sqrt())
+}
+
 /// The layer norm's output, its normalized input and each row's `1 / sqrt(var + eps)`.
 fn layer_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, eps: f64) -> (FlexTensor, FlexTensor, Vec<f32>) {
     let (dims, cols) = shape_of(x);
@@ -339,9 +347,7 @@ fn layer_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, eps
     let per_rows = rows_per_piece(d);
     y.par_chunks_mut(per_rows * d).zip(xhat.par_chunks_mut(per_rows * d)).zip(rstd.par_chunks_mut(per_rows).zip(xd.par_chunks(per_rows * d))).for_each(|((yp, hp), (rp, xp))| {
         for (((yr, hr), r), xr) in yp.chunks_mut(d).zip(hp.chunks_mut(d)).zip(rp.iter_mut()).zip(xp.chunks(d)) {
-            let mean = xr.iter().sum::<f32>() / d as f32;
-            let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-            let rs = 1.0 / (var + eps as f32).sqrt();
+            let (mean, rs) = mean_rstd(xr, eps);
             *r = rs;
             for ((((o, h), &v), &g), &b) in yr.iter_mut().zip(hr.iter_mut()).zip(xr).zip(gd.iter()).zip(bd.iter()) {
                 *h = (v - mean) * rs;
@@ -370,16 +376,14 @@ fn group_norm_forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, gro
     let (dims, _) = shape_of(x);
     let (xd, gd, bd) = (data(x), data(gamma), data(beta));
     let (_, plane, cg) = group_sizes(x, gd.len(), groups);
-    let len = (cg * plane).max(1);
+    let (len, p) = ((cg * plane).max(1), plane.max(1));
     let slabs = xd.len() / len;
     let (mut y, mut xhat, mut rstd) = (zeros(xd.len()), zeros(xd.len()), vec![0.0f32; slabs]);
     y.par_chunks_mut(len).zip(xhat.par_chunks_mut(len)).zip(rstd.par_iter_mut().zip(xd.par_chunks(len))).enumerate().for_each(|(s, ((ys, hs), (r, xs)))| {
-        let mean = xs.iter().sum::<f32>() / len as f32;
-        let var = xs.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / len as f32;
-        let rs = 1.0 / (var + eps as f32).sqrt();
+        let (mean, rs) = mean_rstd(xs, eps);
         *r = rs;
         let first = (s % groups) * cg;
-        for (j, ((yc, hc), xc)) in ys.chunks_mut(plane.max(1)).zip(hs.chunks_mut(plane.max(1))).zip(xs.chunks(plane.max(1))).enumerate() {
+        for (j, ((yc, hc), xc)) in ys.chunks_mut(p).zip(hs.chunks_mut(p)).zip(xs.chunks(p)).enumerate() {
             let (g, b) = (gd[first + j], bd[first + j]);
             for ((o, h), &v) in yc.iter_mut().zip(hc.iter_mut()).zip(xc) {
                 *h = (v - mean) * rs;

@@ -567,11 +567,15 @@ pub fn load_lerobot(dir: &Path, device: &Device) -> Result<LeRobotAct, PolicyLoa
 ///
 /// A trunk other than ResNet18/34 has no LeRobot name: an error.
 pub fn save_lerobot(dir: &Path, config: &ActConfig, model: &Act) -> Result<(), PolicyLoadError> {
-    if !config.cameras.is_empty() && config.backbone.group_norm_channels > 0 {
-        return Err(config_error(&dir.join("config.json"), "vision_backbone", "a trunk with group norm (policy.backbone_norm = \"group_norm\"): LeRobot's ResNets have frozen batch norm"));
-    }
-    if !config.cameras.is_empty() && lerobot_backbone_name(&config.backbone).is_none() {
-        return Err(config_error(&dir.join("config.json"), "vision_backbone", "LeRobot builds only torchvision ResNets (resnet18, resnet34)"));
+    if !config.cameras.is_empty() {
+        let refused = if config.backbone.group_norm_channels > 0 {
+            Some("a trunk with group norm (policy.backbone_norm = \"group_norm\"): LeRobot's ResNets have frozen batch norm")
+        } else {
+            lerobot_backbone_name(&config.backbone).is_none().then_some("LeRobot builds only torchvision ResNets (resnet18, resnet34)")
+        };
+        if let Some(reason) = refused {
+            return Err(config_error(&dir.join("config.json"), "vision_backbone", reason));
+        }
     }
     std::fs::create_dir_all(dir).map_err(|e| PolicyLoadError::io(dir, e))?;
     let json = serde_json::to_string_pretty(&lerobot_config_json(config)).expect("JSON values serialize");

@@ -885,7 +885,6 @@ mod tests {
     /// trunk's checkpoint holds no group-norm tensors.
     #[test]
     fn group_norm_trunk_trains_normalizes_and_round_trips() {
-        use burn::store::{ModuleSnapshot, SafetensorsStore};
         let device = training_device();
         device.seed(3);
         let frozen = tiny(0.0);
@@ -916,36 +915,33 @@ mod tests {
         assert!(gn.gamma.as_ref().expect("affine").grad(&grads).is_some(), "the group norms train");
         assert!(trunk.stages[1].blocks[0].downsample.as_ref().and_then(|d| d.gn.as_ref()).is_some());
 
-        let dir = std::env::temp_dir().join(format!("mimic-act-gn-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        let path = dir.join("model.safetensors");
-        model.save_into(&mut SafetensorsStore::from_file(&path)).expect("save");
-        let mut other = c.init(&device);
-        let eval = input(&c, 2, &device);
-        other.load_from(&mut SafetensorsStore::from_file(&path)).expect("load");
-        assert_eq!(to_vec(model.forward(&eval)), to_vec(other.forward(&eval)));
+        store_round_trip(&c, &model, "gn", &device);
         let names = |m: &Act| crate::weights::lazy_shapes(m).into_iter().map(|(n, _)| n).collect::<Vec<_>>();
         assert!(names(&model).iter().any(|n| n == "backbone.stages.0.blocks.0.gn1.gamma"), "{:?}", names(&model));
         assert!(!names(&frozen.init(&device)).iter().any(|n| n.contains(".gn")), "frozen-norm checkpoints keep their names");
+    }
+
+    /// Saves `model` through burn's SafeTensors store (the trainer's checkpoint format) and loads
+    /// it into a fresh model of `c`, which answers differently before and the same after.
+    fn store_round_trip(c: &ActConfig, model: &Act, tag: &str, device: &Device) {
+        use burn::store::{ModuleSnapshot, SafetensorsStore};
+        let dir = std::env::temp_dir().join(format!("mimic-act-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("model.safetensors");
+        model.save_into(&mut SafetensorsStore::from_file(&path)).expect("save");
+        let mut other = c.init(device);
+        let inp = input(c, 2, device);
+        assert_ne!(to_vec(model.forward(&inp)), to_vec(other.forward(&inp)));
+        other.load_from(&mut SafetensorsStore::from_file(&path)).expect("load");
+        assert_eq!(to_vec(model.forward(&inp)), to_vec(other.forward(&inp)));
         std::fs::remove_dir_all(&dir).expect("cleanup");
     }
 
     /// burn's own SafeTensors store (the trainer's checkpoint format) round-trips the model.
     #[test]
     fn burn_store_round_trip() {
-        use burn::store::{ModuleSnapshot, SafetensorsStore};
         let device = inference_device();
         let c = tiny(0.1);
-        let model = c.init(&device);
-        let dir = std::env::temp_dir().join(format!("mimic-act-store-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        let path = dir.join("model.safetensors");
-        model.save_into(&mut SafetensorsStore::from_file(&path)).expect("save");
-        let mut other = c.init(&device);
-        let inp = input(&c, 2, &device);
-        assert_ne!(to_vec(model.forward(&inp)), to_vec(other.forward(&inp)));
-        other.load_from(&mut SafetensorsStore::from_file(&path)).expect("load");
-        assert_eq!(to_vec(model.forward(&inp)), to_vec(other.forward(&inp)));
-        std::fs::remove_dir_all(&dir).expect("cleanup");
+        store_round_trip(&c, &c.init(&device), "store", &device);
     }
 }
