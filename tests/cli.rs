@@ -736,6 +736,12 @@ fn eval_sim_all_checkpoints_writes_the_success_curve_beside_the_loss() {
     assert_eq!(names, ["step_00000100", "step_00000200", "step_00000300", "best"]);
     assert_eq!(rows.iter().map(|r| r["step"].as_u64()).collect::<Vec<_>>()[..3], [Some(100), Some(200), Some(300)]);
     assert_eq!(rows[3]["best"], true);
+    // The most successful step checkpoint, the latest of equals, never best/.
+    let top = rows[..3].iter().map(|r| r["success_rate"].as_f64().expect("rate")).fold(f64::MIN, f64::max);
+    let latest_top = rows[..3].iter().rev().find(|r| r["success_rate"].as_f64() == Some(top)).expect("a top row");
+    let most = &curve["most_successful"];
+    assert_eq!((&most["checkpoint"], &most["step"], &most["success_rate"]), (&latest_top["checkpoint"], &latest_top["step"], &latest_top["success_rate"]), "{curve}");
+    assert_eq!(most["path"].as_str().map(PathBuf::from), Some(run.join("checkpoints").join(latest_top["checkpoint"].as_str().expect("name"))));
     for row in rows {
         let dir = if row["best"] == true { run.join("best") } else { run.join("checkpoints").join(row["checkpoint"].as_str().expect("name")) };
         let one = mimic(&[&common[..], &["--checkpoint", dir.to_str().expect("utf-8")]].concat());

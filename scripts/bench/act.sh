@@ -4,7 +4,10 @@
 #   scripts/bench/act.sh [H W DIM FF CHUNK BATCH STEPS CALLS]   (default 120 160 256 1024 100 8 3 5)
 # LeRobot runs from the venv named by LEROBOT_VENV (default third_party/venv-lerobot, created
 # with `pip install lerobot==0.4.4` when missing). The two alternate ROUNDS times (default 3) and
-# the medians are compared: on a shared VM one run can be 30% off another.
+# the medians are compared: on a shared VM one run can be 30% off another. Beside the ratios:
+# each side's achieved GFLOP/s (the operations PyTorch's FlopCounterMode counts in LeRobot's step
+# and forward, the same shapes as ours) and its share of the matrix-product peak `mimic bench
+# gemm` measures at the start of the run.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 h="${1:-120}" w="${2:-160}" dim="${3:-256}" ff="${4:-1024}" chunk="${5:-100}" batch="${6:-8}" steps="${7:-3}" calls="${8:-5}" rounds="${ROUNDS:-3}"
@@ -25,6 +28,8 @@ fi
 with_mem() {  # JSON-line MEMFILE
   python3 -c 'import json,sys; r=json.loads(sys.argv[1]); r.update(json.load(open(sys.argv[2]))); print(json.dumps(r))' "$1" "$2"
 }
+gemm=$("$bin" bench gemm --json)
+echo "gemm:    $gemm"
 ours=() theirs=()
 for r in $(seq "$rounds"); do
   line=$(python3 scripts/bench/peak_mem.py "$mem/ours_$r" -- "$bin" bench act --size "${h}x${w}" --dim "$dim" --ff "$ff" --chunk "$chunk" --batch "$batch" --steps "$steps" --calls "$calls")
@@ -34,11 +39,12 @@ for r in $(seq "$rounds"); do
   echo "mimic:   ${ours[-1]}"
   echo "lerobot: ${theirs[-1]}"
 done
-python3 - "$rounds" "${ours[@]}" "${theirs[@]}" <<'PY'
+python3 - "$rounds" "$gemm" "${ours[@]}" "${theirs[@]}" <<'PY'
 import json, statistics, sys
 n = int(sys.argv[1])
-a = [json.loads(x) for x in sys.argv[2:2 + n]]
-b = [json.loads(x) for x in sys.argv[2 + n:2 + 2 * n]]
+peak = json.loads(sys.argv[2])["peak_gflops"]
+a = [json.loads(x) for x in sys.argv[3:3 + n]]
+b = [json.loads(x) for x in sys.argv[3 + n:3 + 2 * n]]
 spread = lambda rows, k: ", ".join(f"{r[k]:.1f}" for r in rows)
 med = lambda rows, k: statistics.median(r[k] for r in rows)
 ta, tb = med(a, "train_ms_per_step"), med(b, "train_ms_per_step")
@@ -46,6 +52,11 @@ ia, ib = med(a, "inference_ms"), med(b, "inference_ms")
 print(f"medians of {n} alternating rounds; params: mimic {a[0]['params']}, LeRobot {b[0]['params']}")
 print(f"training step: mimic {ta:.0f} ms (rounds {spread(a, 'train_ms_per_step')}), LeRobot {tb:.0f} ms (rounds {spread(b, 'train_ms_per_step')}): mimic {tb / ta:.2f}x LeRobot's speed")
 print(f"inference: mimic {ia:.1f} ms (rounds {spread(a, 'inference_ms')}), LeRobot {ib:.1f} ms (rounds {spread(b, 'inference_ms')}): mimic {ib / ia:.2f}x")
+tf, inf = b[0]["train_flops"], b[0]["inference_flops"]
+rate = lambda flops, ms: flops / ms / 1e6
+print(f"achieved GFLOP/s ({tf / 1e9:.1f} GFLOP a training step, {inf / 1e9:.2f} a forward; gemm peak {peak:.1f} GFLOP/s): "
+      f"training mimic {rate(tf, ta):.1f} ({100 * rate(tf, ta) / peak:.0f}% of peak), LeRobot {rate(tf, tb):.1f} ({100 * rate(tf, tb) / peak:.0f}%); "
+      f"inference mimic {rate(inf, ia):.1f} ({100 * rate(inf, ia) / peak:.0f}%), LeRobot {rate(inf, ib):.1f} ({100 * rate(inf, ib) / peak:.0f}%)")
 ma, mb = med(a, "peak_pss_mb"), med(b, "peak_pss_mb")
 print(f"peak memory (PSS of the process tree, training then inference): mimic {ma:.0f} MB, LeRobot {mb:.0f} MB: mimic {ma / mb:.2f}x")
 PY

@@ -1,13 +1,17 @@
 """The ACT benchmark's LeRobot side: ACTPolicy (LeRobot 0.4.4, ResNet18 without pretrained
 weights, defaults otherwise) at the same width, feed-forward, chunk, image size and batch as
 `mimic bench act`; AdamW + clip_grad_norm 10 training step on a random normalized batch, and a
-single-observation model forward (latent zero). Prints one JSON line.
+single-observation model forward (latent zero). Also counts the floating-point operations of one
+training step (forward and backward) and of one inference forward with PyTorch's FlopCounterMode
+(products and convolutions, 2 per multiply-add), after the timing, for both sides' GFLOP/s.
+Prints one JSON line.
 Usage: bench_act_lerobot.py H W DIM FF CHUNK BATCH STEPS CALLS"""
 import json
 import sys
 import time
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.act.configuration_act import ACTConfig
 from lerobot.policies.act.modeling_act import ACTPolicy
@@ -62,4 +66,12 @@ with torch.inference_mode():
     for _ in range(calls):
         policy.model(one)
     infer_ms = 1e3 * (time.perf_counter() - t) / calls
-print(json.dumps({"params": sum(p.numel() for p in policy.parameters()), "train_ms_per_step": train_ms, "inference_ms": infer_ms}))
+    with FlopCounterMode(display=False) as count:
+        policy.model(one)
+    infer_flops = count.get_total_flops()
+policy.train()
+with FlopCounterMode(display=False) as count:
+    step()
+train_flops = count.get_total_flops()
+print(json.dumps({"params": sum(p.numel() for p in policy.parameters()), "train_ms_per_step": train_ms, "inference_ms": infer_ms,
+                  "train_flops": train_flops, "inference_flops": infer_flops}))

@@ -53,6 +53,20 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         rounds: usize,
     },
+    /// The machine's matrix-product peak as this build reaches it: square f32 products on the
+    /// CPU, best GFLOP/s of several rounds per size (the yardstick for the other benchmarks'
+    /// achieved GFLOP/s).
+    Gemm {
+        /// Product sizes n (an n x n by n x n product each), comma-separated.
+        #[arg(long, default_value = "256,512,1024")]
+        size: String,
+        /// Timed rounds per size.
+        #[arg(long, default_value_t = 5)]
+        rounds: usize,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// IBC training speed at `configs/ibc_particle.toml`'s shape (InfoNCE against uniform
     /// counter-examples, AdamW, global-norm clip 10, synthetic batches), and the latency of
     /// derivative-free (1024 samples, 3 iterations) and Langevin (50 steps, 128 samples)
@@ -171,6 +185,10 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
         BenchCommand::Ibc { obs, act, width, blocks, counter_examples, batch, steps, calls, json } => {
             let shape = IbcShape { obs: *obs, act: *act, width: *width, blocks: *blocks, counter_examples: *counter_examples, batch: *batch };
             (mimic::bench::ibc(shape, *steps, *calls)?, *json)
+        }
+        BenchCommand::Gemm { size, rounds, json } => {
+            let sizes: Vec<usize> = size.split(',').map(|s| s.trim().parse()).collect::<Result<_, _>>().map_err(|_| anyhow::anyhow!("--size takes sizes like 256,512,1024 (got {size:?})"))?;
+            (mimic::bench::gemm(&sizes, *rounds)?, *json)
         }
         BenchCommand::Conv { size, batch, rounds } => (mimic::bench::conv(size, *batch, *rounds)?, false),
         BenchCommand::Act { size, dim, ff, chunk, batch, steps, calls, device } => {

@@ -217,6 +217,10 @@ pub fn eval_sim(args: &EvalSimArgs) -> anyhow::Result<ExitCode> {
             if args.json {
                 println!("{}", c.curve);
             } else {
+                let m = &c.curve["most_successful"];
+                if let (Some(name), Some(rate), Some(path)) = (m["checkpoint"].as_str(), m["success_rate"].as_f64(), m["path"].as_str()) {
+                    println!("most successful: {name} ({:.0}%); evaluate it on other episodes (another --seed) with --checkpoint {path}", 100.0 * rate);
+                }
                 println!("wrote {} and {}", c.files[0].display(), c.files[1].display());
             }
         }

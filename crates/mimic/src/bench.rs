@@ -262,6 +262,46 @@ pub fn ibc(shape: IbcShape, steps: usize, calls: usize) -> anyhow::Result<Measur
     Ok(Measured { report: r, text: vec![text] })
 }
 
+/// The machine's matrix-product peak as this build reaches it: square f32 products `[n, n] x
+/// [n, n]` on the inference device for each `n` of `sizes`, each timed `rounds` times (after one
+/// untimed call) on a pool worker as training runs them; the best round's GFLOP/s per size
+/// (2 n^3 floating-point operations a product) and the best of all as `peak_gflops`.
+pub fn gemm(sizes: &[usize], rounds: usize) -> anyhow::Result<Measured> {
+    use burn::tensor::{Distribution, Tensor};
+    anyhow::ensure!(!sizes.is_empty() && sizes.iter().all(|&n| (16..=8192).contains(&n)), "--size takes products of 16 to 8192 rows");
+    anyhow::ensure!(rounds >= 1, "--rounds must be at least 1");
+    let device = mimic_policies::inference_device();
+    let mut rows = Vec::new();
+    let mut text = Vec::new();
+    let mut peak = 0.0f64;
+    for &n in sizes {
+        let a = Tensor::<2>::random([n, n], Distribution::Normal(0.0, 1.0), &device);
+        let b = Tensor::<2>::random([n, n], Distribution::Normal(0.0, 1.0), &device);
+        // Enough products a round for ~0.1 s at 50 GFLOP/s, at least one.
+        let reps = (5e9 / (2.0 * (n as f64).powi(3))).ceil().max(1.0) as usize;
+        let secs = mimic_policies::on_pool(|| {
+            drop(a.clone().matmul(b.clone()).into_data());
+            (0..rounds)
+                .map(|_| {
+                    let t = Instant::now();
+                    for _ in 0..reps {
+                        drop(a.clone().matmul(b.clone()).into_data());
+                    }
+                    t.elapsed().as_secs_f64() / reps as f64
+                })
+                .collect::<Vec<f64>>()
+        });
+        let best = secs.iter().copied().fold(f64::INFINITY, f64::min);
+        let gflops = 2.0 * (n as f64).powi(3) / best / 1e9;
+        peak = peak.max(gflops);
+        text.push(format!("f32 matrix product {n}x{n}x{n}: {gflops:.1} GFLOP/s (best of {rounds} rounds of {reps}, {:.2} ms each)", 1e3 * best));
+        rows.push(json!({"n": n, "gflops": gflops, "ms": 1e3 * best, "reps": reps}));
+    }
+    text.push(format!("peak: {peak:.1} GFLOP/s on {} threads", rayon::current_num_threads()));
+    let report = json!({"sizes": rows, "peak_gflops": peak, "threads": rayon::current_num_threads(), "rounds": rounds});
+    Ok(Measured { report, text })
+}
+
 /// ResNet18's 3x3 stride-1 convolutions (stages of 64, 128, 256 and 512
 /// channels at 1/4, 1/8, 1/16 and 1/32 of the image), Winograd against the direct products.
 pub fn conv(size: &str, batch: usize, rounds: usize) -> anyhow::Result<Measured> {

@@ -373,7 +373,8 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
         return Ok(None);
     }
     let task = spec.task.parse()?.name();
-    let curve = json!({"run": run, "task": task, "episodes": spec.episodes, "seed": spec.seed, "checkpoints": rows});
+    let most = most_successful(run, &rows);
+    let curve = json!({"run": run, "task": task, "episodes": spec.episodes, "seed": spec.seed, "checkpoints": rows, "most_successful": most});
     let json_path = run.join("success_curve.json");
     mimic_core::fsutil::write_file(&json_path, format!("{curve:#}\n").as_bytes()).with_context(|| format!("cannot write {}", json_path.display()))?;
     let svg_path = run.join("success_curve.svg");
@@ -381,6 +382,20 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
     success_events(run, &rows);
     crate::report::refresh(run);
     Ok(Some(CheckpointCurve { curve, files: [json_path, svg_path] }))
+}
+
+/// The step checkpoint (not `best/`) with the highest success rate, the latest of equals: the
+/// one to choose by success on these episodes, and then to evaluate on other ones. `null` when no
+/// step checkpoint was evaluated.
+fn most_successful(run: &Path, rows: &[Value]) -> Value {
+    let rate = |r: &Value| r["success_rate"].as_f64().unwrap_or(-1.0);
+    rows.iter()
+        .filter(|r| r["best"] != true)
+        .reduce(|a, b| if rate(b) >= rate(a) { b } else { a })
+        .map_or(Value::Null, |r| {
+            let name = r["checkpoint"].as_str().unwrap_or_default();
+            json!({"checkpoint": name, "step": r["step"], "success_rate": r["success_rate"], "path": run.join("checkpoints").join(name)})
+        })
 }
 
 /// The success curve as TensorBoard scalars in `RUN/tb/eval/` (its own run there, beside the
