@@ -131,7 +131,8 @@ def eval_sim(checkpoint=None, task="transfer_cube", *, policy=None, overrides=()
     settings: episodes, seed, workers, max_steps, render_quality, width, height, dims, video,
     video_episodes, device, perturb (a dict: noise, noise_steps, push, push_step). `overrides` are `policy.KEY=VALUE` strings. Returns the report.
     `all_checkpoints=True` evaluates every kept checkpoint of the run `checkpoint` and its
-    `best/` on the same episodes and returns the success curve (RUN/success_curve.json)."""
+    `best/` on the same episodes and returns the success curve (RUN/success_curve.json), whose
+    `most_successful` names the step checkpoint to choose (the latest of equals) and its path."""
     if (checkpoint is None) == (policy is None):
         raise MimicError("give a checkpoint or policy='scripted' (or 'replanning', 'hybrid')")
     spec = {"task": task, "policy": policy, "checkpoint": None if checkpoint is None else os.fspath(checkpoint), "set": _strings(overrides), **settings}
