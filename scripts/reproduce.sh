@@ -68,8 +68,8 @@ ROWS=(
   # trunk trained from scratch): 3x fewer steps to 90% on the transfer cube.
   "act_insertion_gn_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000"
   # The group-norm ACT of configs/act_transfer_cube_fast.toml on the table's own camera demos,
-  # its warmup-cosine schedule twice as long: towards the cube's 95% (issue 32).
-  "act_transfer_cube_gn10k|tc_cam96|configs/act_transfer_cube_fast.toml|50|--render-quality fast|train.steps=10000"
+  # its warmup-cosine schedule twice as long (configs/act_transfer_cube_gn.toml): the cube's 95%.
+  "act_transfer_cube_gn10k|tc_cam96|configs/act_transfer_cube_gn.toml|50|--render-quality fast"
   "bc_transfer_cube_dart002|tc_state_dart002|configs/bc_transfer_cube.toml|50|"
   "bc_transfer_cube_dart003|tc_state_dart003|configs/bc_transfer_cube.toml|50|"
   # The re-planning expert (issue 32): DART with its labels, DAgger with it, both.
