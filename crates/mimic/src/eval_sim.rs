@@ -349,6 +349,9 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
     }
     let root = mimic_core::dist::is_root();
     let mut rows = Vec::new();
+    // The most successful step checkpoint so far (not `best/`), the latest of equals: its success
+    // rate, folder and row.
+    let mut most: Option<(f64, &Path, usize)> = None;
     for (i, dir) in ckpts.iter().enumerate() {
         let step = mimic_policies::trainer::checkpoint_step(dir)?;
         let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -357,6 +360,9 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
         }
         let Some(report) = eval_one(spec, Some(dir), 0, ctx)? else { continue };
         each(&name, step, &report);
+        if *dir != best && most.is_none_or(|(rate, _, _)| report.success_rate >= rate) {
+            most = Some((report.success_rate, dir, rows.len()));
+        }
         rows.push(json!({
             "checkpoint": name,
             "step": step,
@@ -373,7 +379,8 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
         return Ok(None);
     }
     let task = spec.task.parse()?.name();
-    let most = most_successful(run, &rows);
+    // The one to choose by success on these episodes, and then to evaluate on other ones.
+    let most = most.map_or(Value::Null, |(_, dir, i)| json!({"checkpoint": rows[i]["checkpoint"], "step": rows[i]["step"], "success_rate": rows[i]["success_rate"], "path": dir}));
     let curve = json!({"run": run, "task": task, "episodes": spec.episodes, "seed": spec.seed, "checkpoints": rows, "most_successful": most});
     let json_path = run.join("success_curve.json");
     mimic_core::fsutil::write_file(&json_path, format!("{curve:#}\n").as_bytes()).with_context(|| format!("cannot write {}", json_path.display()))?;
@@ -382,20 +389,6 @@ pub fn eval_all_checkpoints(spec: &EvalSimSpec, ctx: &Ctx<'_>, mut each: impl Fn
     success_events(run, &rows);
     crate::report::refresh(run);
     Ok(Some(CheckpointCurve { curve, files: [json_path, svg_path] }))
-}
-
-/// The step checkpoint (not `best/`) with the highest success rate, the latest of equals: the
-/// one to choose by success on these episodes, and then to evaluate on other ones. `null` when no
-/// step checkpoint was evaluated.
-fn most_successful(run: &Path, rows: &[Value]) -> Value {
-    let rate = |r: &Value| r["success_rate"].as_f64().unwrap_or(-1.0);
-    rows.iter()
-        .filter(|r| r["best"] != true)
-        .reduce(|a, b| if rate(b) >= rate(a) { b } else { a })
-        .map_or(Value::Null, |r| {
-            let name = r["checkpoint"].as_str().unwrap_or_default();
-            json!({"checkpoint": name, "step": r["step"], "success_rate": r["success_rate"], "path": run.join("checkpoints").join(name)})
-        })
 }
 
 /// The success curve as TensorBoard scalars in `RUN/tb/eval/` (its own run there, beside the
