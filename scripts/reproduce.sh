@@ -78,6 +78,10 @@ ROWS=(
   "bc_transfer_cube_dart_dagger|tc_state_dart_replan002|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5"
   # DAgger labelled by the hybrid expert: the demos' own plan on it, re-planning off it.
   "bc_transfer_cube_dagger_hybrid|tc_state|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5 --expert hybrid"
+  # The camera ACT on insertion through DAgger with the hybrid expert: the group-norm model of
+  # act_insertion_gn_demos100 (10000 steps a round, from scratch), acting with temporal ensembling
+  # in its rollouts as in its evaluation; 2 rounds of 20 rollouts, each round scored on 20 episodes.
+  "act_insertion_gn_dagger_hybrid|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 2 --episodes 20 --beta 0.5 --expert hybrid --eval-episodes 20"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
