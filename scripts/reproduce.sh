@@ -70,6 +70,10 @@ ROWS=(
   # More demos again: 200 on insertion (the lever that took 50 demos' 29% to 100 demos' 55%), the
   # group-norm trunk, 20000 steps (about 2 passes over the frames, as 10000 steps were on 100).
   "act_insertion_gn_demos200|ins_cam96_200|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=20000"
+  # DART on insertion's camera demos: the open-loop expert's executed actions perturbed by 0.01
+  # rad (its clean actions recorded), 120 episodes so that about as many are kept as of the 100
+  # clean ones; the model and steps of act_insertion_gn_demos100, which it pairs with.
+  "act_insertion_gn_dart001|ins_cam96_dart001|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000"
   # The group-norm ACT of configs/act_transfer_cube_fast.toml on the table's own camera demos,
   # its warmup-cosine schedule twice as long (configs/act_transfer_cube_gn.toml): the cube's 95%.
   "act_transfer_cube_gn10k|tc_cam96|configs/act_transfer_cube_gn.toml|50|--render-quality fast"
@@ -101,6 +105,7 @@ record_args() {
     tc_cam96) echo "--task transfer_cube --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96) echo "--task insertion --episodes 50 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96_100) echo "--task insertion --episodes 100 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
+    ins_cam96_dart001) echo "--task insertion --episodes 120 --noise 0.01 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96_200) echo "--task insertion --episodes 200 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     particle_8d) echo "--task particle --dims 8 --episodes 500" ;;
     *) echo "reproduce: unknown dataset kind $1" >&2; exit 2 ;;
