@@ -73,7 +73,7 @@ for task in tasks.split():
                     f"{base}_only": sum(1 for a, b in zip(pair[expert], pair[base]) if b and not a)}
 rec = {
     "what": f"the experts {', '.join(experts)}, unperturbed and perturbed, same evaluation episodes (eval seed 0) and perturbations",
-    "command": f"EXPERTS='{' '.join(experts)}' RESULT={result} scripts/bench/replanning_expert.sh",
+    "command": f"TASKS='{tasks}' EXPERTS='{' '.join(experts)}' NOISE={noise} NOISE_STEPS={noise_steps} PUSH={push} PUSH_STEP={push_step} RESULT={result} scripts/bench/replanning_expert.sh",
     "commit": git_commit(),
     "machine": {"cpu": cpu_model(), "cores": os.cpu_count()},
     "rows": rows,

@@ -30,7 +30,8 @@ fn main() -> std::process::ExitCode {
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
-        if std::env::var("GLIBC_TUNABLES").is_ok_and(|t| t.contains("glibc.malloc.")) {
+        // Read as bytes: glibc takes a value that is not UTF-8 too.
+        if std::env::var_os("GLIBC_TUNABLES").is_some_and(|t| t.to_string_lossy().contains("glibc.malloc.")) {
             return;
         }
         // glibc's malloc.h.
