@@ -14,8 +14,8 @@
 # Writes RESULT (results/experts/replanning_expert.json, committed) and prints one line a setting.
 # Environment: TASKS, EXPERTS ("scripted replanning": the first is the one the others are paired
 # against; `hybrid` is the plan on the plan, re-planning off it), EPISODES (50), WORKERS (2),
-# NOISE (0.05), NOISE_STEPS (100), PUSH (0.03), PUSH_STEP (60), RESULT, MIMIC_BIN (a built
-# binary; default: build one).
+# NOISE (0.05), NOISE_STEPS (100), PUSH (0.03), PUSH_STEP (60), PERTURBATIONS (which of "none
+# noise push" to run; all three), RESULT, MIMIC_BIN (a built binary; default: build one).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 
@@ -28,6 +28,7 @@ NOISE=${NOISE:-0.05}
 NOISE_STEPS=${NOISE_STEPS:-100}
 PUSH=${PUSH:-0.03}
 PUSH_STEP=${PUSH_STEP:-60}
+PERTURBATIONS=${PERTURBATIONS:-none noise push}
 if [ -z "${MIMIC_BIN:-}" ]; then
   cargo build --locked --workspace --all-targets >&2
   MIMIC_BIN="${CARGO_TARGET_DIR:-target}/debug/mimic"
@@ -39,16 +40,22 @@ mkdir -p results/experts
 for task in $TASKS; do
   for expert in $EXPERTS; do
     common=(eval sim --task "$task" --policy "$expert" --episodes "$EPISODES" --workers "$WORKERS" --seed 0 --json)
-    "$MIMIC_BIN" "${common[@]}" > "$work/${task}_${expert}_none.json" 2> /dev/null
-    "$MIMIC_BIN" "${common[@]}" --perturb-noise "$NOISE" --perturb-steps "$NOISE_STEPS" > "$work/${task}_${expert}_noise.json" 2> /dev/null
-    "$MIMIC_BIN" "${common[@]}" --push "$PUSH" --push-step "$PUSH_STEP" > "$work/${task}_${expert}_push.json" 2> /dev/null
+    for p in $PERTURBATIONS; do
+      case "$p" in
+        none) extra=() ;;
+        noise) extra=(--perturb-noise "$NOISE" --perturb-steps "$NOISE_STEPS") ;;
+        push) extra=(--push "$PUSH" --push-step "$PUSH_STEP") ;;
+        *) echo "replanning_expert.sh: unknown perturbation $p (none, noise or push)" >&2; exit 2 ;;
+      esac
+      "$MIMIC_BIN" "${common[@]}" "${extra[@]}" > "$work/${task}_${expert}_$p.json" 2> /dev/null
+    done
   done
 done
-python3 - "$work" "$TASKS" "$NOISE" "$NOISE_STEPS" "$PUSH" "$PUSH_STEP" "$EXPERTS" "$RESULT" <<'PY'
+python3 - "$work" "$TASKS" "$NOISE" "$NOISE_STEPS" "$PUSH" "$PUSH_STEP" "$EXPERTS" "$RESULT" "$PERTURBATIONS" <<'PY'
 import json, os, sys
 sys.path.insert(0, "scripts")
 from reproduce_table import cpu_model, git_commit
-work, tasks, noise, noise_steps, push, push_step, experts, result = sys.argv[1:]
+work, tasks, noise, noise_steps, push, push_step, experts, result, chosen = sys.argv[1:]
 experts = experts.split()
 base = experts[0]
 perturbations = {
@@ -59,6 +66,8 @@ perturbations = {
 rows = []
 for task in tasks.split():
     for p, what in perturbations.items():
+        if p not in chosen.split():
+            continue
         pair = {}
         for expert in experts:
             r = json.load(open(os.path.join(work, f"{task}_{expert}_{p}.json")))
@@ -73,7 +82,7 @@ for task in tasks.split():
                     f"{base}_only": sum(1 for a, b in zip(pair[expert], pair[base]) if b and not a)}
 rec = {
     "what": f"the experts {', '.join(experts)}, unperturbed and perturbed, same evaluation episodes (eval seed 0) and perturbations",
-    "command": f"TASKS='{tasks}' EXPERTS='{' '.join(experts)}' NOISE={noise} NOISE_STEPS={noise_steps} PUSH={push} PUSH_STEP={push_step} RESULT={result} scripts/bench/replanning_expert.sh",
+    "command": f"TASKS='{tasks}' EXPERTS='{' '.join(experts)}' NOISE={noise} NOISE_STEPS={noise_steps} PUSH={push} PUSH_STEP={push_step} PERTURBATIONS='{chosen}' RESULT={result} scripts/bench/replanning_expert.sh",
     "commit": git_commit(),
     "machine": {"cpu": cpu_model(), "cores": os.cpu_count()},
     "rows": rows,
