@@ -77,6 +77,9 @@ ROWS=(
   # Demos of the re-planning expert (it decides from every state; 50/50 on the evaluation
   # episodes where the open-loop plan inserts 45/50); the model and steps of act_insertion_gn_demos100.
   "act_insertion_gn_replan_demos100|ins_cam96_100_replan|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000"
+  # DART with the re-planning expert: 0.005 rad, which it takes without a failure (50/50 on the
+  # evaluation episodes, where the open-loop plan falls to 41/50); its labels are recoveries.
+  "act_insertion_gn_replan_dart0005|ins_cam96_100_replan_dart0005|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000"
   # The group-norm ACT of configs/act_transfer_cube_fast.toml on the table's own camera demos,
   # its warmup-cosine schedule twice as long (configs/act_transfer_cube_gn.toml): the cube's 95%.
   "act_transfer_cube_gn10k|tc_cam96|configs/act_transfer_cube_gn.toml|50|--render-quality fast"
@@ -110,6 +113,7 @@ record_args() {
     ins_cam96_100) echo "--task insertion --episodes 100 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96_dart001) echo "--task insertion --episodes 120 --noise 0.01 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96_100_replan) echo "--task insertion --episodes 100 --expert replanning --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
+    ins_cam96_100_replan_dart0005) echo "--task insertion --episodes 100 --expert replanning --noise 0.005 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     ins_cam96_200) echo "--task insertion --episodes 200 --width 128 --height 96 --render-quality fast --workers $WORKERS" ;;
     particle_8d) echo "--task particle --dims 8 --episodes 500" ;;
     *) echo "reproduce: unknown dataset kind $1" >&2; exit 2 ;;
