@@ -459,16 +459,16 @@ pub(crate) fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
 }
 
-/// The destination of a product whose column blocks are written by several tasks at once.
+/// The destination of a product, whose row or column blocks several tasks write at once.
 struct SharedOut(*mut f32);
 
-// SAFETY: the pointer is only used by `matmul`'s column split, whose tasks write disjoint
+// SAFETY: the pointer is only used by `matmul`'s splits, whose tasks write disjoint rows or
 // columns of a buffer that outlives them.
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 
 impl SharedOut {
-    /// The address of column `c` of the first row.
+    /// The address `c` values on (column `c` of the first row).
     fn at(&self, c: usize) -> *mut f32 {
         self.0.wrapping_add(c)
     }
@@ -484,13 +484,33 @@ const THREADED_MIN_WORK: usize = 1 << 18;
 /// products of these sizes (an `816x256 @ 256x1024` ran as fast on one thread as on two).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn matmul(dst: &mut [f32], accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
-    matmul_strided(dst, n, accumulate, m, n, k, lhs, rhs, threads);
+    assert!(m == 0 || dst.len() >= m * n);
+    // SAFETY: `dst` is borrowed mutably, so it aliases neither operand, and holds the `m` rows.
+    unsafe { matmul_strided(SharedOut(dst.as_mut_ptr()), n, accumulate, m, n, k, lhs, rhs, threads) }
+}
+
+/// `lhs @ rhs` (`[m, n]`, row-major) in a new buffer that the product writes once: no pass that
+/// zeroes it first (the allocator clears a reused block on the calling thread).
+pub(crate) fn matmul_new(m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) -> Vec<f32> {
+    let len = m * n;
+    let mut dst = Vec::with_capacity(len);
+    // SAFETY: gemm without `read_dst` writes every one of the `m * n` values before it reads any
+    // (a sum over `k = 0` included: it writes zeros), so all of them are set when the length is.
+    unsafe {
+        matmul_strided(SharedOut(dst.as_mut_ptr()), n, false, m, n, k, lhs, rhs, threads);
+        dst.set_len(len);
+    }
+    dst
 }
 
 /// [`matmul`] into a destination whose rows lie `dst_rs >= n` values apart.
+///
+/// # Safety
+/// `dst` addresses `(m - 1) * dst_rs + n` values that nothing else reads or writes while this
+/// runs; without `accumulate` they may be uninitialized (they are written before they are read).
 #[allow(clippy::too_many_arguments)]
-fn matmul_strided(dst: &mut [f32], dst_rs: usize, accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
-    assert!(dst_rs >= n && (m == 0 || dst.len() >= (m - 1) * dst_rs + n));
+unsafe fn matmul_strided(dst: SharedOut, dst_rs: usize, accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
+    assert!(dst_rs >= n);
     let last = |cs: isize, rs: isize, rows: usize, cols: usize| (rows.max(1) - 1) as isize * rs + (cols.max(1) - 1) as isize * cs;
     assert!(m == 0 || n == 0 || k == 0 || (last(lhs.1, lhs.2, m, k) < lhs.0.len() as isize && last(rhs.1, rhs.2, k, n) < rhs.0.len() as isize));
     // A product too small to pay for a fork and join runs on this thread (a single
@@ -501,14 +521,14 @@ fn matmul_strided(dst: &mut [f32], dst_rs: usize, accumulate: bool, m: usize, n:
         // A wide product (the shallow layers of a single image): columns split across the
         // workers, so each packs only its part of the right-hand side.
         let cols = n.div_ceil(parts).next_multiple_of(16);
-        let out = SharedOut(dst.as_mut_ptr());
+        let out = &dst;
         (0..n.div_ceil(cols)).into_par_iter().for_each(|i| {
             let c0 = i * cols;
             let nc = cols.min(n - c0);
             // SAFETY: the asserts above keep every element the strides address inside the
-            // operands, and `dst` holds the `m` rows `dst_rs` apart; each task writes only the columns
-            // `c0..c0 + nc` of `dst`, so no two tasks write the same element, and nothing reads
-            // `dst` until all of them have finished.
+            // operands, and `dst` holds the `m` rows `dst_rs` apart (the caller's promise); each
+            // task writes only the columns `c0..c0 + nc` of `dst`, so no two tasks write the same
+            // element, and nothing reads `dst` until all of them have finished.
             unsafe {
                 gemm::gemm(m, nc, k, out.at(c0), 1, dst_rs as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr().offset(c0 as isize * rhs.1), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, gemm::Parallelism::None);
             }
@@ -518,18 +538,20 @@ fn matmul_strided(dst: &mut [f32], dst_rs: usize, accumulate: bool, m: usize, n:
     if parts > 1 && m >= 32 * parts {
         // Rows split across the workers, each product on one thread.
         let rows = m.div_ceil(parts).next_multiple_of(16);
-        dst[..(m - 1) * dst_rs + n].par_chunks_mut(rows * dst_rs).enumerate().for_each(|(i, d)| {
+        let out = &dst;
+        (0..m.div_ceil(rows)).into_par_iter().for_each(|i| {
             let r0 = i * rows;
             let lhs_part = &lhs.0[(r0 as isize * lhs.2) as usize..];
-            matmul_strided(d, dst_rs, accumulate, rows.min(m - r0), n, k, (lhs_part, lhs.1, lhs.2), rhs, false);
+            // SAFETY: each task gets rows `r0..` of its own, inside the caller's `m` rows.
+            unsafe { matmul_strided(SharedOut(out.at(r0 * dst_rs)), dst_rs, accumulate, rows.min(m - r0), n, k, (lhs_part, lhs.1, lhs.2), rhs, false) }
         });
         return;
     }
     let parallelism = if threads { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
-    // SAFETY: the asserts above keep every element the strides address inside the three slices,
-    // and `dst` is borrowed mutably, so it aliases neither operand.
+    // SAFETY: the asserts above keep every element the strides address inside the operands, and
+    // the caller's promise covers `dst`, which aliases neither operand.
     unsafe {
-        gemm::gemm(m, n, k, dst.as_mut_ptr(), 1, dst_rs as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr(), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, parallelism);
+        gemm::gemm(m, n, k, dst.0, 1, dst_rs as isize, accumulate, lhs.0.as_ptr(), lhs.1, lhs.2, rhs.0.as_ptr(), rhs.1, rhs.2, 1.0f32, 1.0f32, false, false, false, parallelism);
     }
 }
 
@@ -709,7 +731,9 @@ mod shifted {
                         for t in 0..pd.taps {
                             // dx_p[:, shift..] [C_in, len] += W_t^T [C_in, C_out] @ dy_p [C_out, len]
                             let dst = &mut dxp[pd.shift(g, t)..];
-                            matmul_strided(dst, pd.plane, true, g.c_in, pd.len, g.c_out, (&w[t..], k as isize, pd.taps as isize), (dyp, 1, pd.len as isize), threaded);
+                            assert!(g.c_in == 0 || dst.len() >= (g.c_in - 1) * pd.plane + pd.len);
+                            // SAFETY: `dst` is borrowed mutably and holds the `c_in` rows `plane` apart.
+                            unsafe { matmul_strided(SharedOut(dst.as_mut_ptr()), pd.plane, true, g.c_in, pd.len, g.c_out, (&w[t..], k as isize, pd.taps as isize), (dyp, 1, pd.len as isize), threaded) }
                         }
                         chunks(part, g.h * g.w, threaded, |c, dst| {
                             for (y, row) in dst.chunks_mut(g.w).enumerate() {

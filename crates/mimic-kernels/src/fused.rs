@@ -486,14 +486,12 @@ impl Backward<Flex, 3> for LinearBackward {
         let rows = xd.len() / d_in.max(1);
         if let Some(node) = node_x {
             // dx [rows, in] = dy [rows, out] @ w^T [out, in]
-            let mut dx = zeros(rows * d_in);
-            crate::conv::matmul(&mut dx, false, rows, d_in, d_out, (&dyd, 1, d_out as isize), (&wd, d_out as isize, 1), true);
+            let dx = crate::conv::matmul_new(rows, d_in, d_out, (&dyd, 1, d_out as isize), (&wd, d_out as isize, 1), true);
             grads.register::<Flex>(node.id, tensor(dx, &[rows, d_in]));
         }
         if let Some(node) = node_w {
             // dw [in, out] = x^T [in, rows] @ dy [rows, out]
-            let mut dw = zeros(d_in * d_out);
-            crate::conv::matmul(&mut dw, false, d_in, d_out, rows, (&xd, d_in as isize, 1), (&dyd, 1, d_out as isize), true);
+            let dw = crate::conv::matmul_new(d_in, d_out, rows, (&xd, d_in as isize, 1), (&dyd, 1, d_out as isize), true);
             grads.register::<Flex>(node.id, tensor(dw, &[d_in, d_out]));
         }
         if let Some(node) = node_b {
@@ -513,12 +511,15 @@ fn linear_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> Fle
     let (xd, wd, bd) = (data(x), data(weight), data(bias));
     assert!(xd.len() % d_in.max(1) == 0 && bd.len() == d_out, "linear: x, weight and bias do not fit together");
     let rows = xd.len() / d_in.max(1);
-    let mut y = zeros(rows * d_out);
-    let fill = |rows: &mut [f32]| rows.chunks_mut(d_out.max(1)).for_each(|row| row.copy_from_slice(&bd));
-    if y.len() >= 1 << 16 {
-        y.par_chunks_mut(SUM_ROWS * d_out.max(1)).for_each(fill);
+    // The bias in every row, written once: a large output in parallel over zeros, a small one
+    // copied row by row on this thread (no zeroing pass, no fork).
+    let mut y;
+    if rows * d_out >= 1 << 18 {
+        y = zeros(rows * d_out);
+        y.par_chunks_mut(SUM_ROWS * d_out.max(1)).for_each(|rows| rows.chunks_mut(d_out.max(1)).for_each(|row| row.copy_from_slice(&bd)));
     } else {
-        fill(&mut y);
+        y = Vec::with_capacity(rows * d_out);
+        (0..rows).for_each(|_| y.extend_from_slice(&bd));
     }
     crate::conv::matmul(&mut y, true, rows, d_out, d_in, (&xd, 1, d_in as isize), (&wd, 1, d_out as isize), true);
     tensor(y, &[rows, d_out])
@@ -817,10 +818,12 @@ mod tests {
     }
 
     /// Our linear layer's output and its three gradients match burn's `Linear`, for a row count
-    /// that splits across threads and one that does not.
+    /// that splits across threads and one that does not, a weight gradient wide enough for the
+    /// column split (its buffer written only by the product), and an output large enough for the
+    /// parallel bias fill.
     #[test]
     fn linear_matches_burns_forward_and_gradients() {
-        for (b, l, d_in, d_out) in [(2, 3, 5, 4), (8, 40, 64, 96)] {
+        for (b, l, d_in, d_out) in [(2, 3, 5, 4), (8, 40, 64, 96), (4, 50, 8, 512), (8, 64, 32, 600)] {
             let device = Device::flex().autodiff();
             device.seed(9);
             let layer = burn::nn::LinearConfig::new(d_in, d_out).init(&device);
