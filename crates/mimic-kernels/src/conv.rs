@@ -379,7 +379,7 @@ pub(crate) fn valid_outputs(len: usize, out_len: usize, stride: usize, pad: usiz
 }
 
 /// Below this many values a pass is not worth waking the other worker threads for.
-const PARALLEL_MIN: usize = 1 << 18;
+pub(crate) const PARALLEL_MIN: usize = 1 << 18;
 
 /// `f(i, chunk)` for the consecutive `len`-long chunks of `data`, in parallel when `parallel` and
 /// `data` is large enough to be worth it.

@@ -511,10 +511,10 @@ fn linear_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> Fle
     let (xd, wd, bd) = (data(x), data(weight), data(bias));
     assert!(xd.len() % d_in.max(1) == 0 && bd.len() == d_out, "linear: x, weight and bias do not fit together");
     let rows = xd.len() / d_in.max(1);
-    // The bias in every row, written once: a large output in parallel over zeros, a small one
-    // copied row by row on this thread (no zeroing pass, no fork).
+    // The bias in every row: an output large enough for `zeros` to clear it on the workers is
+    // filled there too, a smaller one copied row by row on this thread (no zeroing pass, no fork).
     let mut y;
-    if rows * d_out >= 1 << 18 {
+    if rows * d_out >= crate::conv::PARALLEL_MIN {
         y = zeros(rows * d_out);
         y.par_chunks_mut(SUM_ROWS * d_out.max(1)).for_each(|rows| rows.chunks_mut(d_out.max(1)).for_each(|row| row.copy_from_slice(&bd)));
     } else {
