@@ -95,6 +95,11 @@ ROWS=(
   # act_insertion_gn_demos100 (10000 steps a round, from scratch), acting with temporal ensembling
   # in its rollouts as in its evaluation; 2 rounds of 20 rollouts, each round scored on 20 episodes.
   "act_insertion_gn_dagger_hybrid|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 2 --episodes 20 --beta 0.5 --expert hybrid --eval-episodes 20"
+  # Takeover DAgger: each rollout's policy drives alone to a step in 180..=320 (the grasp is
+  # closed by 220; the carry and the push together follow), where the re-planning expert takes
+  # over; only its successful part is kept, so every chunk of actions ACT learns from is one the
+  # expert executed from a state the policy reached. The model and round 0 of the row above.
+  "act_insertion_gn_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 

@@ -211,3 +211,44 @@ fn dagger_refuses_an_unknown_or_open_loop_expert() {
     assert!(!out.status.success() && stderr.contains("dagger expert `scripted`: the open-loop plan cannot label"), "{stderr}");
     assert!(!tmp.path().join("runs").exists(), "nothing written");
 }
+
+/// Takeover rollouts: the learner drives alone to a step in FROM..=TO, the expert takes over,
+/// and only the expert's part is kept, only where it succeeds; a takeover range the episode
+/// cannot hold, or one given beside beta, is refused before any work.
+#[test]
+fn dagger_takeover_keeps_the_experts_successful_part_of_each_rollout() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let demos = tmp.path().join("demos");
+    ok(&mimic(&["record", "--task", "transfer_cube", "--episodes", "3", "--no-images", "--out", s(&demos)]));
+    let rest = "held_out_episodes = [2]\n[policy]\ntype = \"bc\"\nhidden = [32]\n[train]\nsteps = 20\nbatch_size = 32\nlog_every = 10\ncheckpoint_every = 20\neval_every = 20\n[eval]\nepisodes = 1\n[dagger]\nrounds = 1\nepisodes = 3\n";
+    let cfg = config(tmp.path(), "bc.toml", "tk", &demos, rest);
+    for (args, says) in [
+        (&["--takeover", "300:200"][..], "takeover 300..=200"),
+        (&["--takeover", "100:400"][..], "takeover 100..=400"),
+        (&["--takeover", "60:90", "--beta", "0.5"][..], "beta and takeover are two kinds of rollout"),
+        (&["--takeover", "60"][..], "give the takeover steps as FROM:TO"),
+    ] {
+        let out = mimic(&[&["dagger", s(&cfg)][..], args].concat());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && stderr.contains(says), "{args:?}: {stderr}");
+        assert!(!tmp.path().join("runs").exists(), "{args:?}: nothing written");
+    }
+    let out = mimic(&["dagger", s(&cfg), "--takeover", "60:90"]);
+    ok(&out);
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(tmp.path().join("runs/tk/dagger.json")).expect("dagger.json")).expect("JSON");
+    let round = &report["rounds"][1];
+    assert_eq!((round["beta"].as_f64(), round["rollouts"].as_u64()), (Some(0.0), Some(3)));
+    let data = LeRobotDataset::open(&tmp.path().join("runs/tk/data/round_01")).expect("round 1's data");
+    let kept = data.episodes().len() - 3;
+    assert_eq!(round["rollout_successes"].as_u64(), Some(kept as u64), "every kept takeover succeeded, and only those are kept");
+    assert!(kept >= 1, "the re-planning expert brings some takeover to success");
+    let demo = LeRobotDataset::open(&demos).expect("demos");
+    for e in 3..3 + kept {
+        let ep = &data.episodes()[e];
+        let len = ep.to - ep.from;
+        assert!((310..=340).contains(&len), "takeover {e}: {len} frames, the expert's part from a step in 60..=90");
+        let start = data.frames().vector("observation.state", ep.from).expect("state");
+        let demo_at = demo.frames().vector("observation.state", demo.episodes()[0].from + 400 - len).expect("state");
+        assert_ne!(start, demo_at, "takeover {e} starts where the learner drove, not on a demonstration");
+    }
+}

@@ -106,17 +106,21 @@ def record(task, out, *, threads=None, **settings):
     return _run("record", {"task": task, "out": os.fspath(out), **settings}, threads)
 
 
-def dagger(config, overrides=(), *, rounds=None, episodes=None, beta=None, eval_episodes=None, task=None, workers=1, threads=None):
+def dagger(config, overrides=(), *, rounds=None, episodes=None, beta=None, eval_episodes=None, task=None, expert=None, takeover=None,
+           workers=1, threads=None):
     """DAgger on `config` (a TOML path or a dict of its keys, as `train` takes): round 0 trains on
     its demonstrations; each further round rolls the last policy out for `episodes` episodes (the
     re-planning expert acting at a step with probability beta**round), labels every visited
     state with the expert, adds them to the data and trains again. Settings left None come from
-    the config's [dagger] table, else mimic's defaults (3 rounds, 20 episodes, beta 0.5). Goes
-    on where an interrupted job stopped. Returns {run_dir, rounds: [...], interrupted}."""
+    the config's [dagger] table, else mimic's defaults (3 rounds, 20 episodes, beta 0.5).
+    `expert` is "replanning" or "hybrid"; `takeover=(FROM, TO)` makes takeover rollouts instead
+    (the learner drives to a step in FROM..=TO, the expert takes over, only its successful part is
+    kept). Goes on where an interrupted job stopped. Returns {run_dir, rounds: [...], interrupted}."""
     if not isinstance(config, dict):
         config = os.fspath(config)
     spec = {"config": config, "overrides": _strings(overrides), "rounds": rounds, "episodes": episodes, "beta": beta,
-            "eval_episodes": eval_episodes, "task": task, "workers": int(workers)}
+            "eval_episodes": eval_episodes, "task": task, "expert": expert,
+            "takeover": None if takeover is None else [int(t) for t in takeover], "workers": int(workers)}
     return _run("dagger", spec, threads)
 
 

@@ -77,11 +77,23 @@ pub struct DaggerArgs {
     /// demonstrations were labelled; re-planning once it leaves).
     #[arg(long)]
     expert: Option<String>,
+    /// Takeover rollouts, FROM:TO (steps): each rollout's learner drives alone to a step drawn
+    /// from FROM..=TO, where the expert takes over; only the expert's part is recorded, and only
+    /// if it reaches success, so a chunking policy learns whole recoveries. Excludes --beta.
+    #[arg(long, value_parser = parse_takeover)]
+    takeover: Option<[usize; 2]>,
     /// Loader threads of each training.
     #[arg(long, default_value_t = 1)]
     workers: usize,
     #[command(flatten)]
     overrides: Overrides,
+}
+
+/// `--takeover FROM:TO`.
+fn parse_takeover(text: &str) -> Result<[usize; 2], String> {
+    let bad = || format!("`{text}`: give the takeover steps as FROM:TO, e.g. 180:320");
+    let (from, to) = text.split_once(':').ok_or_else(bad)?;
+    Ok([from.trim().parse().map_err(|_| bad())?, to.trim().parse().map_err(|_| bad())?])
 }
 
 /// `mimic dagger CONFIG`: flags to [`mimic::DaggerSpec`]; Ctrl-C stops the round's training with a
@@ -96,6 +108,7 @@ pub fn dagger(args: &DaggerArgs) -> anyhow::Result<ExitCode> {
         eval_episodes: args.eval_episodes,
         task: args.task.clone(),
         expert: args.expert.clone(),
+        takeover: args.takeover,
         workers: args.workers,
     };
     let console = Console::default();

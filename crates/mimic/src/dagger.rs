@@ -21,7 +21,7 @@ use serde_json::{Value, json};
 use mimic_core::config::{Experiment, PolicyConfig};
 use mimic_core::text::count;
 use mimic_data::{DatasetWriter, FrameData, LeRobotDataset, RgbImage};
-use mimic_sim::aloha::{AlohaEnv, AlohaTask, FPS};
+use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, FPS};
 use mimic_sim::eval::EvalTask;
 
 use crate::record::{Expert, Learner, record_episode};
@@ -54,13 +54,18 @@ pub struct DaggerSpec {
     pub task: Option<String>,
     /// The labelling expert: `replanning` (default) or `hybrid`.
     pub expert: Option<String>,
+    /// Takeover rollouts: `[FROM, TO]`, steps of the episode. Each rollout's learner drives alone
+    /// to a step drawn from FROM..=TO, where the expert takes over; only the expert's part is
+    /// recorded, and only if it reaches success. (Unset: the expert labels every visited state,
+    /// acting at a beta share of the steps.)
+    pub takeover: Option<[usize; 2]>,
     /// Loader threads of each training.
     pub workers: usize,
 }
 
 impl Default for DaggerSpec {
     fn default() -> Self {
-        Self { config: None, overrides: Vec::new(), rounds: None, episodes: None, beta: None, eval_episodes: None, task: None, expert: None, workers: 1 }
+        Self { config: None, overrides: Vec::new(), rounds: None, episodes: None, beta: None, eval_episodes: None, task: None, expert: None, takeover: None, workers: 1 }
     }
 }
 
@@ -69,7 +74,7 @@ impl Default for DaggerSpec {
 pub struct DaggerRound {
     /// 0: trained on the demonstrations.
     pub round: usize,
-    /// The expert's share of this round's rollout steps (0 for round 0).
+    /// The expert's share of this round's rollout steps (0 for round 0 and for takeover rollouts).
     pub beta: f64,
     /// The dataset this round trained on.
     pub dataset: PathBuf,
@@ -114,6 +119,7 @@ struct Settings {
     eval_episodes: usize,
     quality: String,
     expert: ExpertKind,
+    takeover: Option<[usize; 2]>,
 }
 
 fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result<Settings> {
@@ -135,6 +141,22 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
     let beta = spec.beta.or(raw.beta).unwrap_or(0.5);
     if !(beta.is_finite() && (0.0..=1.0).contains(&beta)) {
         bail!("{origin}: dagger beta must be in [0, 1] (got {beta})");
+    }
+    let takeover = match (spec.takeover, &raw.takeover) {
+        (Some(t), _) => Some(t),
+        (None, None) => None,
+        (None, Some(v)) => match v.as_slice() {
+            &[from, to] if from >= 0 && to >= 0 => Some([from as usize, to as usize]),
+            _ => bail!("{origin}: dagger.takeover must be two steps [FROM, TO], neither negative (got {v:?})"),
+        },
+    };
+    if let Some([from, to]) = takeover {
+        if from > to || to >= EPISODE_STEPS {
+            bail!("{origin}: dagger takeover {from}..={to}: the expert takes over at a step FROM <= TO < {EPISODE_STEPS}, the episode's length");
+        }
+        if spec.beta.or(raw.beta).is_some() {
+            bail!("{origin}: dagger beta and takeover are two kinds of rollout; give one of them");
+        }
     }
     let task_name = spec.task.clone().or(raw.task);
     // The demonstrations, read only where the task or the cameras' size must come from them.
@@ -173,7 +195,7 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
         ExpertKind::Scripted => bail!("{origin}: dagger expert `scripted`: the open-loop plan cannot label a state off its own path; use replanning or hybrid"),
         kind => kind,
     };
-    Ok(Settings { task, rounds, episodes, beta, eval_episodes, quality, expert })
+    Ok(Settings { task, rounds, episodes, beta, eval_episodes, quality, expert, takeover })
 }
 
 /// Runs (or goes on with) the DAgger job of `spec`.
@@ -190,12 +212,15 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
     let run = exp.run_dir();
     std::fs::create_dir_all(&run).with_context(|| format!("cannot create the run folder {}", run.display()))?;
     if root {
+        let how = match s.takeover {
+            Some([from, to]) => format!("the expert taking over at a step in {from}..={to}"),
+            None => format!("beta {}", s.beta),
+        };
         ctx.progress.message(&format!(
-            "DAgger on {}: {} after the demonstrations, {} each, beta {} -> {}",
+            "DAgger on {}: {} after the demonstrations, {} each, {how} -> {}",
             s.task.name(),
             count(s.rounds, "round"),
             count(s.episodes, "rollout"),
-            s.beta,
             run.display()
         ));
     }
@@ -203,7 +228,7 @@ pub fn dagger(spec: &DaggerSpec, ctx: &Ctx<'_>) -> anyhow::Result<DaggerReport> 
     for k in 0..=s.rounds {
         let name = format!("round_{k:02}");
         let round_dir = run.join(&name);
-        let beta = if k == 0 { 0.0 } else { s.beta.powi(k as i32) };
+        let beta = if k == 0 || s.takeover.is_some() { 0.0 } else { s.beta.powi(k as i32) };
         // The round's data: the demonstrations, or the last round's data and new rollouts.
         let mut seconds = [0.0; 3];
         let (data, rollouts, rollout_successes) = if k == 0 {
@@ -375,7 +400,8 @@ fn toml_string(p: &Path) -> String {
 
 /// Writes `dst`: every episode of `prev`, then `s.episodes` rollouts of the policy trained in
 /// `policy` (the expert acting at a `beta` share of the steps), each state labelled by the
-/// closed-loop expert of `s`. Returns how many rollouts succeeded. Nothing is left at `dst` on failure.
+/// closed-loop expert of `s`; or, with `s.takeover`, the successful expert parts of takeover
+/// rollouts. Returns how many rollouts succeeded. Nothing is left at `dst` on failure.
 fn aggregate(prev: &Path, dst: &Path, policy: &Path, s: &Settings, k: usize, beta: f64, ctx: &Ctx<'_>) -> anyhow::Result<usize> {
     let src = LeRobotDataset::open(prev).with_context(|| format!("cannot open the dataset {}", prev.display()))?;
     // The writer declares the default columns itself, and writes its own video metadata.
@@ -420,15 +446,25 @@ fn aggregate(prev: &Path, dst: &Path, policy: &Path, s: &Settings, k: usize, bet
     let quality = TaskSpec { task: s.task.name().into(), dims: 2, render_quality: s.quality.clone() }.quality()?;
     let mut env = AlohaEnv::with_quality(s.task, &cam_refs, w.max(1), h.max(1), quality).context("cannot start the simulation")?;
     let mut expert = Expert::open(s.expert, s.task)?;
-    ctx.progress.begin(&format!("round {k}: rolling out the policy (beta {beta:.3})"), s.episodes as u64);
+    let how = match s.takeover {
+        Some([from, to]) => format!("the expert taking over at a step in {from}..={to}"),
+        None => format!("beta {beta:.3}"),
+    };
+    ctx.progress.begin(&format!("round {k}: rolling out the policy ({how})"), s.episodes as u64);
     let mut ok = 0;
     for i in 0..s.episodes {
         let seed = ROLLOUT_SEEDS + k as u64 * 10_000 + i as u64;
-        let outcome = record_episode(&mut env, &mut expert, s.task, i, seed, (0.0, 1.0), Some(Learner { policy: learner.as_mut(), beta }), &mut |f| {
-            Ok(writer.add_frame(f)?)
-        })?;
+        // The takeover step depends on the rollout's seed alone.
+        let takeover = s.takeover.map(|[from, to]| from + (mimic_core::rng::SplitMix64::new(seed ^ 0x7A4E_0000_0000_0005).next_u64() % (to - from + 1) as u64) as usize);
+        let learner = Learner { policy: learner.as_mut(), beta, takeover };
+        let outcome = record_episode(&mut env, &mut expert, s.task, i, seed, (0.0, 1.0), Some(learner), &mut |f| Ok(writer.add_frame(f)?))?;
+        let at = takeover.map(|t| format!(", taken over at step {t}")).unwrap_or_default();
         if let Some(why) = &outcome.failed {
-            ctx.progress.message(&format!("round {k}, rollout {i} (seed {seed}): {why}; dropped"));
+            ctx.progress.message(&format!("round {k}, rollout {i} (seed {seed}{at}): {why}; dropped"));
+            writer.discard_episode();
+        } else if takeover.is_some() && outcome.max_reward < 4 {
+            // A takeover the expert did not bring to success (reward 4, in both tasks) teaches no recovery.
+            ctx.progress.message(&format!("round {k}, rollout {i} (seed {seed}{at}): the expert did not reach success (reward {}); dropped", outcome.max_reward));
             writer.discard_episode();
         } else {
             writer.save_episode()?;

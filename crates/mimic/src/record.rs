@@ -165,10 +165,15 @@ impl Expert {
 }
 
 /// Who executes the actions of a recorded episode other than the expert: a learner, which acts
-/// on each step with probability `1 - beta` (the expert the rest), as a DAgger rollout does.
+/// on each step with probability `1 - beta` (the expert the rest), as a DAgger rollout does; or,
+/// with `takeover`, a learner that drives alone until that step, where the expert takes over.
 pub(crate) struct Learner<'a> {
     pub(crate) policy: &'a mut dyn mimic_core::policy::Policy,
     pub(crate) beta: f64,
+    /// The step at which the expert takes over. Only the steps from it on are recorded: the
+    /// episode is the expert's own trajectory from a state the learner reached, so every chunk
+    /// of its actions is one the expert executed (a chunking policy learns whole recoveries).
+    pub(crate) takeover: Option<usize>,
 }
 
 /// Runs episode `i` from `seed`, handing each frame to `sink`: the expert labels every state
@@ -215,6 +220,28 @@ pub(crate) fn record_episode(
                 }
             },
         };
+        let takeover = learner.as_ref().and_then(|l| l.takeover);
+        if takeover.is_some_and(|from| t < from) {
+            // The learner drives alone and nothing is recorded yet; the closed-loop expert has
+            // still seen the state (it keeps its phase in step with the episode).
+            let l = learner.as_mut().context("a takeover without a learner")?;
+            let own = l.policy.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}, step {t}: the learner failed: {e}"))?;
+            if own.len() != 14 || own.iter().any(|x| !x.is_finite()) {
+                outcome.failed = Some(format!("step {t}: the learner gave an invalid action ({} values)", own.len()));
+                break;
+            }
+            match env.step(&own) {
+                Ok(step) => {
+                    outcome.max_reward = outcome.max_reward.max(step.reward);
+                    obs = step.obs;
+                }
+                Err(e) => {
+                    outcome.failed = Some(e.to_string());
+                    break;
+                }
+            }
+            continue;
+        }
         let mut vectors = BTreeMap::new();
         vectors.insert("observation.state".to_string(), obs.state.clone());
         vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
@@ -227,6 +254,7 @@ pub(crate) fn record_episode(
             .collect();
         sink(FrameData { vectors, images, task: task.instruction().into() })?;
         let chosen = match learner.as_mut() {
+            Some(l) if l.takeover.is_some() => action,
             Some(l) => {
                 // The learner is asked every step (its queues and ensembles stay in step with the
                 // episode) and acts unless the coin picks the expert.

@@ -55,6 +55,10 @@ pub struct RawDagger {
     /// open-loop plan's action while a state is on the plan, re-planning off it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert: Option<String>,
+    /// Takeover rollouts `[FROM, TO]`: the learner drives alone to a step drawn from FROM..=TO,
+    /// the expert takes over, and only its part is recorded (unset: every state labelled, beta).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub takeover: Option<Vec<i64>>,
 }
 
 /// `[run]`
