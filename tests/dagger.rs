@@ -227,6 +227,7 @@ fn dagger_takeover_keeps_the_experts_successful_part_of_each_rollout() {
         (&["--takeover", "100:400"][..], "takeover 100..=400"),
         (&["--takeover", "60:90", "--beta", "0.5"][..], "beta and takeover are two kinds of rollout"),
         (&["--takeover", "60"][..], "give the takeover steps as FROM:TO"),
+        (&["--takeover", "60:90", "--expert", "hybrid"][..], "takeover needs the replanning expert"),
     ] {
         let out = mimic(&[&["dagger", s(&cfg)][..], args].concat());
         let stderr = String::from_utf8_lossy(&out.stderr);

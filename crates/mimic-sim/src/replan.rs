@@ -154,12 +154,14 @@ pub struct ReplanningExpert {
     task: AlohaTask,
     twin: Option<EndEffectorTwin>,
     arms: [Arm; 2],
+    /// No step decided since the reset: the first one takes the arms' phases from the state.
+    fresh: bool,
 }
 
 impl ReplanningExpert {
     /// An expert for `task`.
     pub fn new(task: AlohaTask) -> Self {
-        Self { task, twin: None, arms: [Arm::new(Phase::Reach), Arm::new(Phase::Reach)] }
+        Self { task, twin: None, arms: [Arm::new(Phase::Reach), Arm::new(Phase::Reach)], fresh: true }
     }
 
     /// The action for the observed state.
@@ -187,6 +189,20 @@ impl ReplanningExpert {
         twin.sync(&obs.state, &objects);
         let poses = [twin.ee_pose(0), twin.ee_pose(1)];
         let opening = [f64::from(obs.state[6]), f64::from(obs.state[13])];
+        if std::mem::take(&mut self.fresh) {
+            // Started in the middle of an episode (taking over from a learner): an arm that
+            // already holds its object in a closed gripper carries it on, rather than opening
+            // to reach for it again.
+            let picks = match task {
+                AlohaTask::TransferCube => [None, Some([objects[0], objects[1], objects[2]])],
+                AlohaTask::Insertion => [Some([objects[7], objects[8], objects[9]]), Some([objects[0], objects[1], objects[2]])],
+            };
+            for a in 0..2 {
+                if picks[a].is_some_and(|o| norm(sub(o, poses[a].0)) < HOLDS && opening[a] < 0.9) {
+                    self.arms[a] = Arm::new(Phase::Carry);
+                }
+            }
+        }
         let goals = match task {
             AlohaTask::TransferCube => transfer_cube(&mut self.arms, &poses, &objects, opening),
             AlohaTask::Insertion => insertion(&mut self.arms, &poses, &objects),
@@ -227,6 +243,7 @@ impl Policy for ReplanningExpert {
 
     fn reset(&mut self) {
         self.arms = [Arm::new(Phase::Reach), Arm::new(Phase::Reach)];
+        self.fresh = true;
     }
 
     fn act(&mut self, obs: &Observation) -> Result<Action, PolicyError> {

@@ -195,6 +195,9 @@ fn settings(spec: &DaggerSpec, exp: &Experiment, origin: &str) -> anyhow::Result
         ExpertKind::Scripted => bail!("{origin}: dagger expert `scripted`: the open-loop plan cannot label a state off its own path; use replanning or hybrid"),
         kind => kind,
     };
+    if takeover.is_some() && expert != ExpertKind::Replanning {
+        bail!("{origin}: dagger takeover needs the replanning expert, which decides from the state it is handed; the hybrid one follows its plan by time from the episode's start");
+    }
     Ok(Settings { task, rounds, episodes, beta, eval_episodes, quality, expert, takeover })
 }
 

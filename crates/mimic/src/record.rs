@@ -170,9 +170,10 @@ impl Expert {
 pub(crate) struct Learner<'a> {
     pub(crate) policy: &'a mut dyn mimic_core::policy::Policy,
     pub(crate) beta: f64,
-    /// The step at which the expert takes over. Only the steps from it on are recorded: the
-    /// episode is the expert's own trajectory from a state the learner reached, so every chunk
-    /// of its actions is one the expert executed (a chunking policy learns whole recoveries).
+    /// The step at which the expert takes over (a closed-loop expert, reset there so that it
+    /// takes its phases from the state). Only the steps from it on are recorded: the episode is
+    /// the expert's own trajectory from a state the learner reached, so every chunk of its
+    /// actions is one the expert executed (a chunking policy learns whole recoveries).
     pub(crate) takeover: Option<usize>,
 }
 
@@ -210,20 +211,9 @@ pub(crate) fn record_episode(
     let mut obs = env.reset_with_objects(&objects).with_context(|| format!("episode {i}: reset failed"))?;
     let mut outcome = EpisodeOutcome { max_reward: 0, failed: None };
     for t in 0..EPISODE_STEPS {
-        let action = match expert.closed_loop() {
-            None => plan[t].clone(),
-            Some(e) => match e.act(&obs) {
-                Ok(a) => a,
-                Err(err) => {
-                    outcome.failed = Some(format!("the {} expert failed at step {t}: {err}", e.name()));
-                    break;
-                }
-            },
-        };
         let takeover = learner.as_ref().and_then(|l| l.takeover);
         if takeover.is_some_and(|from| t < from) {
-            // The learner drives alone and nothing is recorded yet; the closed-loop expert has
-            // still seen the state (it keeps its phase in step with the episode).
+            // The learner drives alone and nothing is recorded yet.
             let l = learner.as_mut().context("a takeover without a learner")?;
             let own = l.policy.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}, step {t}: the learner failed: {e}"))?;
             if own.len() != 14 || own.iter().any(|x| !x.is_finite()) {
@@ -242,6 +232,22 @@ pub(crate) fn record_episode(
             }
             continue;
         }
+        if takeover == Some(t) {
+            // The expert starts here, its phases taken from the state the learner left.
+            if let Some(e) = expert.closed_loop() {
+                e.reset();
+            }
+        }
+        let action = match expert.closed_loop() {
+            None => plan[t].clone(),
+            Some(e) => match e.act(&obs) {
+                Ok(a) => a,
+                Err(err) => {
+                    outcome.failed = Some(format!("the {} expert failed at step {t}: {err}", e.name()));
+                    break;
+                }
+            },
+        };
         let mut vectors = BTreeMap::new();
         vectors.insert("observation.state".to_string(), obs.state.clone());
         vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
