@@ -98,7 +98,8 @@ ROWS=(
   # Takeover DAgger: each rollout's policy drives alone to a step in 180..=320 (the grasp is
   # closed by 220; the carry and the push together follow), where the re-planning expert takes
   # over; only its successful part is kept, so every chunk of actions ACT learns from is one the
-  # expert executed from a state the policy reached. The model and round 0 of the row above.
+  # expert executed from a state the policy reached. The model of the row above; its round 0 is
+  # trained as that row's is (the same config, data and seed).
   "act_insertion_gn_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)

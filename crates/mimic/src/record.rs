@@ -212,62 +212,49 @@ pub(crate) fn record_episode(
     let mut outcome = EpisodeOutcome { max_reward: 0, failed: None };
     for t in 0..EPISODE_STEPS {
         let takeover = learner.as_ref().and_then(|l| l.takeover);
-        if takeover.is_some_and(|from| t < from) {
-            // The learner drives alone and nothing is recorded yet.
-            let l = learner.as_mut().context("a takeover without a learner")?;
-            let own = l.policy.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}, step {t}: the learner failed: {e}"))?;
-            if own.len() != 14 || own.iter().any(|x| !x.is_finite()) {
-                outcome.failed = Some(format!("step {t}: the learner gave an invalid action ({} values)", own.len()));
-                break;
-            }
-            match env.step(&own) {
-                Ok(step) => {
-                    outcome.max_reward = outcome.max_reward.max(step.reward);
-                    obs = step.obs;
-                }
-                Err(e) => {
-                    outcome.failed = Some(e.to_string());
-                    break;
-                }
-            }
-            continue;
-        }
         if takeover == Some(t) {
             // The expert starts here, its phases taken from the state the learner left.
             if let Some(e) = expert.closed_loop() {
                 e.reset();
             }
         }
-        let action = match expert.closed_loop() {
-            None => plan[t].clone(),
-            Some(e) => match e.act(&obs) {
-                Ok(a) => a,
-                Err(err) => {
-                    outcome.failed = Some(format!("the {} expert failed at step {t}: {err}", e.name()));
-                    break;
+        let chosen = if takeover.is_some_and(|from| t < from) {
+            // Before the takeover the learner drives alone: the expert is not asked and nothing
+            // is recorded.
+            let l = learner.as_mut().context("a takeover without a learner")?;
+            l.policy.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}, step {t}: the learner failed: {e}"))?
+        } else {
+            let action = match expert.closed_loop() {
+                None => plan[t].clone(),
+                Some(e) => match e.act(&obs) {
+                    Ok(a) => a,
+                    Err(err) => {
+                        outcome.failed = Some(format!("the {} expert failed at step {t}: {err}", e.name()));
+                        break;
+                    }
+                },
+            };
+            let mut vectors = BTreeMap::new();
+            vectors.insert("observation.state".to_string(), obs.state.clone());
+            vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
+            vectors.insert("action".to_string(), action.clone());
+            vectors.insert("next.done".to_string(), vec![if t + 1 == EPISODE_STEPS { 1.0 } else { 0.0 }]);
+            let images = obs
+                .images
+                .iter()
+                .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
+                .collect();
+            sink(FrameData { vectors, images, task: task.instruction().into() })?;
+            match learner.as_mut() {
+                Some(l) if l.takeover.is_some() => action,
+                Some(l) => {
+                    // The learner is asked every step (its queues and ensembles stay in step with
+                    // the episode) and acts unless the coin picks the expert.
+                    let own = l.policy.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}, step {t}: the learner failed: {e}"))?;
+                    if coin.next_f64() < l.beta { action } else { own }
                 }
-            },
-        };
-        let mut vectors = BTreeMap::new();
-        vectors.insert("observation.state".to_string(), obs.state.clone());
-        vectors.insert("observation.environment_state".to_string(), obs.environment_state.clone().unwrap_or_default());
-        vectors.insert("action".to_string(), action.clone());
-        vectors.insert("next.done".to_string(), vec![if t + 1 == EPISODE_STEPS { 1.0 } else { 0.0 }]);
-        let images = obs
-            .images
-            .iter()
-            .map(|(k, im)| (format!("observation.images.{k}"), RgbImage { width: im.width, height: im.height, pixels: im.pixels.clone() }))
-            .collect();
-        sink(FrameData { vectors, images, task: task.instruction().into() })?;
-        let chosen = match learner.as_mut() {
-            Some(l) if l.takeover.is_some() => action,
-            Some(l) => {
-                // The learner is asked every step (its queues and ensembles stay in step with the
-                // episode) and acts unless the coin picks the expert.
-                let own = l.policy.act(&obs).map_err(|e| anyhow::anyhow!("episode {i}, step {t}: the learner failed: {e}"))?;
-                if coin.next_f64() < l.beta { action } else { own }
+                None => action,
             }
-            None => action,
         };
         if chosen.len() != 14 || chosen.iter().any(|x| !x.is_finite()) {
             outcome.failed = Some(format!("step {t}: an invalid action ({} values)", chosen.len()));
