@@ -104,6 +104,9 @@ ROWS=(
   # A second takeover round of 40 on the row above: its rounds 0 and 1 are that row's (the same
   # config, data and seeds), then the round-1 policy is rolled out, taken over and retrained.
   "act_insertion_gn_dagger_takeover2|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 2 --episodes 40 --takeover 180:320 --eval-episodes 20"
+  # One takeover round with a later window, 260..=330: the carry's end and the push, where the
+  # takeover row's policies still fail (aligned 82-98%, inserted 50-82%); round 0 as above.
+  "act_insertion_gn_dagger_takeover_late|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 260:330 --eval-episodes 20"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
