@@ -107,6 +107,9 @@ ROWS=(
   # One takeover round with a later window, 260..=330: the carry's end and the push, where the
   # takeover row's policies still fail (aligned 82-98%, inserted 50-82%); round 0 as above.
   "act_insertion_gn_dagger_takeover_late|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 260:330 --eval-episodes 20"
+  # One takeover round of 80 (the first 40 are the takeover row's): whether more takeover parts
+  # from round 0's policy help, as a second round from round 1's did not.
+  "act_insertion_gn_dagger_takeover80|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 80 --takeover 180:320 --eval-episodes 20"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
