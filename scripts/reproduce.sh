@@ -48,6 +48,9 @@ RESULTS_DEFAULT=results/reproduce
 # evaluation episodes, another way of acting, so the two rows compare episode by episode.
 # Camera ACT on insertion acts with temporal ensembling (one action a step, m = 0.01).
 ENSEMBLED="--render-quality fast --set policy.n_action_steps=1 --set policy.temporal_ensemble_coeff=0.01"
+# The camera DAgger rows' training: the group-norm model of act_insertion_gn_demos100, acting
+# ensembled in the rollouts as in evaluation, rendered as the demos were.
+GN_DAGGER="policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast"
 ROWS=(
   "promp_transfer_cube|tc_state|configs/promp_transfer_cube.toml|50|"
   "dmp_transfer_cube|tc_state|configs/dmp_transfer_cube.toml|50|"
@@ -94,22 +97,22 @@ ROWS=(
   # The camera ACT on insertion through DAgger with the hybrid expert: the group-norm model of
   # act_insertion_gn_demos100 (10000 steps a round, from scratch), acting with temporal ensembling
   # in its rollouts as in its evaluation; 2 rounds of 20 rollouts, each round scored on 20 episodes.
-  "act_insertion_gn_dagger_hybrid|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 2 --episodes 20 --beta 0.5 --expert hybrid --eval-episodes 20"
+  "act_insertion_gn_dagger_hybrid|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER||--rounds 2 --episodes 20 --beta 0.5 --expert hybrid --eval-episodes 20"
   # Takeover DAgger: each rollout's policy drives alone to a step in 180..=320 (the grasp is
   # closed by 220; the carry and the push together follow), where the re-planning expert takes
   # over; only its successful part is kept, so every chunk of actions ACT learns from is one the
   # expert executed from a state the policy reached. The model of the row above; its round 0 is
   # trained as that row's is (the same config, data and seed).
-  "act_insertion_gn_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20"
+  "act_insertion_gn_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20"
   # A second takeover round of 40 on the row above: its rounds 0 and 1 are that row's (the same
   # config, data and seeds), then the round-1 policy is rolled out, taken over and retrained.
-  "act_insertion_gn_dagger_takeover2|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 2 --episodes 40 --takeover 180:320 --eval-episodes 20"
+  "act_insertion_gn_dagger_takeover2|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER||--rounds 2 --episodes 40 --takeover 180:320 --eval-episodes 20"
   # One takeover round with a later window, 260..=330: the carry's end and the push, where the
   # takeover row's policies still fail (aligned 82-98%, inserted 50-82%); round 0 as above.
-  "act_insertion_gn_dagger_takeover_late|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 260:330 --eval-episodes 20"
+  "act_insertion_gn_dagger_takeover_late|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER||--rounds 1 --episodes 40 --takeover 260:330 --eval-episodes 20"
   # One takeover round of 80 (the first 40 are the takeover row's): whether more takeover parts
   # from round 0's policy help, as a second round from round 1's did not.
-  "act_insertion_gn_dagger_takeover80|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 80 --takeover 180:320 --eval-episodes 20"
+  "act_insertion_gn_dagger_takeover80|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER||--rounds 1 --episodes 80 --takeover 180:320 --eval-episodes 20"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
