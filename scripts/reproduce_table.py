@@ -86,6 +86,19 @@ def cpu_model():
     return platform.processor() or "unknown"
 
 
+def cpu_simd():
+    # The widest x86 vector set the CPU has: burn's kernels pick theirs at run time, so AVX2 and
+    # AVX-512 machines give different bits for the same run.
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                return "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
+    except OSError:
+        pass
+    return None
+
+
 def git_commit():
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
@@ -196,7 +209,7 @@ def record(out, row, seed, results):
         "last_loss": summary.get("last_loss"),
         "best_held_out_loss": summary.get("best_held_out_loss"),
         "commit": git_commit(),
-        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "system": platform.platform()},
+        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "simd": cpu_simd(), "system": platform.platform()},
         "recorded": datetime.date.today().isoformat(),
         "config": cfg,
     }
@@ -261,11 +274,17 @@ def build(recs, order):
     return table
 
 
+def machine_name(m):
+    # Records from before the vector set was kept say only the cores.
+    simd = f", {m['simd']}" if m.get("simd") else ""
+    return f"{m['cpu']} ({m['cores']} cores{simd})"
+
+
 def markdown(table):
     pct = lambda x: f"{100 * x:.0f}%"
     # Where each row was measured: its commits and machines; the most common pair heads the line.
     def where(r):
-        machines = sorted({f"{x['machine']['cpu']} ({x['machine']['cores']} cores)" for x in r["seeds"] if x.get("machine")})
+        machines = sorted({machine_name(x["machine"]) for x in r["seeds"] if x.get("machine")})
         return f"at commit {', '.join(r['commits'])} on {', '.join(machines) or 'an unrecorded machine'}"
     places = {r["row"]: where(r) for r in table}
     count = {}
