@@ -192,9 +192,12 @@ fn dagger_rolls_out_a_camera_policy_and_records_its_frames() {
     assert_eq!((rollout.width, rollout.height), (64, 48), "rendered at the demonstrations' size");
     let spread = rollout.pixels.iter().map(|&p| i32::from(p)).max().unwrap_or(0) - rollout.pixels.iter().map(|&p| i32::from(p)).min().unwrap_or(0);
     assert!(spread > 50, "a rendered scene, not a blank frame (pixel range {spread})");
-    let (a, b) = (first(&data, 0), first(&demo, 0));
-    let gap = a.pixels.iter().zip(&b.pixels).map(|(x, y)| (i32::from(*x) - i32::from(*y)).abs()).max().unwrap_or(255);
-    assert!(gap <= 16, "a demonstration's frames are carried over (re-encoded: largest pixel change {gap})");
+    // The demonstrations' frames are carried over as encoded: their video file is in round 1's
+    // data unchanged, and the rollout's frames are in a file after it.
+    assert_eq!(first(&data, 0), first(&demo, 0), "a demonstration's frame decodes as it did");
+    let mp4 = |root: &Path, n: usize| std::fs::read(root.join(format!("videos/{cam}/chunk-000/file-{n:03}.mp4"))).expect("mp4");
+    assert_eq!(mp4(&tmp.path().join("runs/dgc/data/round_01"), 0), mp4(&demos, 0));
+    assert_eq!(data.episodes()[2].videos[cam].file, Path::new(&format!("videos/{cam}/chunk-000/file-001.mp4")));
     assert!(tmp.path().join("runs/dgc/round_01/train_summary.json").is_file());
 }
 

@@ -1,5 +1,5 @@
 //! Writing LeRobot codebase v3.0 datasets: one data parquet, one mp4 per camera (episodes back
-//! to back) or, for `image` cameras, PNG frames in the data parquet (as LeRobot's `*_image`
+//! to back; after the files kept from another dataset by [`DatasetWriter::append_dataset`]) or, for `image` cameras, PNG frames in the data parquet (as LeRobot's `*_image`
 //! datasets keep them), the episode and task tables, stats and info.json.
 //!
 //! Everything is written under a temporary folder beside the destination and renamed into place
@@ -20,6 +20,7 @@ use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 use serde_json::{Value, json};
 
+use crate::dataset::LeRobotDataset;
 use crate::encode::VideoEncoder;
 use crate::error::{DataError, Result};
 use crate::image::RgbImage;
@@ -42,7 +43,16 @@ struct EpisodeRecord {
     length: usize,
     tasks: Vec<String>,
     from: usize,
-    video_from: f64,
+    /// Per video camera, where the episode's frames are.
+    videos: BTreeMap<String, VideoRef>,
+}
+
+/// Where one episode's frames of one video camera are: the writer's file number `file` (file
+/// `file % 1000` of chunk `file / 1000`) and the time of the episode's frame 0 in it.
+#[derive(Debug, Clone, Copy)]
+struct VideoRef {
+    file: usize,
+    from: f64,
 }
 
 /// Quantiles LeRobot v3.0 records in stats.
@@ -69,6 +79,9 @@ pub struct DatasetWriter {
     pngs: BTreeMap<String, PngSpill>,
     /// Per camera and channel: how many pixels had each byte value.
     histograms: BTreeMap<String, [[u64; 256]; 3]>,
+    /// Per video camera whose files [`DatasetWriter::append_dataset`] copied: how many (the
+    /// writer's own frames go into the next file) and their codec.
+    copied_files: BTreeMap<String, (usize, String)>,
     finished: bool,
 }
 
@@ -99,8 +112,8 @@ fn video_unavailable(root: &Path) -> Option<DataError> {
     Some(crate::no_video::unavailable(root))
 }
 
-fn camera_file(key: &str) -> String {
-    format!("videos/{key}/chunk-000/file-000.mp4")
+fn camera_file(key: &str, file: usize) -> String {
+    format!("videos/{key}/chunk-{:03}/file-{:03}.mp4", file / 1000, file % 1000)
 }
 
 impl DatasetWriter {
@@ -163,6 +176,7 @@ impl DatasetWriter {
             encoders: BTreeMap::new(),
             pngs: BTreeMap::new(),
             histograms: BTreeMap::new(),
+            copied_files: BTreeMap::new(),
             finished: false,
         })
     }
@@ -211,13 +225,106 @@ impl DatasetWriter {
 
     /// Ends the episode in progress and stores it.
     pub fn save_episode(&mut self) -> Result<()> {
+        self.store_episode(BTreeMap::new())
+    }
+
+    /// Adds every episode of `src`, whose features must be this writer's, before any episode of
+    /// the writer's own. A video camera whose codec is the one this writer encodes with keeps its
+    /// frames as encoded: `src`'s mp4 files are linked (or copied) in unchanged and the episodes
+    /// point into them, so no frame loses quality to a second encoding, and the writer's own
+    /// episodes go into a file after them. Other cameras' frames are decoded and written again.
+    /// The kept frames are still decoded once, for the image stats. `progress(done, total)` is
+    /// called per episode.
+    pub fn append_dataset(&mut self, src: &LeRobotDataset, mut progress: impl FnMut(usize, usize)) -> Result<()> {
+        if !self.episodes.is_empty() || !self.current.is_empty() || !self.copied_files.is_empty() {
+            return Err(DataError::inconsistent(&self.root, "append_dataset: add another dataset before any episode of the writer's own"));
+        }
+        let info_path = src.root().join("meta/info.json");
+        for f in &self.features {
+            let theirs = src.info().feature(&f.key).ok_or_else(|| DataError::inconsistent(&info_path, format!("has no `{}`, which the dataset being written has", f.key)))?;
+            if theirs.dtype != f.dtype || theirs.shape != f.shape {
+                return Err(DataError::inconsistent(
+                    &info_path,
+                    format!("`{}` is {} {:?}, the dataset being written has {} {:?}", f.key, theirs.dtype.as_str(), theirs.shape, f.dtype.as_str(), f.shape),
+                ));
+            }
+        }
+        // The video files kept as they are, per camera, in the order episodes first use them.
+        let ours = crate::encode::preferred_encoder().map(|(_, codec)| codec);
+        let mut kept: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+        for f in self.features.iter().filter(|f| f.dtype == Dtype::Video) {
+            let codec = src.info().feature(&f.key).and_then(|f| f.video_codec()).map(str::to_string);
+            let Some(codec) = codec.filter(|c| Some(c.as_str()) == ours) else { continue };
+            let mut files: Vec<PathBuf> = Vec::new();
+            for ep in src.episodes() {
+                let span = ep.videos.get(&f.key).ok_or_else(|| DataError::inconsistent(src.root().join("meta"), format!("episode {} has no video entry for `{}`", ep.index, f.key)))?;
+                if !files.contains(&span.file) {
+                    files.push(span.file.clone());
+                }
+            }
+            for (n, file) in files.iter().enumerate() {
+                let (from, to) = (src.root().join(file), self.tmp.join(camera_file(&f.key, n)));
+                if let Some(dir) = to.parent() {
+                    std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
+                }
+                std::fs::hard_link(&from, &to).or_else(|_| std::fs::copy(&from, &to).map(|_| ())).map_err(|e| DataError::io(&from, e))?;
+            }
+            self.copied_files.insert(f.key.clone(), (files.len(), codec));
+            kept.insert(f.key.clone(), files);
+        }
+        let cameras: Vec<String> = self.features.iter().filter(|f| f.dtype.is_visual()).map(|f| f.key.clone()).collect();
+        let vector_keys: Vec<String> = self.features.iter().filter(|f| !f.dtype.is_visual()).map(|f| f.key.clone()).collect();
+        let total = src.episodes().len();
+        let mut cache = crate::VideoCache::default();
+        for (i, ep) in src.episodes().iter().enumerate() {
+            let rows: Vec<usize> = (ep.from..ep.to).collect();
+            let mut frames: Vec<FrameData> = Vec::with_capacity(rows.len());
+            for &row in &rows {
+                let task_index = src.frames().task_index.get(row).copied().unwrap_or(0);
+                let task = src.tasks().get(task_index as usize).or(ep.tasks.first()).cloned().unwrap_or_default();
+                let mut frame = FrameData { task, ..FrameData::default() };
+                for key in &vector_keys {
+                    let v = src.frames().vector(key, row).ok_or_else(|| DataError::inconsistent(src.root(), format!("no `{key}` at row {row}")))?;
+                    frame.vectors.insert(key.clone(), v.to_vec());
+                }
+                frames.push(frame);
+            }
+            for cam in &cameras {
+                for (frame, img) in frames.iter_mut().zip(src.decode_frames_with(cam, &rows, None, &mut cache)?) {
+                    frame.images.insert(cam.clone(), img);
+                }
+            }
+            let mut refs = BTreeMap::new();
+            for (cam, files) in &kept {
+                let span = &ep.videos[cam];
+                let file = files.iter().position(|f| *f == span.file).expect("listed above");
+                refs.insert(cam.clone(), VideoRef { file, from: span.from_timestamp });
+            }
+            self.current = frames;
+            self.store_episode(refs)?;
+            progress(i + 1, total);
+        }
+        Ok(())
+    }
+
+    /// Stores the episode in progress; the video cameras in `kept` already have its frames in a
+    /// file, at the given place, and are not encoded.
+    fn store_episode(&mut self, kept: BTreeMap<String, VideoRef>) -> Result<()> {
         if self.current.is_empty() {
             return Err(DataError::inconsistent(&self.root, "save_episode: the episode has no frames"));
         }
         let frames = std::mem::take(&mut self.current);
         let ep = self.episodes.len();
         let from = self.timestamp.len();
-        let video_from = self.encoders.values().next().map(|e| e.frames() as f64 / f64::from(self.fps)).unwrap_or(0.0);
+        let kept_keys: Vec<String> = kept.keys().cloned().collect();
+        let mut videos = kept;
+        for f in self.features.iter().filter(|f| f.dtype == Dtype::Video) {
+            if !videos.contains_key(&f.key) {
+                let file = self.copied_files.get(&f.key).map_or(0, |(n, _)| *n);
+                let at = self.encoders.get(&f.key).map_or(0.0, |e| e.frames() as f64 / f64::from(self.fps));
+                videos.insert(f.key.clone(), VideoRef { file, from: at });
+            }
+        }
         let mut ep_tasks: Vec<String> = Vec::new();
         for (i, frame) in frames.into_iter().enumerate() {
             let task = match self.tasks.iter().position(|t| *t == frame.task) {
@@ -239,9 +346,18 @@ impl DatasetWriter {
             }
             for (key, img) in &frame.images {
                 match self.features.iter().find(|f| f.key == *key).map(|f| f.dtype) {
+                    Some(Dtype::Video) if kept_keys.contains(key) => {}
                     Some(Dtype::Video) => {
                         if !self.encoders.contains_key(key) {
-                            let enc = VideoEncoder::create(&self.tmp.join(camera_file(key)), img.width, img.height, self.fps)?;
+                            let (file, codec) = self.copied_files.get(key).map_or((0, None), |(n, c)| (*n, Some(c)));
+                            let path = self.tmp.join(camera_file(key, file));
+                            let enc = VideoEncoder::create(&path, img.width, img.height, self.fps)?;
+                            if let Some(codec) = codec.filter(|c| c.as_str() != enc.codec()) {
+                                return Err(DataError::Video {
+                                    path,
+                                    message: format!("the kept files of `{key}` are {codec}, but the encoder for new frames writes {}", enc.codec()),
+                                });
+                            }
                             self.encoders.insert(key.clone(), enc);
                         }
                         self.encoders.get_mut(key).expect("inserted above").push(img)?;
@@ -272,7 +388,7 @@ impl DatasetWriter {
             }
         }
         let length = self.timestamp.len() - from;
-        self.episodes.push(EpisodeRecord { length, tasks: ep_tasks, from, video_from });
+        self.episodes.push(EpisodeRecord { length, tasks: ep_tasks, from, videos });
         Ok(())
     }
 
@@ -285,9 +401,9 @@ impl DatasetWriter {
             return Err(DataError::inconsistent(&self.root, "no episodes to write"));
         }
         let encoders = std::mem::take(&mut self.encoders);
-        let mut codecs = BTreeMap::new();
+        let mut codecs: BTreeMap<String, String> = self.copied_files.iter().map(|(k, (_, c))| (k.clone(), c.clone())).collect();
         for (k, e) in encoders {
-            codecs.insert(k, e.codec());
+            codecs.insert(k, e.codec().to_string());
             e.finish()?;
         }
         self.write_data()?;
@@ -451,16 +567,17 @@ impl DatasetWriter {
         ];
         for cam in self.features.iter().filter(|f| f.dtype == Dtype::Video) {
             let k = &cam.key;
+            let at = |e: &EpisodeRecord| e.videos.get(k).copied().unwrap_or(VideoRef { file: 0, from: 0.0 });
             fields.push(Field::new(format!("videos/{k}/chunk_index"), DataType::Int64, true));
-            cols.push(ints(&|_, _| 0));
+            cols.push(ints(&|_, e| (at(e).file / 1000) as i64));
             fields.push(Field::new(format!("videos/{k}/file_index"), DataType::Int64, true));
-            cols.push(ints(&|_, _| 0));
+            cols.push(ints(&|_, e| (at(e).file % 1000) as i64));
             let fps = f64::from(self.fps);
             fields.push(Field::new(format!("videos/{k}/from_timestamp"), DataType::Float64, true));
-            cols.push(Arc::new(Float64Array::from(self.episodes.iter().map(|e| e.video_from).collect::<Vec<_>>())));
+            cols.push(Arc::new(Float64Array::from(self.episodes.iter().map(|e| at(e).from).collect::<Vec<_>>())));
             fields.push(Field::new(format!("videos/{k}/to_timestamp"), DataType::Float64, true));
             cols.push(Arc::new(Float64Array::from(
-                self.episodes.iter().map(|e| e.video_from + e.length as f64 / fps).collect::<Vec<_>>(),
+                self.episodes.iter().map(|e| at(e).from + e.length as f64 / fps).collect::<Vec<_>>(),
             )));
         }
         fields.push(Field::new("meta/episodes/chunk_index", DataType::Int64, true));
@@ -563,7 +680,7 @@ impl DatasetWriter {
         Value::Object(out)
     }
 
-    fn info_json(&self, codecs: &BTreeMap<String, &'static str>) -> Value {
+    fn info_json(&self, codecs: &BTreeMap<String, String>) -> Value {
         let mut features = serde_json::Map::new();
         for f in self.all_features() {
             let mut spec = serde_json::Map::new();
@@ -576,7 +693,7 @@ impl DatasetWriter {
                     json!({
                         "video.height": f.shape[0],
                         "video.width": f.shape[1],
-                        "video.codec": codecs.get(&f.key).copied().unwrap_or("av1"),
+                        "video.codec": codecs.get(&f.key).map_or("av1", String::as_str),
                         "video.pix_fmt": "yuv420p",
                         "video.is_depth_map": false,
                         "video.fps": self.fps,

@@ -195,3 +195,107 @@ fn png_cameras_write_and_read_back_exactly() {
     let report = mimic_data::verify::verify(&root, true);
     assert!(report.ok(), "{:?}", report.problems);
 }
+
+/// A dataset at `root`: every episode of `src`, then new episodes of the given lengths (drawn
+/// as the episodes that follow `src`'s).
+fn append_small(src: &std::path::Path, root: &std::path::Path, lengths: &[usize]) -> PathBuf {
+    let src = LeRobotDataset::open(src).expect("open the source");
+    let features: Vec<Feature> = src.info().features.iter().filter(|f| !mimic_data::meta::DEFAULT_COLUMNS.contains(&f.key.as_str())).map(|f| Feature { info: None, ..f.clone() }).collect();
+    let mut w = DatasetWriter::create(root, 50, Some("aloha"), features).expect("create");
+    let mut calls = Vec::new();
+    w.append_dataset(&src, |done, total| calls.push((done, total))).expect("append");
+    assert_eq!(calls.last(), Some(&(src.episodes().len(), src.episodes().len())), "progress per episode");
+    let base = src.episodes().len();
+    for (k, &n) in lengths.iter().enumerate() {
+        let ep = base + k;
+        for f in 0..n {
+            let mut vectors = BTreeMap::new();
+            vectors.insert("observation.state".into(), (0..14).map(|j| (ep * 1000 + f * 14 + j) as f32 * 0.001).collect());
+            vectors.insert("observation.environment_state".into(), (0..7).map(|j| (f + j) as f32).collect());
+            vectors.insert("action".into(), (0..14).map(|j| -((f * 14 + j) as f32) * 0.01).collect());
+            vectors.insert("next.done".into(), vec![if f + 1 == n { 1.0 } else { 0.0 }]);
+            let images = [("observation.images.top".to_string(), image(ep, f))].into();
+            w.add_frame(FrameData { vectors, images, task: "insert".into() }).expect("frame");
+        }
+        w.save_episode().expect("save");
+    }
+    w.finish().expect("finish")
+}
+
+#[test]
+fn appending_a_dataset_keeps_its_encoded_frames() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cam = "observation.images.top";
+    let first = write_small(&tmp.path().join("a"), &[12, 7, 9]);
+    let second = append_small(&first, &tmp.path().join("b"), &[5, 6]);
+    let third = append_small(&second, &tmp.path().join("c"), &[4]);
+    let file = |root: &std::path::Path, n: usize| root.join(format!("videos/{cam}/chunk-000/file-{n:03}.mp4"));
+    let bytes = |p: PathBuf| std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    // The earlier files are in the new datasets byte for byte; each append adds one file.
+    assert_eq!(bytes(file(&first, 0)), bytes(file(&second, 0)));
+    assert_eq!(bytes(file(&first, 0)), bytes(file(&third, 0)));
+    assert_eq!(bytes(file(&second, 1)), bytes(file(&third, 1)));
+    assert!(file(&third, 2).exists() && !file(&third, 3).exists());
+    let a = LeRobotDataset::open(&first).expect("a");
+    let c = LeRobotDataset::open(&third).expect("c");
+    assert_eq!(c.episodes().iter().map(|e| e.length).collect::<Vec<_>>(), vec![12, 7, 9, 5, 6, 4]);
+    assert_eq!(c.tasks(), &["pick".to_string(), "place".to_string(), "insert".to_string()]);
+    assert_eq!(c.episodes()[1].tasks, vec!["place".to_string()]);
+    let spans: Vec<(PathBuf, f64)> = c.episodes().iter().map(|e| (e.videos[cam].file.clone(), e.videos[cam].from_timestamp)).collect();
+    let rel = |n: usize| PathBuf::from(format!("videos/{cam}/chunk-000/file-{n:03}.mp4"));
+    let want = [(rel(0), 0.0), (rel(0), 0.24), (rel(0), 0.38), (rel(1), 0.0), (rel(1), 0.1), (rel(2), 0.0)];
+    for (got, want) in spans.iter().zip(&want) {
+        assert_eq!(got.0, want.0);
+        assert!((got.1 - want.1).abs() < 1e-9, "{spans:?}");
+    }
+    // The kept episodes decode to exactly the frames they decode to in the first dataset, and
+    // their rows are the same.
+    for ep in a.episodes() {
+        let rows: Vec<usize> = (ep.from..ep.to).collect();
+        assert_eq!(c.decode_frames(cam, &rows).expect("c"), a.decode_frames(cam, &rows).expect("a"), "episode {}", ep.index);
+        for &row in &rows {
+            for key in ["observation.state", "action", "next.done"] {
+                assert_eq!(c.frames().vector(key, row), a.frames().vector(key, row), "{key} at row {row}");
+            }
+        }
+    }
+    // The new episodes decode close to what was drawn.
+    for ep in &c.episodes()[3..] {
+        let rows: Vec<usize> = (ep.from..ep.to).collect();
+        for (f, got) in c.decode_frames(cam, &rows).expect("decode").iter().enumerate() {
+            let want = image(ep.index, f);
+            let err = got.pixels.iter().zip(&want.pixels).map(|(a, b)| f64::from(a.abs_diff(*b))).sum::<f64>() / want.pixels.len() as f64;
+            assert!(err < 6.0, "episode {} frame {f}: mean error {err} levels", ep.index);
+        }
+    }
+    // The camera's stats: the kept frames as they decode, the new ones as they were given.
+    let new = &c.episodes()[5];
+    let mut frames = c.decode_frames(cam, &(0..new.from).collect::<Vec<_>>()).expect("kept");
+    frames.extend((0..new.length).map(|f| image(new.index, f)));
+    let green: f64 = frames.iter().flat_map(|f| f.pixels.chunks_exact(3).map(|p| f64::from(p[1]))).sum::<f64>() / (frames.len() * (H * W) as usize) as f64 / 255.0;
+    let stats: Value = serde_json::from_str(&std::fs::read_to_string(third.join("meta/stats.json")).expect("stats")).expect("json");
+    let got = stats[cam]["mean"][1][0][0].as_f64().expect("mean");
+    assert!((got - green).abs() < 1e-9, "green mean {got}, from the frames {green}");
+    assert_eq!(stats[cam]["count"], serde_json::json!([43]));
+    let report = mimic_data::verify::verify(&third, true);
+    assert!(report.ok(), "{:?}", report.problems);
+    assert_eq!(report.video_files, 3);
+
+    // Refused: an append after the writer's own episodes, and another dataset's features;
+    // neither leaves a dataset behind.
+    let features = || vec![feature("action", Dtype::Float32, &[14]), feature(cam, Dtype::Video, &[H as usize, W as usize, 3])];
+    let late = tmp.path().join("late");
+    let mut w = DatasetWriter::create(&late, 50, None, features()).expect("create");
+    let vectors = [("action".to_string(), vec![0.0; 14])].into();
+    w.add_frame(FrameData { vectors, images: [(cam.to_string(), image(0, 0))].into(), task: "t".into() }).expect("frame");
+    w.save_episode().expect("save");
+    let err = w.append_dataset(&a, |_, _| {}).expect_err("after an episode").to_string();
+    assert!(err.contains("before any episode"), "{err}");
+    drop(w);
+    let other = tmp.path().join("other");
+    let mut w = DatasetWriter::create(&other, 50, None, vec![feature("action", Dtype::Float32, &[6])]).expect("create");
+    let err = w.append_dataset(&a, |_, _| {}).expect_err("another shape").to_string();
+    assert!(err.contains("info.json") && err.contains("`action`"), "{err}");
+    drop(w);
+    assert!(!late.exists() && !other.exists());
+}

@@ -20,7 +20,7 @@ use serde_json::{Value, json};
 
 use mimic_core::config::{Experiment, PolicyConfig};
 use mimic_core::text::count;
-use mimic_data::{DatasetWriter, FrameData, LeRobotDataset, RgbImage};
+use mimic_data::{DatasetWriter, LeRobotDataset};
 use mimic_sim::aloha::{AlohaEnv, AlohaTask, EPISODE_STEPS, FPS};
 use mimic_sim::eval::EvalTask;
 
@@ -421,25 +421,9 @@ fn aggregate(prev: &Path, dst: &Path, policy: &Path, s: &Settings, k: usize, bet
         .cameras()
         .map(|f| (f.key.clone(), f.shape.get(1).copied().unwrap_or(0) as u32, f.shape.first().copied().unwrap_or(0) as u32))
         .collect();
-    // The episodes so far, frame by frame.
+    // The episodes so far: their rows, and their video as encoded (no second encoding).
     ctx.progress.begin(&format!("round {k}: copying {}", count(src.episodes().len(), "episode")), src.episodes().len() as u64);
-    let vector_keys: Vec<String> = src.frames().vectors.keys().cloned().collect();
-    for (n, ep) in src.episodes().iter().enumerate() {
-        let rows: Vec<usize> = (ep.from..ep.to).collect();
-        let mut frames: Vec<std::collections::BTreeMap<String, RgbImage>> = vec![Default::default(); rows.len()];
-        for (cam, _, _) in &cameras {
-            for (i, img) in src.decode_frames(cam, &rows)?.into_iter().enumerate() {
-                frames[i].insert(cam.clone(), img);
-            }
-        }
-        for (i, &row) in rows.iter().enumerate() {
-            let vectors = vector_keys.iter().filter_map(|key| Some((key.clone(), src.frames().vector(key, row)?.to_vec()))).collect();
-            let task = ep.tasks.first().cloned().unwrap_or_else(|| s.task.instruction().into());
-            writer.add_frame(FrameData { vectors, images: std::mem::take(&mut frames[i]), task })?;
-        }
-        writer.save_episode()?;
-        ctx.progress.set(n as u64 + 1, "");
-    }
+    writer.append_dataset(&src, |done, _| ctx.progress.set(done as u64, "")).with_context(|| format!("round {k}: cannot copy the episodes of {}", prev.display()))?;
     ctx.progress.end();
     // The rollouts.
     let mut learner = crate::policy::load_policy(policy, &[]).with_context(|| format!("round {k}: cannot load the policy of {}", policy.display()))?;
