@@ -76,27 +76,29 @@ def demo_count(cfg):
         return None
 
 
-def cpu_model():
+def cpuinfo(field):
+    # The first value of `field` in /proc/cpuinfo, or None.
     try:
         for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
+            if line.startswith(field):
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or "unknown"
+    return None
+
+
+def cpu_model():
+    return cpuinfo("model name") or platform.processor() or "unknown"
 
 
 def cpu_simd():
     # The widest x86 vector set the CPU has: burn's kernels pick theirs at run time, so AVX2 and
     # AVX-512 machines give different bits for the same run.
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-                return "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
-    except OSError:
-        pass
-    return None
+    flags = cpuinfo("flags")
+    if flags is None:
+        return None
+    flags = set(flags.split())
+    return "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
 
 
 def git_commit():

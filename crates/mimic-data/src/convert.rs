@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use crate::dataset::LeRobotDataset;
 use crate::error::{DataError, Result};
 use crate::meta::{DEFAULT_COLUMNS, Dtype};
-use crate::writer::{DatasetWriter, FrameData};
+use crate::writer::DatasetWriter;
 
 /// Reads `src` and writes it as v3.0 at `dst`; `progress(done, total)` is called per episode.
 /// Videos are decoded and encoded again (AV1 where FFmpeg has an encoder).
@@ -40,29 +40,11 @@ pub fn convert_to_v30(src: &Path, dst: &Path, mut progress: impl FnMut(usize, us
         }
     }
     let mut w = DatasetWriter::create(dst, info.fps, info.robot_type.as_deref(), features.clone())?;
-    let cameras: Vec<String> = features.iter().filter(|f| f.dtype == Dtype::Video).map(|f| f.key.clone()).collect();
-    // PNG frames are read one by one; videos in one pass per episode.
+    // Videos are decoded in one pass per episode.
     let total = ds.episodes().len();
+    let mut cache = crate::VideoCache::default();
     for (i, ep) in ds.episodes().iter().enumerate() {
-        let rows: Vec<usize> = (ep.from..ep.to).collect();
-        let mut frames_by_cam = Vec::with_capacity(cameras.len());
-        for cam in &cameras {
-            frames_by_cam.push(ds.decode_frames(cam, &rows)?);
-        }
-        for (j, &row) in rows.iter().enumerate() {
-            let mut frame = FrameData {
-                task: ds.tasks()[ds.frames().task_index[row] as usize].clone(),
-                ..FrameData::default()
-            };
-            for f in features.iter().filter(|f| !f.dtype.is_visual()) {
-                let v = ds.frames().vector(&f.key, row).ok_or_else(|| {
-                    DataError::inconsistent(src, format!("no `{}` at row {row}", f.key))
-                })?;
-                frame.vectors.insert(f.key.clone(), v.to_vec());
-            }
-            for (cam, frames) in cameras.iter().zip(&mut frames_by_cam) {
-                frame.images.insert(cam.clone(), std::mem::replace(&mut frames[j], crate::RgbImage { width: 0, height: 0, pixels: Vec::new() }));
-            }
+        for frame in crate::writer::episode_frames(&ds, ep, &features, &mut cache)? {
             w.add_frame(frame)?;
         }
         w.save_episode()?;

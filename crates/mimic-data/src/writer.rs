@@ -1,6 +1,7 @@
 //! Writing LeRobot codebase v3.0 datasets: one data parquet, one mp4 per camera (episodes back
-//! to back; after the files kept from another dataset by [`DatasetWriter::append_dataset`]) or, for `image` cameras, PNG frames in the data parquet (as LeRobot's `*_image`
-//! datasets keep them), the episode and task tables, stats and info.json.
+//! to back; after the files kept from another dataset by [`DatasetWriter::append_dataset`]) or,
+//! for `image` cameras, PNG frames in the data parquet (as LeRobot's `*_image` datasets keep
+//! them), the episode and task tables, stats and info.json.
 //!
 //! Everything is written under a temporary folder beside the destination and renamed into place
 //! by [`DatasetWriter::finish`], so an interrupted or failed write leaves no half dataset behind.
@@ -272,28 +273,10 @@ impl DatasetWriter {
             self.copied_files.insert(f.key.clone(), (files.len(), codec));
             kept.insert(f.key.clone(), files);
         }
-        let cameras: Vec<String> = self.features.iter().filter(|f| f.dtype.is_visual()).map(|f| f.key.clone()).collect();
-        let vector_keys: Vec<String> = self.features.iter().filter(|f| !f.dtype.is_visual()).map(|f| f.key.clone()).collect();
         let total = src.episodes().len();
         let mut cache = crate::VideoCache::default();
         for (i, ep) in src.episodes().iter().enumerate() {
-            let rows: Vec<usize> = (ep.from..ep.to).collect();
-            let mut frames: Vec<FrameData> = Vec::with_capacity(rows.len());
-            for &row in &rows {
-                let task_index = src.frames().task_index.get(row).copied().unwrap_or(0);
-                let task = src.tasks().get(task_index as usize).or(ep.tasks.first()).cloned().unwrap_or_default();
-                let mut frame = FrameData { task, ..FrameData::default() };
-                for key in &vector_keys {
-                    let v = src.frames().vector(key, row).ok_or_else(|| DataError::inconsistent(src.root(), format!("no `{key}` at row {row}")))?;
-                    frame.vectors.insert(key.clone(), v.to_vec());
-                }
-                frames.push(frame);
-            }
-            for cam in &cameras {
-                for (frame, img) in frames.iter_mut().zip(src.decode_frames_with(cam, &rows, None, &mut cache)?) {
-                    frame.images.insert(cam.clone(), img);
-                }
-            }
+            let frames = episode_frames(src, ep, &self.features, &mut cache)?;
             let mut refs = BTreeMap::new();
             for (cam, files) in &kept {
                 let span = &ep.videos[cam];
@@ -721,6 +704,29 @@ impl DatasetWriter {
             "features": features,
         })
     }
+}
+
+/// The frames of `ep` of `ds` as a writer takes them: per row its task and the vectors of the
+/// non-visual `features`, and every visual feature's image, decoded (features are looked up by
+/// key in `ds`, whatever their dtype there).
+pub(crate) fn episode_frames(ds: &LeRobotDataset, ep: &crate::meta::Episode, features: &[Feature], cache: &mut crate::VideoCache) -> Result<Vec<FrameData>> {
+    let rows: Vec<usize> = (ep.from..ep.to).collect();
+    let mut frames = Vec::with_capacity(rows.len());
+    for &row in &rows {
+        // Opening the dataset checked every task_index against the task table.
+        let mut frame = FrameData { task: ds.tasks()[ds.frames().task_index[row] as usize].clone(), ..FrameData::default() };
+        for f in features.iter().filter(|f| !f.dtype.is_visual()) {
+            let v = ds.frames().vector(&f.key, row).ok_or_else(|| DataError::inconsistent(ds.root(), format!("no `{}` at row {row}", f.key)))?;
+            frame.vectors.insert(f.key.clone(), v.to_vec());
+        }
+        frames.push(frame);
+    }
+    for f in features.iter().filter(|f| f.dtype.is_visual()) {
+        for (frame, img) in frames.iter_mut().zip(ds.decode_frames_with(&f.key, &rows, None, cache)?) {
+            frame.images.insert(f.key.clone(), img);
+        }
+    }
+    Ok(frames)
 }
 
 impl Drop for DatasetWriter {

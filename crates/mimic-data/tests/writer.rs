@@ -31,6 +31,17 @@ fn image(ep: usize, f: usize) -> RgbImage {
     RgbImage { width: W, height: H, pixels }
 }
 
+/// Frame `f` of episode `ep` (of `n` frames), with the camera drawn by [`image`].
+fn frame(ep: usize, f: usize, n: usize, task: &str) -> FrameData {
+    let mut vectors = BTreeMap::new();
+    vectors.insert("observation.state".into(), (0..14).map(|j| (ep * 1000 + f * 14 + j) as f32 * 0.001).collect());
+    vectors.insert("observation.environment_state".into(), (0..7).map(|j| (f + j) as f32).collect());
+    vectors.insert("action".into(), (0..14).map(|j| -((f * 14 + j) as f32) * 0.01).collect());
+    vectors.insert("next.done".into(), vec![if f + 1 == n { 1.0 } else { 0.0 }]);
+    let images = [("observation.images.top".to_string(), image(ep, f))].into();
+    FrameData { vectors, images, task: task.into() }
+}
+
 fn write_small(root: &std::path::Path, lengths: &[usize]) -> PathBuf {
     write_small_as(root, lengths, Dtype::Video)
 }
@@ -47,14 +58,7 @@ fn write_small_as(root: &std::path::Path, lengths: &[usize], camera: Dtype) -> P
     let mut w = DatasetWriter::create(root, 50, Some("aloha"), features).expect("create");
     for (ep, &n) in lengths.iter().enumerate() {
         for f in 0..n {
-            let mut vectors = BTreeMap::new();
-            vectors.insert("observation.state".into(), (0..14).map(|j| (ep * 1000 + f * 14 + j) as f32 * 0.001).collect());
-            vectors.insert("observation.environment_state".into(), (0..7).map(|j| (f + j) as f32).collect());
-            vectors.insert("action".into(), (0..14).map(|j| -((f * 14 + j) as f32) * 0.01).collect());
-            vectors.insert("next.done".into(), vec![if f + 1 == n { 1.0 } else { 0.0 }]);
-            let images = [("observation.images.top".to_string(), image(ep, f))].into();
-            let task = if ep % 2 == 0 { "pick" } else { "place" };
-            w.add_frame(FrameData { vectors, images, task: task.into() }).expect("frame");
+            w.add_frame(frame(ep, f, n, if ep % 2 == 0 { "pick" } else { "place" })).expect("frame");
         }
         w.save_episode().expect("save");
     }
@@ -207,15 +211,8 @@ fn append_small(src: &std::path::Path, root: &std::path::Path, lengths: &[usize]
     assert_eq!(calls.last(), Some(&(src.episodes().len(), src.episodes().len())), "progress per episode");
     let base = src.episodes().len();
     for (k, &n) in lengths.iter().enumerate() {
-        let ep = base + k;
         for f in 0..n {
-            let mut vectors = BTreeMap::new();
-            vectors.insert("observation.state".into(), (0..14).map(|j| (ep * 1000 + f * 14 + j) as f32 * 0.001).collect());
-            vectors.insert("observation.environment_state".into(), (0..7).map(|j| (f + j) as f32).collect());
-            vectors.insert("action".into(), (0..14).map(|j| -((f * 14 + j) as f32) * 0.01).collect());
-            vectors.insert("next.done".into(), vec![if f + 1 == n { 1.0 } else { 0.0 }]);
-            let images = [("observation.images.top".to_string(), image(ep, f))].into();
-            w.add_frame(FrameData { vectors, images, task: "insert".into() }).expect("frame");
+            w.add_frame(frame(base + k, f, n, "insert")).expect("frame");
         }
         w.save_episode().expect("save");
     }
