@@ -43,6 +43,8 @@ RESULTS_DEFAULT=results/reproduce
 #   | row whose runs this row evaluates instead of training its own (empty: its own runs)
 #   | `mimic dagger` arguments (empty: trained by `mimic train`; else the row's run is a DAgger run
 #     on those demos, and its last round's policy is the one evaluated)
+#   | for a DAgger row, the row whose finished run of the same seed is its round 0 (copied in as
+#     round_00/ instead of training it again: the same config, data and seed)
 # Rows are listed cheapest first; the last ones are levers of the insertion study (issue 21). A row
 # that names another row's runs is an evaluation-only lever: the same checkpoints, the same
 # evaluation episodes, another way of acting, so the two rows compare episode by episode.
@@ -117,6 +119,9 @@ ROWS=(
   # instead of a constant 1e-4, the rest as act_insertion_gn_demos100 (the same demos, held-out
   # episodes and steps), which it pairs with.
   "act_insertion_gn_cos_demos100|ins_cam96_100|configs/act_insertion_gn.toml|50|$ENSEMBLED"
+  # One takeover round of 40 (as act_insertion_gn_dagger_takeover) on that schedule; its round 0 is
+  # the row above's run of the same seed.
+  "act_insertion_gn_cos_dagger_takeover|ins_cam96_100|configs/act_insertion_gn.toml|50|$ENSEMBLED|dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20|act_insertion_gn_cos_demos100"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
@@ -207,7 +212,7 @@ log() { printf '\nreproduce [%s]: %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 for row in "${selected[@]}"; do
   kind=$(row_field "$row" 1); config=$(row_field "$row" 2)
   episodes=$(row_field "$row" 3); extra=$(row_field "$row" 4); train_sets=$(row_field "$row" 5)
-  trained_by=$(row_field "$row" 6); dagger_args=$(row_field "$row" 7)
+  trained_by=$(row_field "$row" 6); dagger_args=$(row_field "$row" 7); round0_row=$(row_field "$row" 8)
   task=$(task_of "$kind")
   for s in $SEEDS; do
     demo_seed=$((1000 * s))
@@ -225,6 +230,11 @@ for row in "${selected[@]}"; do
       if [ -n "$STEPS" ] && grep -q '^type = "\(bc\|ibc\|act\)"' "$config"; then sets+=(--set "train.steps=$STEPS"); fi
       start=$(date +%s.%N)
       if [ -n "$dagger_args" ]; then
+        round0="$OUT/runs/${round0_row}_s${s}"
+        if [ -n "$round0_row" ] && [ ! -d "$run/round_00" ] && [ -f "$round0.done" ]; then
+          log "$row seed $s: round 0 is $round0, copied in"
+          mkdir -p "$run" && cp -r "$round0" "$run/round_00.tmp" && mv "$run/round_00.tmp" "$run/round_00"
+        fi
         # A DAgger run goes on where it stopped by itself.
         log "$row seed $s: DAgger $config (seed $s, $dagger_args) -> $run"
         # shellcheck disable=SC2086
