@@ -115,6 +115,9 @@ ROWS=(
   # One takeover round of 80 (the first 40 are the takeover row's): whether more takeover parts
   # from round 0's policy help, as a second round from round 1's did not.
   "act_insertion_gn_dagger_takeover80|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER||--rounds 1 --episodes 80 --takeover 180:320 --eval-episodes 20"
+  # Random 4-pixel shifts of every training image on the group-norm model of
+  # act_insertion_gn_demos100 (the same demos, held-out episodes and steps), which it pairs with.
+  "act_insertion_gn_shift4_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 train.augment_shift=4"
   # The cube's 95% schedule on insertion (configs/act_insertion_gn.toml): warmup-cosine from 2e-4
   # instead of a constant 1e-4, the rest as act_insertion_gn_demos100 (the same demos, held-out
   # episodes and steps), which it pairs with.
