@@ -236,6 +236,9 @@ for row in "${selected[@]}"; do
         round0="$OUT/runs/${round0_row}_s${s}"
         if [ -n "$round0_row" ] && [ ! -d "$run/round_00" ] && [ -f "$round0.done" ]; then
           log "$row seed $s: round 0 is $round0, copied in"
+          # A copy an earlier call left unfinished is started again (cp -r into an existing folder
+          # would nest the run inside it).
+          rm -rf "$run/round_00.tmp"
           mkdir -p "$run" && cp -r "$round0" "$run/round_00.tmp" && mv "$run/round_00.tmp" "$run/round_00"
         fi
         # A DAgger run goes on where it stopped by itself.
