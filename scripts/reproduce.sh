@@ -88,6 +88,9 @@ ROWS=(
   # The group-norm ACT of configs/act_transfer_cube_fast.toml on the table's own camera demos,
   # its warmup-cosine schedule twice as long (configs/act_transfer_cube_gn.toml): the cube's 95%.
   "act_transfer_cube_gn10k|tc_cam96|configs/act_transfer_cube_gn.toml|50|--render-quality fast"
+  # Its exportable twin (issue 32): ResNet18 with frozen batch norm, the trunk LeRobot builds, in
+  # place of the small group-norm trunk; the same demos, schedule, steps and evaluation episodes.
+  "act_transfer_cube_r18_10k|tc_cam96|configs/act_transfer_cube_gn.toml|50|--render-quality fast|policy.backbone=resnet18 policy.backbone_norm=frozen_batch_norm"
   "bc_transfer_cube_dart002|tc_state_dart002|configs/bc_transfer_cube.toml|50|"
   "bc_transfer_cube_dart003|tc_state_dart003|configs/bc_transfer_cube.toml|50|"
   # The re-planning expert (issue 32): DART with its labels, DAgger with it, both.
