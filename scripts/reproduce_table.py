@@ -110,7 +110,36 @@ def git_commit():
         return "unknown"
 
 
-def describe(cfg, eval_sets):
+def schedule(t):
+    """The learning rate and its schedule, from a resolved config's [train] ("" when the config
+    does not say: records written before records kept their config)."""
+    lr = t.get("optimizer", {}).get("lr")
+    kind = t.get("schedule", {}).get("type")
+    if lr is None or kind is None:
+        return ""
+    mantissa, exponent = f"{lr:e}".split("e")
+    lr = f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
+    if kind == "constant":
+        return f", constant lr {lr}"
+    if kind == "warmup_cosine":
+        return f", lr {lr} warmup-cosine"
+    return f", lr {lr} {kind}"
+
+
+def eval_sets(eval_args):
+    """The `--set policy.KEY=VALUE` settings among a row's extra `eval sim` arguments."""
+    return {a.split("=", 1)[0].removeprefix("policy."): a.split("=", 1)[1]
+            for a in eval_args if a.startswith("policy.") and "=" in a}
+
+
+def description(rec):
+    """A record's policy description, rebuilt from its config where it keeps one (so a change to
+    describe() reaches every row), else the one written with it."""
+    cfg = rec.get("config")
+    return describe(cfg, eval_sets(rec.get("eval_args", []))) if cfg else rec["policy"]
+
+
+def describe(cfg, sets):
     p, t = cfg["policy"], cfg.get("train", {})
     kind = p["type"]
     if kind in ("promp", "dmp"):
@@ -125,12 +154,12 @@ def describe(cfg, eval_sets):
         if t.get("augment_shift"):
             what += f", random shifts of {t['augment_shift']} px"
         te = p.get("temporal_ensemble_coeff")
-        if "temporal_ensemble_coeff" in eval_sets:
-            te = eval_sets["temporal_ensemble_coeff"]
-        acting = f"ensembled m={te}" if te is not None else f"{eval_sets.get('n_action_steps', p.get('n_action_steps', p.get('chunk_size')))} of {p.get('chunk_size')} per chunk"
-        return f"{what}, {acting}, {t.get('steps')} steps of {t.get('batch_size')}"
+        if "temporal_ensemble_coeff" in sets:
+            te = sets["temporal_ensemble_coeff"]
+        acting = f"ensembled m={te}" if te is not None else f"{sets.get('n_action_steps', p.get('n_action_steps', p.get('chunk_size')))} of {p.get('chunk_size')} per chunk"
+        return f"{what}, {acting}, {t.get('steps')} steps of {t.get('batch_size')}{schedule(t)}"
     if kind == "bc":
-        return f"BC MLP {p.get('hidden')}, {p.get('loss', 'mse')}, {t.get('steps')} steps of {t.get('batch_size')}"
+        return f"BC MLP {p.get('hidden')}, {p.get('loss', 'mse')}, {t.get('steps')} steps of {t.get('batch_size')}{schedule(t)}"
     if kind == "ibc":
         return f"IBC, {p.get('inference', 'dfo')} inference, {t.get('steps')} steps of {t.get('batch_size')}"
     return kind
@@ -168,8 +197,7 @@ def record(out, row, seed, results):
     # How the policy acted: the extra `eval sim` arguments, among them `--set policy.KEY=VALUE`.
     args_file = evals / f"{stem}.args"
     eval_args = args_file.read_text().split() if args_file.exists() else []
-    sets = {a.split("=", 1)[0].removeprefix("policy."): a.split("=", 1)[1]
-            for a in eval_args if a.startswith("policy.") and "=" in a}
+    sets = eval_sets(eval_args)
     n = report["episodes"]
     k = round(report["success_rate"] * n)
     steps = summary.get("steps")
@@ -263,7 +291,7 @@ def build(recs, order):
         table.append({
             "row": row,
             "task": seeds[-1]["task"],
-            "policy": seeds[-1]["policy"],
+            "policy": description(seeds[-1]),
             "commits": sorted({x.get("commit", "unknown") for x in seeds}),
             "seeds": seeds,
             "mean_success": sum(rates) / len(rates),

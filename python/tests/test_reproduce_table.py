@@ -106,3 +106,27 @@ def test_a_bad_record_is_named(tmp_path):
     assert run.returncode != 0
     assert f"{results / 'row_s0.json'} is not a reproduce.sh record" in run.stderr
     assert not (tmp_path / "t" / "results.md").exists()
+
+
+def test_the_table_describes_a_row_from_its_config(tmp_path):
+    """A record keeps the description it was written with; the table rebuilds it from the
+    record's config (the learning rate and schedule included), so older records follow a change
+    to describe(). A record without a config keeps its own."""
+    out = fake_out(tmp_path)
+    results = tmp_path / "results"
+    rt.record(out, "own", 0, results)
+    path = results / "own_s0.json"
+    rec = json.loads(path.read_text())
+    rec["policy"] = "a description from an older describe()"
+    rec["config"]["train"]["optimizer"] = {"type": "adamw", "lr": 0.0002}
+    rec["config"]["train"]["schedule"] = {"type": "warmup_cosine", "warmup_steps": 200}
+    path.write_text(json.dumps(rec))
+    old = {"row": "old", "task": "transfer_cube", "policy": "promp, closed-form fit", "train_seed": 0,
+           "successes": 1, "episodes": 2}
+    (results / "old_s0.json").write_text(json.dumps(old))
+    table = rt.build(rt.load_records(results), ["own", "old"])
+    assert table[0]["policy"] == "ACT, state, ensembled m=0.01, 1000 steps of 8, lr 2e-4 warmup-cosine"
+    assert table[1]["policy"] == "promp, closed-form fit"
+    rec["config"]["train"]["schedule"] = {"type": "constant"}
+    rec["config"]["train"]["optimizer"]["lr"] = 0.00025
+    assert rt.description(rec) == "ACT, state, ensembled m=0.01, 1000 steps of 8, constant lr 2.5e-4"
