@@ -50,12 +50,18 @@ pub enum DatasetCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Convert a dataset (v2.0 / v2.1) to codebase v3.0, re-encoding its videos.
+    /// Convert a dataset (v2.0 / v2.1) to codebase v3.0. AV1 videos are kept as encoded (each
+    /// file linked or copied in, its episodes pointing into it); other videos and PNG frames are
+    /// encoded again.
     Convert {
         /// Source dataset root.
         src: PathBuf,
         /// Destination folder (must not exist, or be empty).
         dst: PathBuf,
+        /// Decode and encode every video again, also those already in the writer's codec (for
+        /// mimic's keyframe spacing, one keyframe every 2 frames, and one file per camera).
+        #[arg(long)]
+        reencode: bool,
     },
 }
 
@@ -64,7 +70,7 @@ pub fn run(cmd: &DatasetCommand) -> anyhow::Result<ExitCode> {
         DatasetCommand::Info { dir, json } => info(dir, *json),
         DatasetCommand::Sample { dir, index, chunk, pixels, .. } => sample(dir, *index, *chunk, pixels),
         DatasetCommand::Verify { dir, decode, json } => verify(dir, *decode, *json),
-        DatasetCommand::Convert { src, dst } => convert(src, dst),
+        DatasetCommand::Convert { src, dst, reencode } => convert(src, dst, *reencode),
     }
 }
 
@@ -219,7 +225,7 @@ fn sample(dir: &PathBuf, index: usize, chunk: Option<usize>, pixels: &[String]) 
     Ok(ExitCode::SUCCESS)
 }
 
-fn convert(src: &PathBuf, dst: &PathBuf) -> anyhow::Result<ExitCode> {
+fn convert(src: &PathBuf, dst: &PathBuf, reencode: bool) -> anyhow::Result<ExitCode> {
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} episodes, eta {eta}")
@@ -227,7 +233,7 @@ fn convert(src: &PathBuf, dst: &PathBuf) -> anyhow::Result<ExitCode> {
     );
     bar.set_message("converting");
     let start = std::time::Instant::now();
-    let out = mimic_data::convert::convert_to_v30(src, dst, |done, total| {
+    let out = mimic_data::convert::convert_to_v30(src, dst, reencode, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })

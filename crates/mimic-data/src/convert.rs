@@ -1,4 +1,9 @@
 //! Converting a dataset to codebase v3.0 (from v2.0 / v2.1, or re-encoding a v3.0 one).
+//!
+//! A video camera whose codec is the one mimic encodes with (AV1, where FFmpeg has libsvtav1)
+//! keeps its files as they are: each is linked (or copied) into the new dataset and its episodes
+//! point into it (a v2.1 episode's own mp4 becomes one v3.0 file), so no frame is encoded again.
+//! Other cameras, PNG frames, and every camera with `reencode`, are decoded and encoded again.
 
 use std::path::{Path, PathBuf};
 
@@ -8,8 +13,9 @@ use crate::meta::{DEFAULT_COLUMNS, Dtype};
 use crate::writer::DatasetWriter;
 
 /// Reads `src` and writes it as v3.0 at `dst`; `progress(done, total)` is called per episode.
-/// Videos are decoded and encoded again (AV1 where FFmpeg has an encoder).
-pub fn convert_to_v30(src: &Path, dst: &Path, mut progress: impl FnMut(usize, usize)) -> Result<PathBuf> {
+/// Videos in the writer's codec are kept as encoded unless `reencode`; the others are decoded
+/// and encoded again (AV1 where FFmpeg has an encoder).
+pub fn convert_to_v30(src: &Path, dst: &Path, reencode: bool, mut progress: impl FnMut(usize, usize)) -> Result<PathBuf> {
     let ds = LeRobotDataset::open(src)?;
     let info = ds.info();
     let mut features = Vec::new();
@@ -40,6 +46,12 @@ pub fn convert_to_v30(src: &Path, dst: &Path, mut progress: impl FnMut(usize, us
         }
     }
     let mut w = DatasetWriter::create(dst, info.fps, info.robot_type.as_deref(), features.clone())?;
+    // Every feature carried over as it is: the rows are copied and the videos kept.
+    let unchanged = features.iter().all(|f| info.feature(&f.key).is_some_and(|g| g.dtype == f.dtype && g.shape == f.shape));
+    if unchanged && !reencode {
+        w.append_dataset(&ds, progress)?;
+        return w.finish();
+    }
     // Videos are decoded in one pass per episode.
     let total = ds.episodes().len();
     let mut cache = crate::VideoCache::default();

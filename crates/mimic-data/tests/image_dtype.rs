@@ -118,7 +118,7 @@ fn converting_an_image_dataset_makes_videos() {
     let tmp = tempfile::tempdir().expect("tmp");
     drop(image_dataset(&tmp.path().join("img")));
     let dst = tmp.path().join("v30");
-    mimic_data::convert::convert_to_v30(&tmp.path().join("img"), &dst, |_, _| {}).expect("convert");
+    mimic_data::convert::convert_to_v30(&tmp.path().join("img"), &dst, false, |_, _| {}).expect("convert");
     let out = LeRobotDataset::open(&dst).expect("reads");
     let cam = out.info().feature("observation.images.top").expect("cam");
     assert_eq!(cam.dtype, mimic_data::Dtype::Video);

@@ -146,21 +146,41 @@ fn refuses_to_overwrite_and_cleans_up_on_failure() {
 #[test]
 fn converting_v21_to_v30_keeps_the_data() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let dst = tmp.path().join("converted");
-    let mut calls = Vec::new();
-    mimic_data::convert::convert_to_v30(&fixture("tiny_v21_a"), &dst, |d, t| calls.push((d, t))).expect("convert");
-    assert_eq!(calls.last(), Some(&(4, 4)));
-    let out = LeRobotDataset::open(&dst).expect("reads");
-    let reference = LeRobotDataset::open(&fixture("tiny_v30_a")).expect("reference");
-    assert_eq!(out.info().version, CodebaseVersion::V30);
-    assert_eq!(out.frames(), reference.frames(), "every low-dimensional value is carried over exactly");
-    assert_eq!(out.tasks(), reference.tasks());
     let src = LeRobotDataset::open(&fixture("tiny_v21_a")).expect("src");
-    for row in [0usize, 45, 141] {
-        let a = &src.sample(row, 1, true).expect("src sample").images["observation.images.top"];
-        let b = &out.sample(row, 1, true).expect("out sample").images["observation.images.top"];
-        let err = a.pixels.iter().zip(&b.pixels).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>() / a.pixels.len() as f64;
-        assert!(err < 4.0, "row {row}: re-encoding changed the frame by {err} levels on average");
+    let reference = LeRobotDataset::open(&fixture("tiny_v30_a")).expect("reference");
+    let cam = "observation.images.top";
+    for reencode in [false, true] {
+        let dst = tmp.path().join(format!("converted_{reencode}"));
+        let mut calls = Vec::new();
+        mimic_data::convert::convert_to_v30(&fixture("tiny_v21_a"), &dst, reencode, |d, t| calls.push((d, t))).expect("convert");
+        assert_eq!(calls.last(), Some(&(4, 4)));
+        let out = LeRobotDataset::open(&dst).expect("reads");
+        assert_eq!(out.info().version, CodebaseVersion::V30);
+        assert_eq!(out.frames(), reference.frames(), "every low-dimensional value is carried over exactly");
+        assert_eq!(out.tasks(), reference.tasks());
+        assert!(mimic_data::verify::verify(&dst, true).ok(), "reencode {reencode}: the converted dataset verifies");
+        let mut files: Vec<_> = out.episodes().iter().map(|ep| ep.videos[cam].file.clone()).collect();
+        files.dedup();
+        if reencode {
+            assert_eq!(files.len(), 1, "encoded again: one file for the camera");
+        } else {
+            // The fixture's AV1 files are kept byte for byte, one v3.0 file per v2.1 episode.
+            assert_eq!(files.len(), 4, "{files:?}");
+            for (ep, file) in src.episodes().iter().zip(&files) {
+                let theirs = std::fs::read(src.root().join(&ep.videos[cam].file)).expect("source video");
+                assert_eq!(std::fs::read(dst.join(file)).expect("kept video"), theirs, "episode {}: {} is not the source's file", ep.index, file.display());
+            }
+        }
+        for row in [0usize, 45, 141] {
+            let a = &src.sample(row, 1, true).expect("src sample").images[cam];
+            let b = &out.sample(row, 1, true).expect("out sample").images[cam];
+            let err = a.pixels.iter().zip(&b.pixels).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>() / a.pixels.len() as f64;
+            if reencode {
+                assert!(err < 4.0, "row {row}: re-encoding changed the frame by {err} levels on average");
+            } else {
+                assert_eq!(a.pixels, b.pixels, "row {row}: a kept video decodes to the same frame");
+            }
+        }
     }
 }
 
