@@ -128,6 +128,10 @@ ROWS=(
   # One takeover round of 40 (as act_insertion_gn_dagger_takeover) on that schedule; its round 0 is
   # the row above's run of the same seed.
   "act_insertion_gn_cos_dagger_takeover|ins_cam96_100|configs/act_insertion_gn.toml|50|$ENSEMBLED|dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20|act_insertion_gn_cos_demos100"
+  # The exportable twin (issue 32) of the insertion's round 0: ResNet18 with frozen batch norm in
+  # place of act_insertion_gn_demos100's small group-norm trunk (the same demos, held-out episodes
+  # and steps), its acting keys set in training as the takeover rows' round 0 has them.
+  "act_insertion_r18_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone=resnet18 train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
