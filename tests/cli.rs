@@ -656,6 +656,13 @@ fn train_act_and_image_bc_from_recorded_camera_demos_and_evaluate_them() {
     let stderr = assert_clean_failure(&mimic(&["train", &state_bc]));
     assert!(stderr.contains("train.augment_shift = 2") && stderr.contains("reads none"), "{stderr}");
     let r = run.to_str().expect("utf-8");
+    // LeRobot has no `small` trunk: the export is refused before anything is written, naming the
+    // run, with no partial folder left beside the destination.
+    let exported = tmp.path().join("exports").join("act");
+    let stderr = assert_clean_failure(&mimic(&["export", "lerobot-act", r, "--out", exported.to_str().expect("utf-8")]));
+    assert!(stderr.contains(&format!("{r}: cannot export to LeRobot: LeRobot builds only torchvision ResNets")) && stderr.contains("nothing was written"), "{stderr}");
+    assert!(!stderr.contains(".partial"), "no temporary names: {stderr}");
+    assert!(!exported.exists() && std::fs::read_dir(tmp.path().join("exports")).map_or(true, |mut d| d.next().is_none()), "nothing written");
     let ev = mimic(&["eval", "sim", "--task", "transfer_cube", "--episodes", "1", "--max-steps", "6", "--render-quality", "fast", "--checkpoint", r, "--json"]);
     assert!(ev.status.success(), "{}", text(&ev.stderr));
     let rep: serde_json::Value = serde_json::from_str(text(&ev.stdout).trim()).expect("report");

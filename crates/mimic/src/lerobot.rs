@@ -66,6 +66,9 @@ pub fn export_lerobot_act(checkpoint: &Path, out: &Path, resize: bool) -> anyhow
         bail!("{}: exists and is not empty", out.display());
     }
     let (config, model, stats) = load_any_act(checkpoint)?;
+    if let Some(reason) = mimic_policies::act::lerobot::lerobot_export_refusal(&config) {
+        bail!("{}: cannot export to LeRobot: {reason}; nothing was written", checkpoint.display());
+    }
     // Written whole into a partial sibling, then renamed: a killed export leaves no half folder.
     mimic_core::fsutil::write_dir(out, |tmp| {
         mimic_policies::act::save_lerobot(tmp, &config, &model)?;

@@ -561,21 +561,26 @@ pub fn load_lerobot(dir: &Path, device: &Device) -> Result<LeRobotAct, PolicyLoa
     Ok(LeRobotAct { config, model, stats })
 }
 
+/// Why LeRobot's ACT cannot hold this model's image trunk, if it cannot: LeRobot builds only
+/// torchvision ResNets (18 and 34) with frozen batch norm.
+pub fn lerobot_export_refusal(config: &ActConfig) -> Option<&'static str> {
+    if config.cameras.is_empty() {
+        None
+    } else if config.backbone.group_norm_channels > 0 {
+        Some("a trunk with group norm (policy.backbone_norm = \"group_norm\"): LeRobot's ResNets have frozen batch norm")
+    } else {
+        lerobot_backbone_name(&config.backbone).is_none().then_some("LeRobot builds only torchvision ResNets (resnet18, resnet34)")
+    }
+}
+
 /// Writes `config.json` and `model.safetensors` as LeRobot's `save_pretrained` does (the same
 /// keys and layouts), into `dir` (created if needed). Statistics are not written here: LeRobot
 /// keeps them in processor files, mimic in its checkpoint's `stats.json`.
 ///
 /// A trunk other than ResNet18/34 has no LeRobot name: an error.
 pub fn save_lerobot(dir: &Path, config: &ActConfig, model: &Act) -> Result<(), PolicyLoadError> {
-    if !config.cameras.is_empty() {
-        let refused = if config.backbone.group_norm_channels > 0 {
-            Some("a trunk with group norm (policy.backbone_norm = \"group_norm\"): LeRobot's ResNets have frozen batch norm")
-        } else {
-            lerobot_backbone_name(&config.backbone).is_none().then_some("LeRobot builds only torchvision ResNets (resnet18, resnet34)")
-        };
-        if let Some(reason) = refused {
-            return Err(config_error(&dir.join("config.json"), "vision_backbone", reason));
-        }
+    if let Some(reason) = lerobot_export_refusal(config) {
+        return Err(config_error(&dir.join("config.json"), "vision_backbone", reason));
     }
     std::fs::create_dir_all(dir).map_err(|e| PolicyLoadError::io(dir, e))?;
     let json = serde_json::to_string_pretty(&lerobot_config_json(config)).expect("JSON values serialize");
