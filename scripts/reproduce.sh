@@ -132,6 +132,15 @@ ROWS=(
   # place of act_insertion_gn_demos100's small group-norm trunk (the same demos, held-out episodes
   # and steps), its acting keys set in training as the takeover rows' round 0 has them.
   "act_insertion_r18_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone=resnet18 train.steps=10000 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01"
+  # An exponential moving average of the weights (train.ema_decay = 0.999, about the last 1000
+  # steps) on act_insertion_gn_demos100 (the same demos, held-out episodes, steps and training
+  # losses: the average leaves the training alone), which it pairs with; the average is what is
+  # scored on the held-out frames, kept as best/ and evaluated. Its acting keys are set in training
+  # so that the takeover row below can take its run as round 0.
+  "act_insertion_gn_ema_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 train.ema_decay=0.999 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01"
+  # One takeover round of 40 (as act_insertion_gn_dagger_takeover) with the weight average; its
+  # round 0 is the row above's run of the same seed.
+  "act_insertion_gn_ema_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER train.ema_decay=0.999||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20|act_insertion_gn_ema_demos100"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 

@@ -103,6 +103,84 @@ pub const OPTIMIZER: &str = "optimizer.bin";
 pub const TRAIN_STATE: &str = "train_state.json";
 /// The policy's own description (features and extras).
 pub const POLICY_META: &str = "policy.json";
+/// In a run with `train.ema_decay`: the weights the optimizer trains, beside the moving average
+/// in [`WEIGHTS`] (what is evaluated, exported and loaded as the policy).
+pub const TRAINING_WEIGHTS: &str = "training.safetensors";
+
+/// Every float parameter's values, in module order.
+fn param_values<M: Module>(model: &M) -> Vec<Vec<f32>> {
+    struct Values(Vec<Vec<f32>>);
+    impl ModuleVisitor for Values {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let data = param.val().into_data();
+            self.0.push(match data.as_slice::<f32>() {
+                Ok(v) => v.to_vec(),
+                Err(_) => data.iter::<f32>().collect(),
+            });
+        }
+    }
+    let mut v = Values(Vec::new());
+    model.visit(&mut v);
+    v.0
+}
+
+/// Sets every float parameter of a module to the given values (module order), keeping its id,
+/// shape, device and whether it trains.
+struct SetValues<'a> {
+    values: &'a [Vec<f32>],
+    next: usize,
+}
+
+impl ModuleMapper for SetValues<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let Some(values) = self.values.get(self.next) else { return param };
+        self.next += 1;
+        param.map(|t| {
+            let (dims, device, grad) = (t.dims(), t.device(), t.is_require_grad());
+            Tensor::<D>::from_data(burn::tensor::TensorData::new(values.clone(), dims), &device).set_require_grad(grad)
+        })
+    }
+}
+
+/// An exponential moving average of a model's parameters (`train.ema_decay`).
+///
+/// After optimizer step `n` (1-based) every average moves as `avg = d avg + (1 - d) w` with
+/// `d = min(decay, (1 + n) / (10 + n))`: the early steps, when `d` is small, do not keep the
+/// initial weights in the average for thousands of steps. The decay depends on the step alone, so
+/// a resumed run continues the same average.
+#[derive(Debug, Clone)]
+pub struct WeightAverage {
+    decay: f64,
+    values: Vec<Vec<f32>>,
+}
+
+impl WeightAverage {
+    /// An average that starts at `model`'s current weights.
+    pub fn new<M: Module>(model: &M, decay: f64) -> Self {
+        Self { decay, values: param_values(model) }
+    }
+
+    /// The decay applied after step `n`.
+    pub fn decay_at(&self, n: u64) -> f64 {
+        self.decay.min((1.0 + n as f64) / (10.0 + n as f64))
+    }
+
+    /// Moves the average towards `model`'s weights after step `n`.
+    pub fn update<M: Module>(&mut self, model: &M, n: u64) {
+        let d = self.decay_at(n) as f32;
+        let current = param_values(model);
+        self.values.par_iter_mut().zip(current.par_iter()).for_each(|(avg, w)| {
+            for (a, w) in avg.iter_mut().zip(w) {
+                *a = d * *a + (1.0 - d) * w;
+            }
+        });
+    }
+
+    /// `model` with the averaged weights in place of its own.
+    pub fn apply<M: Module>(&self, model: M) -> M {
+        model.map(&mut SetValues { values: &self.values, next: 0 })
+    }
+}
 
 /// The learning rate at 0-based `step`, for a peak of `peak`.
 pub fn learning_rate(schedule: &Schedule, peak: f64, step: u64, total: u64) -> f64 {
@@ -423,8 +501,10 @@ fn checkpoint_write_error(e: PoliciesError, what: &str, run_dir: &Path) -> Polic
     PoliciesError::CheckpointWrite { what: what.to_string(), run: run_dir.to_path_buf(), reason, intact }
 }
 
-/// Writes a complete checkpoint folder at `dir` (replacing one that is there).
-fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, state: &TrainState, common: &Path) -> Result<()> {
+/// Writes a complete checkpoint folder at `dir` (replacing one that is there): `model` as the
+/// policy's weights and, in a run with a weight average, `trained` (the weights the optimizer
+/// goes on from) beside them.
+fn write_checkpoint<M: Module>(dir: &Path, model: &M, trained: Option<&M>, optim: &ModuleOptimizer, state: &TrainState, common: &Path) -> Result<()> {
     let parent = dir.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).map_err(|e| PoliciesError::file(parent, e))?;
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -433,6 +513,9 @@ fn write_checkpoint<M: Module>(dir: &Path, model: &M, optim: &ModuleOptimizer, s
     std::fs::create_dir_all(&tmp).map_err(|e| PoliciesError::file(&tmp, e))?;
     let result = (|| {
         save_weights(model, &tmp.join(WEIGHTS))?;
+        if let Some(trained) = trained {
+            save_weights(trained, &tmp.join(TRAINING_WEIGHTS))?;
+        }
         // Tests stop or fail a checkpoint half-written here (see mimic_core::fsutil).
         mimic_core::fsutil::fault("checkpoint.write").map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), e))?;
         optim.save(tmp.join(OPTIMIZER)).map_err(|e| PoliciesError::file(tmp.join(OPTIMIZER), format!("cannot write the optimizer state: {}", record_error(&e))))?;
@@ -548,6 +631,7 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     model = number_params(model);
     let mut state = TrainState { step: 0, best_held_out_loss: None, last_loss: f32::NAN };
     let mut resumed = None;
+    let mut average: Option<WeightAverage> = None;
     if let Some(resume) = &opts.resume {
         // A run folder killed before its first checkpoint starts again at step 0 from its saved
         // config and statistics; a checkpoint folder named explicitly must hold one.
@@ -556,7 +640,21 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             tracing::warn!("{}: no checkpoint was written yet; starting again at step 0", run_dir.display());
         } else {
             let ckpt = resolve_checkpoint(resume, false)?;
-            model = load_weights(model, &ckpt.join(WEIGHTS))?;
+            if let Some(decay) = t.ema_decay {
+                // The average is the checkpoint's policy; the optimizer goes on from the weights
+                // it trained.
+                let trained = ckpt.join(TRAINING_WEIGHTS);
+                if !trained.is_file() {
+                    return Err(PoliciesError::file(
+                        &trained,
+                        "missing: a run with train.ema_decay keeps the weights it trains here, beside the averaged model.safetensors, and this checkpoint has none",
+                    ));
+                }
+                average = Some(WeightAverage::new(&load_weights(model.clone(), &ckpt.join(WEIGHTS))?, decay));
+                model = load_weights(model, &trained)?;
+            } else {
+                model = load_weights(model, &ckpt.join(WEIGHTS))?;
+            }
             optim = load_optimizer(make_optim(), &ckpt.join(OPTIMIZER))?;
             state = read_train_state(&ckpt)?;
             let snapshot = ckpt.join("metrics.jsonl");
@@ -597,6 +695,11 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     // run's file tells TensorBoard to drop what the interrupted one logged past the checkpoint.
     let mut events = (root && t.tensorboard).then(|| mimic_core::tfevents::EventLog::create(&run_dir.join("tb"), resumed.as_ref().map(|_| state.step)));
     materialize(&model);
+    // Rank 0 alone keeps the average: it alone evaluates and writes checkpoints.
+    let mut average = match t.ema_decay {
+        Some(decay) if root => Some(average.take().unwrap_or_else(|| WeightAverage::new(&model, decay))),
+        _ => None,
+    };
     let bs = t.batch_size.min(train_rows.len()).max(1);
     if ranks > bs {
         return Err(PoliciesError::Config(format!("train.batch_size is {bs} rows per step, fewer than the job's {ranks} ranks: each rank needs at least one row; raise train.batch_size or launch fewer ranks")));
@@ -729,6 +832,9 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
         });
         state.step += 1;
         state.last_loss = value;
+        if let Some(avg) = average.as_mut() {
+            crate::on_pool(|| avg.update(&model, state.step));
+        }
         // Tests kill a training process (or one rank of a job) here, between two steps.
         mimic_core::fsutil::fault("train.step").map_err(|e| PoliciesError::Config(format!("step {}: {e}", state.step)))?;
         bar.set_position(state.step);
@@ -758,19 +864,27 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
             }
         }
         let interrupt = stop || opts.stop_after.is_some_and(|s| state.step >= s);
-        if root && (t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some())) {
-            if let Some(h) = held_out_loss(&model, &ds, held_rows, &cfg, norm, f)? {
+        let evaluate = root && (t.eval_every.is_some_and(|e| state.step % e == 0) || (done && t.eval_every.is_some()));
+        let save = root && (state.step % t.checkpoint_every == 0 || done || interrupt);
+        // With a weight average, the average is what is evaluated and saved as the policy.
+        let averaged = average.as_ref().filter(|_| evaluate || save).map(|a| a.apply(model.clone()));
+        let (policy, trained) = match &averaged {
+            Some(a) => (a, Some(&model)),
+            None => (&model, None),
+        };
+        if evaluate {
+            if let Some(h) = held_out_loss(policy, &ds, held_rows, &cfg, norm, f)? {
                 log_row(&metrics_path, events.as_mut(), &json!({"step": state.step, "held_out_loss": h}))?;
                 if state.best_held_out_loss.is_none_or(|b| h < b) {
                     state.best_held_out_loss = Some(h);
-                    write_checkpoint(&run_dir.join("best"), &model, &optim, &state, run_dir)
+                    write_checkpoint(&run_dir.join("best"), policy, trained, &optim, &state, run_dir)
                         .map_err(|e| checkpoint_write_error(e, &format!("the best checkpoint (step {})", state.step), run_dir))?;
                 }
             }
         }
-        if root && (state.step % t.checkpoint_every == 0 || done || interrupt) {
+        if save {
             last_ckpt = run_dir.join("checkpoints").join(format!("step_{:08}", state.step));
-            write_checkpoint(&last_ckpt, &model, &optim, &state, run_dir)
+            write_checkpoint(&last_ckpt, policy, trained, &optim, &state, run_dir)
                 .map_err(|e| checkpoint_write_error(e, &format!("checkpoint step {}", state.step), run_dir))?;
             prune(&run_dir.join("checkpoints"), t.keep_last);
             crate::plot::loss_plot(&metrics_path, &run_dir.join("loss.svg"));
@@ -784,6 +898,10 @@ pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_r
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
     let steps = state.step - first_step;
+    // The trained policy: the average where there is one.
+    if let Some(avg) = &average {
+        model = avg.apply(model);
+    }
     Ok((
         model,
         TrainOutcome {
@@ -836,6 +954,31 @@ mod tests {
         }
         std::fs::write(&path, b"").expect("write");
         assert_eq!(load_optimizer(optim(), &path).map(|_| ()).unwrap_err().to_string(), format!("{}: empty optimizer state", path.display()));
+    }
+
+    /// The average starts at the model's weights, moves by `1 - d` towards the new weights with
+    /// `d = min(decay, (1 + n) / (10 + n))`, and is put back into a model with the same shapes.
+    #[test]
+    fn weight_average_moves_by_its_decay() {
+        let device = crate::inference_device();
+        let set = |w: [[f32; 1]; 2], b: f32| {
+            let weight = Tensor::<2>::from_data(TensorData::from(w), &device);
+            let bias = Tensor::<1>::from_data(TensorData::from([b]), &device);
+            burn::nn::Linear { weight: Param::from_tensor(weight), bias: Some(Param::from_tensor(bias)) }
+        };
+        let mut avg = WeightAverage::new(&set([[1.0], [2.0]], 4.0), 0.5);
+        assert!((avg.decay_at(1) - 2.0 / 11.0).abs() < 1e-12 && avg.decay_at(100) == 0.5);
+        avg.update(&set([[3.0], [-2.0]], 0.0), 1);
+        let d = 2.0f32 / 11.0;
+        let out = avg.apply(set([[0.0], [0.0]], 0.0));
+        let w = out.weight.val().into_data().try_to_vec::<f32>().expect("f32");
+        let b = out.bias.as_ref().expect("bias").val().into_data().try_to_vec::<f32>().expect("f32");
+        let near = |x: f32, y: f32| (x - y).abs() < 1e-6;
+        assert!(near(w[0], d + 3.0 * (1.0 - d)) && near(w[1], 2.0 * d - 2.0 * (1.0 - d)), "{w:?}");
+        assert!(near(b[0], 4.0 * d), "{b:?}");
+        avg.update(&set([[3.0], [-2.0]], 0.0), 100);
+        let w2 = avg.apply(set([[0.0], [0.0]], 0.0)).weight.val().into_data().try_to_vec::<f32>().expect("f32");
+        assert!(near(w2[0], 0.5 * w[0] + 1.5), "{w2:?}");
     }
 
     /// The global norm runs over every parameter's gradient; the factor clips it to the limit

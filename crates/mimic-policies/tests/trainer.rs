@@ -155,6 +155,68 @@ fn same_seed_same_curve_and_resume_continues_it() {
     assert!(run_c.join("best/model.safetensors").is_file() && run_c.join("loss.svg").is_file());
 }
 
+fn held_out_losses(run_dir: &Path) -> Vec<(u64, f64)> {
+    let text = std::fs::read_to_string(run_dir.join("metrics.jsonl")).expect("metrics");
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| Some((v["step"].as_u64()?, v["held_out_loss"].as_f64()?)))
+        .collect()
+}
+
+/// A safetensors file's tensors: their header entries (names, shapes, offsets) and their bytes,
+/// without the free-form metadata (whose key order may vary).
+fn tensors(path: &Path) -> (serde_json::Value, Vec<u8>) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");
+    header.as_object_mut().expect("object").remove("__metadata__");
+    (header, bytes[8 + n..].to_vec())
+}
+
+/// `train.ema_decay`: the average leaves the training itself alone (the same losses and trained
+/// weights as without it), is what the checkpoints hold as the policy and what the held-out loss
+/// scores, and a run interrupted and resumed ends with the same average and weights.
+#[test]
+fn weight_average_is_the_policy_and_resume_continues_it() {
+    let _rng = device_rng();
+    let tmp = tempfile::tempdir().expect("tmp");
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let bc = "type = \"bc\"\nhidden = [32, 32]\ndropout = 0.2";
+    let plain = experiment(&data, &tmp.path().join("plain"), bc, 12, "");
+    let ema = experiment(&data, &tmp.path().join("ema"), bc, 12, "ema_decay = 0.9");
+    let a = train_bc(&plain, &options(&plain.run_dir(), None, None), true).expect("train without");
+    let b = train_bc(&ema, &options(&ema.run_dir(), None, None), true).expect("train with");
+    assert_eq!(a, b, "the average does not change the training losses");
+    let (pa, pb) = (plain.run_dir().join("checkpoints/step_00000012"), ema.run_dir().join("checkpoints/step_00000012"));
+    assert!(!pa.join("training.safetensors").exists(), "no second weights file without an average");
+    assert_eq!(tensors(&pb.join("training.safetensors")), tensors(&pa.join("model.safetensors")), "the trained weights are the same");
+    assert_ne!(tensors(&pb.join("model.safetensors")), tensors(&pa.join("model.safetensors")), "the policy's weights are the average");
+    let (ha, hb) = (held_out_losses(&plain.run_dir()), held_out_losses(&ema.run_dir()));
+    assert_eq!(ha.iter().map(|h| h.0).collect::<Vec<_>>(), vec![5, 10, 12]);
+    assert_eq!(hb.iter().map(|h| h.0).collect::<Vec<_>>(), vec![5, 10, 12]);
+    assert!(ha.iter().zip(&hb).all(|(x, y)| x.1 != y.1), "the held-out loss scores the average: {ha:?} {hb:?}");
+    assert!(ema.run_dir().join("best/training.safetensors").is_file());
+
+    // Interrupted after step 6 and resumed: the same curve, average and trained weights.
+    let again = experiment(&data, &tmp.path().join("again"), bc, 12, "ema_decay = 0.9");
+    let run = again.run_dir();
+    train_bc(&again, &options(&run, None, Some(6)), true).expect("first half");
+    let c = train_bc(&again, &options(&run, Some(&run), None), false).expect("resume");
+    assert_eq!(c, b, "resuming continues the same curve");
+    for file in ["model.safetensors", "training.safetensors"] {
+        assert_eq!(tensors(&run.join("checkpoints/step_00000012").join(file)), tensors(&pb.join(file)), "{file} after the resume");
+    }
+    assert_eq!(held_out_losses(&run), hb, "the same held-out losses after the resume");
+
+    // A checkpoint without the trained weights cannot continue an averaged run.
+    std::fs::remove_file(run.join("checkpoints/step_00000012/training.safetensors")).expect("rm");
+    std::fs::remove_dir_all(run.join("checkpoints/step_00000008")).expect("rm");
+    let longer = experiment(&data, &tmp.path().join("again"), bc, 14, "ema_decay = 0.9");
+    let err = train_bc(&longer, &options(&run, Some(&run), None), false).expect_err("refused").to_string();
+    assert!(err.contains("training.safetensors") && err.contains("missing"), "{err}");
+}
+
 /// A one-parameter model whose loss is sqrt(w): descent drives w below zero, and the loss NaN.
 #[derive(Module, Debug)]
 struct Sqrt {

@@ -544,6 +544,10 @@ pub struct RawTrain {
     /// pixels on each axis, its border repeated (0, the default, turns it off).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub augment_shift: i64,
+    /// An exponential moving average of the weights with this decay per step (e.g. 0.999): the
+    /// checkpoints hold the average, what is evaluated and exported (off unless set).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema_decay: Option<f64>,
     /// TensorBoard event files in `RUN/tb/` as the run goes (on unless `false`).
     #[serde(default = "yes", skip_serializing_if = "is_true")]
     pub tensorboard: bool,
@@ -605,6 +609,7 @@ impl Default for RawTrain {
             eval_every: default_checkpoint_every(),
             keep_last: default_keep_last(),
             augment_shift: 0,
+            ema_decay: None,
             tensorboard: true,
             optimizer: RawOptimizer::default(),
             schedule: RawSchedule::default(),

@@ -50,6 +50,7 @@ fn minimal_config_gets_the_defaults() {
     assert_eq!(e.train.steps, 10_000);
     assert_eq!(e.train.batch_size, 64);
     assert_eq!(e.train.augment_shift, 0, "no image augmentation unless asked");
+    assert_eq!(e.train.ema_decay, None, "no weight average unless asked");
     assert_eq!(e.train.schedule, Schedule::Constant);
     let Optimizer::AdamW(o) = &e.train.optimizer;
     assert_eq!(o.lr, 1e-4);
@@ -132,6 +133,9 @@ fn invalid_values_are_explained() {
         ("train.augment_shift=-1", "train.augment_shift", "must not be negative"),
         ("train.augment_shift=65", "train.augment_shift", "more than 64"),
         ("train.augment_shift=2", "train.augment_shift", "this bc policy reads none (policy.cameras is empty)"),
+        ("train.ema_decay=1.0", "train.ema_decay", "not between 0 and 1"),
+        ("train.ema_decay=0", "train.ema_decay", "not between 0 and 1"),
+        ("train.ema_decay=-0.5", "train.ema_decay", "not between 0 and 1"),
     ];
     for (set, key, needle) in cases {
         let (origin, k, reason) = invalid_parts(err(MINIMAL, &[set]));

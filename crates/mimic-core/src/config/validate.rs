@@ -389,6 +389,9 @@ pub struct Train {
     pub keep_last: usize,
     /// Random-shift augmentation of camera images, in pixels (0: off).
     pub augment_shift: usize,
+    /// The decay of the weights' exponential moving average (`None`: off); the checkpoints hold
+    /// the average.
+    pub ema_decay: Option<f64>,
     /// TensorBoard event files in `RUN/tb/`.
     pub tensorboard: bool,
     /// The optimizer.
@@ -894,6 +897,11 @@ pub(super) fn validate(raw: RawExperiment) -> Result<Experiment, Invalid> {
         augment_shift: match non_negative("train.augment_shift", t.augment_shift)? {
             s if s > 64 => return Err(invalid("train.augment_shift", &format!("{s} pixels is more than 64; a shift moves the image by at most a few pixels"))),
             s => s as usize,
+        },
+        ema_decay: match t.ema_decay {
+            None => None,
+            Some(d) if d.is_finite() && d > 0.0 && d < 1.0 => Some(d),
+            Some(d) => return Err(invalid("train.ema_decay", &format!("{d} is not between 0 and 1 (exclusive); 0.999 averages over about the last 1000 steps"))),
         },
         tensorboard: t.tensorboard,
         optimizer,
