@@ -119,11 +119,12 @@ def schedule(t):
         return ""
     mantissa, exponent = f"{lr:e}".split("e")
     lr = f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
+    ema = f", weight average {t['ema_decay']}" if t.get("ema_decay") else ""
     if kind == "constant":
-        return f", constant lr {lr}"
+        return f", constant lr {lr}{ema}"
     if kind == "warmup_cosine":
-        return f", lr {lr} warmup-cosine"
-    return f", lr {lr} {kind}"
+        return f", lr {lr} warmup-cosine{ema}"
+    return f", lr {lr} {kind}{ema}"
 
 
 def eval_sets(eval_args):

@@ -130,3 +130,5 @@ def test_the_table_describes_a_row_from_its_config(tmp_path):
     rec["config"]["train"]["schedule"] = {"type": "constant"}
     rec["config"]["train"]["optimizer"]["lr"] = 0.00025
     assert rt.description(rec) == "ACT, state, ensembled m=0.01, 1000 steps of 8, constant lr 2.5e-4"
+    rec["config"]["train"]["ema_decay"] = 0.999
+    assert rt.description(rec) == "ACT, state, ensembled m=0.01, 1000 steps of 8, constant lr 2.5e-4, weight average 0.999"
