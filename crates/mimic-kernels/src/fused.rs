@@ -581,13 +581,15 @@ fn apply_mask(x: FlexTensor, p: f64, seed: u64, offset: u64) -> FlexTensor {
     let (threshold, scale, key) = mask_constants(p, seed);
     map_in_place(
         x,
+        // Branch-free, the constants captured by value: written with a branch and the constants
+        // captured by reference, the loop compiled to scalar code, 5-6x slower (AVX-512).
         #[inline(always)]
-        |values, at| {
+        move |values, at| {
             // The draw's index is 32-bit: it wraps for tensors of more than 2^32 values.
             let base = (offset.wrapping_add(at as u64)) as u32;
             for (i, v) in values.iter_mut().enumerate() {
                 let kept = (mask_draw(base.wrapping_add(i as u32), key) >> 8) < threshold;
-                *v *= if kept { scale } else { 0.0 };
+                *v *= f32::from(u8::from(kept)) * scale;
             }
         },
     )
