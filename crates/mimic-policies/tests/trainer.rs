@@ -117,10 +117,15 @@ fn train_bc(exp: &Experiment, opts: &TrainOptions, fresh: bool) -> Result<Vec<(u
 }
 
 fn losses(run_dir: &Path) -> Vec<(u64, f64)> {
+    metric(run_dir, "loss")
+}
+
+/// Every `metrics.jsonl` row's `(step, key)` that has the key.
+fn metric(run_dir: &Path, key: &str) -> Vec<(u64, f64)> {
     let text = std::fs::read_to_string(run_dir.join("metrics.jsonl")).expect("metrics");
     text.lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| Some((v["step"].as_u64()?, v["loss"].as_f64()?)))
+        .filter_map(|v| Some((v["step"].as_u64()?, v[key].as_f64()?)))
         .collect()
 }
 
@@ -156,11 +161,7 @@ fn same_seed_same_curve_and_resume_continues_it() {
 }
 
 fn held_out_losses(run_dir: &Path) -> Vec<(u64, f64)> {
-    let text = std::fs::read_to_string(run_dir.join("metrics.jsonl")).expect("metrics");
-    text.lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| Some((v["step"].as_u64()?, v["held_out_loss"].as_f64()?)))
-        .collect()
+    metric(run_dir, "held_out_loss")
 }
 
 /// A safetensors file's tensors: their header entries (names, shapes, offsets) and their bytes,
