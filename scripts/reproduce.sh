@@ -138,12 +138,15 @@ ROWS=(
   # scored on the held-out frames, kept as best/ and evaluated. Its acting keys are set in training
   # so that the takeover row below can take its run as round 0.
   "act_insertion_gn_ema_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone_norm=group_norm train.steps=10000 train.ema_decay=0.999 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01"
-  # One takeover round of 40 (as act_insertion_gn_dagger_takeover) with the weight average; its
-  # round 0 is the row above's run of the same seed.
   # The exportable twin of the weight-average row above: ResNet18 with frozen batch norm in place
   # of the small group-norm trunk, the rest as act_insertion_gn_ema_demos100.
   "act_insertion_r18_ema_demos100|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone=resnet18 train.steps=10000 train.ema_decay=0.999 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01"
+  # One takeover round of 40 (as act_insertion_gn_dagger_takeover) with the weight average; its
+  # round 0 is act_insertion_gn_ema_demos100's run of the same seed.
   "act_insertion_gn_ema_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER train.ema_decay=0.999||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20|act_insertion_gn_ema_demos100"
+  # The exportable twin of the insertion's winner (the row above): the same takeover round on
+  # ResNet18 with frozen batch norm; its round 0 is act_insertion_r18_ema_demos100's run.
+  "act_insertion_r18_ema_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone=resnet18 train.steps=10000 train.ema_decay=0.999 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20|act_insertion_r18_ema_demos100"
 )
 QUICK_ROWS=(promp_transfer_cube dmp_transfer_cube bc_transfer_cube)
 
