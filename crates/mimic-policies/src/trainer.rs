@@ -166,14 +166,32 @@ impl WeightAverage {
     }
 
     /// Moves the average towards `model`'s weights after step `n`.
+    ///
+    /// The average is blended in place, parameter by parameter, straight from each tensor's
+    /// data: no second copy of the whole model is made each step.
     pub fn update<M: Module>(&mut self, model: &M, n: u64) {
-        let d = self.decay_at(n) as f32;
-        let current = param_values(model);
-        self.values.par_iter_mut().zip(current.par_iter()).for_each(|(avg, w)| {
-            for (a, w) in avg.iter_mut().zip(w) {
-                *a = d * *a + (1.0 - d) * w;
+        struct Blend<'a> {
+            values: &'a mut [Vec<f32>],
+            next: usize,
+            d: f32,
+        }
+        impl ModuleVisitor for Blend<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let Some(avg) = self.values.get_mut(self.next) else { return };
+                self.next += 1;
+                let (d, data) = (self.d, param.val().into_data());
+                let blend = move |a: &mut f32, w: f32| *a = d * *a + (1.0 - d) * w;
+                match data.as_slice::<f32>() {
+                    Ok(w) => avg.par_chunks_mut(BLEND_CHUNK).zip(w.par_chunks(BLEND_CHUNK)).for_each(|(a, w)| {
+                        a.iter_mut().zip(w).for_each(|(a, &w)| blend(a, w));
+                    }),
+                    Err(_) => avg.iter_mut().zip(data.iter::<f32>()).for_each(|(a, w)| blend(a, w)),
+                }
             }
-        });
+        }
+        const BLEND_CHUNK: usize = 1 << 15;
+        let d = self.decay_at(n) as f32;
+        model.visit(&mut Blend { values: &mut self.values, next: 0, d });
     }
 
     /// `model` with the averaged weights in place of its own.
