@@ -2,7 +2,9 @@
 //! to the MuJoCo that `scripts/bootstrap.sh` unpacked, so they run without `LD_LIBRARY_PATH`.
 //! `MUJOCO_DYNAMIC_LINK_DIR` comes from `.cargo/config.toml` (or the environment).
 
-fn main() {
+// `pub` so that `mimic-cli/build.rs` can call it as a module.
+#[allow(dead_code)]
+pub fn main() {
     println!("cargo::rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
     match std::env::var("MUJOCO_DYNAMIC_LINK_DIR") {
         Ok(dir) if !dir.is_empty() => {

@@ -231,6 +231,9 @@ else
   cargo build --locked -q --workspace --all-targets >&2
   M=${CARGO_TARGET_DIR:-target}/debug/mimic
 fi
+# The build that evaluates (and, unless a run was finished earlier, trains): each record names it.
+MIMIC_VERSION=$("$M" --version 2>/dev/null || echo "mimic (version unknown)")
+export MIMIC_VERSION
 mkdir -p "$OUT/data" "$OUT/runs" "$OUT/evals"
 log() { printf '\nreproduce [%s]: %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 

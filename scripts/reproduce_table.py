@@ -110,6 +110,13 @@ def git_commit():
         return "unknown"
 
 
+def record_commit(rec):
+    """The commit a record's figures come from: the evaluating build's, where the record names
+    it, else the checkout's when it was written."""
+    m = re.search(r"\(commit ([0-9a-f]+(?:\+changes)?)\)", rec.get("mimic") or "")
+    return m.group(1) if m else rec.get("commit", "unknown")
+
+
 def schedule(t):
     """The learning rate and its schedule, from a resolved config's [train] ("" when the config
     does not say: records written before records kept their config)."""
@@ -240,6 +247,9 @@ def record(out, row, seed, results):
         "last_loss": summary.get("last_loss"),
         "best_held_out_loss": summary.get("best_held_out_loss"),
         "commit": git_commit(),
+        # `mimic --version` of the build that evaluated the run (reproduce.sh passes it), which
+        # names the commit it was built from: with MIMIC_BIN it can differ from the checkout's.
+        "mimic": os.environ.get("MIMIC_VERSION"),
         "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "simd": cpu_simd(), "system": platform.platform()},
         "recorded": datetime.date.today().isoformat(),
         "config": cfg,
@@ -293,7 +303,7 @@ def build(recs, order):
             "row": row,
             "task": seeds[-1]["task"],
             "policy": description(seeds[-1]),
-            "commits": sorted({x.get("commit", "unknown") for x in seeds}),
+            "commits": sorted({record_commit(x) for x in seeds}),
             "seeds": seeds,
             "mean_success": sum(rates) / len(rates),
             "min_success": min(rates),

@@ -52,6 +52,23 @@ fn help_lists_the_commands() {
 }
 
 #[test]
+fn version_names_the_commit_it_was_built_from() {
+    let out = mimic(&["--version"]);
+    assert!(out.status.success());
+    let version = text(&out.stdout);
+    let head = Command::new("git").arg("-C").arg(repo_root()).args(["rev-parse", "--short", "HEAD"]).output();
+    match head {
+        // In a checkout the build names HEAD (cargo runs the build script again after a commit).
+        Ok(h) if h.status.success() => {
+            let head = text(&h.stdout).trim().to_string();
+            assert!(version.starts_with(&format!("mimic {} (commit {head}", env!("CARGO_PKG_VERSION"))), "{version}");
+        }
+        // Outside one (an unpacked archive) it names only the version.
+        _ => assert_eq!(version.trim(), format!("mimic {}", env!("CARGO_PKG_VERSION"))),
+    }
+}
+
+#[test]
 fn every_config_in_configs_is_valid_and_resolves_stably() {
     let dir = repo_root().join("configs");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)

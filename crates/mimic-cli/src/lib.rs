@@ -22,7 +22,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "mimic", version, about = "Imitation learning on the CPU: BC, IBC, ACT, DMP/ProMP on LeRobot ALOHA data")]
+#[command(name = "mimic", version = env!("MIMIC_VERSION"), about = "Imitation learning on the CPU: BC, IBC, ACT, DMP/ProMP on LeRobot ALOHA data")]
 pub struct Cli {
     /// More log output on stderr (-v info, -vv debug, -vvv trace).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
