@@ -16,9 +16,11 @@ fn git(root: &Path, args: &[&str]) -> Option<String> {
 fn main() {
     mujoco_rpath::main();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    // A commit moves HEAD's reflog; a change to the sources can make the tree dirty.
+    // A commit moves HEAD's reflog; a change to the sources can make the tree dirty. The paths
+    // are relative to this crate, so that a second checkout sharing the target folder (a CI
+    // clone) is watched in its own tree, not in the one that built first.
     for watched in [".git/HEAD", ".git/logs/HEAD", "crates", "Cargo.lock"] {
-        println!("cargo::rerun-if-changed={}", root.join(watched).display());
+        println!("cargo::rerun-if-changed=../../{watched}");
     }
     // Outside a git checkout (an unpacked archive) the version names no commit.
     let commit = match git(&root, &["rev-parse", "--short", "HEAD"]) {
