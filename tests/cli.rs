@@ -51,14 +51,10 @@ fn help_lists_the_commands() {
     assert!(text(&out.stderr).contains("no-such-command"));
 }
 
-/// The `mimic` process gives glibc's malloc its settings, huge pages included, by running itself
-/// again with them in `GLIBC_TUNABLES` where the kernel offers transparent huge pages; a malloc
-/// setting the user names is left as it is, and other tunables are kept. The arguments reach the
-/// second image (the benchmark ran the steps asked for).
+/// A benchmark's report names the glibc tunables it ran under (malloc's settings change the
+/// figures), and null without any.
 #[test]
-fn malloc_settings_reach_the_process_through_glibc_tunables() {
-    let ours = "glibc.malloc.hugetlb=1:glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=67108864";
-    let offered = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled").is_ok_and(|s| s.contains("[always]") || s.contains("[madvise]"));
+fn benchmarks_report_the_glibc_tunables_they_ran_under() {
     let seen = |tunables: Option<&str>| {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_mimic"));
         cmd.args(["--threads", "1", "bench", "bc", "--hidden", "16", "--batch", "4", "--steps", "3", "--calls", "1", "--json"]).env_remove("GLIBC_TUNABLES");
@@ -68,17 +64,11 @@ fn malloc_settings_reach_the_process_through_glibc_tunables() {
         let out = cmd.output().expect("the mimic binary runs");
         assert!(out.status.success(), "{}", text(&out.stderr));
         let r: serde_json::Value = serde_json::from_str(text(&out.stdout).trim()).expect("JSON");
-        assert_eq!(r["hidden"], serde_json::json!([16]), "the arguments reach the process: {r}");
-        r["glibc_tunables"].as_str().map(str::to_owned)
+        assert_eq!(r["hidden"], serde_json::json!([16]), "{r}");
+        r["glibc_tunables"].clone()
     };
-    let expect = |theirs: Option<&str>| match (offered, theirs) {
-        (false, t) => t.map(str::to_owned),
-        (true, None) => Some(ours.to_owned()),
-        (true, Some(t)) => Some(format!("{t}:{ours}")),
-    };
-    assert_eq!(seen(None), expect(None));
-    assert_eq!(seen(Some("glibc.cpu.x86_ibt=off")), expect(Some("glibc.cpu.x86_ibt=off")));
-    assert_eq!(seen(Some("glibc.malloc.hugetlb=0")).as_deref(), Some("glibc.malloc.hugetlb=0"), "the user's malloc setting is left alone");
+    assert_eq!(seen(None), serde_json::Value::Null);
+    assert_eq!(seen(Some("glibc.malloc.hugetlb=0")), serde_json::json!("glibc.malloc.hugetlb=0"));
 }
 
 #[test]

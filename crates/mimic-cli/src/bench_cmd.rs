@@ -201,9 +201,8 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
         }
     };
     let mut m = m;
-    // The allocator settings the numbers were measured under (`main.rs` gives glibc's malloc
-    // its settings as tunables where the kernel has huge pages): glibc's tunables as this
-    // process got them, or null.
+    // The allocator settings the numbers were measured under: glibc's tunables as this process
+    // got them (a malloc setting named there replaces `main.rs`'s own), or null.
     let printed = m.text.len() == 1 && m.text[0] == m.report.to_string();
     if let Some(fields) = m.report.as_object_mut() {
         let tunables = std::env::var_os("GLIBC_TUNABLES").map(|t| t.to_string_lossy().into_owned());
