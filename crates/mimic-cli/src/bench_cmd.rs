@@ -200,17 +200,7 @@ pub fn run(cmd: &BenchCommand) -> anyhow::Result<ExitCode> {
             (mimic::bench::data(&spec, &crate::console::Console::default())?, *json)
         }
     };
-    let mut m = m;
-    // The allocator settings the numbers were measured under: glibc's tunables as this process
-    // got them (a malloc setting named there replaces `main.rs`'s own), or null.
-    let printed = m.text.len() == 1 && m.text[0] == m.report.to_string();
-    if let Some(fields) = m.report.as_object_mut() {
-        let tunables = std::env::var_os("GLIBC_TUNABLES").map(|t| t.to_string_lossy().into_owned());
-        fields.insert("glibc_tunables".into(), tunables.map_or(serde_json::Value::Null, serde_json::Value::String));
-        if printed {
-            m.text = vec![m.report.to_string()];
-        }
-    }
+    let m = m.with_glibc_tunables();
     if json {
         println!("{}", m.report);
     } else {

@@ -20,6 +20,24 @@ pub struct Measured {
     pub text: Vec<String>,
 }
 
+impl Measured {
+    /// The same measurement with the glibc tunables it ran under (`glibc_tunables`: the
+    /// process's `GLIBC_TUNABLES`, or null): malloc's settings change the figures, and one named
+    /// there replaces those the `mimic` binary sets for itself. A text that is the report's JSON
+    /// line is written again with it.
+    pub fn with_glibc_tunables(mut self) -> Self {
+        let printed = self.text.len() == 1 && self.text[0] == self.report.to_string();
+        if let Some(fields) = self.report.as_object_mut() {
+            let tunables = std::env::var_os("GLIBC_TUNABLES").map(|t| t.to_string_lossy().into_owned());
+            fields.insert("glibc_tunables".into(), tunables.map_or(serde_json::Value::Null, serde_json::Value::String));
+            if printed {
+                self.text = vec![self.report.to_string()];
+            }
+        }
+        self
+    }
+}
+
 /// ACT training step (AdamW, global-norm clip 10, random normalized inputs) and
 /// single-observation inference on a config like LeRobot's ACTConfig at image `size` (`HxW`).
 pub fn act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, steps: usize, calls: usize) -> anyhow::Result<Measured> {
