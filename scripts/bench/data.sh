@@ -29,12 +29,16 @@ args=(bench data "$data" --synthesize --samples "$samples" --chunk 100 --batch 8
 [ -n "$size" ] && args+=(--size "$size")
 # The synthetic dataset is written first, outside the measured runs.
 [ -f "$data/meta/info.json" ] || "$bin" bench data "$data" --synthesize --samples 8 --json >/dev/null
-# Peak memory: the proportional set size of each side's whole process tree (LeRobot's DataLoader
-# workers are processes), so pages its workers share are counted once.
-ours=$(python3 scripts/bench/peak_mem.py "$mem/ours" -- "$bin" "${args[@]}")
-theirs=$(python3 scripts/bench/peak_mem.py "$mem/theirs" -- "$venv/bin/python" scripts/bench/data_lerobot.py "$data" "$samples" 100 $size 2>/dev/null | tail -n 1)
+theirs_cmd=("$venv/bin/python" scripts/bench/data_lerobot.py "$data" "$samples" 100 $size)
+# The timed runs go without the memory sampler (it slows what it watches: docs/performance.md).
+ours=$("$bin" "${args[@]}")
+theirs=$("${theirs_cmd[@]}" 2>/dev/null | tail -n 1)
 echo "mimic:   $ours"
 echo "lerobot: $theirs"
+# Peak memory, from one more run of each: the proportional set size of each side's whole process
+# tree (LeRobot's DataLoader workers are processes), so pages its workers share are counted once.
+python3 scripts/bench/peak_mem.py "$mem/ours" -- "$bin" "${args[@]}" > /dev/null
+python3 scripts/bench/peak_mem.py "$mem/theirs" -- "${theirs_cmd[@]}" > /dev/null 2>&1
 python3 - "$ours" "$theirs" "$mem/ours" "$mem/theirs" <<'PY'
 import json, sys
 a, b = json.loads(sys.argv[1]), json.loads(sys.argv[2])
