@@ -32,10 +32,13 @@ for r in $(seq "$rounds"); do
   "$venv/bin/python" scripts/bench/python.py env mimic AlohaInsertion-v0 "$steps" >>"$log"
   "$peer/bin/python" scripts/bench/python.py env gym_aloha AlohaInsertion-v0 "$steps" 2>/dev/null | tail -n 1 >>"$log"
   "$venv/bin/python" scripts/bench/python.py env mimic AlohaInsertion-v0 "$steps" 2 >>"$log"
-  # Peak memory of each loader: PSS of the process tree (the DataLoader's workers are processes).
-  python3 scripts/bench/peak_mem.py "$log.mem" -- "$venv/bin/python" scripts/bench/python.py loader mimic "$data" "$samples" >>"$log"
+  # Each loader timed, then its peak memory from one more run under the sampler (which slows what
+  # it watches): PSS of the process tree (the DataLoader's workers are processes).
+  "$venv/bin/python" scripts/bench/python.py loader mimic "$data" "$samples" >>"$log"
+  "$peer/bin/python" scripts/bench/python.py loader lerobot "$data" "$samples" 2>/dev/null | tail -n 1 >>"$log"
+  python3 scripts/bench/peak_mem.py "$log.mem" -- "$venv/bin/python" scripts/bench/python.py loader mimic "$data" "$samples" >/dev/null
   echo "{\"loader_mem\": \"mimic\", $(cut -c2- "$log.mem")" >>"$log"
-  python3 scripts/bench/peak_mem.py "$log.mem" -- "$peer/bin/python" scripts/bench/python.py loader lerobot "$data" "$samples" 2>/dev/null | tail -n 1 >>"$log"
+  python3 scripts/bench/peak_mem.py "$log.mem" -- "$peer/bin/python" scripts/bench/python.py loader lerobot "$data" "$samples" >/dev/null 2>&1
   echo "{\"loader_mem\": \"lerobot\", $(cut -c2- "$log.mem")" >>"$log"
 done
 python3 - "$log" <<'PY'
