@@ -19,8 +19,9 @@ bin="${CARGO_TARGET_DIR:-target}/debug/mimic"
 venv="$PWD/third_party/venv"
 PATH="$venv/bin:$PATH" "$venv/bin/pip" install --quiet --disable-pip-version-check --no-build-isolation --no-deps .
 peer="${PEER_VENV:-third_party/venv-lerobot}"
-if [ ! -x "$peer/bin/python" ]; then
-  python3 -m venv "$peer"
+# The venv `act.sh` creates has LeRobot without gym-aloha: install what is missing.
+if ! { [ -x "$peer/bin/python" ] && "$peer/bin/python" -c "import lerobot, gym_aloha" 2> /dev/null; }; then
+  [ -x "$peer/bin/python" ] || python3 -m venv "$peer"
   "$peer/bin/pip" install -q lerobot==0.4.4 gym-aloha==0.1.5
 fi
 data=datasets/bench_480x640
