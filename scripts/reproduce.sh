@@ -100,7 +100,7 @@ ROWS=(
   # DAgger labelled by the hybrid expert: the demos' own plan on it, re-planning off it.
   "bc_transfer_cube_dagger_hybrid|tc_state|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5 --expert hybrid"
   # DART and DAgger both: the hybrid expert's DAgger from the open-loop expert's DART demos
-  # (bc_transfer_cube_dart002's data), the pairing of the two rows above it.
+  # (bc_transfer_cube_dart002's data); it pairs with that row and with the one above.
   "bc_transfer_cube_dart_dagger_hybrid|tc_state_dart002|configs/bc_transfer_cube.toml|50||||--rounds 3 --episodes 20 --beta 0.5 --expert hybrid"
   # The camera ACT on insertion through DAgger with the hybrid expert: the group-norm model of
   # act_insertion_gn_demos100 (10000 steps a round, from scratch), acting with temporal ensembling

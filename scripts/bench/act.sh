@@ -29,8 +29,8 @@ ours_cmd=("$bin" bench act --size "${h}x${w}" --dim "$dim" --ff "$ff" --chunk "$
 theirs_cmd=("$venv/bin/python" scripts/bench/act_lerobot.py "$h" "$w" "$dim" "$ff" "$chunk" "$batch" "$steps" "$calls")
 gemm=$("$bin" bench gemm --json)
 echo "gemm:    $gemm"
-# The timed rounds run without the memory sampler: reading a process's smaps every 20 ms took a
-# third or more off both sides' speed on this 2-core machine (docs/performance.md).
+# The timed rounds run without the memory sampler: reading a process's smaps every 20 ms made
+# both sides' steps a third or more longer on a 2-core machine (docs/performance.md).
 ours=() theirs=()
 for r in $(seq "$rounds"); do
   ours+=("$("${ours_cmd[@]}")")

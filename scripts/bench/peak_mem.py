@@ -4,8 +4,9 @@
 proportional set size (shared pages split between the processes that map them, so worker
 processes forked from one parent are not counted twice), sampled every 20 ms from
 /proc/PID/smaps_rollup; and `peak_rss_mb`, the same for the resident set size.
-Reading smaps every 20 ms slows the command it watches (by a third or more for the ACT
-benchmarks on a 2-core machine), so the benchmark scripts time their rounds without it.
+Reading smaps every 20 ms slows the command it watches (the ACT benchmarks' steps took a third
+or more longer under it on a 2-core machine), so the benchmark scripts time their rounds
+without it.
 Usage: peak_mem.py OUT -- COMMAND [ARG ...]   (the command's output passes through; its exit
 status is ours)."""
 import json
