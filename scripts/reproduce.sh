@@ -147,6 +147,9 @@ ROWS=(
   # One takeover round of 40 (as act_insertion_gn_dagger_takeover) with the weight average; its
   # round 0 is act_insertion_gn_ema_demos100's run of the same seed.
   "act_insertion_gn_ema_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER train.ema_decay=0.999||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20|act_insertion_gn_ema_demos100"
+  # DART and DAgger both on the camera insertion: the winner above from act_insertion_gn_dart001's
+  # DART demos (0.01 rad) instead of the clean ones; its round 0 trained by the DAgger job.
+  "act_insertion_gn_ema_dart_dagger_takeover|ins_cam96_dart001|configs/act_insertion.toml|50|$ENSEMBLED|$GN_DAGGER train.ema_decay=0.999||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20"
   # The exportable twin of the insertion's winner (the row above): the same takeover round on
   # ResNet18 with frozen batch norm; its round 0 is act_insertion_r18_ema_demos100's run.
   "act_insertion_r18_ema_dagger_takeover|ins_cam96_100|configs/act_insertion.toml|50|$ENSEMBLED|policy.backbone=resnet18 train.steps=10000 train.ema_decay=0.999 policy.n_action_steps=1 policy.temporal_ensemble_coeff=0.01 dagger.render_quality=fast||--rounds 1 --episodes 40 --takeover 180:320 --eval-episodes 20|act_insertion_r18_ema_demos100"
