@@ -423,7 +423,7 @@ thread_local! {
 
 /// Runs `f` with a buffer of at least `n` values from this thread's scratch (its contents are
 /// whatever the last user left: `f` must write every value it reads).
-fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+pub(crate) fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     let mut buf = SCRATCH.with(|s| s.borrow_mut().pop()).unwrap_or_default();
     if buf.len() < n {
         buf.resize(n, 0.0);
@@ -460,7 +460,7 @@ pub(crate) fn tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
 }
 
 /// The destination of a product, whose row or column blocks several tasks write at once.
-struct SharedOut(*mut f32);
+pub(crate) struct SharedOut(pub(crate) *mut f32);
 
 // SAFETY: the pointer is only used by `matmul`'s splits, whose tasks write disjoint rows or
 // columns of a buffer that outlives them.
@@ -476,7 +476,7 @@ impl SharedOut {
 
 /// Multiply-adds below which [`matmul`] does not thread a product: about 10 us of one core's
 /// work, the order of a fork and join on the pool.
-const THREADED_MIN_WORK: usize = 1 << 18;
+pub(crate) const THREADED_MIN_WORK: usize = 1 << 18;
 
 /// Row-major `dst [m, n] (+)= lhs @ rhs`, where `lhs` is `[m, k]` and `rhs` `[k, n]`, each given
 /// with its (column, row) strides. With `threads`, the rows are split across the worker pool,
@@ -509,7 +509,7 @@ pub(crate) fn matmul_new(m: usize, n: usize, k: usize, lhs: (&[f32], isize, isiz
 /// `dst` addresses `(m - 1) * dst_rs + n` values that nothing else reads or writes while this
 /// runs; without `accumulate` they may be uninitialized (they are written before they are read).
 #[allow(clippy::too_many_arguments)]
-unsafe fn matmul_strided(dst: SharedOut, dst_rs: usize, accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
+pub(crate) unsafe fn matmul_strided(dst: SharedOut, dst_rs: usize, accumulate: bool, m: usize, n: usize, k: usize, lhs: (&[f32], isize, isize), rhs: (&[f32], isize, isize), threads: bool) {
     assert!(dst_rs >= n);
     let last = |cs: isize, rs: isize, rows: usize, cols: usize| (rows.max(1) - 1) as isize * rs + (cols.max(1) - 1) as isize * cs;
     assert!(m == 0 || n == 0 || k == 0 || (last(lhs.1, lhs.2, m, k) < lhs.0.len() as isize && last(rhs.1, rhs.2, k, n) < rhs.0.len() as isize));

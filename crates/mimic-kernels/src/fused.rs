@@ -545,7 +545,7 @@ impl Backward<Flex, 1> for DropoutBackward {
 /// multiply-xorshift hash (an avalanche mixer) with the key's halves mixed in between, so every
 /// element's draw is a function of its position and the seed alone, computed lane by lane.
 #[inline(always)]
-fn mask_draw(i: u32, key: (u32, u32)) -> u32 {
+pub(crate) fn mask_draw(i: u32, key: (u32, u32)) -> u32 {
     let mix = |mut h: u32| {
         h ^= h >> 16;
         h = h.wrapping_mul(0x7FEB_352D);
@@ -561,7 +561,7 @@ fn mask_draw(i: u32, key: (u32, u32)) -> u32 {
 /// and the position only, whatever the thread count. Mask values repeat every `2^32` elements.
 /// The mask's constants for drop probability `p` and `seed`: the keep threshold on a 24-bit
 /// draw, the scale of kept values and the hash key.
-fn mask_constants(p: f64, seed: u64) -> (u32, f32, (u32, u32)) {
+pub(crate) fn mask_constants(p: f64, seed: u64) -> (u32, f32, (u32, u32)) {
     let keep = 1.0 - p;
     let threshold = (keep * 16_777_216.0).round() as u32;
     let scale = (1.0 / keep) as f32;

@@ -3,9 +3,10 @@
 //!
 //! - **fast**: our own burn backend extensions on the `flex` CPU backend (with and without
 //!   autodiff), each with a hand-written backward pass: the convolution with a frozen batch norm
-//!   folded in ([`conv`]), max pooling ([`pool`]), softmax, layer norm, dropout, linear layers and
-//!   ReLU ([`fused`]), and AdamW as one in-place pass per parameter ([`optim`]); their element
-//!   loops are vectorized for the CPU at hand ([`simd`]);
+//!   folded in ([`conv`]), max pooling ([`pool`]), multi-head attention ([`attention`]),
+//!   softmax, layer norm, dropout, linear layers and ReLU ([`fused`]), and AdamW as one in-place
+//!   pass per parameter ([`optim`]); their element loops are vectorized for the CPU at hand
+//!   ([`simd`]);
 //! - **burn**: the same computation in burn's standard tensor ops, which every burn backend
 //!   runs (and differentiates): the path on any device that is not flex.
 //!
@@ -16,6 +17,7 @@
 //! path on its own, for tests and for comparisons.
 #![warn(missing_docs)]
 
+pub mod attention;
 pub mod conv;
 pub mod fused;
 pub mod optim;

@@ -14,7 +14,7 @@
 pub mod augment;
 pub mod bc;
 // The hot operations live in mimic-kernels; these paths stay for the models' code.
-pub use mimic_kernels::{conv, fused, optim, pool, simd};
+pub use mimic_kernels::{attention, conv, fused, optim, pool, simd};
 pub mod checkpoint;
 pub mod data;
 pub mod error;

@@ -12,15 +12,25 @@ use mimic_core::config::Activation;
 /// this keeps the masks seeded by the device seed (and so the loss curve deterministic) at a
 /// fraction of the cost.
 pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
-    if !d.training.is_enabled() || d.prob == 0.0 || !x.device().is_autodiff() {
-        return x;
+    match dropout_draw(d, &x.dims(), &x.device()) {
+        Some((p, seed, offset)) => crate::fused::dropout_mask_at(x, p, seed, offset),
+        None => x,
     }
-    let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &crate::draw_device(&x.device())).into_data().try_into_vec::<f32>().unwrap_or_default();
+}
+
+/// The mask [`dropout`] would draw for an input of shape `dims` on `device`: its probability,
+/// seed and offset (one draw of the device's generator), or None where the dropout is the
+/// identity. For an operation that applies the mask itself, as the fused attention does to its
+/// weights.
+pub fn dropout_draw(d: &Dropout, dims: &[usize], device: &Device) -> Option<(f64, u64, u64)> {
+    if !d.training.is_enabled() || d.prob == 0.0 || !device.is_autodiff() {
+        return None;
+    }
+    let seed: Vec<f32> = Tensor::<1>::random([2], Distribution::Default, &crate::draw_device(device)).into_data().try_into_vec::<f32>().unwrap_or_default();
     let bits = |i: usize| u64::from(seed.get(i).map_or(0, |v| v.to_bits()));
     // Under a data-parallel batch shard, the mask of our rows is the whole batch's mask there
     // (every dropout input here is batch-first).
-    let offset = crate::shard::dropout_offset(&x.dims());
-    crate::fused::dropout_mask_at(x, d.prob, bits(0) << 32 | bits(1), offset)
+    Some((d.prob, bits(0) << 32 | bits(1), crate::shard::dropout_offset(dims)))
 }
 
 /// A standard normal draw (Box-Muller) from our seeded generator.

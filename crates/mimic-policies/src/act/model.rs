@@ -63,15 +63,11 @@ impl Attention {
         let [b, lq, d] = query.dims();
         let lk = key.dims()[1];
         let h = self.n_heads;
-        let q = self.heads(&self.query, query) * self.score_scale(d);
-        let k = self.heads(&self.key, key);
-        let v = self.heads(&self.value, value);
-        let mut scores = q.matmul(k.swap_dims(2, 3)); // [B, H, Lq, Lk]
-        if let Some(pad) = key_pad {
-            scores = scores.mask_fill(pad.reshape([b, 1, 1, lk]).expand([b, h, lq, lk]), f32::NEG_INFINITY);
-        }
-        let weights = crate::nn::dropout(&self.dropout, crate::fused::softmax_last(scores));
-        let y = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
+        let q = crate::fused::linear(&self.query, query);
+        let k = crate::fused::linear(&self.key, key);
+        let v = crate::fused::linear(&self.value, value);
+        let dropout = crate::nn::dropout_draw(&self.dropout, &[b, h, lq, lk], &q.device());
+        let y = crate::attention::attention(q, k, v, h, self.score_scale(d), key_pad, dropout);
         crate::fused::linear(&self.out, y)
     }
 
