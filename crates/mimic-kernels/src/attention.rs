@@ -30,7 +30,7 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::tensor::{Bool, Tensor};
 use rayon::prelude::*;
 
-use crate::conv::{SharedOut, THREADED_MIN_WORK, data, matmul_strided, tensor, with_scratch};
+use crate::conv::{SharedOut, THREADED_MIN_WORK, data, matmul_strided, tensor};
 use crate::fused::{mask_constants, mask_draw};
 
 /// The attention as a backend operation (flex, with or without autodiff).
@@ -182,6 +182,26 @@ impl Mask {
     }
 }
 
+thread_local! {
+    /// Each worker's buffer for a task's intermediate weights. Its own, not the convolutions'
+    /// scratch: a small buffer handed back to that pool would later be grown to a column
+    /// matrix's size beside the one already there.
+    static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` with two buffers of `n` values each from this thread's [`SCRATCH`] (their contents
+/// are whatever the last task left: `f` must write every value it reads).
+fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f32], &mut [f32]) -> R) -> R {
+    let mut buf = SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
+    if buf.len() < 2 * n {
+        buf.resize(2 * n, 0.0);
+    }
+    let (a, b) = buf[..2 * n].split_at_mut(n);
+    let r = f(a, b);
+    SCRATCH.with(|s| *s.borrow_mut() = buf);
+    r
+}
+
 /// Runs `task(t)` for every task `t` (one head of one batch element), over the workers when the
 /// work is large enough.
 fn for_tasks(dims: &Dims, task: impl Fn(usize) + Sync + Send) {
@@ -291,7 +311,7 @@ fn forward(q: &[f32], k: &[f32], v: &[f32], dims: Dims, scale: f32, pad: &[bool]
         );
         let out = y_ptr.at(qo);
         match mask {
-            Some(m) => with_scratch(per, |dropped| {
+            Some(m) => with_scratch(per, |dropped, _| {
                 crate::simd::vectorized(
                     #[inline(always)]
                     || m.dropped(w, dropped, t * per),
@@ -315,54 +335,53 @@ fn backward(q: &[f32], k: &[f32], v: &[f32], weights: &[f32], dy: &[f32], dims: 
     let dh = dims.dh();
     let per = dims.weights();
     let (ld, di, dl) = (lk as isize, d as isize, 1isize);
-    let mut outs = [Out::new(b * lq * d), Out::new(b * lk * d), Out::new(b * lk * d)];
+    let sizes = [b * lq * d, b * lk * d, b * lk * d];
+    let mut outs = [0, 1, 2].map(|i| Out::new(if need[i] { sizes[i] } else { 0 }));
     let ptrs = [outs[0].ptr(), outs[1].ptr(), outs[2].ptr()];
     let run = |t: usize| {
         let (qo, ko) = dims.offsets(t);
         let w = &weights[t * per..(t + 1) * per];
         let need_ds = need[0] || need[1];
         // `g`: the weights' gradient, then the scores'; `dropped`: the weights after the dropout.
-        with_scratch(if need_ds { per } else { 0 }, |g| {
-            with_scratch(if mask.is_some() { per } else { 0 }, |dropped| {
-                if need_ds {
-                    // SAFETY: `g` is this task's scratch.
-                    unsafe { product(g.as_mut_ptr(), lk, lq, lk, dh, (&dy[qo..], dl, di), (&v[ko..], di, dl)) };
-                }
-                crate::simd::vectorized(
-                    #[inline(always)]
-                    || {
-                        if let Some(m) = mask {
-                            if need_ds {
-                                m.dropped_and_grad(w, dropped, g, t * per);
-                            } else {
-                                m.dropped(w, dropped, t * per);
-                            }
-                        }
+        with_scratch(per, |g, dropped| {
+            if need_ds {
+                // SAFETY: `g` is this task's scratch.
+                unsafe { product(g.as_mut_ptr(), lk, lq, lk, dh, (&dy[qo..], dl, di), (&v[ko..], di, dl)) };
+            }
+            crate::simd::vectorized(
+                #[inline(always)]
+                || {
+                    if let Some(m) = mask {
                         if need_ds {
-                            for (gr, wr) in g.chunks_mut(lk.max(1)).zip(w.chunks(lk.max(1))) {
-                                let dot: f32 = wr.iter().zip(gr.iter()).map(|(a, b)| a * b).sum();
-                                gr.iter_mut().zip(wr).for_each(|(g, &w)| *g = w * (*g - dot) * scale);
-                            }
+                            m.dropped_and_grad(w, dropped, g, t * per);
+                        } else {
+                            m.dropped(w, dropped, t * per);
                         }
-                    },
-                );
-                if need[0] {
-                    // dq = ds @ k
-                    // SAFETY: this task's own columns of its own rows of dq.
-                    unsafe { product(ptrs[0].at(qo), d, lq, dh, lk, (g, dl, ld), (&k[ko..], dl, di)) };
-                }
-                if need[1] {
-                    // dk = ds^T @ q
-                    // SAFETY: this task's own columns of its own rows of dk.
-                    unsafe { product(ptrs[1].at(ko), d, lk, dh, lq, (g, ld, dl), (&q[qo..], dl, di)) };
-                }
-                if need[2] {
-                    // dv = dropped^T @ dy
-                    let weights = if mask.is_some() { &*dropped } else { w };
-                    // SAFETY: this task's own columns of its own rows of dv.
-                    unsafe { product(ptrs[2].at(ko), d, lk, dh, lq, (weights, ld, dl), (&dy[qo..], dl, di)) };
-                }
-            })
+                    }
+                    if need_ds {
+                        for (gr, wr) in g.chunks_mut(lk.max(1)).zip(w.chunks(lk.max(1))) {
+                            let dot: f32 = wr.iter().zip(gr.iter()).map(|(a, b)| a * b).sum();
+                            gr.iter_mut().zip(wr).for_each(|(g, &w)| *g = w * (*g - dot) * scale);
+                        }
+                    }
+                },
+            );
+            if need[0] {
+                // dq = ds @ k
+                // SAFETY: this task's own columns of its own rows of dq.
+                unsafe { product(ptrs[0].at(qo), d, lq, dh, lk, (g, dl, ld), (&k[ko..], dl, di)) };
+            }
+            if need[1] {
+                // dk = ds^T @ q
+                // SAFETY: this task's own columns of its own rows of dk.
+                unsafe { product(ptrs[1].at(ko), d, lk, dh, lq, (g, ld, dl), (&q[qo..], dl, di)) };
+            }
+            if need[2] {
+                // dv = dropped^T @ dy
+                let weights = if mask.is_some() { &*dropped } else { w };
+                // SAFETY: this task's own columns of its own rows of dv.
+                unsafe { product(ptrs[2].at(ko), d, lk, dh, lq, (weights, ld, dl), (&dy[qo..], dl, di)) };
+            }
         });
     };
     for_tasks(&dims, run);
