@@ -3,8 +3,8 @@
 //!
 //! burn-flex pools through its 3-D pooling with indices, also when no gradient is wanted; in
 //! ACT's single-observation inference that took about 4% of the time. This op keeps no indices:
-//! the backward pass finds each window's maximum again in the saved input and adds the output's
-//! gradient to it. Windows are scanned row by row and the first strictly larger value wins, with
+//! the backward pass finds each window's maximum again in the saved input (the maximum of each
+//! row's part of the window, then of those rows) and adds the output's gradient to it. Windows are scanned row by row and the first strictly larger value wins, with
 //! NaN winning over any number, as PyTorch's CPU kernel does, so ties send the gradient where
 //! LeRobot sends it. Padding never wins: it is outside the scan. Only f32.
 
@@ -129,36 +129,59 @@ impl Window {
         })
     }
 
-    /// The index into `plane` of the maximum of each window in output row `oy`, into `at`
-    /// (`wo` values): the window scanned row by row, the first strictly larger value (or NaN)
-    /// wins, padding never. The taps run in that order, each over the whole output row at once
-    /// (vectorized; `best` is scratch), so every window sees its values in scan order.
+    /// The maximum over each window's columns in every input row, and the column it is at:
+    /// `best` and `col` hold `wo` values per row of `plane`. Within a row the columns run in
+    /// order and the first strictly larger value (or NaN) wins, so with [`Window::argmax_rows`]
+    /// after it every window's winner is the one a row-by-row scan of the window finds. Each tap
+    /// runs over the whole row at once (vectorized).
     #[inline(always)]
-    fn argmax_row(&self, plane: &[f32], oy: usize, best: &mut [f32], at: &mut [u32]) {
+    fn argmax_columns(&self, plane: &[f32], best: &mut [f32], col: &mut [u32], phases: &mut [f32]) {
         let s = self.s;
+        // Each row split into its `s` phases (values `r, r + s, r + 2s, ..`), so that a tap's
+        // values are consecutive and its loop vectorizes; read strided, it ran one value at a time.
+        let per = self.w.div_ceil(s);
+        best.fill(f32::NEG_INFINITY);
+        for (y, (b_row, a_row)) in best.chunks_mut(self.wo.max(1)).zip(col.chunks_mut(self.wo.max(1))).enumerate() {
+            for (ox, a) in a_row.iter_mut().enumerate() {
+                *a = self.range(ox, self.w).0 as u32;
+            }
+            let src = &plane[y * self.w..][..self.w];
+            for (i, &v) in src.iter().enumerate() {
+                phases[(i % s) * per + i / s] = v;
+            }
+            for (lo, len, start) in self.column_taps() {
+                let hi = lo + len;
+                let (b, a) = (&mut b_row[lo..hi], &mut a_row[lo..hi]);
+                let values = &phases[(start % s) * per + start / s..][..len];
+                for (i, ((b, a), &v)) in b.iter_mut().zip(a.iter_mut()).zip(values).enumerate() {
+                    challenge(b, a, v, (start + i * s) as u32);
+                }
+            }
+        }
+    }
+
+    /// The index into the plane of the maximum of each window in output row `oy`, into `at`
+    /// (`wo` values), from [`Window::argmax_columns`]'s per-row maxima: the window's rows in
+    /// order, the first strictly larger (or NaN) winning; `best` is scratch. Padding never wins.
+    #[inline(always)]
+    fn argmax_rows(&self, row_best: &[f32], row_col: &[u32], oy: usize, best: &mut [f32], at: &mut [u32]) {
         let (y0, y1) = self.range(oy, self.h);
         best.fill(f32::NEG_INFINITY);
         for (ox, a) in at.iter_mut().enumerate() {
             *a = (y0 * self.w + self.range(ox, self.w).0) as u32;
         }
         for y in y0..y1 {
-            let src = &plane[y * self.w..][..self.w];
-            for (lo, len, start) in self.column_taps() {
-                let (hi, base) = (lo + len, (y * self.w + start) as u32);
-                // Every `s`-th value from the first output's, as in [`Window::pool`].
-                let (b, a) = (&mut best[lo..hi], &mut at[lo..hi]);
-                let groups = src[start..start + (len - 1) * s].chunks_exact(s).map(|g| g[0]);
-                for (i, ((b, a), v)) in b.iter_mut().zip(a.iter_mut()).zip(groups).enumerate() {
-                    challenge(b, a, v, base + (i * s) as u32);
-                }
-                challenge(&mut b[len - 1], &mut a[len - 1], src[start + (len - 1) * s], base + ((len - 1) * s) as u32);
+            let (rb, rc) = (&row_best[y * self.wo..][..self.wo], &row_col[y * self.wo..][..self.wo]);
+            let base = (y * self.w) as u32;
+            for (((b, a), &v), &c) in best.iter_mut().zip(at.iter_mut()).zip(rb).zip(rc) {
+                challenge(b, a, v, base + c);
             }
         }
     }
 
     /// The pooled plane: the maximum over each window's columns for every input row, then over
     /// the window's rows, each pass a run over whole rows (vectorized). NaN wins, as in
-    /// [`Window::argmax_row`], and the values equal those at its indices.
+    /// [`Window::argmax_rows`], and the values equal those at its indices.
     fn pool(&self, plane: &[f32], rows: &mut [f32], out: &mut [f32]) {
         let s = self.s;
         rows.fill(f32::NEG_INFINITY);
@@ -186,9 +209,11 @@ impl Window {
 /// `v` (at `idx`) replaces the running maximum `best` (at `at`) when strictly larger or NaN.
 #[inline(always)]
 fn challenge(best: &mut f32, at: &mut u32, v: f32, idx: u32) {
-    let wins = v > *best || v.is_nan();
-    *best = if wins { v } else { *best };
-    *at = if wins { idx } else { *at };
+    // Selected by bit masks, not branches: on random values a branch here was mispredicted about
+    // every other time (the backward pass took 7x its forward's time).
+    let wins = u32::from((v > *best) | v.is_nan()).wrapping_neg();
+    *best = f32::from_bits((v.to_bits() & wins) | (best.to_bits() & !wins));
+    *at = (idx & wins) | (*at & !wins);
 }
 
 /// The larger of `a` and `b`, NaN if either is.
@@ -229,9 +254,12 @@ fn backward(x: &FlexTensor, dy: &FlexTensor, k: usize, s: usize, p: usize) -> Fl
         let plane = &xd[i * hw..][..hw];
         let grads = &dyd[i * g.ho * g.wo..][..g.ho * g.wo];
         let (mut best, mut at) = (vec![0.0f32; g.wo], vec![0u32; g.wo]);
+        let (mut row_best, mut row_col) = (vec![0.0f32; g.h * g.wo], vec![0u32; g.h * g.wo]);
+        let mut phases = vec![0.0f32; g.w.div_ceil(g.s) * g.s];
         crate::simd::vectorized(#[inline(always)] || {
+            g.argmax_columns(plane, &mut row_best, &mut row_col, &mut phases);
             for (oy, row) in grads.chunks(g.wo.max(1)).enumerate() {
-                g.argmax_row(plane, oy, &mut best, &mut at);
+                g.argmax_rows(&row_best, &row_col, oy, &mut best, &mut at);
                 for (&a, &v) in at.iter().zip(row) {
                     d[a as usize] += v;
                 }

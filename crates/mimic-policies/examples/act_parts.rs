@@ -47,6 +47,15 @@ fn main() {
         let backbone = model.backbone.as_ref().unwrap();
         let t = time(reps, || drop(backbone.forward(image.clone()).sum().backward()));
         println!("backbone        {t:8.2} ms");
+        let pooled = Tensor::<4>::random([b, 64, h / 2, w / 2], Distribution::Normal(0.0, 1.0), &device).require_grad();
+        let up = Tensor::<4>::random([b, 64, h / 4, w / 4], Distribution::Normal(0.0, 1.0), &device);
+        let t = time(reps, || drop((mimic_policies::pool::max_pool2d(pooled.clone(), 3, 2, 1) * up.clone()).sum().backward()));
+        println!("  stem max pool {t:8.2} ms  (forward and backward)");
+        let t = time(reps, || drop(mimic_policies::pool::max_pool2d(pooled.clone().detach(), 3, 2, 1)));
+        println!("  its forward   {t:8.2} ms");
+        let up_in = Tensor::<4>::random([b, 64, h / 2, w / 2], Distribution::Normal(0.0, 1.0), &device);
+        let t = time(reps, || drop((pooled.clone() * up_in.clone()).sum().backward()));
+        println!("  a product of its input's size {t:8.2} ms  (forward and backward)");
         let vae = model.vae.as_ref().unwrap();
         let t = time(reps, || {
             let (mu, lv) = vae.forward(Some(state.clone()), actions.clone(), pad.clone());
