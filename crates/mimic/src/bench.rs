@@ -77,9 +77,15 @@ pub fn act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, steps:
         grad_scale.set(global_norm_factor(&model, &grads, Some(10.0)).1);
         Ok(optim.step(1e-5, model, grads))
     };
-    for _ in 0..2 {
-        model = step(model)?;
-    }
+    // The warm-up on a pool worker too, where the timed steps run: run on this thread, its
+    // memory stayed in this thread's malloc arena while the timed steps filled a worker's, and
+    // the peak depended on whether glibc could trim the first (about 480 or 580 MB at 120x160).
+    model = mimic_policies::on_pool(|| -> anyhow::Result<_> {
+        for _ in 0..2 {
+            model = step(model)?;
+        }
+        Ok(model)
+    })?;
     let t = Instant::now();
     // On a pool worker, as the trainer and the policy run them.
     model = mimic_policies::on_pool(|| -> anyhow::Result<_> {
