@@ -77,24 +77,22 @@ pub fn act(size: &str, dim: usize, ff: usize, chunk: usize, batch: usize, steps:
         grad_scale.set(global_norm_factor(&model, &grads, Some(10.0)).1);
         Ok(optim.step(1e-5, model, grads))
     };
-    // The warm-up on a pool worker too, where the timed steps run: run on this thread, its
-    // memory stayed in this thread's malloc arena while the timed steps filled a worker's, and
-    // the peak depended on whether glibc could trim the first (about 480 or 580 MB at 120x160).
-    model = mimic_policies::on_pool(|| -> anyhow::Result<_> {
+    // The warm-up and the timed steps in one call on a pool worker, as the trainer and the
+    // policy run them. The warm-up used to run on this thread and the timed steps on whichever
+    // worker took them: each thread's malloc arena kept its own steps' memory, and the peak
+    // depended on whether glibc could trim one of them (about 480 or 580 MB at 120x160).
+    let (returned, elapsed) = mimic_policies::on_pool(move || -> anyhow::Result<_> {
         for _ in 0..2 {
             model = step(model)?;
         }
-        Ok(model)
-    })?;
-    let t = Instant::now();
-    // On a pool worker, as the trainer and the policy run them.
-    model = mimic_policies::on_pool(|| -> anyhow::Result<_> {
+        let t = Instant::now();
         for _ in 0..steps {
             model = step(model)?;
         }
-        Ok(model)
+        Ok((model, t.elapsed()))
     })?;
-    let train_ms = 1e3 * t.elapsed().as_secs_f64() / steps.max(1) as f64;
+    model = returned;
+    let train_ms = 1e3 * elapsed.as_secs_f64() / steps.max(1) as f64;
     let plain = mimic_policies::inference_device();
     let valid = burn::module::Module::valid(&model.model);
     let input = ActInput {
