@@ -31,7 +31,7 @@ use burn::tensor::{Bool, Tensor};
 use rayon::prelude::*;
 
 use crate::conv::{SharedOut, THREADED_MIN_WORK, data, matmul_strided, tensor};
-use crate::fused::{mask_constants, mask_draw};
+use crate::fused::{mask_constants, mask_factor};
 
 /// The attention as a backend operation (flex, with or without autodiff).
 #[backend_extension(Flex, Autodiff)]
@@ -147,30 +147,29 @@ impl Mask {
         })
     }
 
-    /// `values[i] *= mask[at + i]`, as [`crate::fused::dropout_mask_at`] multiplies its mask in
-    /// (the same expression, the same bits).
+    /// The factor of element `at + i` of the mask, the one [`crate::fused::dropout_mask_at`]
+    /// multiplies in (the same expression, the same bits).
+    #[inline(always)]
+    fn factor(&self, at: usize, i: usize) -> f32 {
+        let base = self.offset.wrapping_add(at as u64) as u32;
+        mask_factor(base.wrapping_add(i as u32), self.threshold, self.scale, self.key)
+    }
+
+    /// `values[i] *= mask[at + i]`.
     #[inline(always)]
     fn apply(&self, values: &mut [f32], at: usize) {
-        let base = self.offset.wrapping_add(at as u64) as u32;
-        let (threshold, scale, key) = (self.threshold, self.scale, self.key);
-        for (i, v) in values.iter_mut().enumerate() {
-            let kept = (mask_draw(base.wrapping_add(i as u32), key) >> 8) < threshold;
-            *v *= f32::from(u8::from(kept)) * scale;
-        }
+        let m = *self;
+        values.iter_mut().enumerate().for_each(|(i, v)| *v *= m.factor(at, i));
     }
 
     /// `dropped = weights * mask[at..]` and `grad *= mask[at..]`, each mask value drawn once.
     #[inline(always)]
     fn dropped_and_grad(&self, weights: &[f32], dropped: &mut [f32], grad: &mut [f32], at: usize) {
-        let base = self.offset.wrapping_add(at as u64) as u32;
-        let (threshold, scale, key) = (self.threshold, self.scale, self.key);
-        let n = dropped.len();
-        let (weights, grad) = (&weights[..n], &mut grad[..n]);
-        for i in 0..n {
-            let kept = (mask_draw(base.wrapping_add(i as u32), key) >> 8) < threshold;
-            let f = f32::from(u8::from(kept)) * scale;
-            dropped[i] = weights[i] * f;
-            grad[i] *= f;
+        let m = *self;
+        for (i, ((d, g), &w)) in dropped.iter_mut().zip(grad.iter_mut()).zip(weights).enumerate() {
+            let f = m.factor(at, i);
+            *d = w * f;
+            *g *= f;
         }
     }
 
@@ -184,8 +183,9 @@ impl Mask {
 
 thread_local! {
     /// Each worker's buffer for a task's intermediate weights. Its own, not the convolutions'
-    /// scratch: a small buffer handed back to that pool would later be grown to a column
-    /// matrix's size beside the one already there.
+    /// scratch, whose pool hands out the buffer returned last and grows it when it is too small:
+    /// a task's small buffer returned there could be grown to a column matrix's size beside the
+    /// one already in the pool.
     static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 

@@ -577,6 +577,13 @@ fn mask_values(n: usize, p: f64, seed: u64, offset: u64) -> Vec<f32> {
     (0..n).map(|i| if (mask_draw(offset.wrapping_add(i as u64) as u32, key) >> 8) < threshold { scale } else { 0.0 }).collect()
 }
 
+/// The mask's factor for the element whose draw index is `i`: `scale` where its 24-bit draw
+/// falls below `threshold`, else 0 (branch-free, so the loops using it vectorize).
+#[inline(always)]
+pub(crate) fn mask_factor(i: u32, threshold: u32, scale: f32, key: (u32, u32)) -> f32 {
+    f32::from(u8::from((mask_draw(i, key) >> 8) < threshold)) * scale
+}
+
 fn apply_mask(x: FlexTensor, p: f64, seed: u64, offset: u64) -> FlexTensor {
     let (threshold, scale, key) = mask_constants(p, seed);
     map_in_place(
@@ -588,8 +595,7 @@ fn apply_mask(x: FlexTensor, p: f64, seed: u64, offset: u64) -> FlexTensor {
             // The draw's index is 32-bit: it wraps for tensors of more than 2^32 values.
             let base = (offset.wrapping_add(at as u64)) as u32;
             for (i, v) in values.iter_mut().enumerate() {
-                let kept = (mask_draw(base.wrapping_add(i as u32), key) >> 8) < threshold;
-                *v *= f32::from(u8::from(kept)) * scale;
+                *v *= mask_factor(base.wrapping_add(i as u32), threshold, scale, key);
             }
         },
     )

@@ -4,9 +4,10 @@
 //! burn-flex pools through its 3-D pooling with indices, also when no gradient is wanted; in
 //! ACT's single-observation inference that took about 4% of the time. This op keeps no indices:
 //! the backward pass finds each window's maximum again in the saved input (the maximum of each
-//! row's part of the window, then of those rows) and adds the output's gradient to it. Windows are scanned row by row and the first strictly larger value wins, with
-//! NaN winning over any number, as PyTorch's CPU kernel does, so ties send the gradient where
-//! LeRobot sends it. Padding never wins: it is outside the scan. Only f32.
+//! row's part of the window, then of those rows) and adds the output's gradient to it. Windows
+//! are scanned row by row and the first strictly larger value wins, with NaN winning over any
+//! number, as PyTorch's CPU kernel does, so ties send the gradient where LeRobot sends it.
+//! Padding never wins: it is outside the scan. Only f32.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
