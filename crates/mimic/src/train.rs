@@ -246,11 +246,11 @@ fn train_neural(spec: &TrainSpec, exp: &Experiment, resume_changes: Option<serde
     let text = serde_json::to_string_pretty(&outcome)? + "\n";
     mimic_policies::weights::write_atomic(&run_dir.join("train_summary.json"), text.as_bytes())?;
     ctx.progress.message(&format!(
-        "{} at step {} in {:.1} s ({:.1} steps/s): last loss {:.5}, best held-out loss {}; checkpoint {}",
+        "{} at step {} in {:.1} s ({}): last loss {:.5}, best held-out loss {}; checkpoint {}",
         if outcome.interrupted { "stopped" } else { "done" },
         outcome.steps,
         outcome.seconds,
-        outcome.steps_per_second,
+        rate(outcome.steps_per_second),
         outcome.last_loss,
         outcome.best_held_out_loss.map(|l| format!("{l:.5}")).unwrap_or_else(|| "-".into()),
         outcome.last_checkpoint.display()
@@ -259,6 +259,16 @@ fn train_neural(spec: &TrainSpec, exp: &Experiment, resume_changes: Option<serde
         ctx.progress.message(&format!("report: {}", page.display()));
     }
     Ok(TrainReport { run_dir, interrupted: outcome.interrupted, summary })
+}
+
+/// A training speed for people: steps per second, or seconds per step below one step a second
+/// (a camera ACT at 480x640 takes several seconds a step, which "0.2 steps/s" hides).
+fn rate(steps_per_second: f64) -> String {
+    if steps_per_second >= 1.0 || steps_per_second <= 0.0 || !steps_per_second.is_finite() {
+        format!("{steps_per_second:.1} steps/s")
+    } else {
+        format!("{:.1} s a step", 1.0 / steps_per_second)
+    }
 }
 
 type Episode = (Vec<Vec<f32>>, Vec<f32>);
@@ -470,3 +480,14 @@ pub fn train(spec: &TrainSpec, ctx: &Ctx<'_>) -> anyhow::Result<TrainReport> {
     Ok(TrainReport { run_dir, interrupted: false, summary: metrics })
 }
 
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn rates_below_one_step_a_second_read_as_seconds_a_step() {
+        assert_eq!(super::rate(19.24), "19.2 steps/s");
+        assert_eq!(super::rate(1.0), "1.0 steps/s");
+        assert_eq!(super::rate(0.156), "6.4 s a step");
+        assert_eq!(super::rate(0.0), "0.0 steps/s");
+    }
+}
