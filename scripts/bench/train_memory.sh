@@ -4,7 +4,7 @@
 # HxW (PNG frames, so no FFmpeg is needed), writes a config for the ACT of scripts/bench/act.sh
 # (ResNet18 with frozen batch norm, width DIM, feed-forward FF, chunk 100, 4 encoder layers, 1
 # decoder layer, 4 VAE layers, batch 8) and trains it for STEPS steps, ROUNDS times (default 3),
-# each under scripts/bench/peak_mem.py. Prints each run's peak PSS and its steps/s. With
+# each under scripts/bench/peak_mem.py. Prints each run's peak PSS and its speed. With
 # MIMIC_BIN_BEFORE set, that build's runs alternate with MIMIC_BIN's (an A/B of two builds).
 #   scripts/bench/train_memory.sh [H W DIM FF STEPS EPISODES]   (default 120 160 256 1024 30 3)
 set -euo pipefail
@@ -13,10 +13,15 @@ h="${1:-120}" w="${2:-160}" dim="${3:-256}" ff="${4:-1024}" steps="${5:-30}" epi
 if [ -z "${MIMIC_BIN:-}" ]; then
   cargo build --locked -q --workspace --all-targets
 fi
-bin="${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}"
+# Absolute paths: the runs go in a scratch folder.
+bin=$(realpath "${MIMIC_BIN:-${CARGO_TARGET_DIR:-target}/debug/mimic}")
+scripts=$PWD/scripts/bench
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
-"$bin" record --task transfer_cube --episodes "$episodes" --width "$w" --height "$h" --render-quality draft --workers 2 --frames png --out "$tmp/demos" > /dev/null 2>&1
+if ! "$bin" record --task transfer_cube --episodes "$episodes" --width "$w" --height "$h" --render-quality draft --workers 2 --frames png --out "$tmp/demos" > "$tmp/record.log" 2>&1; then
+  cat "$tmp/record.log" >&2
+  exit 1
+fi
 cat > "$tmp/train.toml" <<EOF
 [run]
 name = "train_memory"
@@ -53,12 +58,12 @@ lr = 1e-5
 weight_decay = 1e-4
 EOF
 builds=("$bin")
-[ -n "${MIMIC_BIN_BEFORE:-}" ] && builds=("$MIMIC_BIN_BEFORE" "$bin")
+[ -n "${MIMIC_BIN_BEFORE:-}" ] && builds=("$(realpath "$MIMIC_BIN_BEFORE")" "$bin")
 cd "$tmp"
 for r in $(seq "$rounds"); do
   for b in "${builds[@]}"; do
     rm -rf checkpoints
-    done_line=$(python3 "$OLDPWD/scripts/bench/peak_mem.py" mem.json -- "$b" train train.toml 2>&1 >/dev/null | grep "^done at" || true)
+    done_line=$(python3 "$scripts/peak_mem.py" mem.json -- "$b" train train.toml 2>&1 >/dev/null | grep "^done at" || true)
     echo "round $r, $b: $(cat mem.json); ${done_line:-the run did not finish}"
   done
 done

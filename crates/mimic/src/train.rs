@@ -480,7 +480,6 @@ pub fn train(spec: &TrainSpec, ctx: &Ctx<'_>) -> anyhow::Result<TrainReport> {
     Ok(TrainReport { run_dir, interrupted: false, summary: metrics })
 }
 
-
 #[cfg(test)]
 mod tests {
     #[test]
