@@ -160,8 +160,12 @@ def test_ctrl_c_stops_training_at_its_next_step_and_the_run_resumes(tmp_path, st
     table = _bc_table(tmp_path, state_demos)
     table["train"].update({"steps": 1_000_000, "log_every": 1, "eval_every": 1_000_000, "checkpoint_every": 1_000_000})
     script = tmp_path / "long.py"
+    # Python leaves SIGINT ignored when it starts ignored (a test run from a background job of a
+    # non-interactive shell, `scripts/test.sh &`): the child sets the handler that raises
+    # KeyboardInterrupt, as an interactive Python has it.
     script.write_text(
-        "import json, sys, mimic\n"
+        "import json, signal, sys, mimic\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         f"table = json.loads({json.dumps(json.dumps(table))})\n"
         "try:\n    mimic.train(table)\nexcept KeyboardInterrupt:\n    print('interrupted', flush=True)\n    sys.exit(3)\n"
     )

@@ -37,7 +37,8 @@ pub use weights::PolicyLoadError;
 /// parallel passes inside it fork and join between the workers. Called from another thread,
 /// each pass is handed to the pool and waited for on its own: a thread wake-up per pass in both
 /// directions, which on this project's 2-core VM made ACT's single-observation inference at
-/// 32x32 about a fifth slower. Only for pure computation: `f` must not wait on other threads.
+/// 32x32 about a fifth slower. `f` may wait on threads outside the pool (the training loop
+/// waits on its loader's), never on work that needs the pool: that could wait forever.
 pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| f())
 }

@@ -630,7 +630,21 @@ fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
 /// Trains `model` (already on the training device) per the experiment, writing the run folder.
 ///
 /// The run folder must have been started by [`start_run_dir`] (or be resumed).
-pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_rows: &[usize], held_rows: &[usize], norm: &Normalizer, f: &Features, mut model: M, opts: &TrainOptions) -> Result<(M, TrainOutcome)> {
+///
+/// The whole loop runs as one task on a worker thread of the rayon pool, so every step's
+/// tensors come from that one thread's malloc arena: with the forward, backward and optimizer
+/// each handed to whichever worker took them, glibc's per-thread arenas each kept a step's worth
+/// of freed memory, and the checkpoints' serialization buffers came from yet another: a ResNet18
+/// ACT's training at 120x160 peaked at 734-756 MB that way, at 460-471 MB this way
+/// (`scripts/bench/train_memory.sh`, docs/performance.md).
+/// The loop waits on the loader's threads and on the MPI job, neither of which uses the pool.
+pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_rows: &[usize], held_rows: &[usize], norm: &Normalizer, f: &Features, model: M, opts: &TrainOptions) -> Result<(M, TrainOutcome)> {
+    crate::on_pool(|| fit_here(exp, ds, train_rows, held_rows, norm, f, model, opts))
+}
+
+/// [`fit`] on the calling thread.
+#[allow(clippy::too_many_arguments)]
+fn fit_here<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_rows: &[usize], held_rows: &[usize], norm: &Normalizer, f: &Features, mut model: M, opts: &TrainOptions) -> Result<(M, TrainOutcome)> {
     let t = &exp.train;
     let device: Device = crate::training_device();
     let run_dir = &opts.run_dir;
