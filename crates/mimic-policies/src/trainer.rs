@@ -579,7 +579,8 @@ pub fn step_seed(seed: u64, step: u64) -> u64 {
     seed ^ step.wrapping_add(1).wrapping_mul(0xD134_2543_DE82_EF95)
 }
 
-/// Mean loss over (up to 16 batches of) `rows`, with fixed randomness, on the inference device.
+/// Mean loss over (up to 16 batches of) `rows`, with fixed randomness, on the inference device
+/// (called from the training loop, on its pool worker).
 fn held_out_loss<M: TrainableModel>(model: &M, ds: &LeRobotDataset, rows: &[usize], cfg: &LoaderConfig, norm: &Normalizer, f: &Features) -> Result<Option<f32>> {
     if rows.is_empty() {
         return Ok(None);
@@ -594,7 +595,10 @@ fn held_out_loss<M: TrainableModel>(model: &M, ds: &LeRobotDataset, rows: &[usiz
         let batch = make_batch(ds, chunk, cfg, &mut cache)?;
         let tb = to_tensors(&batch, norm, f, &device)?;
         let mut rng = SplitMix64::new(0x5EED_0000 + i as u64);
-        let l = crate::on_pool(|| valid.loss(&tb, &mut rng).total.try_into_scalar::<f32>())
+        let l = valid
+            .loss(&tb, &mut rng)
+            .total
+            .try_into_scalar::<f32>()
             .map_err(|e| PoliciesError::device(&device, "in the held-out loss", e))?;
         sum += f64::from(l) * chunk.len() as f64;
         n += chunk.len();
@@ -636,13 +640,14 @@ fn truncate_metrics(path: &Path, step: u64) -> Result<()> {
 /// each handed to whichever worker took them, glibc's per-thread arenas each kept a step's worth
 /// of freed memory, and the checkpoints' serialization buffers came from yet another: a ResNet18
 /// ACT's training at 120x160 peaked at 734-756 MB that way, at 460-471 MB this way
-/// (`scripts/bench/train_memory.sh`, docs/performance.md).
-/// The loop waits on the loader's threads and on the MPI job, neither of which uses the pool.
+/// (`scripts/bench/train_memory.sh`, docs/performance.md). Being on a worker already, the
+/// loop's parallel passes fork and join there without being handed over. The loop waits on the
+/// loader's threads and on the MPI job, neither of which uses the pool.
 pub fn fit<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_rows: &[usize], held_rows: &[usize], norm: &Normalizer, f: &Features, model: M, opts: &TrainOptions) -> Result<(M, TrainOutcome)> {
     crate::on_pool(|| fit_here(exp, ds, train_rows, held_rows, norm, f, model, opts))
 }
 
-/// [`fit`] on the calling thread.
+/// [`fit`] on the calling thread: a pool worker, for its passes to fork and join in place.
 #[allow(clippy::too_many_arguments)]
 fn fit_here<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_rows: &[usize], held_rows: &[usize], norm: &Normalizer, f: &Features, mut model: M, opts: &TrainOptions) -> Result<(M, TrainOutcome)> {
     let t = &exp.train;
@@ -815,20 +820,18 @@ fn fit_here<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_
         // Dropout seeds come from the CPU's generator off flex (the device itself on flex).
         crate::draw_device(&device).seed(seed);
         let mut rng = SplitMix64::new(seed);
-        let (total, mut parts, mut value) = crate::on_pool(|| {
-            crate::shard::with_shard(shard, || {
-                let terms = model.loss(&tb, &mut rng);
-                let value = terms.total.clone().try_into_scalar::<f32>()?;
-                let parts = terms
-                    .parts
-                    .into_iter()
-                    .map(|(name, t)| t.try_into_scalar::<f32>().map(|v| (name, v)))
-                    .collect::<std::result::Result<Vec<(&'static str, f32)>, _>>()?;
-                Ok((terms.total, parts, value))
-            })
+        let (total, mut parts, mut value) = crate::shard::with_shard(shard, || {
+            let terms = model.loss(&tb, &mut rng);
+            let value = terms.total.clone().try_into_scalar::<f32>()?;
+            let parts = terms
+                .parts
+                .into_iter()
+                .map(|(name, t)| t.try_into_scalar::<f32>().map(|v| (name, v)))
+                .collect::<std::result::Result<Vec<(&'static str, f32)>, _>>()?;
+            Ok((terms.total, parts, value))
         })
         .map_err(|e: burn::tensor::TensorReadError| PoliciesError::device(&device, format!("at training step {step}"), e))?;
-        let mut grads = crate::on_pool(|| GradientsParams::from_grads(total.backward(), &model));
+        let mut grads = GradientsParams::from_grads(total.backward(), &model);
         let mut stop = opts.interrupt.load(Ordering::SeqCst);
         if ranks > 1 {
             // The whole batch's mean gradient and loss on every rank; any rank's interrupt
@@ -856,16 +859,13 @@ fn fit_here<M: TrainableModel>(exp: &Experiment, ds: Arc<LeRobotDataset>, train_
         for (g, glr) in &groups {
             sched = sched.with_group(g.clone(), FixedLr(learning_rate(&t.schedule, *glr, step, t.steps)));
         }
-        let grad_norm;
-        (model, grad_norm) = crate::on_pool(|| {
-            let (grad_norm, factor) = global_norm_factor(&model, &grads, t.grad_clip_norm);
-            grad_scale.set(factor);
-            (optim.step(sched.step(), model, grads), grad_norm)
-        });
+        let (grad_norm, factor) = global_norm_factor(&model, &grads, t.grad_clip_norm);
+        grad_scale.set(factor);
+        model = optim.step(sched.step(), model, grads);
         state.step += 1;
         state.last_loss = value;
         if let Some(avg) = average.as_mut() {
-            crate::on_pool(|| avg.update(&model, state.step));
+            avg.update(&model, state.step);
         }
         // Tests kill a training process (or one rank of a job) here, between two steps.
         mimic_core::fsutil::fault("train.step").map_err(|e| PoliciesError::Config(format!("step {}: {e}", state.step)))?;
